@@ -1,0 +1,93 @@
+"""`superlidar <command>`: one entry point for every job.
+
+Each command lives in the module that owns its idea and exposes two functions:
+``add_arguments(parser)`` and ``run(args) -> int | None``. Only the chosen command's module is
+imported, so ``superlidar --help`` and light commands start fast and never load torch.
+
+Bad input anywhere ends as one line on stderr and exit status 2 (:class:`InputError`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from superlidar.errors import InputError
+
+# command words -> (module, one-line help). Two-word commands ("train densifier") are groups.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("superlidar.demo", "run the whole chain on a built-in simulated drive"),
+    "info": ("superlidar.io.info", "topics, message types, counts and points per sweep of a bag"),
+    "project": ("superlidar.project_cmd", "fuse sweeps of a bag and project them to images"),
+    "simulate": ("superlidar.sim.cli", "simulate a MID-360 drive into a real ROS bag"),
+    "dataset build": ("superlidar.sim.dataset", "build the Super LiDAR Intensity dataset"),
+    "calibrate": ("superlidar.intensity", "fit the intensity model (Eq. 6-8) from a bag"),
+    "train densifier": ("densifier.train", "train the U-Net + AFM + DCM densifier"),
+    "train lanes": ("apps.lanes.train", "train the LaneATT-style lane detector"),
+    "densify": ("densifier.infer", "stream a bag through odometry fusion and the densifier"),
+    "export-onnx": ("densifier.export", "export the densifier to ONNX"),
+    "loops": ("apps.loop_closure.cli", "loop closure on a bag (or a day and a night bag)"),
+    "lanes": ("apps.lanes.replay", "lane detection on a drive bag"),
+    "bench densify": ("evaluation.bench_densify", "Table I: densification methods compared"),
+    "bench frames": ("evaluation.bench_frames", "1/5/10-sweep inputs compared"),
+    "bench motion": ("evaluation.bench_motion", "odometry-fused input in motion vs exact ground truth"),
+    "bench real": ("evaluation.bench_real", "leave-points-out test on real Livox frames"),
+    "bench loops": ("apps.loop_closure.bench", "the paper's loop-closure experiment on the simulator"),
+    "bench lanes": ("apps.lanes.bench", "the paper's lane table per scenario"),
+}
+
+
+def _top_help() -> str:
+    lines = ["usage: superlidar <command> [options]   (superlidar <command> --help for its options)",
+             "", "Dense, calibrated intensity images from a Livox MID-360, and what they enable.",
+             "", "commands:"]
+    width = max(len(k) for k in COMMANDS)
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def _find_command(argv: list[str]) -> tuple[str, list[str]]:
+    if len(argv) >= 2 and f"{argv[0]} {argv[1]}" in COMMANDS:
+        return f"{argv[0]} {argv[1]}", argv[2:]
+    if argv and argv[0] in COMMANDS:
+        return argv[0], argv[1:]
+    if argv and any(k.startswith(argv[0] + " ") for k in COMMANDS):
+        subs = sorted(k.split(" ", 1)[1] for k in COMMANDS if k.startswith(argv[0] + " "))
+        what = f"unknown '{argv[0]} {argv[1]}'" if len(argv) > 1 and not argv[1].startswith("-") \
+            else f"'{argv[0]}' needs one of"
+        raise InputError(f"{what}: {', '.join(subs)}" if "needs" in what
+                         else f"{what}; choose one of: {', '.join(subs)}")
+    raise InputError(f"unknown command '{argv[0]}'; run 'superlidar --help' for the list")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_top_help())
+        return 0
+    try:
+        name, rest = _find_command(argv)
+        module_name, help_ = COMMANDS[name]
+        module = importlib.import_module(module_name)
+        parser = argparse.ArgumentParser(
+            prog=f"superlidar {name}", description=(module.__doc__ or help_).strip().split("\n\n")[0],
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        module.add_arguments(parser)
+        args = parser.parse_args(rest)
+        code = module.run(args)
+        return int(code or 0)
+    except InputError as exc:
+        print(f"superlidar: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("superlidar: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
