@@ -85,6 +85,9 @@ class PanoramicProjection:
     fov_up_deg: float = 52.0
     fov_down_deg: float = -7.0
     max_range: float | None = None
+    clamp_rows: bool = False
+    """Put points above/below the vertical field of view in the first/last row instead of
+    dropping them (what OverlapNet and RangeNet++ do; off for the paper's projection)."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -113,6 +116,8 @@ class PanoramicProjection:
         rng = np.linalg.norm(xyz, axis=1)
         row, col = self.pixel_coords(xyz)
         r, c = np.floor(row).astype(np.int64), np.floor(col).astype(np.int64)
+        if self.clamp_rows:
+            r = np.clip(r, 0, self.height - 1)
         keep = (rng > 0) & (r >= 0) & (r < self.height) & (c >= 0) & (c < self.width)
         if self.max_range is not None:
             keep &= rng < self.max_range

@@ -1,0 +1,123 @@
+"""LiDAR odometry with KISS-ICP, and TUM trajectory files.
+
+:class:`Odometry` feeds sweeps one at a time to ``kiss_icp.KissICP`` and returns the sensor pose
+``world_T_sensor`` (4x4 float64, REP-103 frames) of each sweep, with the first sweep's frame as
+the world. Per-point times are handed to KISS-ICP normalised to [0, 1] over the sweep, so its
+constant-velocity deskewing can undo the motion inside a sweep; sweeps without per-point time
+(all points at one instant) are registered without deskewing.
+
+TUM files hold one pose per line: ``stamp tx ty tz qx qy qz qw`` (what ``evo`` reads).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from superlidar.errors import InputError
+from superlidar.scan import Scan
+
+
+class Odometry:
+    """Incremental KISS-ICP odometry: ``register(scan)`` returns that sweep's world_T_sensor."""
+
+    def __init__(self, voxel_size: float | None = None, max_range: float = 70.0,
+                 min_range: float = 0.3, deskew: bool = True):
+        from kiss_icp.config import KISSConfig
+        from kiss_icp.config.config import DataConfig, MappingConfig
+        from kiss_icp.kiss_icp import KissICP
+
+        self.voxel_size = voxel_size if voxel_size is not None else max_range / 100.0
+        self.deskew = deskew
+        config = KISSConfig(data=DataConfig(max_range=max_range, min_range=min_range, deskew=deskew),
+                            mapping=MappingConfig(voxel_size=self.voxel_size))
+        self._icp = KissICP(config=config)
+
+    @staticmethod
+    def normalised_times(scan: Scan) -> np.ndarray:
+        """Per-point time as a fraction of the sweep, in [0, 1] (empty when unknown)."""
+        t = scan.time
+        if len(t) == 0 or np.ptp(t) <= 0:
+            return np.zeros(len(t))
+        return (t - t.min()) / np.ptp(t)
+
+    def register(self, scan: Scan) -> np.ndarray:
+        if len(scan) == 0:
+            raise InputError(f"empty sweep at stamp {scan.stamp:.3f} s: nothing to register")
+        times = self.normalised_times(scan)
+        self._icp.register_frame(scan.xyz.astype(np.float64), times)
+        return np.array(self._icp.last_pose, dtype=np.float64)
+
+
+def run_odometry(scans: Iterable[Scan], progress: bool = False, **kwargs) -> list[np.ndarray]:
+    """world_T_sensor of every sweep in ``scans`` (first sweep = world frame)."""
+    odo = Odometry(**kwargs)
+    scans = list(scans) if not isinstance(scans, list) else scans
+    if progress:
+        from tqdm import tqdm
+
+        scans = tqdm(scans, desc="odometry", unit="sweep")
+    return [odo.register(s) for s in scans]
+
+
+def pose_to_tum(T: np.ndarray) -> np.ndarray:
+    """(tx, ty, tz, qx, qy, qz, qw) of a 4x4 pose."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.r_[T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat()]
+
+
+def tum_to_pose(row: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(row[3:7]).as_matrix()
+    T[:3, 3] = row[:3]
+    return T
+
+
+def write_tum(path: str | os.PathLike, stamps, poses) -> None:
+    """Write a TUM trajectory (atomically)."""
+    from superlidar.io.atomic import write_text
+
+    lines = [f"{float(s):.9f} " + " ".join(f"{v:.9f}" for v in pose_to_tum(T))
+             for s, T in zip(stamps, poses)]
+    write_text(path, "\n".join(lines) + ("\n" if lines else ""))
+
+
+def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps (N,), poses (N, 4, 4)) from a TUM file; bad files raise InputError."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"trajectory file not found: {path}")
+    rows = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split()
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise InputError(f"{path}:{n}: not a TUM line (stamp tx ty tz qx qy qz qw)") from None
+        if len(values) != 8 or not np.all(np.isfinite(values)):
+            raise InputError(f"{path}:{n}: a TUM line has 8 finite numbers, found {len(values)}")
+        rows.append(values)
+    if not rows:
+        raise InputError(f"{path}: no poses in trajectory file")
+    data = np.asarray(rows)
+    return data[:, 0], np.stack([tum_to_pose(r[1:]) for r in data])
+
+
+def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Poses at times ``t`` by linear translation and spherical rotation interpolation."""
+    from scipy.spatial.transform import Slerp
+
+    t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), stamps[0], stamps[-1])
+    slerp = Slerp(stamps, Rotation.from_matrix(poses[:, :3, :3]))
+    out = np.tile(np.eye(4), (len(t), 1, 1))
+    out[:, :3, :3] = slerp(t).as_matrix()
+    for k in range(3):
+        out[:, k, 3] = np.interp(t, stamps, poses[:, k, 3])
+    return out
