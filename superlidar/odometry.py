@@ -39,10 +39,11 @@ class Odometry:
 
     @staticmethod
     def normalised_times(scan: Scan) -> np.ndarray:
-        """Per-point time as a fraction of the sweep, in [0, 1] (empty when unknown)."""
+        """Per-point time as a fraction of the sweep, in [0, 1]; empty when the sweep has no
+        per-point time (KISS-ICP then skips deskewing: its own normalisation would divide by 0)."""
         t = scan.time
         if len(t) == 0 or np.ptp(t) <= 0:
-            return np.zeros(len(t))
+            return np.zeros(0)
         return (t - t.min()) / np.ptp(t)
 
     def register(self, scan: Scan) -> np.ndarray:
