@@ -1,0 +1,108 @@
+"""Fuse N sweeps of a bag and project them to intensity and depth images.
+
+For every sweep from the N-th on, the last N sweeps are merged in the newest sweep's frame, with
+KISS-ICP poses (``--fuse odometry``, paper Eq. 4) or as they are (``--fuse static``, Eq. 3), and
+projected to the panorama (``--mode pano``) or the four virtual cameras (``--mode views``). Each
+output frame is ``frame_NNNNNN.npz`` holding float32 images (``intensity`` in [0, 1] and
+``depth`` in metres; for views ``front_intensity``, ``front_depth``, ...) and 16-bit PNG
+previews. The output folder appears only when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
+    p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
+    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one image")
+    p.add_argument("--fuse", choices=["odometry", "static"], default="odometry",
+                   help="odometry: KISS-ICP poses (moving sensor); static: merge as recorded")
+    p.add_argument("--mode", choices=["pano", "views"], default="pano")
+    p.add_argument("--stride", type=int, default=1, help="write every k-th output frame")
+    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' mount pitch (deg, down > 0)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
+    p.add_argument("--no-previews", action="store_true", help="skip the 16-bit PNG previews")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None):
+    """Yield ``(index, newest_scan, fused_scan, world_T_newest)`` over a sweep stream."""
+    from superlidar.accumulate import accumulate_static, fuse_with_poses
+
+    odo = None
+    if fuse == "odometry":
+        from superlidar.odometry import Odometry
+
+        odo = Odometry(**(odometry_kwargs or {}))
+    window: deque = deque(maxlen=frames)
+    for i, scan in enumerate(scans):
+        T = odo.register(scan) if odo is not None else np.eye(4)
+        window.append((scan, T))
+        if len(window) < frames:
+            continue
+        ss, ps = [w[0] for w in window], [w[1] for w in window]
+        fused = fuse_with_poses(ss, ps) if odo is not None else accumulate_static(ss)
+        yield i, scan, fused, T
+
+
+def project_images(fused, mode: str, pitch_deg: float = 0.0) -> dict[str, np.ndarray]:
+    """``{"intensity", "depth"}`` (pano) or ``{"front_intensity", ...}`` (views) float32 images."""
+    from superlidar.projection import PanoramicProjection, VirtualCameraRig
+
+    if mode == "pano":
+        p = PanoramicProjection().project(fused.xyz, fused.intensity)
+        return {"intensity": p.intensity, "depth": p.depth}
+    out = {}
+    for name, p in VirtualCameraRig(pitch_deg=pitch_deg).project(fused.xyz, fused.intensity).items():
+        out[f"{name}_intensity"], out[f"{name}_depth"] = p.intensity, p.depth
+    return out
+
+
+def write_previews(folder: Path, stem: str, images: dict[str, np.ndarray]) -> None:
+    """16-bit PNGs: intensity scaled 0..1 -> 0..65535, depth in millimetres."""
+    import cv2
+
+    for key, img in images.items():
+        scale = 65535.0 if key.endswith("intensity") else 1000.0
+        png = np.clip(np.round(img * scale), 0, 65535).astype(np.uint16)
+        cv2.imwrite(str(folder / f"{stem}_{key}.png"), png)
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from superlidar.io import read_scans
+    from superlidar.io.atomic import atomic_path, save_npz
+
+    if args.frames < 1:
+        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.stride < 1:
+        raise InputError(f"--stride must be at least 1, got {args.stride}")
+    out = Path(args.out)
+    written = 0
+    with atomic_path(out, suffix="") as tmp:
+        tmp.mkdir(parents=True)
+        scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
+        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, args.fuse)):
+            if k % args.stride:
+                continue
+            images = project_images(fused, args.mode, args.pitch)
+            stem = f"frame_{i:06d}"
+            save_npz(tmp / f"{stem}.npz", stamp=np.float64(scan.stamp), **images)
+            if not args.no_previews:
+                write_previews(tmp, stem, images)
+            written += 1
+            if args.max_frames is not None and written >= args.max_frames:
+                break
+        if written == 0:
+            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to write")
+    print(f"wrote {written} frame(s) ({args.mode}, {args.frames} sweeps each, {args.fuse} fusion) to {out}")
+    return 0
