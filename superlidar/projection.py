@@ -56,7 +56,11 @@ def zbuffer(rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, intensity: np
         point_index = np.arange(len(depth), dtype=np.int64)
     if len(depth):
         pix = rows.astype(np.int64) * width + cols.astype(np.int64)
-        order = np.lexsort((point_index, depth, pix))
+        # one sort key: pixel in the high 32 bits, the depth's float32 bit pattern (monotonic for
+        # positive floats) in the low 32; a stable sort keeps the lower index first on ties
+        depth = np.asarray(depth, dtype=np.float32)
+        key = (pix << 32) | depth.view(np.uint32).astype(np.int64)
+        order = np.argsort(key, kind="stable")
         pix_sorted = pix[order]
         first = np.ones(len(order), dtype=bool)
         first[1:] = pix_sorted[1:] != pix_sorted[:-1]
