@@ -1,0 +1,124 @@
+"""ORB features on a 360 deg intensity panorama (Shan et al. 2021, Sec. III-B, on our dense images).
+
+The panorama is turned into an 8-bit image by a robust contrast stretch (the 1st..99th percentile
+of the pixels with a return mapped to 0..255, as Shan et al. "normalise to 0-255"), padded
+circularly by ``pad`` columns on both sides so that corners and descriptors near the seam see their
+true neighbours, and ORB runs on it (OpenCV, ``nfeatures``, ``scale_factor`` 1.2, 8 levels, as in
+the paper). Keypoints in the padding are dropped (each one also appears unpadded), and so are those
+whose pixel has no depth return (the paper: "keypoints without a depth return dropped"), because
+PnP needs a 3D point or a bearing for each. The result carries, per keypoint, its pixel, its unit
+bearing in the sensor frame and its 3D point back-projected from the (dense) depth image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from superlidar.projection import PanoramicProjection
+
+
+@dataclass
+class OrbConfig:
+    """ORB parameters (documented defaults; Shan et al. use 1.2 / 8 levels, 500-2500 features)."""
+
+    nfeatures: int = 1000
+    scale_factor: float = 1.2
+    nlevels: int = 8
+    edge_threshold: int = 19
+    patch_size: int = 19
+    fast_threshold: int = 10
+    pad: int = 48                # circular padding (columns) on each side of the panorama
+    min_depth: float = 0.3       # keypoints with less depth than this have "no return"
+    max_depth: float = 80.0
+    clahe: bool = True           # local contrast equalisation before ORB (dense images are dim)
+
+
+@dataclass
+class Features:
+    """ORB features of one panorama: ``uv`` (N,2) float pixel (col, row), ``desc`` (N,32) uint8,
+    ``bearings`` (N,3) unit sensor-frame rays, ``points`` (N,3) sensor-frame 3D points (bearing x
+    depth), ``response`` (N,) corner scores, ``octave`` (N,) pyramid levels."""
+
+    uv: np.ndarray
+    desc: np.ndarray
+    bearings: np.ndarray
+    points: np.ndarray
+    response: np.ndarray
+    octave: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.desc)
+
+    def subset(self, idx: np.ndarray) -> "Features":
+        return Features(self.uv[idx], self.desc[idx], self.bearings[idx], self.points[idx],
+                        self.response[idx], self.octave[idx])
+
+
+def to_uint8(intensity: np.ndarray, valid: np.ndarray | None = None, clahe: bool = True) -> np.ndarray:
+    """Contrast-stretch a [0,1] intensity image to uint8 (1st..99th percentile of valid pixels)."""
+    import cv2
+
+    img = np.asarray(intensity, dtype=np.float32)
+    valid = img > 0 if valid is None else valid
+    if valid.sum() < 16:
+        return np.zeros(img.shape, np.uint8)
+    lo, hi = np.percentile(img[valid], [1.0, 99.0])
+    hi = max(hi, lo + 1e-6)
+    out = np.clip((img - lo) / (hi - lo), 0, 1) * 255.0
+    out[~valid] = 0
+    out = out.astype(np.uint8)
+    if clahe:
+        out = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(4, 16)).apply(out)
+        out[~valid] = 0
+    return out
+
+
+class OrbExtractor:
+    """ORB on a wrapped panorama; ``extract(intensity, depth) -> Features``."""
+
+    def __init__(self, config: OrbConfig | None = None, projection: PanoramicProjection | None = None):
+        import cv2
+
+        self.config = config or OrbConfig()
+        self.projection = projection or PanoramicProjection()
+        c = self.config
+        self._orb = cv2.ORB.create(nfeatures=int(c.nfeatures * (1 + 2 * c.pad / self.projection.width)),
+                                   scaleFactor=c.scale_factor, nlevels=c.nlevels,
+                                   edgeThreshold=c.edge_threshold, patchSize=c.patch_size,
+                                   fastThreshold=c.fast_threshold)
+
+    def extract(self, intensity: np.ndarray, depth: np.ndarray) -> Features:
+        """ORB features of a panorama (intensity [0,1], depth metres, both (H, W))."""
+        c = self.config
+        depth = np.asarray(depth, dtype=np.float32)
+        valid = (depth > c.min_depth) & (depth < c.max_depth)
+        img = to_uint8(intensity, valid | (np.asarray(intensity) > 0), c.clahe)
+        h, w = img.shape
+        p = c.pad
+        padded = np.concatenate([img[:, w - p:], img, img[:, :p]], axis=1)
+        kps, desc = self._orb.detectAndCompute(padded, None)
+        if desc is None or not kps:
+            return _empty()
+        pt = np.array([k.pt for k in kps], dtype=np.float64)
+        resp = np.array([k.response for k in kps], dtype=np.float32)
+        octv = np.array([k.octave for k in kps], dtype=np.int32)
+        u = pt[:, 0] - p
+        keep = (u >= 0) & (u < w)
+        u, v = u[keep], pt[keep, 1]
+        desc, resp, octv = desc[keep], resp[keep], octv[keep]
+        r = np.clip(np.floor(v).astype(np.int64), 0, h - 1)
+        cc = np.clip(np.floor(u).astype(np.int64), 0, w - 1)
+        d = depth[r, cc]
+        has = (d > c.min_depth) & (d < c.max_depth)
+        order = np.flatnonzero(has)[np.argsort(-resp[has], kind="stable")][: c.nfeatures]
+        u, v, d = u[order], v[order], d[order].astype(np.float64)
+        bear = self.projection.bearings(v + 0.5, u + 0.5)  # OpenCV: pixel centre at integer
+        return Features(np.stack([u, v], 1).astype(np.float32), np.ascontiguousarray(desc[order]),
+                        bear, bear * d[:, None], resp[order], octv[order])
+
+
+def _empty() -> Features:
+    return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8), np.zeros((0, 3)),
+                    np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int32))

@@ -1,0 +1,268 @@
+"""Geometric verification of a loop candidate (Shan et al. 2021, Sec. III-C), correct on 360 deg.
+
+1. Hamming matching of ORB descriptors, query -> candidate, with Lowe's ratio test and a mutual
+   (cross) check.
+2. PnP-RANSAC between the query's 3D points (back-projected from its dense depth) and the
+   candidate's keypoints **as unit bearing vectors**, never as pinhole pixels: a panorama sees
+   behind the sensor, where a pinhole model folds the rays onto their antipodes. Each RANSAC sample
+   of three matches is rotated into a local virtual pinhole camera looking along the mean of its
+   three bearings (rejected if one bearing is more than ``max_sample_angle`` away from it), solved
+   by OpenCV's P3P (``cv2.solveP3P``) on normalised coordinates, and rotated back; every solution
+   is scored on all matches by the angle between the measured bearing ``b`` and the predicted one
+   ``(R X + t) / |R X + t|``.
+3. The best hypothesis is refined by Gauss-Newton on the inliers' tangent-plane bearing residuals
+   ``r = B_b^T (R X + t) / |R X + t|`` (``B_b`` an orthonormal basis of the plane normal to ``b``),
+   and the inlier set recomputed. The covariance of the relative pose is
+   ``sigma^2 (J^T J)^{-1}`` with ``sigma^2`` the residual variance, in GTSAM's tangent order
+   (rotation, translation) for a right perturbation ``T exp(xi)``, so it goes straight into a
+   ``BetweenFactorPose3``.
+
+The result, ``candidate_T_query``, maps query-frame points into the candidate's frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .orb import Features
+
+
+@dataclass
+class VerifyConfig:
+    """Thresholds of matching and PnP-RANSAC (angles in radians)."""
+
+    ratio: float = 0.8               # Lowe ratio on Hamming distances (best / second best)
+    cross_check: bool = True
+    max_hamming: int = 64            # of 256 bits
+    inlier_angle: float = 0.009      # about 2 pixels of a 1380-wide panorama (0.26 deg / pixel)
+    max_sample_angle: float = np.deg2rad(75.0)
+    iterations: int = 300
+    confidence: float = 0.999
+    min_matches: int = 15            # Shan et al.: N_m = 15
+    min_inliers: int = 25            # Shan et al.: N_p = 15; a panorama yields more
+    min_inlier_ratio: float = 0.3
+    refine_iterations: int = 8
+    min_sigma_angle: float = 0.002   # floor of the bearing noise used in the covariance (rad)
+    seed: int = 0
+
+
+@dataclass
+class Matches:
+    """Index pairs (query, candidate) and their Hamming distances."""
+
+    query: np.ndarray
+    candidate: np.ndarray
+    distance: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.query)
+
+
+@dataclass
+class Verification:
+    """Outcome of :func:`verify`; ``candidate_T_query`` and ``covariance`` are set when ``ok``."""
+
+    ok: bool
+    matches: Matches
+    inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    candidate_T_query: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    rms_angle: float = float("nan")
+    reason: str = ""
+
+    @property
+    def n_inliers(self) -> int:
+        return int(len(self.inliers))
+
+
+def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
+    """Hamming nearest neighbours query -> candidate with ratio test and cross check."""
+    import cv2
+
+    cfg = cfg or VerifyConfig()
+    empty = Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
+    if len(desc_q) < 2 or len(desc_c) < 2:
+        return empty
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+    knn = bf.knnMatch(desc_q, desc_c, k=2)
+    q = np.array([m[0].queryIdx for m in knn if len(m) == 2], dtype=np.int64)
+    c = np.array([m[0].trainIdx for m in knn if len(m) == 2], dtype=np.int64)
+    d1 = np.array([m[0].distance for m in knn if len(m) == 2], dtype=np.float32)
+    d2 = np.array([m[1].distance for m in knn if len(m) == 2], dtype=np.float32)
+    keep = (d1 <= cfg.ratio * d2) & (d1 <= cfg.max_hamming)
+    if cfg.cross_check and keep.any():
+        back = bf.match(desc_c, desc_q)
+        rev = np.full(len(desc_c), -1, dtype=np.int64)
+        rev[[m.queryIdx for m in back]] = [m.trainIdx for m in back]
+        keep &= rev[c] == q
+    return Matches(q[keep], c[keep], d1[keep])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) cross-product matrices."""
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(w)
+    K = _skew(w)
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
+
+
+def _look_along(m: np.ndarray) -> np.ndarray:
+    """Rotation ``view_R_sensor`` whose third row (the view's z axis) is the unit vector ``m``."""
+    a = np.array([1.0, 0, 0]) if abs(m[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(a, m)
+    x /= np.linalg.norm(x)
+    y = np.cross(m, x)
+    return np.stack([x, y, m])
+
+
+def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.deg2rad(75.0)) -> list[np.ndarray]:
+    """P3P on three 3D points ``X`` (3,3) and unit bearings ``b`` (3,3): list of 4x4 ``c_T_q``.
+
+    The bearings are rotated into a virtual pinhole looking along their mean, so OpenCV's P3P sees
+    ordinary normalised image coordinates whatever the directions on the sphere.
+    """
+    import cv2
+
+    m = b.sum(0)
+    n = np.linalg.norm(m)
+    if n < 1e-9:
+        return []
+    m = m / n
+    if np.min(b @ m) < np.cos(max_angle):
+        return []
+    V = _look_along(m)
+    bv = b @ V.T
+    uv = bv[:, :2] / bv[:, 2:3]
+    try:
+        k, rvecs, tvecs = cv2.solveP3P(X.astype(np.float64), uv.astype(np.float64), np.eye(3), None,
+                                       flags=cv2.SOLVEPNP_P3P)
+    except cv2.error:
+        return []
+    out = []
+    for rv, tv in zip(rvecs[:k], tvecs[:k]):
+        R_vq = cv2.Rodrigues(rv)[0]
+        T = np.eye(4)
+        T[:3, :3] = V.T @ R_vq
+        T[:3, 3] = V.T @ np.asarray(tv).reshape(3)
+        out.append(T)
+    return out
+
+
+def bearing_angles(T: np.ndarray, X: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) between bearings ``b`` (M,3) and the directions of ``T`` (K,4,4 or 4,4) @ X."""
+    T = np.asarray(T)
+    p = np.einsum("...ij,mj->...mi", T[..., :3, :3], X) + T[..., None, :3, 3]
+    cosang = np.einsum("...mi,mi->...m", p, b) / np.maximum(np.linalg.norm(p, axis=-1), 1e-12)
+    return np.arccos(np.clip(cosang, -1.0, 1.0))
+
+
+def _tangent_basis(b: np.ndarray) -> np.ndarray:
+    """(M,2,3) orthonormal basis rows of the plane normal to each unit vector of ``b``."""
+    a = np.where(np.abs(b[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    e1 = np.cross(a, b)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(b, e1)
+    return np.stack([e1, e2], 1)
+
+
+def refine_bearings(T: np.ndarray, X: np.ndarray, b: np.ndarray, iterations: int = 8
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Newton on tangent-plane bearing residuals; returns (T, residuals (M,2), J^T J (6,6)).
+
+    Right perturbation ``T exp(xi)``, ``xi = (omega, v)``: d(RX+t)/dxi = R [-[X]x, I].
+    """
+    B = _tangent_basis(b)
+    T = T.copy()
+    for it in range(iterations + 1):
+        R, t = T[:3, :3], T[:3, 3]
+        p = X @ R.T + t
+        n = np.linalg.norm(p, axis=1)
+        u = p / n[:, None]
+        r = np.einsum("mki,mi->mk", B, u)
+        dudp = (np.eye(3)[None] - u[:, :, None] * u[:, None, :]) / n[:, None, None]
+        dpdxi = np.concatenate([-R[None] @ _skew(X), np.broadcast_to(R, (len(X), 3, 3))], axis=2)
+        J = np.einsum("mki,mij,mjl->mkl", B, dudp, dpdxi).reshape(-1, 6)
+        H = J.T @ J
+        if it == iterations:
+            return T, r, H
+        g = J.T @ r.reshape(-1)
+        try:
+            dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+        except np.linalg.LinAlgError:
+            return T, r, H
+        D = np.eye(4)
+        D[:3, :3] = _so3_exp(dx[:3])
+        D[:3, 3] = dx[3:]
+        T = T @ D
+        if np.linalg.norm(dx) < 1e-10:
+            iterations = it + 1
+    return T, r, H
+
+
+def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None = None
+                        ) -> tuple[np.ndarray | None, np.ndarray]:
+    """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices)."""
+    cfg = cfg or VerifyConfig()
+    m = len(X)
+    if m < 4:
+        return None, np.zeros(0, np.int64)
+    rng = np.random.default_rng(cfg.seed)
+    best_T, best_in = None, np.zeros(0, np.int64)
+    needed, done, batch = cfg.iterations, 0, 32
+    while done < needed:
+        hyps = []
+        for _ in range(batch):
+            s = rng.choice(m, 3, replace=False)
+            hyps += p3p_bearings(X[s], b[s], cfg.max_sample_angle)
+        done += batch
+        if not hyps:
+            continue
+        ang = bearing_angles(np.stack(hyps), X, b)
+        counts = (ang < cfg.inlier_angle).sum(1)
+        k = int(np.argmax(counts))
+        if counts[k] > len(best_in):
+            best_T, best_in = hyps[k], np.flatnonzero(ang[k] < cfg.inlier_angle)
+            w = len(best_in) / m
+            if w > 0:
+                needed = min(cfg.iterations, int(np.ceil(np.log(1 - cfg.confidence)
+                                                        / np.log(max(1 - w ** 3, 1e-12)))))
+    return best_T, best_in
+
+
+def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None) -> Verification:
+    """Match ``query`` against ``candidate`` and estimate ``candidate_T_query`` by PnP-RANSAC."""
+    cfg = cfg or VerifyConfig()
+    mt = match_descriptors(query.desc, candidate.desc, cfg)
+    if len(mt) < cfg.min_matches:
+        return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
+    X = query.points[mt.query].astype(np.float64)
+    b = candidate.bearings[mt.candidate].astype(np.float64)
+    T, inl = pnp_ransac_bearings(X, b, cfg)
+    if T is None or len(inl) < 4:
+        return Verification(False, mt, inl, reason="no PnP hypothesis")
+    for _ in range(2):
+        T, _, _ = refine_bearings(T, X[inl], b[inl], cfg.refine_iterations)
+        inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+        if len(inl) < 4:
+            return Verification(False, mt, inl, reason="refinement lost the inliers")
+    T, r, H = refine_bearings(T, X[inl], b[inl], cfg.refine_iterations)
+    dof = max(2 * len(inl) - 6, 1)
+    sigma2 = max(float((r ** 2).sum()) / dof, cfg.min_sigma_angle ** 2)
+    try:
+        cov = sigma2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        cov = None
+    rms = float(np.sqrt((r ** 2).sum(1).mean()))
+    ok = len(inl) >= cfg.min_inliers and len(inl) >= cfg.min_inlier_ratio * len(mt) and cov is not None
+    reason = "" if ok else f"{len(inl)} inliers of {len(mt)} matches"
+    return Verification(ok, mt, inl, T, cov, rms, reason)
