@@ -1,0 +1,196 @@
+"""Loop closure: PnP on panoramas, pose graph, baselines, metrics (issue 6 'done means').
+
+Every expected number comes from the construction of the data (a known relative pose between two
+renders of one synthetic room, a known drift), from hand arithmetic, or from evo.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from apps.loop_closure.database import BowDatabase
+from apps.loop_closure.evaluate import ate_from_tum, ate_rmse, loop_metrics
+from apps.loop_closure.iris import Iris
+from apps.loop_closure.isc import ISC
+from apps.loop_closure.orb import OrbExtractor
+from apps.loop_closure.pose_graph import PoseGraphConfig, optimize_trajectory
+from apps.loop_closure.scan_context import ScanContext
+from apps.loop_closure.synthetic import BoxRoom, pose
+from apps.loop_closure.verify import bearing_angles, p3p_bearings, verify
+from apps.loop_closure.vocabulary import train_vocabulary
+
+
+def _pose_error(T_est, T_true):
+    E = np.linalg.inv(T_true) @ T_est
+    ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))
+    return float(np.linalg.norm(E[:3, 3])), float(ang)
+
+
+@pytest.fixture(scope="module")
+def room():
+    return BoxRoom(lo=(-6.0, -4.0, -0.8), hi=(6.0, 4.0, 2.4), seed=3)
+
+
+@pytest.fixture(scope="module")
+def extractor():
+    return OrbExtractor()
+
+
+@pytest.mark.parametrize("query_pose", [pose(1.3, -0.4, 0.05, yaw_deg=115, roll_deg=1.0),
+                                        pose(-0.6, 0.9, -0.03, yaw_deg=-170, pitch_deg=-1.5)])
+def test_pnp_recovers_known_relative_pose(room, extractor, query_pose):
+    """Two exact renders of one room; the relative pose is known by construction (yaws of 105 and
+    180 deg put most matches behind the candidate's forward axis: a pinhole would fail)."""
+    cand_pose = pose(0.5, 0.3, 0.0, yaw_deg=10)
+    fc = extractor.extract(*room.render(cand_pose))
+    fq = extractor.extract(*room.render(query_pose, noise=0.01))
+    v = verify(fq, fc)
+    assert v.ok, v.reason
+    dt, dr = _pose_error(v.candidate_T_query, np.linalg.inv(cand_pose) @ query_pose)
+    assert dt < 0.05 and dr < 1.0, (dt, dr)
+    # inliers lie all around the sphere, including behind the candidate sensor (x < 0)
+    behind = fc.bearings[v.matches.candidate[v.inliers], 0] < 0
+    assert behind.sum() >= 10
+    # a covariance that is symmetric positive definite, with a rotation sigma under 1 deg
+    w = np.linalg.eigvalsh(v.covariance)
+    assert np.all(w > 0) and np.allclose(v.covariance, v.covariance.T)
+    assert np.sqrt(np.diag(v.covariance)[:3]).max() < np.radians(1.0)
+
+
+def test_p3p_on_bearings_behind_the_sensor():
+    """Three points behind the sensor (x < 0), exact bearings: one P3P solution is the truth."""
+    T = pose(0.4, -0.2, 0.1, yaw_deg=30, roll_deg=5)
+    X = np.array([[-3.0, 1.0, 0.5], [-4.0, -1.5, 1.0], [-2.5, 0.2, -0.4]])
+    p = X @ T[:3, :3].T + T[:3, 3]
+    b = p / np.linalg.norm(p, axis=1, keepdims=True)
+    sols = p3p_bearings(X, b)
+    errs = [_pose_error(S, T) for S in sols]
+    assert min(e[0] for e in errs) < 1e-6 and min(e[1] for e in errs) < 1e-4
+    assert np.allclose(bearing_angles(T, X, b), 0.0, atol=1e-7)
+
+
+def test_verify_rejects_a_different_place(extractor):
+    a = BoxRoom(seed=11).render(pose(0, 0, 0))
+    b = BoxRoom(lo=(-9, -3, -0.8), hi=(4, 5, 2.8), seed=12).render(pose(0, 0, 0))
+    v = verify(extractor.extract(*b), extractor.extract(*a))
+    assert not v.ok
+
+
+def _square(step_yaw_bias_deg=0.15, scale=1.02):
+    gt, x, y, yaw = [], 0.0, 0.0, 0.0
+    for _ in range(4):
+        for _ in range(10):
+            gt.append(pose(x, y, 0, yaw))
+            x += np.cos(np.radians(yaw))
+            y += np.sin(np.radians(yaw))
+        yaw += 90
+    gt.append(pose(x, y, 0, yaw))
+    gt = np.array(gt)
+    odo = [gt[0]]
+    for k in range(1, len(gt)):
+        rel = np.linalg.inv(gt[k - 1]) @ gt[k]
+        rel[:3, 3] *= scale
+        odo.append(odo[-1] @ rel @ pose(0, 0, 0, step_yaw_bias_deg))
+    return gt, np.array(odo)
+
+
+@pytest.mark.parametrize("method", ["lm", "isam2"])
+def test_one_correct_loop_reduces_ate(method):
+    gt, odo = _square()
+    n = len(gt) - 1
+    ate_odo = ate_rmse(odo, gt)
+    assert ate_odo > 0.15
+    loop = (0, n, np.linalg.inv(gt[0]) @ gt[n], None)
+    opt = np.array(optimize_trajectory(list(odo), [loop], method=method))
+    assert ate_rmse(opt, gt) < 0.8 * ate_odo
+    # the loop pulls the end back to the start: end-point error shrinks a lot
+    assert np.linalg.norm(opt[n, :3, 3] - opt[0, :3, 3]) < 0.3 * np.linalg.norm(odo[n, :3, 3] - odo[0, :3, 3])
+
+
+def test_wrong_loop_under_robust_kernel_does_not_wreck():
+    gt, odo = _square()
+    n = len(gt) - 1
+    good = (0, n, np.linalg.inv(gt[0]) @ gt[n], None)
+    wrong = (5, 25, np.eye(4), None)          # poses 5 and 25 are 10 m apart in truth
+    ate_odo = ate_rmse(odo, gt)
+    ate_good = ate_rmse(np.array(optimize_trajectory(list(odo), [good])), gt)
+    ate_both = ate_rmse(np.array(optimize_trajectory(list(odo), [good, wrong])), gt)
+    ate_wrong = ate_rmse(np.array(optimize_trajectory(list(odo), [wrong])), gt)
+    assert ate_both < 1.05 * ate_good
+    assert ate_wrong < 1.1 * ate_odo
+    # without the kernel the same wrong loop does wreck the trajectory (the kernel is what helps)
+    plain = optimize_trajectory(list(odo), [good, wrong], PoseGraphConfig(robust="none"))
+    assert ate_rmse(np.array(plain), gt) > 3 * ate_odo
+
+
+def test_isc_iris_sc_prefer_the_revisit():
+    room = BoxRoom(lo=(-15, -8, -0.8), hi=(15, 8, 3.0), seed=1)
+    a = room.points(pose(-8, 1, 0, 0))
+    revisit = room.points(pose(-7.6, 1.3, 0, 60))
+    other = room.points(pose(8, -3, 0, 20))
+    for m in (ISC(), Iris(), ScanContext()):
+        da, dr, do = (m.describe(*p) for p in (a, revisit, other))
+        s_rev, shift = m.similarity(dr, da)
+        s_other, _ = m.similarity(do, da)
+        assert s_rev > s_other, m.name
+    # ISC's best column shift recovers the 60 deg yaw (sectors of 6 deg, either sign convention)
+    isc = ISC()
+    _, shift = isc.similarity(isc.describe(*revisit), isc.describe(*a))
+    assert min(abs(shift - 10), abs(shift - 50)) <= 1
+
+
+def test_bow_query_finds_the_revisit_outside_the_exclusion_window(extractor):
+    """Keyframes along a corridor of rooms; the revisit of keyframe 0 is the best match."""
+    rooms = [BoxRoom(lo=(-5, -4, -0.8), hi=(5, 4, 2.6), seed=s) for s in range(5)]
+    feats = [extractor.extract(*r.render(pose(0.5, 0.2, 0, 30 * i))) for i, r in enumerate(rooms)]
+    train = [extractor.extract(*BoxRoom(seed=100 + s).render(pose(0, 0, 0))).desc for s in range(4)]
+    voc = train_vocabulary(train + [f.desc for f in feats], k=200, seed=0)
+    db = BowDatabase(voc.size)
+    for i, f in enumerate(feats):
+        db.add(*voc.bow(f.desc), stamp=10.0 * i)
+    q = extractor.extract(*rooms[0].render(pose(0.9, -0.3, 0.02, 100)))
+    got = db.query(*voc.bow(q.desc), stamp=45.0, exclusion_s=30.0, min_score=0.0)
+    assert got[0].index == 0
+    assert all(c.index not in (2, 3, 4) or c.score < got[0].score for c in got)
+    # within the window, keyframe 0 is not offered
+    got = db.query(*voc.bow(q.desc), stamp=5.0, exclusion_s=30.0, min_score=0.0)
+    assert all(c.index >= 4 for c in got)
+
+
+def test_loop_metrics_by_hand():
+    # 6 keyframes on a line; 4 and 5 revisit 0 and 1; stamps 10 s apart, exclusion 25 s
+    pos = np.array([[0, 0, 0], [2, 0, 0], [10, 0, 0], [20, 0, 0], [0.5, 0, 0], [2.5, 1, 0]], float)
+    st = np.arange(6) * 10.0
+    det = [(4, 0, 0.9), (5, 2, 0.8), (5, 1, 0.5)]
+    m = loop_metrics(det, pos, st, radius=3.0, exclusion_s=25.0)
+    assert (m.detected, m.tp, m.fp, m.n_revisits) == (3, 2, 1, 2)
+    assert m.precision == pytest.approx(2 / 3) and m.recall == pytest.approx(1.0)
+    # sweep: at 0.9 -> P=1, R=.5 (F1 .667); 0.8 -> P=.5, R=.5; 0.5 -> P=2/3, R=1 (F1 .8)
+    assert m.max_f1 == pytest.approx(0.8)
+
+
+def test_ate_agrees_with_evo(tmp_path):
+    from evo.core import sync
+    from evo.core.metrics import PoseRelation
+    from evo.main_ape import ape
+    from evo.tools import file_interface
+
+    from superlidar.odometry import write_tum
+
+    gt, odo = _square(0.4, 1.03)
+    stamps = np.arange(len(gt)) * 0.5 + 1000.0
+    # the estimate in another world frame: a rigid transform must not change the ATE
+    W = pose(3.0, -2.0, 0.5, yaw_deg=40, roll_deg=3)
+    est = np.array([W @ T for T in odo])
+    write_tum(tmp_path / "gt.tum", stamps, gt)
+    write_tum(tmp_path / "est.tum", stamps, est)
+    ours = ate_from_tum(tmp_path / "est.tum", tmp_path / "gt.tum")
+    ref = file_interface.read_tum_trajectory_file(str(tmp_path / "gt.tum"))
+    es = file_interface.read_tum_trajectory_file(str(tmp_path / "est.tum"))
+    ref, es = sync.associate_trajectories(ref, es)
+    theirs = ape(ref, es, PoseRelation.translation_part, align=True).stats["rmse"]
+    assert abs(ours - theirs) < 1e-6
+    assert ours == pytest.approx(ate_rmse(odo, gt), abs=1e-6)
+    # a pure rigid transform of the truth has zero ATE (hand value)
+    assert ate_rmse(np.array([W @ T for T in gt]), gt) < 1e-9
