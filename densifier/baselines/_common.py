@@ -106,6 +106,11 @@ class S2DDecoder(nn.Module):
         self.convt1 = convt_bn_relu(2 * w, w, stride=1)
         self.head = nn.Conv2d(2 * w, out_channels, 1)
 
+    def reset_head(self) -> None:
+        """Small head weights (N(0, 1e-3), as S2D initialises), so outputs start near 0."""
+        nn.init.normal_(self.head.weight, std=1e-3)
+        nn.init.zeros_(self.head.bias)
+
     def forward(self, x: torch.Tensor, skips: tuple[torch.Tensor, ...]) -> torch.Tensor:
         c1, l1, l2, l3, l4 = skips
         y = torch.cat([self.convt5(x), l4], 1)

@@ -39,6 +39,7 @@ class LidarNet(nn.Module):
         self.norm_net = nn.Sequential(conv_bn_relu(3, 16, bn=False), conv_bn_relu(16, 32, bn=False),
                                       nn.Conv2d(32, 1, 3, padding=1))
         init_weights(self)
+        self.decoder.reset_head()
 
     def forward(self, intensity: torch.Tensor, depth: torch.Tensor) -> dict[str, torch.Tensor]:
         check_inputs(intensity, depth)

@@ -29,6 +29,7 @@ class SparseToDense(nn.Module):
         self.conv6 = conv_bn_relu(8 * width, 8 * width, stride=2)
         self.decoder = S2DDecoder(width, 2)
         init_weights(self)
+        self.decoder.reset_head()
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Padded 2-channel input -> raw 2-channel head output (I, D / scale)."""
