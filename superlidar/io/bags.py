@@ -29,7 +29,7 @@ from superlidar.io.msgs import (CUSTOM_TYPES, IMU, POINT_CLOUD_TYPES, POINTCLOUD
                                 custom_msgtype, typestore)
 from superlidar.scan import Scan
 
-__all__ = ["ImuSample", "read_scans", "read_imu", "write_scans", "bag_summary",
+__all__ = ["ImuSample", "read_scans", "read_imu", "write_scans", "bag_summary", "point_cloud_topic",
            "pointcloud2_to_scan", "custom_to_scan"]
 
 
@@ -87,7 +87,8 @@ def _open(path) -> "AnyReader":  # noqa: F821
     except InputError:
         raise
     except Exception as exc:  # rosbags raises many kinds on corrupt input
-        raise InputError(f"cannot read bag {p}: {_one_line(exc)}") from None
+        raise InputError(f"cannot read bag {p} (truncated or corrupt?): {_one_line(exc)}") \
+            from None
     _complete_types(reader)
     return reader
 
@@ -383,6 +384,15 @@ def read_scans(path, topic: str | None = None) -> Iterator[Scan]:
     return _scan_stream(reader, conns, decoders, path)
 
 
+def point_cloud_topic(path, topic: str | None = None) -> str:
+    """The point-cloud topic ``read_scans(path, topic)`` would read (InputError as it would)."""
+    reader = _open(path)
+    try:
+        return _choose_topic(reader, topic, POINT_CLOUD_TYPES, "point-cloud", path)
+    finally:
+        reader.close()
+
+
 def _scan_stream(reader, conns, decoders, path):
     try:
         for conn, _, raw in _messages(reader, conns, path):
@@ -432,14 +442,14 @@ def _imu_stream(reader, conns, path):
 
 def bag_summary(path) -> dict:
     """Topics of a bag: ``{"path", "ros", "duration_s", "start", "end", "topics": [{"topic",
-    "type", "count"}]}`` (no message is decoded)."""
+    "type", "count"}]}`` (no message is decoded; start/end: first and last log time, s)."""
     reader = _open(path)
     try:
         topics = [{"topic": name, "type": info.msgtype, "count": int(info.msgcount)}
                   for name, info in sorted(reader.topics.items())]
         count = sum(t["count"] for t in topics)
-        start = reader.start_time * 1e-9 if count else None
-        end = reader.end_time * 1e-9 if count else None
+        start = _seconds(reader.start_time) if count else None
+        end = _seconds(reader.end_time - 1) if count else None  # rosbags: last + 1 ns
         return {"path": str(path), "ros": 2 if reader.is2 else 1,
                 "duration_s": (end - start) if count else 0.0, "start": start, "end": end,
                 "topics": topics}
@@ -452,6 +462,11 @@ def bag_summary(path) -> dict:
 
 
 # --------------------------------------------------------------------------- writing
+
+def _seconds(ns: int) -> float:
+    sec, nsec = divmod(int(ns), 10**9)
+    return sec + nsec * 1e-9
+
 
 def _ns(t: float) -> int:
     """Seconds -> integer ns without the rounding of ``t * 1e9`` at epoch-sized ``t``."""
