@@ -292,3 +292,26 @@ def test_sweep_of_20000_points_decodes_fast(tmp_path):
     assert total == 10 * n
     assert per < 0.05, f"{per * 1e3:.1f} ms per sweep"
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".")]
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_byte_decoder_agrees_with_rosbags_deserializer(tmp_path, monkeypatch, ros):
+    """The same CustomMsg bag read by the numpy byte decoder and by rosbags' deserializer."""
+    import superlidar.io.bags as bags
+
+    rng = np.random.default_rng(3)
+    scans = [Scan(rng.uniform(-5, 5, (50, 3)), rng.integers(0, 256, 50), 7.0 + k * 0.1
+                  + np.sort(rng.integers(0, 10**8, 50)) * 1e-9, 7.0 + k * 0.1,
+                  extra={"line": rng.integers(0, 4, 50)}) for k in range(3)]
+    scans.append(Scan(np.zeros((0, 3)), [], [], 7.3))  # an empty sweep too
+    bag = write_scans(tmp_path / ("c.bag" if ros == 1 else "c"), scans, ros=ros)
+    fast = list(read_scans(bag))
+    monkeypatch.setattr(bags, "_standard_custom", lambda reader, msgtype: False)
+    slow = list(read_scans(bag))
+    assert [len(s) for s in fast] == [len(s) for s in slow] == [50, 50, 50, 0]
+    for a, b in zip(fast, slow):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
+        np.testing.assert_array_equal(a.intensity, b.intensity)
+        np.testing.assert_array_equal(a.time, b.time)
+        np.testing.assert_array_equal(a.extra["line"], b.extra["line"])
+        assert a.stamp == b.stamp

@@ -25,7 +25,7 @@ import numpy as np
 
 from superlidar.errors import InputError
 from superlidar.io.atomic import atomic_path
-from superlidar.io.msgs import (CUSTOM_TYPES, IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
+from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
 from superlidar.scan import Scan
 
