@@ -1,0 +1,260 @@
+"""Simulate a MID-360 drive through a procedural scene into a real ROS bag.
+
+The bag holds Livox ``CustomMsg`` sweeps on ``/livox/lidar`` (10 Hz; ``livox_ros_driver2`` for
+ROS2, ``livox_ros_driver`` for ROS1) and the built-in IMU on ``/livox/imu``
+(``sensor_msgs/Imu``, 200 Hz, noise and random-walk bias). Beside the bag: ``<bag>.gt.tum``, the
+true sensor pose (world_T_sensor) at every sweep's header stamp, and for street scenes
+``<bag>.lanes.json``, the lane polylines in 3D world coordinates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+EPOCH = 1_700_000_000.0
+"""Drive time 0 is this Unix time in the bag (stamps look like a real recording's)."""
+
+SWEEP = 0.1
+
+
+@dataclass
+class SimResult:
+    """What :func:`simulate_bag` wrote, and the truth behind it."""
+
+    bag: Path
+    gt_tum: Path
+    lanes_json: Path | None
+    scene: str
+    n_sweeps: int
+    n_points: int
+    stamps: np.ndarray                 # (S,) sweep header stamps (absolute s)
+    poses: np.ndarray                  # (S, 4, 4) true world_T_sensor at those stamps
+    drive: object = None               # the superlidar.sim.drives.Drive
+    t_offset: float = EPOCH            # absolute stamp = drive time + t_offset
+    scans: list = field(default_factory=list)  # the simulated sweeps (only with keep_scans=True)
+
+
+def resolve_scene(scene, seed: int = 0):
+    """A Scene from a name in DEFAULT_SCENES, a scene kind (built with ``seed``) or a Scene."""
+    from superlidar.sim import scenes
+
+    if not isinstance(scene, str):
+        return scene
+    if scene in scenes.DEFAULT_SCENES:
+        return scenes.make_scene(scene)
+    if scene in scenes.SCENE_KINDS:
+        return scenes.make_scene(scene, seed=seed)
+    raise InputError(f"unknown scene '{scene}'; known scenes: {', '.join(scenes.DEFAULT_SCENES)}; "
+                     f"or a kind: {', '.join(scenes.SCENE_KINDS)}")
+
+
+def scene_lanes(scene) -> list[np.ndarray]:
+    """The scene's lane polylines as (M, 3) float64 arrays (empty list if it has none)."""
+    lanes = getattr(scene, "lanes", None) or []
+    out = []
+    for lane in lanes:
+        pts = getattr(lane, "points", lane)
+        pts = np.asarray(pts, dtype=np.float64)
+        if pts.ndim == 2 and pts.shape[1] == 2:
+            pts = np.c_[pts, np.zeros(len(pts))]
+        if pts.ndim == 2 and len(pts) >= 2:
+            out.append(pts[:, :3])
+    return out
+
+
+def drive_for(scene, duration: float, start: float = 0.0, kind: str = "robot", seed: int = 0,
+              **drive_kwargs):
+    """A drive through ``scene`` that lasts at least ``start + duration`` seconds.
+
+    When the scene's path is too short the drive goes round again (closed paths) or back and
+    forth (open ones).
+    """
+    from superlidar.sim.drives import make_drive
+
+    wp = np.asarray(scene.drive_path, dtype=np.float64).reshape(-1, 2)
+    closed = len(wp) > 2 and np.linalg.norm(wp[0] - wp[-1]) < 0.5
+    path, backwards = wp, True
+    for _ in range(50):
+        drive = make_drive(scene, kind=kind, seed=seed, waypoints=path, **drive_kwargs)
+        if drive.duration >= start + duration:
+            return drive
+        if closed:
+            path = np.concatenate([path, wp[1:]])
+        else:  # back and forth
+            path = np.concatenate([path, (wp[::-1] if backwards else wp)[1:]])
+            backwards = not backwards
+    raise InputError(f"scene path too short for a {start + duration:.0f} s drive")
+
+
+def _sweeps(sim, drive, start: float, n: int, t_offset: float, progress: bool, keep: list | None,
+            desc: str):
+    """Generator of sweeps, shifted to absolute time; the pose of each point at its own time."""
+    from superlidar.scan import Scan
+
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=desc, unit="sweep")
+    for i in it:
+        t0 = start + i * SWEEP
+        s = sim.sweep(drive.pose_at, t0, duration=SWEEP)
+        extra = {k: v for k, v in s.extra.items()}
+        out = Scan(s.xyz, s.intensity, s.time + t_offset, s.stamp + t_offset, s.dropped, extra)
+        if keep is not None:
+            keep.append(out)
+        yield out
+
+
+def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
+                 condition: str = "night", speed: float | None = None, kind: str = "robot",
+                 storage: str = "mcap", ros: int = 2, *, msg: str = "custom",
+                 n_stops: int | None = None, stop_seconds: float | None = None,
+                 mount_height: float | None = None, mount_pitch_deg: float | None = None,
+                 start: float = 0.0, drive=None, pattern=None, imu_units: str = "g",
+                 progress: bool = True, keep_scans: bool = False, **drive_kwargs) -> SimResult:
+    """Simulate ``duration`` s of a drive through ``scene`` into a ROS bag at ``out``.
+
+    ``scene``: a DEFAULT_SCENES name, a scene kind (built with ``seed``) or a Scene object.
+    ``seed`` seeds the drive (path jitter, roughness), the sensor noise and the IMU. The drive
+    starts at drive time ``start`` (a ready ``drive`` may be given instead of the drive options).
+    ``imu_units="g"`` writes linear acceleration in units of g as the real ``livox_ros_driver2``
+    does; ``"si"`` writes m/s^2. Writes ``out`` (ROS2 folder, or ROS1 ``.bag`` with ``ros=1``),
+    ``<out>.gt.tum`` and, when the scene has lanes, ``<out>.lanes.json``; each file atomically,
+    the bag last.
+    """
+    from superlidar.io import write_scans
+    from superlidar.io.atomic import write_json
+    from superlidar.odometry import write_tum
+    from superlidar.sim.drives import GRAVITY
+    from superlidar.sim.lidar import LidarSimulator
+
+    if condition not in ("day", "night"):
+        raise InputError(f"condition must be 'day' or 'night', not '{condition}'")
+    if not duration or duration < SWEEP or not np.isfinite(duration):
+        raise InputError(f"duration must be at least {SWEEP} s, got {duration}")
+    if ros not in (1, 2):
+        raise InputError(f"ros must be 1 or 2, not {ros}")
+    if storage not in ("mcap", "sqlite3"):
+        raise InputError(f"storage must be 'mcap' or 'sqlite3', not '{storage}'")
+    if imu_units not in ("g", "si"):
+        raise InputError(f"imu_units must be 'g' or 'si', not '{imu_units}'")
+    if speed is not None and not speed > 0:
+        raise InputError(f"speed must be positive, got {speed}")
+    out = Path(out)
+    if ros == 1 and out.suffix != ".bag":
+        raise InputError(f"a ROS1 bag must be named *.bag: {out}")
+    if ros == 2 and out.suffix == ".bag":
+        raise InputError(f"a ROS2 bag is a folder; do not name it *.bag: {out}")
+    scene_name = scene if isinstance(scene, str) else getattr(scene, "name", "scene")
+    scene = resolve_scene(scene, seed)
+    if drive is None:
+        drive = drive_for(scene, duration, start, kind=kind, seed=seed, speed=speed,
+                          n_stops=n_stops, stop_seconds=stop_seconds, mount_height=mount_height,
+                          mount_pitch_deg=mount_pitch_deg, **drive_kwargs)
+    elif drive.duration < start + duration - 1e-9:
+        raise InputError(f"the drive lasts {drive.duration:.1f} s, shorter than "
+                         f"{start + duration:.1f} s")
+    n = int(np.floor(duration / SWEEP + 1e-9))
+    sim = LidarSimulator(scene, pattern=pattern, condition=condition, seed=seed)
+    stamps_drive = start + SWEEP * np.arange(n)
+    stamps = stamps_drive + EPOCH
+    poses = drive.pose_at(stamps_drive)
+    gt_path = Path(str(out) + ".gt.tum")
+    lanes_path = Path(str(out) + ".lanes.json")
+    lanes = scene_lanes(scene)
+    write_tum(gt_path, stamps, poses)
+    if lanes:
+        write_json(lanes_path, {"frame": "world", "scene": getattr(scene, "name", scene_name),
+                                "lanes": [np.round(l, 4).tolist() for l in lanes]})
+    elif lanes_path.exists():
+        lanes_path.unlink()
+    imu = drive.imu(rate=200.0, seed=seed, t_offset=EPOCH, t0=start, t1=start + n * SWEEP)
+    if imu_units == "g":
+        for s in imu:
+            s.linear_acceleration = s.linear_acceleration / GRAVITY
+    keep: list | None = [] if keep_scans else None
+    counter = {"points": 0}
+
+    def counted(it):
+        for s in it:
+            counter["points"] += len(s)
+            yield s
+
+    try:
+        write_scans(out, counted(_sweeps(sim, drive, start, n, EPOCH, progress, keep,
+                                         f"simulate {getattr(scene, 'name', scene_name)}")),
+                    msg=msg, ros=ros, storage=storage, imu=imu)
+    except BaseException:
+        gt_path.unlink(missing_ok=True)
+        if lanes:
+            lanes_path.unlink(missing_ok=True)
+        raise
+    return SimResult(out, gt_path, lanes_path if lanes else None,
+                     getattr(scene, "name", scene_name), n, counter["points"], stamps, poses,
+                     drive, EPOCH, keep or [])
+
+
+# --------------------------------------------------------------------------- command line
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scene", required=True,
+                   help="a default scene name (see the error for the list) or a scene kind")
+    p.add_argument("--seed", type=int, default=0, help="drive, sensor-noise and IMU seed")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds of driving to simulate")
+    p.add_argument("--out", required=True, help="bag to write (ROS2 folder; *.bag with --ros1)")
+    cond = p.add_mutually_exclusive_group()
+    cond.add_argument("--night", dest="condition", action="store_const", const="night",
+                      help="no solar background (default)")
+    cond.add_argument("--day", dest="condition", action="store_const", const="day",
+                      help="solar background noise points and a slightly shorter range")
+    p.set_defaults(condition="night")
+    p.add_argument("--kind", choices=["robot", "car"], default="robot",
+                   help="ground robot (0.7 m/s, sensor 0.45 m up) or a car following a street "
+                        "lane (6 m/s, sensor 1.7 m up pitched 15 deg forward)")
+    p.add_argument("--speed", type=float, default=None, help="cruise speed m/s (default: by kind)")
+    p.add_argument("--stops", type=int, default=None, help="stops along the path (robot: 2)")
+    p.add_argument("--stop-seconds", type=float, default=None, help="length of each stop (60 s)")
+    p.add_argument("--mount-height", type=float, default=None, help="sensor height above ground m")
+    p.add_argument("--mount-pitch", type=float, default=None,
+                   help="sensor pitch, degrees, forward-down positive")
+    p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="ROS2 storage")
+    p.add_argument("--ros1", action="store_true", help="write a ROS1 .bag (livox_ros_driver)")
+    p.add_argument("--pointcloud2", action="store_true",
+                   help="sensor_msgs/PointCloud2 instead of Livox CustomMsg")
+    p.add_argument("--imu-si", action="store_true",
+                   help="IMU acceleration in m/s^2 (default: in g, as livox_ros_driver2 does)")
+    p.add_argument("--rrd", default=None, help="write a Rerun recording of the drive")
+
+
+def run(args) -> int:
+    res = simulate_bag(args.scene, seed=args.seed, duration=args.duration, out=args.out,
+                       condition=args.condition, speed=args.speed, kind=args.kind,
+                       storage=args.storage, ros=1 if args.ros1 else 2,
+                       msg="pointcloud2" if args.pointcloud2 else "custom",
+                       n_stops=args.stops, stop_seconds=args.stop_seconds,
+                       mount_height=args.mount_height, mount_pitch_deg=args.mount_pitch,
+                       imu_units="si" if args.imu_si else "g", keep_scans=bool(args.rrd))
+    if args.rrd:
+        from superlidar import viz
+
+        with viz.recording(args.rrd, "superlidar-simulate") as rec:
+            viz.log_trajectory(rec, "world/gt", res.poses)
+            if res.lanes_json is not None:
+                lanes = json.loads(Path(res.lanes_json).read_text())["lanes"]
+                viz.log_lines3d(rec, "world/lanes", [np.asarray(l) for l in lanes])
+            for i, s in enumerate(res.scans[::10]):
+                viz.set_frame(rec, i, s.stamp)
+                T = res.poses[i * 10]
+                viz.log_points(rec, "world/sweep", s.xyz @ T[:3, :3].T + T[:3, 3], s.intensity)
+    print(f"wrote {res.bag} ({res.n_sweeps} sweeps, {res.n_points} points, "
+          f"{res.n_sweeps * 20} IMU samples), ground truth {res.gt_tum}"
+          + (f", lanes {res.lanes_json}" if res.lanes_json else ""))
+    return 0

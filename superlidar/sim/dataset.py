@@ -1,0 +1,746 @@
+"""Build the Super LiDAR Intensity dataset: sparse inputs, dense ground truth, reflectance, lanes.
+
+From the simulator (default) or from your own bags (``--from-bags``, stationary spans found by
+KISS-ICP odometry: translation < 2 cm and rotation < 0.2 deg over >= 5 s). Layout (DESIGN.md and
+INTERFACES.md, "Dataset on disk"): ``DIR/manifest.json``; one ``.npz`` per sample and view under
+``DIR/samples/<scene>/``; the raw sweeps of every stop under ``DIR/sweeps/<scene>/``; TuSimple
+lane labels of the front views of street drives in ``DIR/lanes/<split>.json``.
+
+For every stop: sparse inputs from the first 1, 5 and 10 sweeps, the dense ground truth from
+``--sweeps-gt`` sweeps (intensity and depth) and the true reflectance of each dense pixel's
+z-buffer winner, in the panorama (1380x240) and the four virtual cameras (240x480, pitch 0 in
+the sensor frame: the views look where the mounted sensor looks). Motion sequences: a moving
+stretch is simulated into a real bag, read back, tracked with KISS-ICP, its last 5 sweeps fused
+with the odometry poses (Eq. 4) as input, and the dense ground truth rendered by static
+accumulation at the newest sweep's true pose. The split is by scene. The build is resumable
+(every file atomic; a stop counts as done once its record is written; rerun to finish) and
+deterministic (every stop is seeded from (seed, scene, stop) only: the same files byte for byte).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+FORMAT = "superlidar-dataset/1"
+SPARSE = (1, 5, 10)
+VIEWS = ("front", "left", "back", "right")
+SWEEP = 0.1
+H_SAMPLES = list(range(0, 240, 2))
+"""TuSimple rows of the 240-row front view (every second row)."""
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass
+class BuildConfig:
+    """Everything that decides the dataset's content (all of it goes into the manifest)."""
+
+    scenes: list = field(default_factory=list)
+    seed: int = 0
+    stops_per_scene: int = 3
+    sweeps_gt: int = 500
+    sweeps_raw: int = 20
+    motion_seqs: int = 1
+    motion_speeds: tuple = (0.7, 1.5)
+    motion_sweeps: int = 15
+    fused_sweeps: int = 5
+    views_pitch_deg: float = 0.0
+    day_fraction: float = 0.5
+
+    def validate(self) -> None:
+        if self.stops_per_scene < 0 or self.motion_seqs < 0:
+            raise InputError("--stops-per-scene and --motion-seqs must be >= 0")
+        if self.sweeps_raw < max(SPARSE):
+            raise InputError(f"--sweeps-raw must be at least {max(SPARSE)} (the 10-sweep input)")
+        if self.sweeps_gt < max(SPARSE):
+            raise InputError(f"--sweeps-gt must be at least {max(SPARSE)}")
+        if self.motion_sweeps < self.fused_sweeps + 3:
+            raise InputError(f"--motion-sweeps must be at least {self.fused_sweeps + 3}")
+        if not self.scenes:
+            raise InputError("no scenes to build")
+
+
+def projections(views_pitch_deg: float = 0.0):
+    from superlidar.projection import PanoramicProjection, VirtualCameraRig
+
+    return PanoramicProjection(), VirtualCameraRig(pitch_deg=views_pitch_deg)
+
+
+def _sub_seed(*parts) -> int:
+    """A 32-bit seed from ints and strings (stable across processes and Python runs)."""
+    ints = [p if isinstance(p, int) else zlib.crc32(str(p).encode()) for p in parts]
+    return int(np.random.SeedSequence([int(i) & 0xFFFFFFFF for i in ints]).generate_state(1)[0])
+
+
+# --------------------------------------------------------------------------- splits
+
+
+def split_scenes(names: list[str], street: set[str] | None = None) -> dict[str, str]:
+    """train/val/test by scene (no scene in two splits), about 70/15/15.
+
+    Fixed by the scene names (not the seed): every street scene group with >= 3 members puts at
+    least one scene in val and one in test, so lanes exist in each split. 20 scenes -> 14/3/3.
+    """
+    names = list(dict.fromkeys(names))
+    street = set(street or ()) & set(names)
+    n = len(names)
+    if n == 1:
+        return {names[0]: "train"}
+    if n == 2:
+        return {names[0]: "train", names[1]: "val"}
+    n_hold = max(1, int(round(0.15 * n)))
+    rank = lambda s: hashlib.sha1(s.encode()).hexdigest()  # noqa: E731
+    groups = [sorted([s for s in names if s in street], key=rank),
+              sorted([s for s in names if s not in street], key=rank)]
+    out = {s: "train" for s in names}
+    quota = {"test": n_hold, "val": n_hold}
+    if len(groups[0]) >= 3:
+        k = max(1, int(round(0.15 * len(groups[0]))))
+        for split in ("test", "val"):
+            for s in groups[0][:k]:
+                out[s] = split
+            groups[0] = groups[0][k:]
+            quota[split] -= k
+    for split in ("test", "val"):
+        for g in (groups[1], groups[0]):
+            while quota[split] > 0 and g:
+                out[g.pop(0)] = split
+                quota[split] -= 1
+    return out
+
+
+# --------------------------------------------------------------------------- lanes (TuSimple)
+
+
+def lane_labels(lanes_world, world_T_sensor, rig=None, view: str = "front",
+                h_samples=H_SAMPLES, depth=None, max_lanes: int = 4,
+                min_forward: float = 0.5) -> list[list[float]]:
+    """TuSimple ``lanes`` of one view: per lane, the x of every ``h_samples`` row (-2 if absent).
+
+    Each (M, 3) world polyline is densified (<= 0.2 m), moved into the sensor frame and projected
+    with the rig's continuous pixel coordinates; x is reported in the pixel-centre convention
+    (pixel c spans [c - 0.5, c + 0.5), so x = col - 0.5 of the projection formula) where the lane
+    crosses the centre of row y (continuous row y + 0.5), at the nearest crossing. With ``depth``
+    (the view's dense depth image) a point is kept only where some pixel within +-1 column of it
+    holds a return not nearer than the lane (occlusion-aware; no return = not visible).
+    At most ``max_lanes`` lanes, the ones passing nearest the sensor sideways, left to right.
+    """
+    from superlidar.projection import VirtualCameraRig
+
+    rig = rig or VirtualCameraRig()
+    T = np.asarray(world_T_sensor, dtype=np.float64)
+    h = np.asarray(h_samples, dtype=np.float64)
+    out = []
+    for lane in lanes_world:
+        P = np.asarray(lane, dtype=np.float64)[:, :3]
+        if len(P) < 2:
+            continue
+        seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        s = np.r_[0.0, np.cumsum(seg)]
+        if s[-1] <= 0:
+            continue
+        sd = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / 0.2)) + 1, 2))
+        P = np.stack([np.interp(sd, s, P[:, k]) for k in range(3)], -1)
+        ps = (P - T[:3, 3]) @ T[:3, :3]                       # sensor frame
+        pv = ps @ rig.sensor_R_view(view)                      # view frame
+        row, col, _ = rig.pixel_coords(ps, view)
+        rng = np.linalg.norm(ps, axis=1)
+        ok = pv[:, 0] > min_forward
+        a, b = np.arange(len(P) - 1), np.arange(1, len(P))
+        segok = ok[a] & ok[b]
+        ra, rb = row[a] - 0.5, row[b] - 0.5                    # pixel-centre rows
+        # crossing of each segment with each sample row: (S, H)
+        dr = (rb - ra)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = (h[None] - ra[:, None]) / dr
+        cross = segok[:, None] & (np.abs(dr) > 1e-12) & (f >= 0) & (f <= 1)
+        xc = (col[a] - 0.5)[:, None] + f * (col[b] - col[a])[:, None]
+        rc = rng[a][:, None] + f * (rng[b] - rng[a])[:, None]
+        yc = ps[a, 1][:, None] + f * (ps[b, 1] - ps[a, 1])[:, None]
+        rc = np.where(cross, rc, np.inf)
+        best = np.argmin(rc, axis=0)
+        cols = np.arange(len(h))
+        has = np.isfinite(rc[best, cols])
+        x = np.where(has, xc[best, cols], -2.0)
+        r_at = rc[best, cols]
+        y_at = yc[best, cols]
+        has &= (x >= 0) & (x <= rig.width - 1)
+        if depth is not None and has.any():
+            d = np.asarray(depth)
+            hi = np.clip(h.astype(np.int64), 0, d.shape[0] - 1)
+            xi = np.clip(np.rint(np.where(has, x, 0)).astype(np.int64), 0, d.shape[1] - 1)
+            win = np.stack([d[hi, np.clip(xi + k, 0, d.shape[1] - 1)] for k in (-1, 0, 1)], -1)
+            seen = ((win > 0) & (win >= (r_at[:, None] * 0.93 - 0.3))).any(-1)
+            has &= seen
+        if has.sum() < 2:
+            continue
+        x = np.where(has, np.round(x, 2), -2.0)
+        out.append((float(np.min(np.abs(y_at[has]))), float(x[has][np.argmax(h[has])]), x))
+    out.sort(key=lambda item: item[0])
+    out = sorted(out[:max_lanes], key=lambda item: item[1])
+    return [[float(v) for v in item[2]] for item in out]
+
+
+# --------------------------------------------------------------------------- images
+
+
+def project_all(xyz, intensity, reflectance, pano, rig, views_wanted=("pano",) + VIEWS):
+    """{view: (intensity, depth, reflectance-of-the-winner)} float32 images of one cloud."""
+    out = {}
+    for v in views_wanted:
+        p = pano.project(xyz, intensity) if v == "pano" else rig.project_view(xyz, intensity, v)
+        refl = None
+        if reflectance is not None:
+            refl = np.zeros(p.index.shape, np.float32)
+            m = p.index >= 0
+            refl[m] = np.asarray(reflectance, np.float32)[p.index[m]]
+        out[v] = (p.intensity.astype(np.float32), p.depth.astype(np.float32), refl)
+    return out
+
+
+def _reflectance_of(scan):
+    r = scan.extra.get("reflectance") if scan.extra else None
+    return np.zeros(len(scan), np.float32) if r is None else np.asarray(r, np.float32)
+
+
+# --------------------------------------------------------------------------- per-scene setup
+
+
+_SCENE_CACHE: dict = {}
+
+
+def _scene(name: str):
+    from superlidar.sim.cli import resolve_scene
+
+    if name not in _SCENE_CACHE:
+        _SCENE_CACHE.clear()                         # one scene at a time per process (memory)
+        _SCENE_CACHE[name] = resolve_scene(name)
+    return _SCENE_CACHE[name]
+
+
+def scene_setup(name: str, seed: int) -> dict:
+    """Drive kind and mount of a scene's stops, seeded from (seed, scene)."""
+    from superlidar.sim.cli import scene_lanes
+
+    scene = _scene(name)
+    rng = np.random.default_rng(_sub_seed(seed, name, "mount"))
+    street = bool(scene_lanes(scene))
+    if street:
+        return {"kind": "car", "mount_height": float(rng.uniform(1.6, 1.9)),
+                "mount_pitch_deg": float(rng.uniform(10.0, 20.0)), "street": True}
+    return {"kind": "robot", "mount_height": float(rng.uniform(0.35, 0.8)),
+            "mount_pitch_deg": 0.0, "street": False}
+
+
+def stop_drive(name: str, cfg: BuildConfig):
+    """The drive whose stops are the scene's static samples (seeded from (seed, scene))."""
+    from superlidar.sim.cli import drive_for
+
+    setup = scene_setup(name, cfg.seed)
+    scene = _scene(name)
+    return drive_for(scene, 0.0, kind=setup["kind"], seed=_sub_seed(cfg.seed, name, "drive"),
+                     n_stops=max(cfg.stops_per_scene, 1),
+                     stop_seconds=max(cfg.sweeps_gt, cfg.sweeps_raw) * SWEEP + 1.0,
+                     mount_height=setup["mount_height"], mount_pitch_deg=setup["mount_pitch_deg"])
+
+
+# --------------------------------------------------------------------------- tasks
+
+
+@dataclass(frozen=True)
+class Task:
+    scene: str
+    kind: str          # static | motion
+    index: int
+
+    @property
+    def id(self) -> str:
+        return f"{self.scene}-{'stop' if self.kind == 'static' else 'motion'}{self.index:02d}"
+
+
+def _save(path: Path, **arrays) -> None:
+    from superlidar.io.atomic import save_npz
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_npz(path, **arrays)
+
+
+def _condition(cfg: BuildConfig, task: Task) -> str:
+    rng = np.random.default_rng(_sub_seed(cfg.seed, task.scene, task.kind, task.index, "cond"))
+    return "day" if rng.random() < cfg.day_fraction else "night"
+
+
+def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
+    """All files of one stop; returns its record (manifest samples + lane lines)."""
+    from superlidar.scan import Scan
+    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.lidar import LidarSimulator
+
+    scene = _scene(task.scene)
+    setup = scene_setup(task.scene, cfg.seed)
+    drive = stop_drive(task.scene, cfg)
+    t0, _ = drive.stops[task.index]
+    pose = drive.pose_at(t0 + 0.5)
+    cond = _condition(cfg, task)
+    seed = _sub_seed(cfg.seed, task.scene, "static", task.index)
+    pano, rig = projections(cfg.views_pitch_deg)
+    sim = LidarSimulator(scene, condition=cond, seed=seed)
+    sweeps = [sim.sweep(pose, t0 + 0.5 + i * SWEEP, duration=SWEEP) for i in range(cfg.sweeps_raw)]
+    dense = sim.accumulate(pose, cfg.sweeps_gt, t0=t0 + 0.5)
+    sw_rel = Path("sweeps") / task.scene / f"{task.id}.npz"
+    _save(out / sw_rel,
+          xyz=np.concatenate([s.xyz for s in sweeps]).astype(np.float32),
+          intensity=np.concatenate([s.intensity for s in sweeps]).astype(np.float32),
+          reflectance=np.concatenate([_reflectance_of(s) for s in sweeps]),
+          sweep=np.concatenate([np.full(len(s), i, np.int32) for i, s in enumerate(sweeps)]),
+          time=np.concatenate([s.time for s in sweeps]).astype(np.float64))
+    sparse = {n: Scan.concatenate(sweeps[:n]) for n in SPARSE}
+    sp_img = {n: project_all(sc.xyz, sc.intensity, None, pano, rig) for n, sc in sparse.items()}
+    gt_img = project_all(dense.xyz, dense.intensity, _reflectance_of(dense), pano, rig)
+    lanes = scene_lanes(scene)
+    samples, lane_lines = [], []
+    for v in ("pano",) + VIEWS:
+        arrays = {}
+        for n in SPARSE:
+            arrays[f"sparse_{n}_intensity"], arrays[f"sparse_{n}_depth"], _ = sp_img[n][v]
+        arrays["dense_intensity"], arrays["dense_depth"], arrays["reflectance"] = gt_img[v]
+        rel = Path("samples") / task.scene / f"{task.id}-{v}.npz"
+        _save(out / rel, **arrays)
+        sid = f"{task.id}-{v}"
+        samples.append({"id": sid, "scene": task.scene, "kind": "static", "view": v,
+                        "path": rel.as_posix(), "sweeps": sw_rel.as_posix(), "condition": cond,
+                        "drive": setup["kind"], "mount_height": round(setup["mount_height"], 4),
+                        "mount_pitch_deg": round(setup["mount_pitch_deg"], 4),
+                        "pose": np.round(pose, 6).tolist(), "sweeps_gt": cfg.sweeps_gt})
+        if v == "front" and lanes:
+            lane_lines.append({"lanes": lane_labels(lanes, pose, rig, "front",
+                                                    depth=arrays["dense_depth"]),
+                               "h_samples": H_SAMPLES, "raw_file": sid})
+    return {"task": task.id, "samples": samples, "lanes": lane_lines}
+
+
+GT_TIME_OFFSET = 0.5 * SWEEP
+"""The moving ground truth is rendered at the newest sweep's mid-time pose (stamp + 0.05 s).
+
+``fuse_with_poses`` moves whole raw sweeps (points measured along the 0.1 s of each sweep) by
+one pose per sweep, so the fused cloud straddles its sweep's time span; the sensor pose at
+mid-sweep is the one that minimises the mean point displacement (measured on a synthetic room
+at 1.5 m/s with KISS-ICP: 7.4 cm mean at mid-sweep against 14.4 / 14.7 cm at start / end).
+"""
+
+
+def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
+    """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
+    from superlidar.accumulate import fuse_with_poses
+    from superlidar.io import read_scans
+    from superlidar.odometry import run_odometry
+    from superlidar.sim.cli import EPOCH, drive_for, scene_lanes, simulate_bag
+    from superlidar.sim.lidar import LidarSimulator
+
+    scene = _scene(task.scene)
+    setup = scene_setup(task.scene, cfg.seed)
+    speed = float(cfg.motion_speeds[task.index % len(cfg.motion_speeds)])
+    seed = _sub_seed(cfg.seed, task.scene, "motion", task.index)
+    rng = np.random.default_rng(seed)
+    seq = cfg.motion_sweeps * SWEEP
+    mount_h = setup["mount_height"] if setup["kind"] == "robot" else float(rng.uniform(0.4, 0.8))
+    drive = drive_for(scene, seq + 8.0, kind="robot", seed=seed, speed=speed, n_stops=0,
+                      mount_height=mount_h, mount_pitch_deg=0.0)
+    # start once cruising: after the standing start and the acceleration ramp
+    t_lo = 1.0 + speed / drive.config.accel + 1.0
+    t_hi = max(t_lo, drive.duration - seq - speed / drive.config.accel - 1.0)
+    start = float(np.floor(rng.uniform(t_lo, t_hi) * 10) / 10)
+    cond = _condition(cfg, task)
+    work = out / ".work" / task.id
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    try:
+        res = simulate_bag(scene, seed=seed, duration=seq, out=work / "bag", condition=cond,
+                           drive=drive, start=start, progress=False)
+        scans = list(read_scans(res.bag))
+        poses = run_odometry(scans)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    k = cfg.fused_sweeps
+    fused = fuse_with_poses(scans[-k:], poses[-k:])
+    t_new = scans[-1].stamp - EPOCH + GT_TIME_OFFSET
+    pose = drive.pose_at(t_new)
+    # odometry error of the fused window: relative pose oldest -> newest against the truth
+    rel_odo = np.linalg.inv(poses[-1]) @ poses[-k]
+    truth = np.linalg.inv(pose) @ drive.pose_at(scans[-k].stamp - EPOCH + GT_TIME_OFFSET)
+    err = np.linalg.inv(truth) @ rel_odo
+    err_t = float(np.linalg.norm(err[:3, 3]))
+    err_r = float(np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1))))
+    sim = LidarSimulator(scene, condition=cond, seed=_sub_seed(seed, "gt"))
+    dense = sim.accumulate(pose, cfg.sweeps_gt, t0=t_new)
+    pano, rig = projections(cfg.views_pitch_deg)
+    in_img = project_all(fused.xyz, fused.intensity, None, pano, rig)
+    gt_img = project_all(dense.xyz, dense.intensity, _reflectance_of(dense), pano, rig)
+    lanes = scene_lanes(scene)
+    samples, lane_lines = [], []
+    for v in ("pano",) + VIEWS:
+        arrays = {}
+        arrays[f"fused_{k}_intensity"], arrays[f"fused_{k}_depth"], _ = in_img[v]
+        arrays["dense_intensity"], arrays["dense_depth"], arrays["reflectance"] = gt_img[v]
+        rel = Path("samples") / task.scene / f"{task.id}-{v}.npz"
+        _save(out / rel, **arrays)
+        sid = f"{task.id}-{v}"
+        samples.append({"id": sid, "scene": task.scene, "kind": "motion", "view": v,
+                        "path": rel.as_posix(), "speed": speed, "condition": cond,
+                        "drive": "robot", "mount_height": round(mount_h, 4),
+                        "mount_pitch_deg": 0.0, "pose": np.round(pose, 6).tolist(),
+                        "sweeps_gt": cfg.sweeps_gt, "fused_sweeps": k,
+                        "odometry_error_m": round(err_t, 5),
+                        "odometry_error_deg": round(err_r, 5)})
+        if v == "front" and lanes:
+            lane_lines.append({"lanes": lane_labels(lanes, pose, rig, "front",
+                                                    depth=arrays["dense_depth"]),
+                               "h_samples": H_SAMPLES, "raw_file": sid})
+    return {"task": task.id, "samples": samples, "lanes": lane_lines}
+
+
+def _run_task(args) -> dict:
+    out, cfg, task = args
+    out = Path(out)
+    t = time.perf_counter()
+    rec = (build_static_stop if task.kind == "static" else build_motion_seq)(out, cfg, task)
+    from superlidar.io.atomic import write_json
+
+    write_json(out / ".progress" / f"{task.id}.json", rec)   # the stop is done only now
+    return {"task": task.id, "seconds": time.perf_counter() - t}
+
+
+# --------------------------------------------------------------------------- the build
+
+
+def _clean_temporaries(out: Path) -> None:
+    """Remove what a killed build left half-written (atomic writes' temporaries, work dirs)."""
+    if (out / ".work").exists():
+        shutil.rmtree(out / ".work", ignore_errors=True)
+    for p in out.rglob(".*.tmp*"):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+
+
+def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -> dict:
+    pano, rig = projections(cfg.views_pitch_deg)
+    return {
+        "format": FORMAT,
+        "source": source,
+        "sensor": {"model": "Livox MID-360" + (" (simulated)" if source == "simulator" else ""),
+                   "sweep_rate_hz": 10, "points_per_sweep": 20000, "imu_rate_hz": 200,
+                   "fov_deg": {"horizontal": 360, "up": 52.0, "down": -7.0}},
+        "projection": {
+            "pano": dataclasses.asdict(pano),
+            "views": {**dataclasses.asdict(rig), "names": list(VIEWS),
+                      "note": "views in the sensor frame; pitch_deg 0 uses the sensor's whole "
+                              "field of view (a pitched mount already makes the front view look "
+                              "down at the road)"}},
+        "seed": cfg.seed,
+        "build": {k: (list(v) if isinstance(v, tuple) else v)
+                  for k, v in dataclasses.asdict(cfg).items() if k not in ("scenes",)},
+        "scenes": list(cfg.scenes),
+        "splits": {s: [n for n in cfg.scenes if splits[n] == s] for s in ("train", "val", "test")},
+        "lanes": {"format": "tusimple", "view": "front", "h_samples": H_SAMPLES,
+                  "files": {s: f"lanes/{s}.json" for s in ("train", "val", "test")},
+                  "x_convention": "pixel centres at integer x; -2 = no lane at that row"},
+    }
+
+
+def _assemble(out: Path, header: dict, tasks: list[Task], splits: dict) -> dict:
+    from superlidar.io.atomic import write_json, write_text
+
+    samples, lanes = [], {"train": [], "val": [], "test": []}
+    for task in tasks:
+        rec = json.loads((out / ".progress" / f"{task.id}.json").read_text())
+        split = splits[task.scene]
+        for s in rec["samples"]:
+            samples.append({"id": s["id"], "split": split, **{k: v for k, v in s.items()
+                                                               if k != "id"}})
+        lanes[split] += rec["lanes"]
+    for split, lines in lanes.items():
+        if lines or any(splits[t.scene] == split for t in tasks):
+            write_text(out / "lanes" / f"{split}.json",
+                       "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+    manifest = {**header, "samples": samples}
+    write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def _tasks(cfg: BuildConfig) -> list[Task]:
+    tasks = []
+    for name in cfg.scenes:
+        tasks += [Task(name, "static", k) for k in range(cfg.stops_per_scene)]
+        tasks += [Task(name, "motion", k) for k in range(cfg.motion_seqs)]
+    return tasks
+
+
+def _execute(out: Path, cfg: BuildConfig, todo: list[Task], workers: int, progress: bool,
+             desc: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc=desc, unit="stop", disable=not progress)
+    timings = []
+    try:
+        if workers <= 1:
+            for task in todo:
+                timings.append(_run_task((str(out), cfg, task)))
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+                futs = [pool.submit(_run_task, (str(out), cfg, t)) for t in todo]
+                for f in as_completed(futs):
+                    timings.append(f.result())
+                    bar.update(1)
+    finally:
+        bar.close()
+    return timings
+
+
+def build_dataset(out, cfg: BuildConfig, workers: int = 1, progress: bool = True) -> dict:
+    """Build (or finish building) the simulated dataset in ``out``; returns the manifest."""
+    from superlidar.sim import scenes as sc
+    from superlidar.sim.cli import resolve_scene
+
+    cfg.validate()
+    for name in cfg.scenes:
+        if name not in sc.DEFAULT_SCENES:
+            resolve_scene(name)   # raises InputError listing the known scenes
+            raise InputError(f"dataset scenes must be default scenes (fixed seeds): '{name}' is a "
+                             f"kind; known scenes: {', '.join(sc.DEFAULT_SCENES)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_same_build(out, cfg)
+    _clean_temporaries(out)
+    street = {n for n in cfg.scenes if scene_setup(n, cfg.seed)["street"]}
+    splits = split_scenes(cfg.scenes, street)
+    tasks = _tasks(cfg)
+    todo = [t for t in tasks if not (out / ".progress" / f"{t.id}.json").exists()]
+    _execute(out, cfg, todo, workers, progress, "dataset")
+    return _assemble(out, manifest_header(cfg, splits), tasks, splits)
+
+
+def _check_same_build(out: Path, cfg: BuildConfig, source: str = "simulator") -> None:
+    """Refuse to resume into a folder built with other settings (it would mix datasets)."""
+    from superlidar.io.atomic import write_json
+
+    stamp = {"source": source, **{k: (list(v) if isinstance(v, tuple) else v)
+                                  for k, v in dataclasses.asdict(cfg).items()}}
+    p = out / ".progress" / "config.json"
+    if p.exists():
+        old = json.loads(p.read_text())
+        if old != json.loads(json.dumps(stamp)):
+            diff = sorted(k for k in set(old) | set(stamp) if old.get(k) != json.loads(
+                json.dumps(stamp)).get(k))
+            raise InputError(f"{out} holds a dataset built with other settings ({', '.join(diff)}); "
+                             f"use another --out or the same options")
+    else:
+        write_json(p, stamp)
+
+
+# --------------------------------------------------------------------------- user bags
+
+
+def stationary_spans(stamps, poses, max_translation: float = 0.02, max_rotation_deg: float = 0.2,
+                     min_seconds: float = 5.0) -> list[tuple[int, int]]:
+    """Index spans [i, j] (inclusive) where the sensor stood still for >= ``min_seconds``:
+    every pose of the span within ``max_translation`` m and ``max_rotation_deg`` of its first."""
+    stamps = np.asarray(stamps, dtype=np.float64)
+    P = np.asarray(poses, dtype=np.float64)
+    n = len(P)
+    spans, i = [], 0
+    cos_max = np.cos(np.deg2rad(max_rotation_deg))
+    while i < n:
+        Ri, ti = P[i, :3, :3], P[i, :3, 3]
+        dt = np.linalg.norm(P[i:, :3, 3] - ti, axis=1)
+        # rotation angle of Ri^T Rj: trace = 1 + 2 cos(angle)
+        tr = np.einsum("ji,njk->nik", Ri, P[i:, :3, :3]).trace(axis1=1, axis2=2)
+        ok = (dt < max_translation) & ((tr - 1) / 2 > cos_max)
+        bad = np.flatnonzero(~ok)
+        j = i + (bad[0] - 1 if len(bad) else n - 1 - i)
+        if stamps[j] - stamps[i] >= min_seconds:
+            spans.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return spans
+
+
+def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
+                    split: str | None = None, progress: bool = True) -> dict:
+    """A dataset from your own bags: one static sample set per stationary span (no reflectance).
+
+    Each bag is a scene; ``split`` forces one split for all, else by scene as for the simulator.
+    """
+    from superlidar.accumulate import accumulate_static
+    from superlidar.io import read_scans
+    from superlidar.io.atomic import write_json
+    from superlidar.odometry import run_odometry
+
+    bags = [Path(b) for b in bags]
+    for b in bags:
+        if not b.exists():
+            raise InputError(f"bag not found: {b}")
+    names = []
+    for b in bags:
+        stem = b.name[:-len(b.suffix)] if b.suffix in (".bag", ".mcap", ".db3") else b.name
+        name = stem
+        k = 2
+        while name in names:
+            name, k = f"{stem}_{k}", k + 1
+        names.append(name)
+    cfg = dataclasses.replace(cfg, scenes=names, motion_seqs=0)
+    if cfg.sweeps_raw < max(SPARSE):
+        raise InputError(f"--sweeps-raw must be at least {max(SPARSE)}")
+    if split is not None and split not in ("train", "val", "test"):
+        raise InputError(f"--split must be train, val or test, not '{split}'")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_same_build(out, cfg, source="bags")
+    _clean_temporaries(out)
+    splits = {n: split for n in names} if split else split_scenes(names)
+    pano, rig = projections(cfg.views_pitch_deg)
+    tasks: list[Task] = []
+    for bag, name in zip(bags, names):
+        scans = [s for s in read_scans(bag, topic) if len(s)]
+        if len(scans) < max(SPARSE):
+            raise InputError(f"{bag}: only {len(scans)} non-empty sweeps")
+        poses = run_odometry(scans, progress=progress)
+        stamps = np.array([s.stamp for s in scans])
+        spans = stationary_spans(stamps, poses)
+        for k, (i, j) in enumerate(spans):
+            task = Task(name, "static", k)
+            tasks.append(task)
+            if (out / ".progress" / f"{task.id}.json").exists():
+                continue
+            span = scans[i:j + 1]
+            raw = span[:max(cfg.sweeps_raw, 1)]
+            dense = accumulate_static(span[:cfg.sweeps_gt])
+            sw_rel = Path("sweeps") / name / f"{task.id}.npz"
+            _save(out / sw_rel, xyz=np.concatenate([s.xyz for s in raw]).astype(np.float32),
+                  intensity=np.concatenate([s.intensity for s in raw]).astype(np.float32),
+                  reflectance=np.zeros(sum(len(s) for s in raw), np.float32),
+                  sweep=np.concatenate([np.full(len(s), q, np.int32) for q, s in enumerate(raw)]),
+                  time=np.concatenate([s.time for s in raw]).astype(np.float64))
+            sp_img = {n: project_all(accumulate_static(span[:n]).xyz,
+                                     accumulate_static(span[:n]).intensity, None, pano, rig)
+                      for n in SPARSE}
+            gt_img = project_all(dense.xyz, dense.intensity, None, pano, rig)
+            samples = []
+            for v in ("pano",) + VIEWS:
+                arrays = {}
+                for n in SPARSE:
+                    arrays[f"sparse_{n}_intensity"], arrays[f"sparse_{n}_depth"], _ = sp_img[n][v]
+                arrays["dense_intensity"], arrays["dense_depth"], _ = gt_img[v]
+                arrays["reflectance"] = np.zeros_like(arrays["dense_depth"])
+                rel = Path("samples") / name / f"{task.id}-{v}.npz"
+                _save(out / rel, **arrays)
+                samples.append({"id": f"{task.id}-{v}", "scene": name, "kind": "static",
+                                "view": v, "path": rel.as_posix(), "sweeps": sw_rel.as_posix(),
+                                "bag": str(bag), "span_s": [float(stamps[i]), float(stamps[j])],
+                                "sweeps_gt": min(cfg.sweeps_gt, len(span))})
+            write_json(out / ".progress" / f"{task.id}.json",
+                       {"task": task.id, "samples": samples, "lanes": []})
+    if not tasks:
+        raise InputError("no stationary span (>= 5 s, < 2 cm, < 0.2 deg) found in the bags")
+    return _assemble(out, manifest_header(cfg, splits, source="bags"), tasks, splits)
+
+
+# --------------------------------------------------------------------------- command line
+
+DEFAULT_STOPS = 3
+SMALL = dict(stops_per_scene=1, sweeps_gt=50, sweeps_raw=20, motion_seqs=1)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
+    p.add_argument("--scenes", nargs="+", default=None,
+                   help="default scene names (default: all 20 DEFAULT_SCENES)")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed (every stop seeded from "
+                                                       "(seed, scene, stop))")
+    p.add_argument("--stops-per-scene", type=int, default=DEFAULT_STOPS, help="static stops")
+    p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
+    p.add_argument("--sweeps-raw", type=int, default=20,
+                   help="raw sweeps kept per stop (>= 10; the contract's datasets use >= 20)")
+    p.add_argument("--motion-seqs", type=int, default=1,
+                   help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
+    p.add_argument("--workers", type=int, default=1, help="processes")
+    p.add_argument("--small", action="store_true",
+                   help="a tiny dataset in seconds: 2 scenes (one street), 1 stop, 50-sweep GT, "
+                        "1 motion sequence each (explicit flags still win)")
+    p.add_argument("--from-bags", nargs="+", default=None, metavar="BAG",
+                   help="build from your own bags (stationary spans >= 5 s) instead of the "
+                        "simulator; no reflectance (zeros)")
+    p.add_argument("--topic", default=None, help="point-cloud topic of --from-bags")
+    p.add_argument("--split", choices=["train", "val", "test"], default=None,
+                   help="--from-bags: put every bag in this split (default: split by bag)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _given(args, name: str, default) -> bool:
+    return getattr(args, name) != default
+
+
+def config_from_args(args) -> BuildConfig:
+    from superlidar.sim import scenes as sc
+
+    scenes = args.scenes
+    kw = dict(seed=args.seed, stops_per_scene=args.stops_per_scene, sweeps_gt=args.sweeps_gt,
+              sweeps_raw=args.sweeps_raw, motion_seqs=args.motion_seqs)
+    if args.small:
+        for k, v in SMALL.items():
+            if not _given(args, k, {"stops_per_scene": DEFAULT_STOPS, "sweeps_gt": 500,
+                                    "sweeps_raw": 20, "motion_seqs": 1}[k]):
+                kw[k] = v
+        if scenes is None and args.from_bags is None:
+            scenes = small_scenes()
+    if scenes is None:
+        scenes = list(sc.DEFAULT_SCENES) if args.from_bags is None else []
+    return BuildConfig(scenes=list(scenes), **kw)
+
+
+def small_scenes() -> list[str]:
+    """Two default scenes: the first street scene and the first other one."""
+    from superlidar.sim import scenes as sc
+
+    names = list(sc.DEFAULT_SCENES)
+    street = [n for n in names if scene_setup(n, 0)["street"]]
+    other = [n for n in names if n not in street]
+    return (street[:1] + other[:1]) or names[:2]
+
+
+def run(args) -> int:
+    if args.workers < 1:
+        raise InputError("--workers must be >= 1")
+    cfg = config_from_args(args)
+    t = time.perf_counter()
+    if args.from_bags:
+        man = build_from_bags(args.from_bags, args.out, cfg, topic=args.topic, split=args.split,
+                              progress=not args.no_progress)
+    else:
+        man = build_dataset(args.out, cfg, workers=args.workers, progress=not args.no_progress)
+    n = len(man["samples"])
+    counts = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in ("train", "val", "test")}
+    print(f"dataset {args.out}: {n} samples (train {counts['train']}, val {counts['val']}, "
+          f"test {counts['test']}) in {time.perf_counter() - t:.0f} s; manifest "
+          f"{Path(args.out) / 'manifest.json'}")
+    return 0
