@@ -1,0 +1,180 @@
+"""The TuSimple lane format (JSON lines) and the official TuSimple lane metric.
+
+A record is ``{"raw_file": str, "h_samples": [y, ...], "lanes": [[x or -2 per h_sample], ...]}``
+(predictions also carry ``"run_time"`` in ms). The metric (TuSimple benchmark ``LaneEval``):
+
+- per ground-truth lane, ``theta = arctan(k)`` with ``k`` the least-squares slope of x on y over
+  its valid points, and threshold ``pixel_thresh / cos(theta)``; ``pixel_thresh`` is 20 px on the
+  1280-wide TuSimple images, scaled here by ``image_width / 1280``;
+- line accuracy of a prediction against a lane = the share of *all* h_samples where
+  ``|x_pred - x_gt| < threshold``, missing points (< 0) on either side taken as -100 (so rows
+  missing in both count as hits);
+- each gt lane takes its best line accuracy over the predictions; below 0.85 it is a false
+  negative, otherwise matched; ``FP = len(pred) - matched``;
+- with more than 4 gt lanes the worst line accuracy is dropped and one FN forgiven;
+- per image: ``acc = sum / max(min(4, n_gt), 1)``, ``FP / len(pred)`` (0 if none),
+  ``FN / max(min(n_gt, 4), 1)``; an image with ``len(pred) > n_gt + 2`` (or too slow) scores
+  (0, 0, 1). Accuracy, FDR (the FP rate) and FNR are the means over images.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+TUSIMPLE_WIDTH = 1280
+PIXEL_THRESH = 20.0
+PT_THRESH = 0.85
+MAX_RUN_TIME_MS = 20000.0
+
+
+def read_json_lines(path: str | os.PathLike) -> list[dict]:
+    """All records of a TuSimple json-lines file (blank lines skipped)."""
+    try:
+        text = open(path, encoding="utf-8").read()
+    except FileNotFoundError:
+        raise InputError(f"lane labels not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read lane labels {path}: {exc}") from None
+    out = []
+    for i, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            raise InputError(f"{path}:{i}: not a JSON object") from None
+        if not isinstance(rec, dict) or "lanes" not in rec or "h_samples" not in rec or "raw_file" not in rec:
+            raise InputError(f"{path}:{i}: a TuSimple record needs lanes, h_samples and raw_file")
+        if any(len(lane) != len(rec["h_samples"]) for lane in rec["lanes"]):
+            raise InputError(f"{path}:{i}: a lane's length differs from h_samples")
+        out.append(rec)
+    return out
+
+
+def write_json_lines(path: str | os.PathLike, records: list[dict]) -> None:
+    """Write records as json lines, atomically."""
+    from superlidar.io.atomic import write_text
+
+    write_text(path, "".join(json.dumps(r, separators=(", ", ": ")) + "\n" for r in records))
+
+
+def points_to_tusimple(points: np.ndarray, h_samples, image_width: int) -> list[float]:
+    """x of a lane polyline ``points`` (K, 2) (x, y) at each h_sample row; -2 outside the lane's
+    y range or the image."""
+    hs = np.asarray(h_samples, dtype=np.float64)
+    out = np.full(len(hs), -2.0)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) >= 2:
+        order = np.argsort(pts[:, 1], kind="stable")
+        y, idx = np.unique(pts[order, 1], return_index=True)
+        x = pts[order, 0][idx]
+        if len(y) >= 2:
+            inside = (hs >= y[0]) & (hs <= y[-1])
+            out[inside] = np.interp(hs[inside], y, x)
+    out[(out < 0) | (out >= image_width)] = -2.0
+    return [round(float(v), 1) if v >= 0 else -2 for v in out]
+
+
+def tusimple_to_points(lane, h_samples) -> np.ndarray:
+    """(K, 2) (x, y) points of one TuSimple lane (its valid entries)."""
+    x = np.asarray(lane, dtype=np.float64)
+    y = np.asarray(h_samples, dtype=np.float64)
+    ok = x >= 0
+    return np.stack([x[ok], y[ok]], 1)
+
+
+def get_angle(xs, y_samples) -> float:
+    """Angle of a gt lane: arctan of the least-squares slope of x on y (0 with < 2 points)."""
+    xs, ys = np.asarray(xs, dtype=np.float64), np.asarray(y_samples, dtype=np.float64)
+    ok = xs >= 0
+    xs, ys = xs[ok], ys[ok]
+    if len(xs) < 2 or np.ptp(ys) == 0:
+        return 0.0
+    yc = ys - ys.mean()
+    k = float((yc * (xs - xs.mean())).sum() / (yc * yc).sum())
+    return float(np.arctan(k))
+
+
+def line_accuracy(pred, gt, thresh: float) -> float:
+    p = np.asarray(pred, dtype=np.float64)
+    g = np.asarray(gt, dtype=np.float64)
+    p = np.where(p >= 0, p, -100.0)
+    g = np.where(g >= 0, g, -100.0)
+    return float(np.sum(np.abs(p - g) < thresh) / len(g))
+
+
+def bench(pred: list, gt: list, y_samples, run_time_ms: float = 0.0,
+          image_width: int = TUSIMPLE_WIDTH) -> tuple[float, float, float]:
+    """(accuracy, FP rate, FN rate) of one image (TuSimple ``LaneEval.bench``)."""
+    if any(len(p) != len(y_samples) for p in pred):
+        raise InputError("a predicted lane's length differs from h_samples")
+    if run_time_ms > MAX_RUN_TIME_MS or len(gt) + 2 < len(pred):
+        return 0.0, 0.0, 1.0
+    pixel_thresh = PIXEL_THRESH * image_width / TUSIMPLE_WIDTH
+    threshs = [pixel_thresh / np.cos(get_angle(g, y_samples)) for g in gt]
+    line_accs, fn, matched = [], 0.0, 0.0
+    for g, th in zip(gt, threshs):
+        accs = [line_accuracy(p, g, th) for p in pred]
+        best = max(accs) if accs else 0.0
+        if best < PT_THRESH:
+            fn += 1
+        else:
+            matched += 1
+        line_accs.append(best)
+    fp = len(pred) - matched
+    if len(gt) > 4 and fn > 0:
+        fn -= 1
+    s = sum(line_accs)
+    if len(gt) > 4:
+        s -= min(line_accs)
+    return (s / max(min(4.0, len(gt)), 1.0), fp / len(pred) if pred else 0.0,
+            fn / max(min(len(gt), 4.0), 1.0))
+
+
+@dataclass
+class LaneScores:
+    accuracy: float
+    fdr: float
+    fnr: float
+    f1: float
+    fps: float | None
+    images: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def evaluate(preds: list[dict], gts: list[dict], image_width: int = 480) -> LaneScores:
+    """Score prediction records against gt records (matched by ``raw_file``).
+
+    Every gt image needs a prediction (as the official evaluator demands). ``fps`` is
+    ``1000 / mean(run_time)`` when the predictions carry ``run_time`` (ms), else None.
+    """
+    by_file = {p["raw_file"]: p for p in preds}
+    if not gts:
+        raise InputError("no ground-truth lane records to score")
+    missing = [g["raw_file"] for g in gts if g["raw_file"] not in by_file]
+    if missing:
+        raise InputError(f"no prediction for {len(missing)} labelled image(s), e.g. {missing[0]}")
+    acc = fp = fn = 0.0
+    times = []
+    for g in gts:
+        p = by_file[g["raw_file"]]
+        rt = float(p.get("run_time", 0.0))
+        if "run_time" in p:
+            times.append(rt)
+        a, f_p, f_n = bench(p["lanes"], g["lanes"], g["h_samples"], rt, image_width)
+        acc, fp, fn = acc + a, fp + f_p, fn + f_n
+    n = len(gts)
+    acc, fp, fn = acc / n, fp / n, fn / n
+    prec, rec = 1.0 - fp, 1.0 - fn
+    f1 = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
+    fps = 1000.0 / float(np.mean(times)) if times and np.mean(times) > 0 else None
+    return LaneScores(acc, fp, fn, f1, fps, n)
