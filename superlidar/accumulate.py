@@ -64,17 +64,21 @@ def remove_dynamic_points(older: Sequence[Scan], newest: Scan, bin_deg: float = 
     """
     n_az, n_el = int(np.ceil(360.0 / bin_deg)), int(np.ceil(180.0 / bin_deg))
 
-    def bins(xyz):
+    def bins_and_range(xyz):
+        xyz = np.asarray(xyz, dtype=np.float32)
+        horiz = np.hypot(xyz[:, 0], xyz[:, 1])
         az = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0])) + 180.0
-        el = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))) + 90.0
+        el = np.degrees(np.arctan2(xyz[:, 2], horiz)) + 90.0
         a = np.minimum((az / bin_deg).astype(np.int64), n_az - 1)
         e = np.minimum((el / bin_deg).astype(np.int64), n_el - 1)
-        return e * n_az + a
+        return e * n_az + a, np.hypot(horiz, xyz[:, 2])
 
-    new_xyz = newest.xyz.astype(np.float64)
-    nearest_new = np.full(n_az * n_el, np.inf)
-    np.minimum.at(nearest_new, bins(new_xyz), np.linalg.norm(new_xyz, axis=1))
-    old_xyz = np.concatenate([s.xyz for s in older]).astype(np.float64) if older else np.zeros((0, 3))
-    old_range = np.linalg.norm(old_xyz, axis=1)
-    seen_through = nearest_new[bins(old_xyz)] > old_range * (1.0 + margin_rel) + margin_m
-    return ~(seen_through & np.isfinite(nearest_new[bins(old_xyz)]))
+    new_bins, new_range = bins_and_range(newest.xyz)
+    nearest_new = np.full(n_az * n_el, np.inf, dtype=np.float32)
+    np.minimum.at(nearest_new, new_bins, new_range)
+    if not older:
+        return np.ones(0, dtype=bool)
+    old_bins, old_range = bins_and_range(np.concatenate([s.xyz for s in older]))
+    behind = nearest_new[old_bins]           # inf where the newest sweep has no return
+    seen_through = np.isfinite(behind) & (behind > old_range * (1.0 + margin_rel) + margin_m)
+    return ~seen_through

@@ -54,20 +54,24 @@ def zbuffer(rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, intensity: np
     inten_img = np.zeros(n_pix, dtype=np.float32)
     if point_index is None:
         point_index = np.arange(len(depth), dtype=np.int64)
-    if len(depth):
+    n = len(depth)
+    if n:
         pix = rows.astype(np.int64) * width + cols.astype(np.int64)
-        # one sort key: pixel in the high 32 bits, the depth's float32 bit pattern (monotonic for
-        # positive floats) in the low 32; a stable sort keeps the lower index first on ties
         depth = np.asarray(depth, dtype=np.float32)
-        key = (pix << 32) | depth.view(np.uint32).astype(np.int64)
-        order = np.argsort(key, kind="stable")
-        pix_sorted = pix[order]
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = pix_sorted[1:] != pix_sorted[:-1]
-        win = order[first]
-        index_img[pix[win]] = point_index[win]
-        depth_img[pix[win]] = depth[win]
-        inten_img[pix[win]] = intensity[win] / np.float32(255.0)
+        # pass 1: the largest inverse depth (= nearest point) of every pixel; pass 2: among the
+        # points at that depth, the first one (ties go to the lower index). Two O(N) scatters
+        # into zero-initialised buffers, no sort.
+        inv_depth = np.float32(1.0) / depth
+        nearest = np.zeros(n_pix, dtype=np.float32)
+        np.maximum.at(nearest, pix, inv_depth)
+        at_nearest = np.flatnonzero(inv_depth == nearest[pix])
+        rank = np.zeros(n_pix, dtype=np.int32)          # n - local position of the winner
+        np.maximum.at(rank, pix[at_nearest], (n - at_nearest).astype(np.int32))
+        hit = np.flatnonzero(rank)
+        win = n - rank[hit].astype(np.int64)
+        index_img[hit] = point_index[win]
+        depth_img[hit] = depth[win]
+        inten_img[hit] = intensity[win] / np.float32(255.0)
     shape = (height, width)
     return Projection(inten_img.reshape(shape), depth_img.reshape(shape), index_img.reshape(shape))
 
