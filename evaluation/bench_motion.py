@@ -1,0 +1,61 @@
+"""In motion: odometry-fused 5-sweep input of a moving sensor against the exact ground truth at
+the same pose (which the simulator can render and the paper could not measure), at each speed
+(0.7 and 1.5 m/s by default), for ours with and without motion augmentation in training.
+
+PSNR min-max over the images is reported too (the paper gives only a range, 25.75-26.82).
+"""
+
+from __future__ import annotations
+
+NAME = "bench motion"
+
+
+def add_arguments(p) -> None:
+    from evaluation.runner import add_common
+
+    add_common(p, "sparse,ip_fast,ours_noaug,ours")
+    p.add_argument("--speeds", type=float, nargs="+", default=[0.7, 1.5], help="speeds (m/s) to report")
+
+
+def run(args) -> int:
+    from evaluation import runner as R
+    from evaluation import tables as T
+    from superlidar.errors import InputError
+
+    keys = R.parse_methods(args.methods)
+    cpu = R.set_threads(args.threads)
+    data = R.open_dataset(args)
+    samples = data.select(args.split, "motion", args.mode, None)
+
+    def speed_of(s):
+        for v in args.speeds:
+            if s.speed is not None and abs(float(s.speed) - v) < 1e-6:
+                return v
+        return None
+
+    by_speed = [s for s in samples if speed_of(s) is not None]
+    if not by_speed:
+        raise InputError(f"no motion samples at speeds {args.speeds} in split '{args.split}'")
+    if args.limit:
+        picked = []
+        for v in args.speeds:
+            picked += [s for s in by_speed if speed_of(s) == v][: args.limit]
+        by_speed = picked
+    notes: list[str] = []
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes)
+    res, _ = R.run_methods(methods, by_speed, "fused_5", group=speed_of, desc="motion")
+    rows = []
+    for v in args.speeds:
+        if v not in res:
+            notes.append(f"no samples at {v} m/s")
+            continue
+        for m in methods:
+            aug = {"ours": True, "ours_noaug": False}.get(m.key)
+            rows += [r for r in R.rows_of(m, res[v][m.key], speed=v, augment=aug)
+                     if r["target"] == "dense_intensity"]
+    cols = ["speed"] + list(T.BASE_COLUMNS[:2]) + ["psnr", "ssim", "psnr_min", "psnr_max", "rmse", "mae",
+                                                   "ms", "device"]
+    head = T.header(T.command_line(NAME, args), data.manifest_path, samples=len(by_speed),
+                    mode=args.mode, split=args.split, input="odometry-fused 5 sweeps, moving")
+    T.emit("In motion: fused input vs exact moving ground truth", head, rows, cols, args.md, args.json, notes)
+    return 0

@@ -1,0 +1,185 @@
+"""The bench commands end to end on a tiny dataset written here in the manifest contract."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from superlidar.cli import main
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+def _images(rng, h, w):
+    r, c = np.mgrid[:h, :w]
+    depth = (6.0 + 3.0 * np.cos(2 * np.pi * c / w) + 0.1 * r).astype(np.float32)
+    depth[:3] = 0.0                                   # sky: no return in the top rows
+    refl = np.where(((r // 4) + (c // 6)) % 2 == 0, 0.3, 0.8).astype(np.float32)
+    inten = (refl * 0.6 * np.exp(-0.05 * depth)).astype(np.float32)
+    inten[depth == 0], refl[depth == 0] = 0.0, 0.0
+    out = {"dense_intensity": inten, "dense_depth": depth, "reflectance": refl}
+    for n, keep in ((1, 0.1), (5, 0.3), (10, 0.5)):
+        m = (rng.random((h, w)) < keep) & (depth > 0)
+        out[f"sparse_{n}_intensity"] = np.where(m, inten, 0).astype(np.float32)
+        out[f"sparse_{n}_depth"] = np.where(m, depth, 0).astype(np.float32)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny_ds")
+    rng = np.random.default_rng(0)
+    samples = []
+
+    def add(sid, split, kind, view, h, w, speed=None):
+        arr = _images(rng, h, w)
+        if kind == "motion":
+            arr = {k: v for k, v in arr.items() if not k.startswith("sparse")}
+            m = (rng.random((h, w)) < 0.3) & (arr["dense_depth"] > 0)
+            arr["fused_5_intensity"] = np.where(m, arr["dense_intensity"], 0).astype(np.float32)
+            arr["fused_5_depth"] = np.where(m, arr["dense_depth"], 0).astype(np.float32)
+        (root / "samples").mkdir(exist_ok=True)
+        np.savez(root / "samples" / f"{sid}.npz", **arr)
+        s = {"id": sid, "split": split, "scene": "plaza", "kind": kind, "view": view,
+             "path": f"samples/{sid}.npz"}
+        if speed is not None:
+            s["speed"] = speed
+        samples.append(s)
+
+    add("p0", "test", "static", "pano", 32, 96)
+    add("p1", "test", "static", "pano", 32, 96)
+    add("p2", "train", "static", "pano", 32, 96)
+    add("v0", "test", "static", "front", 24, 48)
+    add("m0", "test", "motion", "pano", 32, 96, speed=0.7)
+    add("m1", "test", "motion", "pano", 32, 96, speed=1.5)
+    manifest = {"format": "superlidar-dataset/1", "sensor": "mid360",
+                "projection": {"pano": {"width": 96, "height": 32}}, "seed": 0, "samples": samples}
+    (root / "manifest.json").write_text(json.dumps(manifest))
+
+    weights = tmp_path_factory.mktemp("weights")
+    from densifier.baselines.released import ReleasedNet
+    from densifier.baselines.s2d import SparseToDense
+
+    torch.manual_seed(0)
+    for arch, cls in (("s2d", SparseToDense), ("released", ReleasedNet)):
+        kw = {"width": 4, "resnet": 18, "circular": True}
+        torch.save({"arch": arch, "kwargs": kw, "state_dict": cls(**kw).state_dict(), "mode": "pano", "step": 0},
+                   weights / f"densifier_{arch}_pano.pt")
+    (weights / "densifier_lidarnet_pano.pt").write_bytes(b"not a checkpoint")
+    return root, weights
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def _sparse_rmse_by_hand(root, ids, key):
+    vals = []
+    for sid in ids:
+        z = np.load(root / "samples" / f"{sid}.npz")
+        v = z["dense_depth"] > 0
+        vals.append(np.sqrt(np.mean((z[f"{key}_intensity"][v] - z["dense_intensity"][v]) ** 2)))
+    return float(np.mean(vals))
+
+
+def test_bench_densify_end_to_end(tiny, tmp_path, capsys):
+    root, weights = tiny
+    js, md, fig = tmp_path / "t1.json", tmp_path / "t1.md", tmp_path / "fig"
+    code, out, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights),
+                           "--methods", "sparse,ip_fast,ip_multi,s2d,released,pncnn",
+                           "--json", str(js), "--md", str(md), "--fig", str(fig)], capsys)
+    assert code == 0, err
+    res = json.loads(js.read_text())
+    assert res["header"]["manifest_sha256"] == hashlib.sha256((root / "manifest.json").read_bytes()).hexdigest()
+    assert res["header"]["command"].startswith("superlidar bench densify")
+    assert res["header"]["machine"]["cores"] >= 1
+    main_rows = [r for r in res["rows"] if r["target"] == "dense_intensity"]
+    methods = {r["method"] for r in main_rows}
+    assert methods == {"Sparse input (no fill)", "IP-basic (fast)", "IP-basic (multiscale)", "Sparse-to-Dense",
+                       "Released (S2D + quadratic comp.)"}
+    for m in methods:   # both protocols, always
+        assert sorted(r["protocol"] for r in main_rows if r["method"] == m) == ["masked", "paper"]
+    assert all(r["n"] == 2 for r in main_rows)          # the two static pano test samples, not train/view
+    sparse = next(r for r in main_rows if r["method"].startswith("Sparse input") and r["protocol"] == "masked")
+    assert sparse["rmse"] == pytest.approx(_sparse_rmse_by_hand(root, ["p0", "p1"], "sparse_5"), rel=1e-6)
+    ipb = next(r for r in main_rows if r["method"] == "IP-basic (fast)" and r["protocol"] == "masked")
+    assert ipb["rmse"] < sparse["rmse"] and ipb["ms"] > 0 and ipb["device"] == "cpu (2 threads)"
+    # the released net has a compensated output: rows against the true reflectance
+    assert any(r["target"] == "reflectance" and "L3" in r["method"] for r in res["rows"])
+    assert any("pNCNN: skipped" in n for n in res["notes"])
+    assert "| Method |" in md.read_text() and "IP-basic (fast)" in out
+    import matplotlib.image as mpimg
+    img = mpimg.imread(fig / "fig8_pano.png")
+    assert img.shape[0] > 100 and img.shape[1] > 200
+    assert (fig / "fig7_pano.png").is_file()
+
+
+def test_bench_densify_views_and_bad_checkpoint(tiny, tmp_path, capsys):
+    root, weights = tiny
+    js = tmp_path / "v.json"
+    code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights), "--mode", "views",
+                         "--methods", "sparse,ip_fast,s2d", "--json", str(js)], capsys)
+    assert code == 0, err
+    res = json.loads(js.read_text())
+    assert {r["n"] for r in res["rows"]} == {1}        # the single front view
+    assert any("Sparse-to-Dense: skipped" in n for n in res["notes"])   # no views checkpoint
+    code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights),
+                         "--methods", "lidarnet", "--json", str(tmp_path / "bad.json")], capsys)
+    assert code == 2 and err.startswith("superlidar: error:") and err.count("\n") == 1
+    assert not (tmp_path / "bad.json").exists()
+
+
+def test_bench_frames(tiny, tmp_path, capsys):
+    root, weights = tiny
+    js = tmp_path / "f.json"
+    code, _, err = _run(["bench", "frames", "--data", str(root), "--weights", str(weights),
+                         "--methods", "sparse,ip_fast", "--json", str(js)], capsys)
+    assert code == 0, err
+    rows = json.loads(js.read_text())["rows"]
+    assert sorted({r["frames"] for r in rows}) == [1, 5, 10]
+    for n in (1, 5, 10):
+        r = next(r for r in rows if r["frames"] == n and r["method"].startswith("Sparse") and r["protocol"] == "masked")
+        assert r["rmse"] == pytest.approx(_sparse_rmse_by_hand(root, ["p0", "p1"], f"sparse_{n}"), rel=1e-6)
+
+
+def test_bench_motion(tiny, tmp_path, capsys):
+    root, weights = tiny
+    js = tmp_path / "m.json"
+    code, out, err = _run(["bench", "motion", "--data", str(root), "--weights", str(weights),
+                           "--json", str(js)], capsys)
+    assert code == 0, err
+    res = json.loads(js.read_text())
+    assert sorted({r["speed"] for r in res["rows"]}) == [0.7, 1.5]
+    assert all(r["n"] == 1 for r in res["rows"])
+    assert any("Ours (no motion aug.): skipped" in n for n in res["notes"])
+    assert any("Ours: skipped" in n for n in res["notes"])
+    sp = next(r for r in res["rows"] if r["speed"] == 0.7 and r["method"].startswith("Sparse") and r["protocol"] == "masked")
+    assert sp["rmse"] == pytest.approx(_sparse_rmse_by_hand(root, ["m0"], "fused_5"), rel=1e-6)
+
+
+@pytest.mark.skipif(not (REAL / "livox_detection_frame" / "test_data.csv").is_file(), reason="no shared real data")
+def test_bench_real(tmp_path, capsys):
+    js = tmp_path / "r.json"
+    code, _, err = _run(["bench", "real", "--files", "livox_detection_frame/test_data.csv",
+                         "--methods", "ip_fast", "--weights", str(tmp_path), "--json", str(js)], capsys)
+    assert code == 0, err
+    res = json.loads(js.read_text())
+    row = next(r for r in res["rows"] if r["file"] == "test_data.csv")
+    assert row["hidden_pixels"] > 500 and row["protocol"] == "masked"
+    # hiding 20 % of the ~14k returns: far fewer pixels than returns, all scored ones truly returned
+    assert row["returns"] > 10000
+    assert 0.0 < row["rmse"] < 0.3 and row["psnr"] > 10
+
+
+def test_bench_bad_input(tmp_path, capsys):
+    code, _, err = _run(["bench", "densify", "--data", str(tmp_path / "nope")], capsys)
+    assert code == 2 and "no manifest.json" in err
+    code, _, err = _run(["bench", "frames"], capsys)
+    assert code == 2 and "--data DIR or --seed S" in err
+    code, _, err = _run(["bench", "densify", "--data", str(tmp_path), "--methods", "magic"], capsys)
+    assert code == 2 and "unknown method" in err
