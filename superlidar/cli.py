@@ -64,6 +64,9 @@ def _find_command(argv: list[str]) -> tuple[str, list[str]]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if not sys.stderr.isatty():
+        # progress bars are for people at a terminal; logs and pipes get only the results
+        os.environ.setdefault("TQDM_DISABLE", "1")
     if not argv or argv[0] in ("-h", "--help"):
         print(_top_help())
         return 0
