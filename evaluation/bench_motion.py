@@ -24,7 +24,7 @@ def run(args) -> int:
 
     keys = R.parse_methods(args.methods)
     cpu = R.set_threads(args.threads)
-    data = R.open_dataset(args)
+    data = R.open_dataset(args, motion=True)
     samples = data.select(args.split, "motion", args.mode, None)
 
     def speed_of(s):

@@ -95,8 +95,8 @@ def run(args) -> int:
         si = np.where(hidden, 0.0, inten).astype(np.float32)
         sd = np.where(hidden, 0.0, depth).astype(np.float32)
         for m in methods:
-            if m.arch is not None:
-                m.run(si, sd)  # warm-up
+            if k == 0:
+                m.run(si, sd)  # warm-up: first call allocates
             out, ms = R.timed(m, si, sd)
             pi = np.clip(out["intensity"], 0.0, 1.0)
             for key, val in (("psnr", M.psnr(pi, inten, hidden)), ("rmse", M.rmse(pi, inten, hidden)),

@@ -57,11 +57,13 @@ def panel_grid(panels: list[tuple[str, np.ndarray]], out_png: str | Path, crops=
     row_h = max(0.9, full_w * H / W)
     crop_w = [row_h * c[3] / c[2] for c in crops]
     fig_w = full_w + sum(crop_w) + 0.3 * len(crops)
-    fig = plt.figure(figsize=(fig_w, row_h * len(panels) + (0.5 if title else 0.2)), dpi=110)
+    fig = plt.figure(figsize=(fig_w, row_h * len(panels) + 0.3), dpi=110)
     gs = fig.add_gridspec(len(panels), 1 + len(crops), width_ratios=[full_w] + crop_w, wspace=0.04, hspace=0.25)
     colors = ["#ffd400", "#00b7ff", "#ff3b3b", "#3bff6e"]
     for i, (label, img) in enumerate(panels):
         ax = fig.add_subplot(gs[i, 0])
+        if i == 0 and title:
+            ax.set_title(title, fontsize=9, loc="left")
         ax.imshow(np.clip(img, 0, None), cmap="gray", vmin=0, vmax=vmax, interpolation="nearest", aspect="auto")
         ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
         ax.set_xticks([])
@@ -75,8 +77,6 @@ def panel_grid(panels: list[tuple[str, np.ndarray]], out_png: str | Path, crops=
             axc.set_yticks([])
             for s in axc.spines.values():
                 s.set_edgecolor(colors[k % 4])
-    if title:
-        fig.suptitle(title, fontsize=9)
     out_png = Path(out_png)
     with atomic_path(out_png, suffix=".png") as tmp:
         fig.savefig(tmp, format="png", bbox_inches="tight")

@@ -55,8 +55,12 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
         p.add_argument("--seed", type=int, default=None,
                        help="build fresh test data from this seed instead of --data")
         p.add_argument("--cache", type=Path, default=None,
-                       help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S)")
-        p.add_argument("--split", default="test", help="which split of the dataset to score")
+                       help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
+        p.add_argument("--seed-scenes", nargs="+", default=None,
+                       help="--seed: scenes to build (default: the builder's test-split scenes)")
+        p.add_argument("--seed-sweeps-gt", type=int, default=500,
+                       help="--seed: sweeps accumulated for the dense ground truth")
+        p.add_argument("--split", default="test", help="which split to score ('any': all)")
     p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="folder of checkpoints")
     p.add_argument("--mode", choices=("pano", "views"), default="pano", help="panoramas or virtual views")
     p.add_argument("--limit", type=int, default=None, help="score at most N samples")
@@ -132,36 +136,45 @@ class Dataset:
 
     def select(self, split: str, kind: str, mode: str, limit: int | None = None) -> list[Sample]:
         views = ("pano",) if mode == "pano" else VIEWS
-        out = [s for s in self.all if s.split == split and s.kind == kind and s.view in views]
+        out = [s for s in self.all if split in (s.split, "any") and s.kind == kind and s.view in views]
         out.sort(key=lambda s: s.id)
         if not out:
             raise InputError(f"{self.root}: no {kind} {mode} samples in split '{split}'")
         return out[:limit] if limit else out
 
 
-def open_dataset(args) -> Dataset:
-    """``--data DIR``, or ``--seed S``: build fresh test data from that seed (cached)."""
+def open_dataset(args, motion: bool = False) -> Dataset:
+    """``--data DIR``, or ``--seed S``: build fresh test data from that seed (cached); a seed-built
+    set is all test data (the test-split scenes, with stops and noise drawn from S), so every
+    sample of it is scored whatever its split label."""
     if args.data is not None and args.seed is not None:
         raise InputError("give --data or --seed, not both")
     if args.data is not None:
         return Dataset(args.data)
     if args.seed is None:
         raise InputError("give --data DIR or --seed S")
-    out = args.cache or Path.home() / ".cache" / "superlidar" / "bench" / f"seed_{args.seed}"
-    if not (Path(out) / "manifest.json").is_file():
-        build_test_data(args.seed, Path(out))
-    args.data = Path(out)
+    out = Path(args.cache or Path.home() / ".cache" / "superlidar" / "bench" /
+               f"seed_{args.seed}_gt{args.seed_sweeps_gt}_{'motion' if motion else 'static'}")
+    build_test_data(args.seed, out, args.seed_scenes, args.seed_sweeps_gt, motion)
+    args.split = "any"
     return Dataset(out)
 
 
-def build_test_data(seed: int, out: Path) -> None:
-    """Build a test-only dataset from ``seed`` with the dataset builder (superlidar.sim.dataset)."""
-    try:
-        from superlidar.sim import dataset as ds
-    except ImportError as exc:
-        raise InputError(f"--seed needs the dataset builder superlidar.sim.dataset ({exc})") from None
-    build = getattr(ds, "build_test_set", None) or getattr(ds, "build_dataset")
-    build(out, seed=seed)
+def build_test_data(seed: int, out: Path, scenes: list[str] | None = None, sweeps_gt: int = 500,
+                    motion: bool = False) -> None:
+    """Build (or finish) a test-only dataset from ``seed`` with the dataset builder: by default
+    the scenes of the builder's test split, one static stop each, and (``motion``) one moving
+    sequence at each of 0.7 and 1.5 m/s."""
+    from superlidar.sim import dataset as ds
+    from superlidar.sim import scenes as sc
+
+    if scenes is None:
+        names = list(sc.DEFAULT_SCENES)
+        street = {n for n in names if ds.scene_setup(n, 0)["street"]}
+        scenes = [n for n, split in ds.split_scenes(names, street).items() if split == "test"]
+    cfg = ds.BuildConfig(scenes=list(scenes), seed=int(seed), stops_per_scene=1, sweeps_gt=int(sweeps_gt),
+                         motion_seqs=2 if motion else 0)
+    ds.build_dataset(out, cfg, progress=True)
 
 
 # --------------------------------------------------------------------------- methods
@@ -350,7 +363,7 @@ def run_methods(methods: list[Method], samples: list[Sample], input_key: str,
         g = res.setdefault(group(s), {})
         outs = {}
         for m in methods:
-            if m.key not in warm and m.arch is not None:
+            if m.key not in warm and m.key != "sparse":
                 m.run(inten, depth)  # warm-up: first call allocates
             warm.add(m.key)
             out, ms = timed(m, inten, depth)

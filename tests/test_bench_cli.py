@@ -183,3 +183,20 @@ def test_bench_bad_input(tmp_path, capsys):
     assert code == 2 and "--data DIR or --seed S" in err
     code, _, err = _run(["bench", "densify", "--data", str(tmp_path), "--methods", "magic"], capsys)
     assert code == 2 and "unknown method" in err
+
+
+def test_bench_frames_from_seed_builds_fresh_test_data(tmp_path, capsys):
+    js, cache = tmp_path / "s.json", tmp_path / "seed_data"
+    code, _, err = _run(["bench", "frames", "--seed", "3", "--seed-scenes", "parking_lot_b",
+                         "--seed-sweeps-gt", "10", "--cache", str(cache), "--methods", "sparse,ip_fast",
+                         "--frames", "1", "10", "--json", str(js)], capsys)
+    assert code == 0, err
+    res = json.loads(js.read_text())
+    man = json.loads((cache / "manifest.json").read_text())
+    assert man["seed"] == 3 and res["header"]["manifest_sha256"] == \
+        hashlib.sha256((cache / "manifest.json").read_bytes()).hexdigest()
+    rows = [r for r in res["rows"] if r["protocol"] == "masked"]
+    assert {r["n"] for r in rows} == {1}
+    sp1 = next(r for r in rows if r["frames"] == 1 and r["method"].startswith("Sparse"))
+    sp10 = next(r for r in rows if r["frames"] == 10 and r["method"].startswith("Sparse"))
+    assert sp10["rmse"] < sp1["rmse"]       # ten sweeps cover more of the ground truth than one

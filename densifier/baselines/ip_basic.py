@@ -59,16 +59,12 @@ def _median5(key: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
     inv = _inv_of(key)
     med = cv2.medianBlur(inv, 5)
     h, w = key.shape
-    padk = np.pad(key, 2, mode="edge")   # medianBlur replicates the border
-    padv = np.pad(inv, 2, mode="edge")
-    out = key.copy()
-    found = np.zeros(key.shape, bool)
-    for dr in range(5):
-        for dc in range(5):
-            v = padv[dr:dr + h, dc:dc + w]
-            hit = (v == med) & ~found
-            out[hit] = padk[dr:dr + h, dc:dc + w][hit]
-            found |= hit
+    padv = np.pad(inv, 2, mode="edge")   # medianBlur replicates the border
+    win = np.lib.stride_tricks.sliding_window_view(padv, (5, 5))      # (H, W, 5, 5), no copy
+    pick = (win == med[:, :, None, None]).reshape(h, w, 25).argmax(-1)  # first window pixel at the median
+    rows = np.arange(h)[:, None] + pick // 5
+    cols = np.arange(w)[None, :] + pick % 5
+    out = np.pad(key, 2, mode="edge")[rows, cols]
     if where is not None:
         out = np.where(where, out, key)
     return out
