@@ -1,0 +1,254 @@
+"""Stream a bag through odometry fusion and the densifier: dense L2, D2 and calibrated L3 images.
+
+For every sweep from the N-th on, the last N sweeps are fused in the newest sweep's frame with
+KISS-ICP poses (paper Eq. 4), projected (panorama or the four virtual cameras) and densified. Each
+output frame is ``frame_NNNNNN.npz`` with float32 images ``sparse_intensity``, ``sparse_depth``,
+``intensity`` (L3, compensated), ``raw_intensity`` (L2) and ``depth`` (D2, metres) (views: each key
+prefixed ``front_``, ``left_``, ...), plus 8-bit PNG previews. The folder appears only when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+SHIPPED = {"pano": WEIGHTS_DIR / "densifier_pano.pt", "views": WEIGHTS_DIR / "densifier_views.pt"}
+VIEWS = ("front", "left", "back", "right")
+
+
+@dataclass
+class DensifyResult:
+    """float32 images, shaped like the input: ``intensity`` L3 (compensated, in [0, 1]; equals L2
+    for a model without DCM), ``raw_intensity`` L2 in [0, 1], ``depth`` D2 in metres."""
+
+    intensity: np.ndarray
+    raw_intensity: np.ndarray
+    depth: np.ndarray
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint dict (``arch``, ``kwargs``, ``state_dict``, ``mode``...); InputError if it is
+    not one."""
+    import pickle
+    import zipfile
+
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such weights file")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError,
+            zipfile.BadZipFile, AttributeError, KeyError, IndexError, TypeError) as exc:
+        raise InputError(f"{path}: not a readable densifier checkpoint "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''})") from None
+    if not isinstance(ckpt, dict) or not {"arch", "kwargs", "state_dict"} <= set(ckpt):
+        raise InputError(f"{path}: not a densifier checkpoint (needs arch, kwargs, state_dict)")
+    return ckpt
+
+
+def build_from_checkpoint(ckpt: dict, path: str | Path = "checkpoint"):
+    """Rebuild the network of a checkpoint and load its weights (InputError on any mismatch)."""
+    from densifier.registry import build_model
+
+    try:
+        model = build_model(ckpt["arch"], **dict(ckpt["kwargs"]))
+    except (KeyError, TypeError, ValueError, ImportError) as exc:
+        raise InputError(f"{path}: cannot build arch {ckpt.get('arch')!r} ({exc})") from None
+    try:
+        model.load_state_dict(ckpt["state_dict"], strict=True)
+    except (RuntimeError, KeyError, TypeError, AttributeError) as exc:
+        first = str(exc).strip().splitlines()
+        raise InputError(f"{path}: weights do not fit arch {ckpt['arch']!r} "
+                         f"({first[1].strip() if len(first) > 1 else first[0][:160]})") from None
+    return model.eval()
+
+
+def ship_weights(src: str | Path, dst: str | Path) -> None:
+    """Copy a training checkpoint without its optimizer state (for ``weights/``)."""
+    import torch
+
+    from superlidar.io.atomic import atomic_path
+
+    ckpt = load_checkpoint(src)
+    keep = {k: v for k, v in ckpt.items() if k not in ("optimizer", "torch_rng")}
+    with atomic_path(dst, suffix=".pt") as tmp:
+        torch.save(keep, tmp)
+
+
+class Densifier:
+    """Trained densifier for inference: ``Densifier.load().densify(intensity, depth)``."""
+
+    def __init__(self, model, ckpt: dict, device: str = "cpu", precision: str = "auto",
+                 path: str | Path | None = None):
+        import torch
+
+        from densifier.train import bf16_supported
+
+        self.model, self.path = model, path
+        self.arch, self.kwargs = ckpt["arch"], dict(ckpt["kwargs"])
+        self.mode = ckpt.get("mode", "pano")
+        self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
+        self.device = torch.device(device)
+        if precision not in ("auto", "bf16", "fp32"):
+            raise InputError(f"precision {precision!r}: choose auto, bf16 or fp32")
+        self.bf16 = precision == "bf16" or (precision == "auto" and bf16_supported(self.device.type))
+        self.model.to(self.device)
+        if self.device.type == "cpu":
+            self.model.to(memory_format=torch.channels_last)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, mode: str = "pano", device: str = "cpu",
+             precision: str = "auto", threads: int | None = None) -> "Densifier":
+        """Load ``path`` (None = the shipped ``weights/densifier_{mode}.pt``)."""
+        import torch
+
+        if mode not in SHIPPED:
+            raise InputError(f"mode {mode!r}: choose pano or views")
+        if path is None:
+            path = SHIPPED[mode]
+            if not path.is_file():
+                raise InputError(f"no shipped weights at {path}; train them with "
+                                 f"`superlidar train densifier --mode {mode}` or pass a weights file")
+        if threads:
+            torch.set_num_threads(int(threads))
+        ckpt = load_checkpoint(path)
+        return cls(build_from_checkpoint(ckpt, path), ckpt, device, precision, path)
+
+    def forward(self, intensity: np.ndarray, depth: np.ndarray) -> dict:
+        import contextlib
+
+        import torch
+
+        I = torch.from_numpy(np.ascontiguousarray(intensity, np.float32))[:, None].to(self.device)
+        D = torch.from_numpy(np.ascontiguousarray(depth, np.float32))[:, None].to(self.device)
+        ctx = torch.autocast(device_type=self.device.type, dtype=torch.bfloat16) if self.bf16 \
+            else contextlib.nullcontext()
+        with torch.inference_mode(), ctx:
+            return self.model(I, D)
+
+    def densify(self, intensity: np.ndarray, depth: np.ndarray) -> DensifyResult:
+        """Dense L3, L2, D2 of sparse images (H, W) or a batch (B, H, W): intensity in [0, 1],
+        depth in metres, 0 where empty."""
+        intensity = np.asarray(intensity, dtype=np.float32)
+        depth = np.asarray(depth, dtype=np.float32)
+        if intensity.shape != depth.shape or intensity.ndim not in (2, 3):
+            raise InputError(f"intensity {intensity.shape} and depth {depth.shape} must be equal "
+                             f"(H, W) or (B, H, W) images")
+        if min(intensity.shape[-2:]) < 1 or not (np.isfinite(intensity).all() and np.isfinite(depth).all()):
+            raise InputError("intensity/depth images must be non-empty and finite")
+        single = intensity.ndim == 2
+        if single:
+            intensity, depth = intensity[None], depth[None]
+        out = self.forward(intensity, depth)
+        L2 = out["intensity"].float().cpu().numpy()[:, 0]
+        D2 = out["depth"].float().cpu().numpy()[:, 0]
+        L3 = out["compensated"].float().cpu().numpy()[:, 0] if "compensated" in out else L2
+        res = [np.ascontiguousarray(np.clip(L3, 0.0, 1.0), np.float32),
+               np.ascontiguousarray(np.clip(L2, 0.0, 1.0), np.float32),
+               np.ascontiguousarray(np.maximum(D2, 0.0), np.float32)]
+        if single:
+            res = [r[0] for r in res]
+        return DensifyResult(*res)
+
+
+# ------------------------------------------------------------------------------------------ #
+# `superlidar densify BAG`
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one input (N)")
+    p.add_argument("--mode", choices=("pano", "views"), default="pano")
+    p.add_argument("--weights", default=None, help="checkpoint (default: weights/densifier_<mode>.pt)")
+    p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
+    p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
+    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
+    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto")
+    p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
+    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
+
+
+def _preview(path: Path, rows: list[np.ndarray]) -> None:
+    import cv2
+
+    from superlidar.io.atomic import atomic_path
+
+    img = np.concatenate([np.clip(r, 0, 1) for r in rows], 0)
+    with atomic_path(path, suffix=".png") as tmp:
+        cv2.imwrite(str(tmp), (img * 255 + 0.5).astype(np.uint8))
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from superlidar import viz
+    from superlidar.io import read_scans
+    from superlidar.io.atomic import atomic_path, save_npz
+    from superlidar.project_cmd import fused_frames, project_images
+
+    if args.frames < 1:
+        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.stride < 1:
+        raise InputError(f"--stride must be at least 1, got {args.stride}")
+    if not Path(args.bag).exists():
+        raise InputError(f"{args.bag}: no such bag")
+    dens = Densifier.load(args.weights, mode=args.mode, precision=args.precision)
+    if dens.mode != args.mode:
+        raise InputError(f"{dens.path}: weights were trained for mode {dens.mode!r}, not {args.mode!r}")
+    names = ("",) if args.mode == "pano" else tuple(f"{v}_" for v in VIEWS)
+    out = Path(args.out)
+    written, t_net, poses = 0, [], []
+    with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
+        tmp.mkdir(parents=True)
+        scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
+        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, "odometry")):
+            poses.append(T)
+            if k % args.stride:
+                continue
+            imgs = project_images(fused, args.mode, args.pitch)
+            I = np.stack([imgs[f"{n}intensity"] for n in names])
+            D = np.stack([imgs[f"{n}depth"] for n in names])
+            t0 = time.perf_counter()
+            r = dens.densify(I, D)
+            t_net.append(time.perf_counter() - t0)
+            arrays = {"stamp": np.float64(scan.stamp), "pose": np.asarray(T, np.float64)}
+            for j, n in enumerate(names):
+                arrays.update({f"{n}sparse_intensity": I[j], f"{n}sparse_depth": D[j],
+                               f"{n}intensity": r.intensity[j], f"{n}raw_intensity": r.raw_intensity[j],
+                               f"{n}depth": r.depth[j]})
+            stem = f"frame_{i:06d}"
+            save_npz(tmp / f"{stem}.npz", **arrays)
+            if not args.no_previews:
+                for j, n in enumerate(names):
+                    _preview(tmp / f"{stem}_{n or 'pano_'}preview.png",
+                             [I[j], r.raw_intensity[j], r.intensity[j], r.depth[j] / 40.0])
+            viz.set_frame(rec, i, scan.stamp)
+            viz.log_pose(rec, f"{viz.WORLD}/sensor", T)
+            viz.log_trajectory(rec, f"{viz.WORLD}/trajectory", poses)
+            for j, n in enumerate(names):
+                ent = f"densify/{n[:-1] or 'pano'}"
+                viz.log_image(rec, f"{ent}/sparse", I[j])
+                viz.log_image(rec, f"{ent}/L2", r.raw_intensity[j])
+                viz.log_image(rec, f"{ent}/L3", r.intensity[j])
+                viz.log_depth(rec, f"{ent}/D2", r.depth[j])
+            written += 1
+            if args.max_frames is not None and written >= args.max_frames:
+                break
+        if written == 0:
+            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to densify")
+    ms = 1000 * float(np.median(t_net))
+    print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each; network median "
+          f"{ms:.0f} ms/frame, {'bf16' if dens.bf16 else 'fp32'}) to {out}"
+          + (f"; recording {args.rrd}" if args.rrd else ""))
+    return 0

@@ -1,0 +1,410 @@
+"""The densification network of the paper (Sec. III-C): U-Net + AFM -> (L2, D2) -> DCM -> L3.
+
+* Input: ``intensity`` L1 (B, 1, H, W) in [0, 1] and ``depth`` D1 (B, 1, H, W) in metres, 0 where
+  empty. Depth is normalised inside the model as ``D1 / depth_scale`` (``depth_scale`` = 40 m, the
+  MID-360's range at 10 % reflectivity); D2 comes out in metres again.
+* Encoder: four blocks of two 3x3 conv + ReLU, each followed by 2x average pooling; the Adaptive
+  Fusion Module (AFM) at 1/16 resolution; decoder: four blocks of a 2x2 transposed convolution,
+  concatenation of the encoder skip and two 3x3 conv + ReLU; a 1x1 head gives
+  ``L2 = sigmoid(.)`` (in [0, 1]) and ``D2 = depth_scale * softplus(.)`` (positive metres).
+* Dynamic Compensation Module (DCM, Eq. 9-10): D2 is back-projected along every pixel's unit
+  bearing, normals come from local PCA of the 3x3 neighbourhood (smallest eigenvector, closed
+  form), ``cos(alpha) = |d . n|``, and a three-layer 3x3 CNN on (L2, R, cos alpha) predicts the
+  positive per-pixel parameters (xi, beta, gamma, lambda, kappa) of
+  ``L3 = L2 g(R) / (cos(alpha) kappa)``, ``g(R) = (xi R^2 + beta R + gamma) exp(-lambda R) / eta(R)``.
+
+Panorama wrap (``circular=True``): every convolution pads the azimuth (W) circularly and the rows with
+zeros. The network halves the image four times, so it runs on a width that is a multiple of 16: an
+image whose width is not (1380 = 86.25 * 16) is first extended by wrapping its own opposite
+columns (1380 -> 1392: 6 columns from each edge copied to the other side), run with circular
+padding on that strip and cropped back. Pixels within 6 columns of the seam see exact neighbours;
+deeper features see a seam that skips 12 columns (3 deg) instead of wrapping exactly. With a width
+that is a multiple of 16 the wrap is exact (rolling the input rolls the output). Rows that are not
+a multiple of 16 are zero-padded at the bottom and cropped.
+
+Precision: the U-Net runs under the caller's autocast (bf16 on CPUs with AMX); the deformable
+convolution (no bf16 kernel in torchvision) and the whole DCM (normals, exp, division) run in fp32.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torchvision.ops import DeformConv2d
+
+DEPTH_SCALE = 40.0
+
+
+# --------------------------------------------------------------------------------------------- #
+# padding helpers
+
+
+def wrap_w(x: torch.Tensor, p: int) -> torch.Tensor:
+    """Extend W by ``p`` columns on each side taken from the opposite edge (azimuth wrap; an image
+    narrower than ``p`` is tiled)."""
+    if not p:
+        return x
+    W = x.shape[-1]
+    if p > W:
+        reps = -(-p // W)
+        t = torch.cat([x] * (2 * reps + 1), -1)
+        return t[..., reps * W - p:(reps + 1) * W + p]
+    return torch.cat([x[..., W - p:], x, x[..., :p]], -1)
+
+
+class Conv(nn.Module):
+    """k x k convolution (dilation ``d``): rows zero-padded, W padding wrapped when ``circular``
+    (zeros otherwise)."""
+
+    def __init__(self, cin: int, cout: int, k: int = 3, dilation: int = 1, circular: bool = True):
+        super().__init__()
+        self.p = dilation * (k // 2)
+        self.circular = circular
+        self.conv = nn.Conv2d(cin, cout, k, dilation=dilation,
+                              padding=(self.p, 0) if circular else self.p)
+
+    def forward(self, x):
+        return self.conv(wrap_w(x, self.p) if self.circular else x)
+
+
+class DoubleConv(nn.Module):
+    """Two 3x3 conv + ReLU (the paper's encoder/decoder block body)."""
+
+    def __init__(self, cin: int, cout: int, circular: bool):
+        super().__init__()
+        self.c1 = Conv(cin, cout, 3, circular=circular)
+        self.c2 = Conv(cout, cout, 3, circular=circular)
+
+    def forward(self, x):
+        return F.relu(self.c2(F.relu(self.c1(x))))
+
+
+# --------------------------------------------------------------------------------------------- #
+# AFM
+
+
+class AdaptiveFusion(nn.Module):
+    """Adaptive Fusion Module (Sec. III-C): parallel 3x3 convolutions dilated at ``rates`` and a
+    deformable 3x3 convolution (on a 1x1-reduced copy of the features, a quarter of the channels)
+    whose offsets come from a learned 3x3 branch (zero-initialised, so it starts as a regular
+    convolution); the branch outputs are concatenated, fused by a 1x1
+    convolution and added to the input (residual)."""
+
+    def __init__(self, channels: int, rates=(1, 2, 4, 6), branch: int | None = None,
+                 circular: bool = True):
+        super().__init__()
+        b = branch or max(8, channels // 2)
+        self.circular = circular
+        self.dilated = nn.ModuleList([Conv(channels, b, 3, dilation=r, circular=circular) for r in rates])
+        self.offset = nn.Conv2d(channels, 2 * 9, 3, padding=1)
+        nn.init.zeros_(self.offset.weight)
+        nn.init.zeros_(self.offset.bias)
+        self.reduce = nn.Conv2d(channels, max(8, channels // 4), 1)  # cheaper deformable branch
+        self.deform = DeformConv2d(max(8, channels // 4), b, 3, padding=1)
+        self.fuse = nn.Conv2d(b * (len(rates) + 1), channels, 1)
+        self.margin = 4 if circular else 0  # columns wrapped around first (offsets may reach past 1)
+
+    def _deformable(self, x):
+        m = self.margin
+        with torch.autocast(device_type=x.device.type, enabled=False):  # no bf16 deform kernel
+            xp = wrap_w(x.float(), m)
+            y = self.deform(F.relu(self.reduce(xp)), self.offset(xp))
+        return y[..., m:y.shape[-1] - m] if m else y
+
+    def forward(self, x):
+        outs = [F.relu(c(x)) for c in self.dilated]
+        outs.append(F.relu(self._deformable(x)).to(outs[0].dtype))
+        return F.relu(x + self.fuse(torch.cat(outs, 1)))
+
+
+# --------------------------------------------------------------------------------------------- #
+# DCM
+
+
+def eta_torch(R: torch.Tensor, r_d: float, d: float, D: float, S_d: float) -> torch.Tensor:
+    """Near-distance factor, Eq. 7: ``eta(R) = 1 - exp(-2 r_d^2 (R + d)^2 / (D^2 S_d^2))``."""
+    return -torch.expm1(-2.0 * r_d ** 2 * (R + d) ** 2 / (D ** 2 * S_d ** 2))
+
+
+def eta_constants() -> dict:
+    """Eq. 7 constants (r_d, d, D, S_d) and the gain C of the simulator's intensity model
+    (:class:`superlidar.intensity.IntensityModel`)."""
+    try:
+        from superlidar.intensity import IntensityModel  # the sim core's physical model
+        m = IntensityModel()
+        return {"r_d": float(m.r_d), "d": float(m.d), "D": float(m.D), "S_d": float(m.S_d),
+                "C": float(m.C)}
+    except (ImportError, AttributeError):
+        # the authors' calibration values (anchors-densification.md, reflecctance_calib.cpp)
+        return {"r_d": 0.001, "d": 0.05, "D": 0.1, "S_d": 0.1, "C": 255.0 * DEPTH_SCALE ** 2}
+
+
+def smallest_eigvec_sym3(c: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """Unit eigenvector of the smallest eigenvalue of symmetric 3x3 matrices, closed form.
+
+    ``c`` is (..., 6) = (a00, a11, a22, a01, a02, a12). Eigenvalues by the trigonometric
+    solution of the characteristic cubic; the eigenvector is the sign-aligned sum of the cross
+    products of the rows of ``A - lambda_min I`` (each is parallel to it). Degenerate neighbourhoods (all points equal, or on a line) give NaN-free
+    zeros, which callers replace.
+    """
+    a00, a11, a22, a01, a02, a12 = c.unbind(-1)
+    q = (a00 + a11 + a22) / 3.0
+    p1 = a01 ** 2 + a02 ** 2 + a12 ** 2
+    p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
+    p = torch.sqrt(torch.clamp(p2 / 6.0, min=0.0))
+    ps = torch.clamp(p, min=1e-30)
+    b00, b11, b22 = (a00 - q) / ps, (a11 - q) / ps, (a22 - q) / ps
+    b01, b02, b12 = a01 / ps, a02 / ps, a12 / ps
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
+    r = torch.clamp(det / 2.0, -1.0, 1.0)
+    phi = torch.acos(r) / 3.0
+    lam = q + 2.0 * p * torch.cos(phi + 2.0 * math.pi / 3.0)  # smallest eigenvalue
+    r0 = torch.stack([a00 - lam, a01, a02], -1)
+    r1 = torch.stack([a01, a11 - lam, a12], -1)
+    r2 = torch.stack([a02, a12, a22 - lam], -1)
+    c01, c02, c12 = torch.linalg.cross(r0, r1), torch.linalg.cross(r0, r2), torch.linalg.cross(r1, r2)
+    # all three are parallel to the eigenvector when lambda_min is simple: add them sign-aligned
+    # to the first (no argmax/gather; a zero candidate adds nothing)
+    s02 = torch.where((c01 * c02).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    v = c01 + s02 * c02
+    s12 = torch.where((v * c12).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    v = v + s12 * c12
+    n = v.norm(dim=-1, keepdim=True)
+    scale = ((a00 + a11 + a22) ** 2)[..., None]
+    good = n > eps * torch.clamp(scale, min=1e-30)
+    return torch.where(good, v / torch.clamp(n, min=1e-30), torch.zeros_like(v))
+
+
+def pca_normals(points: torch.Tensor, circular: bool, k: int = 3, stride: int = 1) -> torch.Tensor:
+    """Per-pixel unit normals (B, 3, H, W) of a point image (B, 3, H, W) by local PCA.
+
+    ``stride=1``: the k x k neighbourhood of every pixel. ``stride=2``: one PCA per 2x2 block over
+    the 4x4 window centred on that block (its pixels and their ring of neighbours), shared by the
+    block's four pixels: 4x fewer eigen-solves, which keeps the DCM within the CPU budget.
+    W wraps when ``circular``; border rows (and columns otherwise) are replicated. The covariance
+    ``E[p p^T] - E[p] E[p]^T`` comes from box filters; in fp32 its cancellation error at 40 m is
+    ~1e-4 m^2 against a neighbourhood spread of ~2e-2 m^2 (a normal error of ~0.3 deg).
+    Degenerate neighbourhoods give the zero vector.
+    """
+    P = points.float()
+    B, _, H, W = P.shape
+    x, y, z = P[:, 0], P[:, 1], P[:, 2]
+    f = torch.cat([P, torch.stack([x * x, y * y, z * z, x * y, x * z, y * z], 1)], 1)
+    if stride == 1:
+        p = k // 2
+        f = F.pad(wrap_w(f, p), (0, 0, p, p), mode="replicate") if circular else \
+            F.pad(f, (p, p, p, p), mode="replicate")
+        E = F.avg_pool2d(f, k, stride=1)
+    elif stride == 2:
+        eh, ew = H % 2, W % 2
+        f = F.pad(f, (0, ew, 0, eh), mode="replicate") if (eh or ew) else f
+        f = F.pad(wrap_w(f, 1), (0, 0, 1, 1), mode="replicate") if circular and not ew else \
+            F.pad(f, (1, 1, 1, 1), mode="replicate")
+        E = F.avg_pool2d(f, 4, stride=2)
+    else:
+        raise ValueError("stride must be 1 or 2")
+    m = E[:, :3]
+    cov = E[:, 3:] - torch.stack([m[:, 0] * m[:, 0], m[:, 1] * m[:, 1], m[:, 2] * m[:, 2],
+                                  m[:, 0] * m[:, 1], m[:, 0] * m[:, 2], m[:, 1] * m[:, 2]], 1)
+    v = smallest_eigvec_sym3(cov.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+    if stride == 2:
+        v = v.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)[:, :, :H, :W]
+    return v.contiguous()
+
+
+def compensate(L2: torch.Tensor, R: torch.Tensor, cos_alpha: torch.Tensor, xi, beta, gamma, lam,
+               kappa, eta: torch.Tensor) -> torch.Tensor:
+    """Eq. 9-10: ``L3 = L2 * (xi R^2 + beta R + gamma) exp(-lambda R) / eta(R) / (cos(alpha) kappa)``."""
+    g = (xi * R * R + beta * R + gamma) * torch.exp(-lam * R) / eta
+    return L2 * g / (cos_alpha * kappa)
+
+
+class DynamicCompensation(nn.Module):
+    """Dynamic Compensation Module (Sec. III-C, Eq. 9-10), computed in fp32.
+
+    The CNN sees (L2, R / depth_scale, cos alpha) and its five outputs ``o`` go through softplus
+    ``sp`` and fixed scales: ``xi = x0 sp``, ``beta = x0 s sp``, ``gamma = x0 s^2 sp``,
+    ``lambda = sp / s``, ``kappa = sp + 1e-3`` (s = depth_scale, ``x0 = 255 / C`` from the
+    intensity model's gain, so that at initialisation, xi = x0 and the rest ~0, L3 is the
+    physical inverse of Eq. 6: ``rho = I R^2 / (C eta cos alpha)``). Safety: ``R >= r_min``, ``cos(alpha) >= cos_min``, ``eta >= 1e-4``,
+    L3 clamped to [0, l3_max]. The normals are computed from D2 without gradient (PCA of a
+    noisy network output is not a useful training signal); R keeps its gradient. The small CNN
+    follows the caller's bf16 autocast; everything after it (Eq. 9-10) is fp32.
+    """
+
+    def __init__(self, hidden: int = 16, depth_scale: float = DEPTH_SCALE, cos_min: float = 0.1,
+                 r_min: float = 0.1, l3_max: float = 4.0, circular: bool = True,
+                 eta_params: dict | None = None, normal_window: int = 3, normal_stride: int = 2):
+        super().__init__()
+        self.depth_scale = float(depth_scale)
+        self.cos_min, self.r_min, self.l3_max = float(cos_min), float(r_min), float(l3_max)
+        self.circular = circular
+        self.normal_window, self.normal_stride = int(normal_window), int(normal_stride)
+        params = dict(eta_params or eta_constants())
+        self.xi_scale = 255.0 / float(params.pop("C", 255.0 * self.depth_scale ** 2))
+        self.eta_params = {k: float(params[k]) for k in ("r_d", "d", "D", "S_d")}
+        self.c1 = Conv(3, hidden, 3, circular=circular)
+        self.c2 = Conv(hidden, hidden, 3, circular=circular)
+        self.c3 = Conv(hidden, 5, 3, circular=circular)
+        # start at the physical inverse: sp(xi) = 1, beta, gamma, lambda ~ 0, kappa = 1
+        nn.init.normal_(self.c3.conv.weight, std=1e-3)
+        with torch.no_grad():
+            self.c3.conv.bias.copy_(torch.tensor([0.5413, -6.0, -8.0, -6.0, 0.5413]))
+
+    def parameters_from(self, L2, R, cos_alpha, autocast: bool = False):
+        """The five positive per-pixel parameters (xi, beta, gamma, lambda, kappa), each (B,1,H,W)."""
+        x = torch.cat([L2, R / self.depth_scale, cos_alpha], 1)
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
+            o = self.c3(F.relu(self.c2(F.relu(self.c1(x)))))
+        o = F.softplus(o.float())
+        s, x0 = self.depth_scale, self.xi_scale
+        xi, beta, gamma, lam, kappa = o.unbind(1)
+        return (x0 * xi[:, None], x0 * s * beta[:, None], x0 * s * s * gamma[:, None],
+                lam[:, None] / s, kappa[:, None] + 1e-3)
+
+    def forward(self, L2, D2, bearings):
+        cnn_bf16 = torch.is_autocast_enabled(L2.device.type) and \
+            torch.get_autocast_dtype(L2.device.type) == torch.bfloat16
+        with torch.autocast(device_type=L2.device.type, enabled=False):
+            L2, D2 = L2.float(), D2.float()
+            R = torch.clamp(D2, min=self.r_min)
+            with torch.no_grad():
+                pts = bearings * R.detach()
+                n = pca_normals(pts, self.circular, self.normal_window, self.normal_stride)
+                cos = (bearings * n).sum(1, keepdim=True).abs()
+                cos = torch.where(n.abs().sum(1, keepdim=True) > 0, cos, torch.ones_like(cos))
+                cos = torch.clamp(cos, self.cos_min, 1.0)
+            xi, beta, gamma, lam, kappa = self.parameters_from(L2, R, cos, cnn_bf16)
+            eta = torch.clamp(eta_torch(R, **self.eta_params), min=1e-4)
+            L3 = compensate(L2, R, cos, xi, beta, gamma, lam, kappa, eta)
+            L3 = torch.clamp(L3, 0.0, self.l3_max)
+        return L3, {"cos_alpha": cos, "normals": n, "xi": xi, "beta": beta, "gamma": gamma,
+                    "lambda": lam, "kappa": kappa, "eta": eta}
+
+
+# --------------------------------------------------------------------------------------------- #
+# bearings
+
+
+def unit_bearings(geometry: str, height: int, width: int, fov_up_deg: float = 52.0,
+                  fov_down_deg: float = -7.0, hfov_deg: float = 90.0) -> np.ndarray:
+    """(3, H, W) unit ray of every pixel centre, from :mod:`superlidar.projection`.
+
+    ``geometry="pano"``: the panorama; ``"view"``: a virtual camera, in its own frame (all four
+    views share it; ``cos(alpha)`` does not depend on the frame the rays and normals are in).
+    """
+    from superlidar.projection import PanoramicProjection, VirtualCameraRig
+
+    if geometry == "pano":
+        b = PanoramicProjection(width=width, height=height, fov_up_deg=fov_up_deg,
+                                fov_down_deg=fov_down_deg).pixel_bearings()
+    elif geometry == "view":
+        b = VirtualCameraRig(width=width, height=height, hfov_deg=hfov_deg, yaws_deg=(0,),
+                             fov_up_deg=fov_up_deg, fov_down_deg=fov_down_deg,
+                             pitch_deg=0.0).pixel_bearings("front")
+    else:
+        raise ValueError(f"unknown geometry {geometry!r} (pano or view)")
+    return np.ascontiguousarray(b.transpose(2, 0, 1), dtype=np.float32)
+
+
+# --------------------------------------------------------------------------------------------- #
+# the network
+
+
+class SuperDensifier(nn.Module):
+    """U-Net + AFM + DCM (paper Sec. III-C). ``forward(intensity, depth) -> dict`` with
+    ``"intensity"`` (L2), ``"depth"`` (D2, metres) and, with the DCM, ``"compensated"`` (L3). ``width`` is the first block's channel count (then 2x, 4x, 8x).
+
+    ``geometry`` ("pano" or "view") and the field of view pick the per-pixel bearings the DCM
+    back-projects with; they are built for each input size on first use and cached.
+    """
+
+    def __init__(self, width: int = 16, afm: bool = True, dcm: bool = True, circular: bool = True,
+                 geometry: str = "pano", fov_up_deg: float = 52.0, fov_down_deg: float = -7.0,
+                 hfov_deg: float = 90.0, depth_scale: float = DEPTH_SCALE, afm_rates=(1, 2, 4, 6),
+                 dcm_hidden: int = 16, cos_min: float = 0.1, eta_params: dict | None = None):
+        super().__init__()
+        self.width, self.use_afm, self.use_dcm, self.circular = int(width), bool(afm), bool(dcm), bool(circular)
+        self.geometry = geometry
+        self.fov = dict(fov_up_deg=float(fov_up_deg), fov_down_deg=float(fov_down_deg),
+                        hfov_deg=float(hfov_deg))
+        self.depth_scale = float(depth_scale)
+        c = [self.width, 2 * self.width, 4 * self.width, 8 * self.width]
+        self.enc = nn.ModuleList([DoubleConv(2 if i == 0 else c[i - 1], c[i], self.circular) for i in range(4)])
+        self.pool = nn.AvgPool2d(2)
+        self.afm = AdaptiveFusion(c[3], tuple(afm_rates), circular=self.circular) if self.use_afm else nn.Identity()
+        ups, decs = [], []
+        cin = c[3]
+        for i in reversed(range(4)):
+            ups.append(nn.ConvTranspose2d(cin, c[i], 2, stride=2))
+            decs.append(DoubleConv(2 * c[i], c[i], self.circular))
+            cin = c[i]
+        self.up, self.dec = nn.ModuleList(ups), nn.ModuleList(decs)
+        self.head = nn.Conv2d(c[0], 2, 1)
+        self.dcm = DynamicCompensation(dcm_hidden, self.depth_scale, cos_min, circular=self.circular,
+                                       eta_params=eta_params) if self.use_dcm else None
+        self._bearings: dict = {}
+        for m in self.modules():
+            if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)) and m is not getattr(self.afm, "offset", None) \
+                    and (self.dcm is None or m is not self.dcm.c3.conv):
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+
+    def bearings(self, height: int, width: int, device, dtype=torch.float32) -> torch.Tensor:
+        key = (height, width, str(device))
+        if key not in self._bearings:
+            b = unit_bearings(self.geometry, height, width, **self.fov)
+            self._bearings[key] = torch.from_numpy(b).to(device=device, dtype=dtype)[None]
+        return self._bearings[key]
+
+    def _pad(self, x):
+        """Pad to multiples of 16: W by wrapping (circular) or zeros, H by zeros at the bottom."""
+        H, W = x.shape[-2:]
+        ph, pw = (-H) % 16, (-W) % 16
+        left = pw // 2
+        if pw:
+            if self.circular:
+                x = torch.cat([x[..., W - left:], x, x[..., :pw - left]], -1) if left else \
+                    torch.cat([x, x[..., :pw]], -1)
+            else:
+                x = F.pad(x, (left, pw - left, 0, 0))
+        if ph:
+            x = F.pad(x, (0, 0, 0, ph))
+        return x, (H, W, left)
+
+    def unet(self, intensity, depth):
+        x = torch.cat([intensity, depth / self.depth_scale], 1)
+        x, (H, W, left) = self._pad(x)
+        x = x.contiguous(memory_format=torch.channels_last)  # ~2-3x faster convs on CPU
+        skips = []
+        for blk in self.enc:
+            x = blk(x)
+            skips.append(x)
+            x = self.pool(x)
+        x = self.afm(x)
+        for up, dec, skip in zip(self.up, self.dec, reversed(skips)):
+            x = dec(torch.cat([up(x), skip], 1))
+        out = self.head(x)[..., :H, left:left + W].float()
+        L2 = torch.sigmoid(out[:, 0:1])
+        D2 = F.softplus(out[:, 1:2]) * self.depth_scale
+        return L2, D2
+
+    def forward(self, intensity: torch.Tensor, depth: torch.Tensor, return_aux: bool = False) -> dict:
+        L2, D2 = self.unet(intensity, depth)
+        out = {"intensity": L2, "depth": D2}
+        if self.dcm is not None:
+            b = self.bearings(L2.shape[-2], L2.shape[-1], L2.device)
+            L3, aux = self.dcm(L2, D2, b)
+            out["compensated"] = L3
+            if return_aux:
+                out["aux"] = aux
+        return out
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

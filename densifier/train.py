@@ -1,0 +1,379 @@
+"""Train a densifier (ours or a learned baseline) on a superlidar dataset.
+
+Losses (masked to pixels where the dense ground truth has a return): L1 of L2 against the dense
+intensity, L1 of D2 / 40 m against the dense depth, and L1 of L3 against the true surface
+reflectance (where it is known). Inputs are motion-augmented sweeps (paper Eq. 5) projected on the
+fly, unless --no-augment. Seeded: every step draws its samples and augmentation from (seed, step,
+rank), so --resume continues exactly (same weights as an uninterrupted run) when the run is
+step-limited; with --minutes the learning-rate schedule follows the wall-clock budget.
+Runs as one process or under `torchrun --nproc_per_node N` (DistributedDataParallel; gloo on CPU,
+nccl on GPU). Writes RUN/last.pt, RUN/best.pt (lowest validation loss), RUN/curve.png, RUN/log.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+CKPT_FORMAT = "superlidar-densifier/1"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset folder (manifest.json)")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, curve)")
+    p.add_argument("--arch", default="ours", help="ours | s2d | pncnn | lidarnet | released")
+    p.add_argument("--mode", default="pano", choices=("pano", "views"))
+    p.add_argument("--width", type=int, default=None, help="channels of the first block (ours: 16)")
+    p.add_argument("--no-afm", action="store_true", help="ablation: no Adaptive Fusion Module")
+    p.add_argument("--no-dcm", action="store_true", help="ablation: no Dynamic Compensation Module")
+    p.add_argument("--no-augment", action="store_true",
+                   help="train on the stored sparse_N images (no motion augmentation)")
+    p.add_argument("--augment-off", default="",
+                   help="comma list of augmentation parts to switch off: "
+                        "sample,motion,nonlinear,noise,flip_roll")
+    p.add_argument("--sweeps", type=int, default=5, help="N sweeps fused into one input")
+    p.add_argument("--steps", type=int, default=None,
+                   help="optimizer steps (default 3000, or unlimited with --minutes)")
+    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget; stops cleanly")
+    p.add_argument("--batch", type=int, default=2, help="samples per step and process")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
+    p.add_argument("--w-comp", type=float, default=1.0, help="weight of the L3 loss")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"),
+                   help="auto: bf16 autocast where the CPU (AVX512-BF16/AMX) or GPU supports it")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per process")
+    p.add_argument("--ckpt-every", type=int, default=100, help="steps between checkpoints")
+    p.add_argument("--val-samples", type=int, default=12, help="validation samples per check")
+    p.add_argument("--no-progress", action="store_true")
+
+
+# ------------------------------------------------------------------------------------------ #
+
+
+def bf16_supported(device: str) -> bool:
+    import torch
+
+    if device == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:
+        return False
+
+
+def masked_l1(pred, target, mask):
+    import torch
+
+    m = mask.to(pred.dtype)
+    return (torch.abs(pred - target) * m).sum() / torch.clamp(m.sum(), min=1.0)
+
+
+def losses(out: dict, batch: dict, depth_scale: float = 40.0, w_depth: float = 1.0,
+           w_comp: float = 1.0) -> dict:
+    """Masked L1 losses of one batch: ``{"total", "intensity", "depth", "compensated"}``."""
+    valid = batch["dense_depth"] > 0
+    li = masked_l1(out["intensity"].float(), batch["dense_intensity"], valid)
+    ld = masked_l1(out["depth"].float() / depth_scale, batch["dense_depth"] / depth_scale, valid)
+    total = li + w_depth * ld
+    res = {"intensity": li, "depth": ld}
+    if "compensated" in out and w_comp > 0:
+        rv = valid & (batch["reflectance"] > 0)
+        lc = masked_l1(out["compensated"].float(), batch["reflectance"], rv)
+        total = total + w_comp * lc
+        res["compensated"] = lc
+    res["total"] = total
+    return res
+
+
+def lr_at(step: int, steps: int, base: float, frac_time: float | None = None, warmup: int = 50) -> float:
+    """Linear warm-up then cosine to 5 % of ``base``; progress is the larger of step/steps and
+    the share of the time budget used."""
+    p = step / max(1, steps)
+    if frac_time is not None:
+        p = max(p, frac_time)
+    p = min(max(p, 0.0), 1.0)
+    return base * min(1.0, (step + 1) / warmup) * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * p)))
+
+
+def step_seed(seed: int, step: int, rank: int) -> int:
+    return int(np.random.SeedSequence([seed, step, rank]).generate_state(1)[0])
+
+
+def plot_curve(path: Path, history: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from superlidar.io.atomic import atomic_path
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    tr = [(h["step"], h["train"]) for h in history if "train" in h]
+    va = [(h["step"], h["val"]) for h in history if "val" in h]
+    if tr:
+        ax.plot(*zip(*tr), label="train (masked L1, total)", lw=1)
+    if va:
+        ax.plot(*zip(*va), "o-", label="val", ms=3)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def save_checkpoint(path: Path, ckpt: dict) -> None:
+    import torch
+
+    from superlidar.io.atomic import atomic_path
+
+    with atomic_path(path, suffix=".pt") as tmp:
+        torch.save(ckpt, tmp)
+
+
+def validate(model, data, n: int, device, precision_ctx, args) -> dict:
+    import torch
+
+    from densifier.data import collate
+
+    if len(data) == 0:
+        return {}
+    idx = np.linspace(0, len(data) - 1, min(n, len(data))).round().astype(int)
+    tot, li, psnr = [], [], []
+    model.eval()
+    with torch.no_grad():
+        for i in idx:
+            b = {k: v.to(device) for k, v in collate([data.get(int(i))]).items()}
+            with precision_ctx():
+                out = model(b["intensity"], b["depth"])
+            ls = losses(out, b, w_depth=args.w_depth, w_comp=args.w_comp)
+            tot.append(float(ls["total"]))
+            li.append(float(ls["intensity"]))
+            valid = b["dense_depth"] > 0
+            mse = float(((out["intensity"].float() - b["dense_intensity"]) ** 2)[valid].mean()) \
+                if valid.any() else float("nan")
+            psnr.append(10 * math.log10(1.0 / max(mse, 1e-12)))
+    model.train()
+    return {"val": float(np.mean(tot)), "val_intensity_l1": float(np.mean(li)),
+            "val_psnr_l2": float(np.mean(psnr))}
+
+
+def run(args) -> int:
+    import contextlib
+
+    import torch
+    import torch.distributed as dist
+    from tqdm import tqdm
+
+    from densifier.augment import AugmentConfig
+    from densifier.data import DensifierData, collate
+    from densifier.model import eta_constants
+    from densifier.registry import ARCHS, build_model, default_kwargs
+
+    if args.arch not in ARCHS:
+        raise InputError(f"unknown --arch {args.arch!r}; choose one of {', '.join(ARCHS)}")
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    if args.device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    else:
+        device = args.device
+    if device == "cuda":
+        torch.cuda.set_device(local_rank)
+        dev = torch.device("cuda", local_rank)
+    else:
+        dev = torch.device("cpu")
+        torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 2) // world))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    main = rank == 0
+    use_bf16 = args.precision == "bf16" or (args.precision == "auto" and bf16_supported(device))
+    if args.precision == "bf16" and not bf16_supported(device):
+        raise InputError("--precision bf16: this device has no bf16 support")
+
+    def precision_ctx():
+        return torch.autocast(device_type=dev.type, dtype=torch.bfloat16) if use_bf16 \
+            else contextlib.nullcontext()
+
+    out_dir = Path(args.out)
+    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
+    off = {s.strip() for s in args.augment_off.split(",") if s.strip()}
+    bad = off - {"sample", "motion", "nonlinear", "noise", "flip_roll"}
+    if bad:
+        raise InputError(f"--augment-off: unknown part(s) {', '.join(sorted(bad))}")
+    aug = None if args.no_augment else AugmentConfig(n_sweeps=args.sweeps, **{k: False for k in off})
+    train = DensifierData(args.data, "train", args.mode, args.sweeps, augment=aug)
+    val = DensifierData(args.data, "val", args.mode, args.sweeps, augment=None)
+    if len(train) == 0:
+        raise InputError(f"{args.data}: no static {args.mode} samples in the train split")
+    if len(val) == 0:
+        val = DensifierData(args.data, "train", args.mode, args.sweeps, augment=None)
+
+    resume_ckpt = None
+    if args.resume:
+        if not last_path.is_file():
+            raise InputError(f"--resume: {last_path} does not exist")
+        resume_ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
+        kwargs, arch = resume_ckpt["kwargs"], resume_ckpt["arch"]
+    else:
+        arch = args.arch
+        kwargs = default_kwargs(arch, args.mode, args.width, afm=not args.no_afm, dcm=not args.no_dcm)
+        if arch == "ours":
+            kwargs["eta_params"] = eta_constants()
+            if args.width is None:
+                kwargs["width"] = 16
+            pano, rig = train.pano, train.rig
+            src = pano if args.mode == "pano" else rig
+            kwargs.update(fov_up_deg=float(src.fov_up_deg), fov_down_deg=float(src.fov_down_deg))
+            if args.mode == "views":
+                kwargs["hfov_deg"] = float(rig.hfov_deg)
+    torch.manual_seed(args.seed)
+    model = build_model(arch, **kwargs).to(dev)
+    if dev.type == "cpu":
+        model = model.to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    start, history, best_val, wall_before = 0, [], float("inf"), 0.0
+    if resume_ckpt is not None:
+        model.load_state_dict(resume_ckpt["state_dict"])
+        opt.load_state_dict(resume_ckpt["optimizer"])
+        start, history = int(resume_ckpt["step"]), list(resume_ckpt.get("history", []))
+        best_val = float(resume_ckpt.get("best_val", float("inf")))
+        wall_before = float(resume_ckpt.get("train", {}).get("wall_s", 0.0))
+        if "torch_rng" in resume_ckpt:
+            torch.set_rng_state(resume_ckpt["torch_rng"])
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    steps = args.steps if args.steps is not None else (10 ** 9 if args.minutes else 3000)
+    if resume_ckpt is not None and args.steps is None:
+        steps = int(resume_ckpt.get("train", {}).get("steps", steps))
+    budget = args.minutes * 60.0 if args.minutes else None
+    t_start = time.perf_counter()
+    bar = tqdm(total=None if budget and args.steps is None else steps, initial=start,
+               disable=not main or args.no_progress, desc=f"train {arch}/{args.mode}",
+               dynamic_ncols=True)
+    ema = None
+
+    def checkpoint(step: int, val_stats: dict) -> None:
+        nonlocal best_val
+        info = {"seed": args.seed, "steps": steps, "batch": args.batch, "world_size": world,
+                "precision": "bf16" if use_bf16 else "fp32", "device": str(dev),
+                "wall_s": wall_before + time.perf_counter() - t_start,
+                "machine": f"{platform.machine()} {platform.processor() or ''} "
+                           f"{os.cpu_count()} cpus".strip(),
+                "data": str(Path(args.data).resolve()), "augment": aug is not None,
+                "augment_off": sorted(off), "sweeps": args.sweeps, "lr": args.lr,
+                "minutes": args.minutes}
+        ckpt = {"format": CKPT_FORMAT, "arch": arch, "kwargs": kwargs, "mode": args.mode,
+                "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
+                "step": step, "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(),
+                "best_val": best_val, "history": history, "train": info,
+                "projection": train.manifest.get("projection", {}), "val": val_stats}
+        if val_stats and val_stats["val"] < best_val:
+            best_val = val_stats["val"]
+            ckpt["best_val"] = best_val
+            save_checkpoint(best_path, ckpt)
+        elif not best_path.exists():
+            save_checkpoint(best_path, ckpt)
+        save_checkpoint(last_path, ckpt)
+        plot_curve(out_dir / "curve.png", history)
+
+    step = start
+    last_ckpt = start
+    while step < steps:
+        frac = None
+        stop = False
+        if budget is not None:
+            used = time.perf_counter() - t_start
+            frac = (wall_before + used) / budget  # the budget counts earlier runs of a resume
+            stop = frac >= 1.0
+        if world > 1:
+            t = torch.tensor([frac if frac is not None else -1.0, 1.0 if stop else 0.0], dtype=torch.float64)
+            dist.broadcast(t, 0)
+            frac = None if t[0] < 0 else float(t[0])
+            stop = bool(t[1] > 0)
+        if stop:
+            break
+        rng = np.random.default_rng(step_seed(args.seed, step, rank))
+        torch.manual_seed(step_seed(args.seed, step, rank))
+        idx = rng.integers(len(train), size=args.batch)
+        batch = {k: v.to(dev) for k, v in collate([train.get(int(i), rng) for i in idx]).items()}
+        lr = lr_at(step, steps, args.lr, frac)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        with precision_ctx():
+            out = net(batch["intensity"], batch["depth"])
+        ls = losses(out, batch, w_depth=args.w_depth, w_comp=args.w_comp)
+        opt.zero_grad(set_to_none=True)
+        ls["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        step += 1
+        v = float(ls["total"])
+        if not math.isfinite(v):
+            raise RuntimeError(f"loss is {v} at step {step}")
+        ema = v if ema is None else 0.95 * ema + 0.05 * v
+        if main:
+            bar.update(1)
+            bar.set_postfix(loss=f"{ema:.4f}", lr=f"{lr:.1e}")
+        if step % 10 == 0 or step == steps:
+            history.append({"step": step, "train": ema, "lr": lr})
+        if step % args.ckpt_every == 0 or step == steps:
+            if main:
+                vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
+                history.append({"step": step, **vs})
+                checkpoint(step, vs)
+            last_ckpt = step
+            if world > 1:
+                dist.barrier()
+    if main and step != last_ckpt:
+        vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
+        history.append({"step": step, **vs})
+        checkpoint(step, vs)
+    bar.close()
+    if main:
+        from superlidar.io.atomic import write_json
+        write_json(out_dir / "log.json", {"arch": arch, "kwargs": kwargs, "mode": args.mode,
+                                          "steps_done": step, "best_val": best_val,
+                                          "history": history})
+        last = next((h for h in reversed(history) if "val" in h), {})
+        print(f"trained {arch}/{args.mode} to step {step} "
+              f"({time.perf_counter() - t_start:.0f} s); val loss {last.get('val', float('nan')):.4f}, "
+              f"val PSNR(L2) {last.get('val_psnr_l2', float('nan')):.2f} dB; "
+              f"checkpoints {last_path} and {best_path}")
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return 0
+
+
+def main() -> int:  # `python -m densifier.train` (what torchrun launches)
+    import sys
+
+    from superlidar.errors import InputError as _IE
+
+    p = argparse.ArgumentParser(prog="python -m densifier.train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_arguments(p)
+    try:
+        return run(p.parse_args())
+    except _IE as exc:
+        print(f"superlidar: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
