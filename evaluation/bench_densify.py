@@ -32,9 +32,12 @@ def run(args) -> int:
     data = R.open_dataset(args)
     samples = data.select(args.split, "static", args.mode, args.limit)
     notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes)
-    res, first = R.run_methods(methods, samples, f"sparse_{args.frames}", keep_first=args.fig is not None,
-                               desc="Table I")
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    from superlidar.viz import recording
+
+    with recording(args.rrd, "superlidar-bench-densify") as rec:
+        res, first = R.run_methods(methods, samples, f"sparse_{args.frames}", keep_first=args.fig is not None,
+                                   desc="Table I", rec=rec, prefix="densify")
     rows = []
     for m in methods:
         rows += R.rows_of(m, res[None][m.key], frames=args.frames)

@@ -23,12 +23,16 @@ def run(args) -> int:
     data = R.open_dataset(args)
     samples = data.select(args.split, "static", args.mode, args.limit)
     notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes)
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    from superlidar.viz import recording
+
     rows = []
-    for n in args.frames:
-        res, _ = R.run_methods(methods, samples, f"sparse_{n}", desc=f"{n} sweeps")
-        for m in methods:
-            rows += R.rows_of(m, res[None][m.key], frames=n)
+    with recording(args.rrd, "superlidar-bench-frames") as rec:
+        for n in args.frames:
+            res, _ = R.run_methods(methods, samples, f"sparse_{n}", desc=f"{n} sweeps", rec=rec,
+                                   prefix=f"frames/{n}_sweeps")
+            for m in methods:
+                rows += R.rows_of(m, res[None][m.key], frames=n)
     rows = [r for r in rows if r["target"] == "dense_intensity"]
     cols = ["frames"] + list(T.BASE_COLUMNS)
     head = T.header(T.command_line(NAME, args), data.manifest_path, samples=len(samples),

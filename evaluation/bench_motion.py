@@ -42,8 +42,12 @@ def run(args) -> int:
             picked += [s for s in by_speed if speed_of(s) == v][: args.limit]
         by_speed = picked
     notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes)
-    res, _ = R.run_methods(methods, by_speed, "fused_5", group=speed_of, desc="motion")
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    from superlidar.viz import recording
+
+    with recording(args.rrd, "superlidar-bench-motion") as rec:
+        res, _ = R.run_methods(methods, by_speed, "fused_5", group=speed_of, desc="motion", rec=rec,
+                               prefix="motion")
     rows = []
     for v in args.speeds:
         if v not in res:

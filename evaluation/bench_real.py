@@ -79,35 +79,41 @@ def run(args) -> int:
     keys = R.parse_methods(args.methods)
     cpu = R.set_threads(args.threads)
     notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes)
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
     files = [Path(args.real) / f for f in args.files][: args.limit or None]
     per: dict[str, dict[str, list]] = {m.key: {"psnr": [], "rmse": [], "mae": [], "drmse": [], "ms": []}
                                        for m in methods}
     rows, pitches = [], {}
-    for k, path in enumerate(files):
-        inten, depth, pitch, n = project_real(path, args.mode, args.max_range)
-        pitches[str(path.relative_to(args.real) if path.is_relative_to(args.real) else path)] = round(pitch, 2)
-        valid = depth > 0
-        rng = np.random.default_rng(args.seed + k)
-        hidden = valid & (rng.random(valid.shape) < args.hide)
-        if hidden.sum() < 10:
-            raise InputError(f"{path}: too few returned pixels to hide")
-        si = np.where(hidden, 0.0, inten).astype(np.float32)
-        sd = np.where(hidden, 0.0, depth).astype(np.float32)
-        for m in methods:
-            if k == 0:
-                m.run(si, sd)  # warm-up: first call allocates
-            out, ms = R.timed(m, si, sd)
-            pi = np.clip(out["intensity"], 0.0, 1.0)
-            for key, val in (("psnr", M.psnr(pi, inten, hidden)), ("rmse", M.rmse(pi, inten, hidden)),
-                             ("mae", M.mae(pi, inten, hidden)), ("drmse", M.rmse(out["depth"], depth, hidden)),
-                             ("ms", ms)):
-                per[m.key][key].append(val)
-            rows.append({"method": m.name, "protocol": "masked", "psnr": per[m.key]["psnr"][-1], "ssim": None,
-                         "rmse": per[m.key]["rmse"][-1], "mae": per[m.key]["mae"][-1], "ms": ms,
-                         "device": m.device, "file": path.name, "returns": n,
-                         "hidden_pixels": int(hidden.sum()), "hide": args.hide,
-                         "depth_rmse_m": per[m.key]["drmse"][-1]})
+    from superlidar.viz import recording
+
+    with recording(args.rrd, "superlidar-bench-real") as rec:
+        for k, path in enumerate(files):
+            inten, depth, pitch, n = project_real(path, args.mode, args.max_range)
+            pitches[str(path.relative_to(args.real) if path.is_relative_to(args.real) else path)] = round(pitch, 2)
+            valid = depth > 0
+            rng = np.random.default_rng(args.seed + k)
+            hidden = valid & (rng.random(valid.shape) < args.hide)
+            if hidden.sum() < 10:
+                raise InputError(f"{path}: too few returned pixels to hide")
+            si = np.where(hidden, 0.0, inten).astype(np.float32)
+            sd = np.where(hidden, 0.0, depth).astype(np.float32)
+            imgs = {"full": inten, "input": si}
+            for m in methods:
+                if k == 0:
+                    m.run(si, sd)  # warm-up: first call allocates
+                out, ms = R.timed(m, si, sd)
+                imgs[m.key] = out["intensity"]
+                pi = np.clip(out["intensity"], 0.0, 1.0)
+                for key, val in (("psnr", M.psnr(pi, inten, hidden)), ("rmse", M.rmse(pi, inten, hidden)),
+                                 ("mae", M.mae(pi, inten, hidden)), ("drmse", M.rmse(out["depth"], depth, hidden)),
+                                 ("ms", ms)):
+                    per[m.key][key].append(val)
+                rows.append({"method": m.name, "protocol": "masked", "psnr": per[m.key]["psnr"][-1], "ssim": None,
+                             "rmse": per[m.key]["rmse"][-1], "mae": per[m.key]["mae"][-1], "ms": ms,
+                             "device": m.device, "file": path.name, "returns": n,
+                             "hidden_pixels": int(hidden.sum()), "hide": args.hide,
+                             "depth_rmse_m": per[m.key]["drmse"][-1]})
+            R.log_images(rec, k, f"real/{path.stem}", imgs)
     for m in methods:
         d = per[m.key]
         rows.append({"method": m.name, "protocol": "masked", "psnr": float(np.mean(d["psnr"])), "ssim": None,

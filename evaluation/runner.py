@@ -68,8 +68,12 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
                    help=f"comma list of: {', '.join(METHODS)}")
     p.add_argument("--device", default="cpu", help="torch device for learned methods (cpu, cuda)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
+    p.add_argument("--bf16", action="store_true",
+                   help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
     p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
+    p.add_argument("--rrd", type=Path, default=None,
+                   help="Rerun recording of every scored image: input, each method, ground truth")
 
 
 def parse_methods(text: str, allowed=None) -> list[str]:
@@ -230,7 +234,11 @@ def load_checkpoint(path: Path, device: str = "cpu"):
     return model.to(device).eval(), ck
 
 
-def torch_runner(model, device: str) -> Callable:
+def torch_runner(model, device: str, bf16: bool = False) -> Callable:
+    """numpy (H, W) in, numpy out; the time it takes is end to end (copies included, CUDA
+    synchronised)."""
+    import contextlib
+
     import torch
 
     cuda = str(device).startswith("cuda")
@@ -238,7 +246,8 @@ def torch_runner(model, device: str) -> Callable:
     def run(inten: np.ndarray, depth: np.ndarray) -> dict:
         ti = torch.from_numpy(np.ascontiguousarray(inten, np.float32))[None, None].to(device)
         td = torch.from_numpy(np.ascontiguousarray(depth, np.float32))[None, None].to(device)
-        with torch.inference_mode():
+        amp = torch.autocast("cuda" if cuda else "cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+        with torch.inference_mode(), amp:
             out = model(ti, td)
         res = {k: out[k][0, 0].float().cpu().numpy() for k in ("intensity", "depth", "compensated") if k in out}
         if cuda:
@@ -256,7 +265,7 @@ def device_name(device: str, cpu_label: str) -> str:
 
 
 def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_label: str,
-                 notes: list[str]) -> list[Method]:
+                 notes: list[str], bf16: bool = False) -> list[Method]:
     """The methods asked for that can run; a learned one without its checkpoint is skipped with a
     note."""
     from densifier.baselines import ip_basic
@@ -280,8 +289,8 @@ def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_lab
             model, ck = load_checkpoint(path, device)
             if ck.get("mode") not in (None, mode):
                 notes.append(f"{name}: checkpoint {path.name} was trained for mode {ck.get('mode')!r}")
-            out.append(Method(key, name, torch_runner(model, device), device_name(device, cpu_label),
-                              ck.get("arch"), path))
+            dev = device_name(device, cpu_label) + (", bf16" if bf16 else "")
+            out.append(Method(key, name, torch_runner(model, device, bf16), dev, ck.get("arch"), path))
     return out
 
 
@@ -343,9 +352,20 @@ def rows_of(method: Method, tally: Tally, **fields) -> list[dict]:
     return rows
 
 
+def log_images(rec, index: int, prefix: str, images: dict[str, np.ndarray]) -> None:
+    """One frame of the Rerun recording: each [0, 1] intensity image under ``prefix/<name>``."""
+    if rec is None:
+        return
+    from superlidar.viz import log_image, set_frame
+
+    set_frame(rec, index)
+    for name, img in images.items():
+        log_image(rec, f"{prefix}/{name}", img)
+
+
 def run_methods(methods: list[Method], samples: list[Sample], input_key: str,
                 group: Callable[[Sample], object] = lambda s: None, keep_first: bool = False,
-                desc: str = "scoring"):
+                desc: str = "scoring", rec=None, prefix: str = "bench"):
     """Score every method on every sample; returns ``{group: {method key: Tally}}`` and, when
     ``keep_first``, the first sample's arrays and outputs (for figures)."""
     from tqdm import tqdm
@@ -369,6 +389,13 @@ def run_methods(methods: list[Method], samples: list[Sample], input_key: str,
             out, ms = timed(m, inten, depth)
             g.setdefault(m.key, Tally()).add(out, arr, ms)
             outs[m.key] = out
+        if rec is not None:
+            imgs = {"input": inten, "ground_truth": arr["dense_intensity"]}
+            for k, o in outs.items():
+                imgs[k] = o["intensity"]
+                if "compensated" in o:
+                    imgs[f"{k}_compensated"] = o["compensated"]
+            log_images(rec, si, f"{prefix}/{s.view}", imgs)
         if keep_first and si == 0:
             first = (s, arr, outs)
     return res, first

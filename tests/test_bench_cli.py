@@ -122,9 +122,11 @@ def test_bench_densify_end_to_end(tiny, tmp_path, capsys):
 def test_bench_densify_views_and_bad_checkpoint(tiny, tmp_path, capsys):
     root, weights = tiny
     js = tmp_path / "v.json"
+    rrd = tmp_path / "v.rrd"
     code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights), "--mode", "views",
-                         "--methods", "sparse,ip_fast,s2d", "--json", str(js)], capsys)
+                         "--methods", "sparse,ip_fast,s2d", "--json", str(js), "--rrd", str(rrd)], capsys)
     assert code == 0, err
+    assert rrd.stat().st_size > 1000
     res = json.loads(js.read_text())
     assert {r["n"] for r in res["rows"]} == {1}        # the single front view
     assert any("Sparse-to-Dense: skipped" in n for n in res["notes"])   # no views checkpoint
@@ -132,6 +134,21 @@ def test_bench_densify_views_and_bad_checkpoint(tiny, tmp_path, capsys):
                          "--methods", "lidarnet", "--json", str(tmp_path / "bad.json")], capsys)
     assert code == 2 and err.startswith("superlidar: error:") and err.count("\n") == 1
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_make_figures_and_bf16(tiny, tmp_path, capsys):
+    from evaluation.figures import make_figures
+
+    root, weights = tiny
+    paths = make_figures(root, weights, tmp_path / "img", mode="pano", methods=["ip_fast", "released"])
+    assert sorted(p.name for p in paths) == ["fig7_pano.png", "fig8_pano.png"]
+    assert all(p.stat().st_size > 5000 for p in paths)
+    js = tmp_path / "b.json"
+    code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights), "--bf16",
+                         "--methods", "s2d", "--limit", "1", "--json", str(js)], capsys)
+    assert code == 0, err
+    row = json.loads(js.read_text())["rows"][0]
+    assert row["device"] == "cpu (2 threads), bf16" and row["n"] == 1
 
 
 def test_bench_frames(tiny, tmp_path, capsys):
