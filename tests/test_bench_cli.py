@@ -73,7 +73,7 @@ def tiny(tmp_path_factory):
 
 
 def _run(argv, capsys):
-    code = main(argv)
+    code = main(list(argv) + ["--threads", "1"])   # one thread: robust on a shared, loaded CPU
     cap = capsys.readouterr()
     return code, cap.out, cap.err
 
@@ -108,7 +108,7 @@ def test_bench_densify_end_to_end(tiny, tmp_path, capsys):
     sparse = next(r for r in main_rows if r["method"].startswith("Sparse input") and r["protocol"] == "masked")
     assert sparse["rmse"] == pytest.approx(_sparse_rmse_by_hand(root, ["p0", "p1"], "sparse_5"), rel=1e-6)
     ipb = next(r for r in main_rows if r["method"] == "IP-basic (fast)" and r["protocol"] == "masked")
-    assert ipb["rmse"] < sparse["rmse"] and ipb["ms"] > 0 and ipb["device"] == "cpu (2 threads)"
+    assert ipb["rmse"] < sparse["rmse"] and ipb["ms"] > 0 and ipb["device"] == "cpu (1 thread)"
     # the released net has a compensated output: rows against the true reflectance
     assert any(r["target"] == "reflectance" and "L3" in r["method"] for r in res["rows"])
     assert any("pNCNN: skipped" in n for n in res["notes"])
@@ -148,7 +148,7 @@ def test_make_figures_and_bf16(tiny, tmp_path, capsys):
                          "--methods", "s2d", "--limit", "1", "--json", str(js)], capsys)
     assert code == 0, err
     row = json.loads(js.read_text())["rows"][0]
-    assert row["device"] == "cpu (2 threads), bf16" and row["n"] == 1
+    assert row["device"] == "cpu (1 thread), bf16" and row["n"] == 1
 
 
 def test_bench_frames(tiny, tmp_path, capsys):
