@@ -65,7 +65,8 @@ class BowDatabase:
         return np.bincount(np.concatenate(kfs), np.concatenate(vals), minlength=len(self))
 
     def query(self, words: np.ndarray, weights: np.ndarray, stamp: float, *, exclusion_s: float = 30.0,
-              min_score: float = 0.015, top_k: int = 4, session: int | None = None) -> list[Candidate]:
+              min_score: float = 0.015, top_k: int = 4, session: int | None = None,
+              other_sessions_only: bool = False) -> list[Candidate]:
         """Best ``top_k`` keyframes with score >= ``min_score``, excluding those within
         ``exclusion_s`` seconds of ``stamp`` in the same session (other sessions are never
         excluded: a day bag and a night bag of one place)."""
@@ -75,7 +76,8 @@ class BowDatabase:
         st = np.asarray(self._stamps)
         near = np.abs(st - stamp) < exclusion_s
         if session is not None:
-            near &= np.asarray(self._session) == session
+            same = np.asarray(self._session) == session
+            near = same if other_sessions_only else near & same
         s[near] = -1.0
         order = np.argsort(-s, kind="stable")[:top_k]
         return [Candidate(int(i), float(s[i])) for i in order if s[i] >= min_score]

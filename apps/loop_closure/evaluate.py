@@ -72,14 +72,15 @@ class LoopMetrics:
 
 
 def revisit_mask(positions: np.ndarray, stamps: np.ndarray, sessions: np.ndarray, radius: float,
-                 exclusion_s: float, queries: np.ndarray | None = None) -> np.ndarray:
+                 exclusion_s: float, queries: np.ndarray | None = None,
+                 cross_session_only: bool = False) -> np.ndarray:
     """For each keyframe, whether an *earlier-inserted* keyframe outside the exclusion window
     lies within ``radius`` (what an online query could find)."""
     p = np.asarray(positions, float)
     n = len(p)
     d = np.linalg.norm(p[:, None] - p[None], axis=2)
     same = sessions[:, None] == sessions[None]
-    allowed = ~(same & (np.abs(stamps[:, None] - stamps[None]) < exclusion_s))
+    allowed = ~same if cross_session_only else ~(same & (np.abs(stamps[:, None] - stamps[None]) < exclusion_s))
     earlier = np.tril(np.ones((n, n), bool), -1)
     has = ((d < radius) & allowed & earlier).any(1)
     if queries is not None:
@@ -89,15 +90,17 @@ def revisit_mask(positions: np.ndarray, stamps: np.ndarray, sessions: np.ndarray
 
 def loop_metrics(detections: list[tuple[int, int, float]], positions: np.ndarray, stamps: np.ndarray,
                  sessions: np.ndarray | None = None, radius: float = 3.0, exclusion_s: float = 30.0,
-                 queries: np.ndarray | None = None, threshold: float | None = None) -> LoopMetrics:
+                 queries: np.ndarray | None = None, threshold: float | None = None,
+                 accepted: np.ndarray | None = None, cross_session_only: bool = False) -> LoopMetrics:
     """Metrics of ``detections`` = [(query, match, score)] (one best candidate per query at most).
 
-    ``threshold``: the operating point for detected/TP/FP (None: accept every detection).
+    The operating point for detected/TP/FP: ``accepted`` (a mask over the detections) or
+    ``score >= threshold``, else every detection. The PR sweep ranks all of them by score.
     """
     p = np.asarray(positions, float)
     stamps = np.asarray(stamps, float)
     sessions = np.zeros(len(p), int) if sessions is None else np.asarray(sessions)
-    has = revisit_mask(p, stamps, sessions, radius, exclusion_s, queries)
+    has = revisit_mask(p, stamps, sessions, radius, exclusion_s, queries, cross_session_only)
     n_rev = int(has.sum())
     if detections:
         q = np.array([d[0] for d in detections], int)
@@ -108,7 +111,10 @@ def loop_metrics(detections: list[tuple[int, int, float]], positions: np.ndarray
         q = m = np.zeros(0, int)
         s = np.zeros(0)
         good = np.zeros(0, bool)
-    acc = np.ones(len(s), bool) if threshold is None else s >= threshold
+    if accepted is not None:
+        acc = np.asarray(accepted, bool).reshape(len(s))
+    else:
+        acc = np.ones(len(s), bool) if threshold is None else s >= threshold
     tp, fp = int((good & acc).sum()), int((~good & acc).sum())
     prec = tp / (tp + fp) if tp + fp else 1.0
     rec = tp / n_rev if n_rev else 0.0

@@ -38,7 +38,7 @@ class VerifyConfig:
     max_hamming: int = 64            # of 256 bits
     inlier_angle: float = 0.009      # about 2 pixels of a 1380-wide panorama (0.26 deg / pixel)
     max_sample_angle: float = np.deg2rad(75.0)
-    iterations: int = 300
+    iterations: int = 256
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
     min_inliers: int = 25            # Shan et al.: N_p = 15; a panorama yields more
@@ -77,27 +77,30 @@ class Verification:
         return int(len(self.inliers))
 
 
-def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
-    """Hamming nearest neighbours query -> candidate with ratio test and cross check."""
-    import cv2
+def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
+    """(Na, Nb) Hamming distances of packed binary descriptors, ``|a| + |b| - 2 <a, b>`` on bits."""
+    A = np.unpackbits(np.asarray(desc_a, np.uint8), axis=1).astype(np.float32)
+    B = np.unpackbits(np.asarray(desc_b, np.uint8), axis=1).astype(np.float32)
+    return A.sum(1)[:, None] + B.sum(1)[None] - 2.0 * (A @ B.T)
 
+
+def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
+    """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check."""
     cfg = cfg or VerifyConfig()
-    empty = Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
     if len(desc_q) < 2 or len(desc_c) < 2:
-        return empty
-    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
-    knn = bf.knnMatch(desc_q, desc_c, k=2)
-    q = np.array([m[0].queryIdx for m in knn if len(m) == 2], dtype=np.int64)
-    c = np.array([m[0].trainIdx for m in knn if len(m) == 2], dtype=np.int64)
-    d1 = np.array([m[0].distance for m in knn if len(m) == 2], dtype=np.float32)
-    d2 = np.array([m[1].distance for m in knn if len(m) == 2], dtype=np.float32)
-    keep = (d1 <= cfg.ratio * d2) & (d1 <= cfg.max_hamming)
-    if cfg.cross_check and keep.any():
-        back = bf.match(desc_c, desc_q)
-        rev = np.full(len(desc_c), -1, dtype=np.int64)
-        rev[[m.queryIdx for m in back]] = [m.trainIdx for m in back]
-        keep &= rev[c] == q
-    return Matches(q[keep], c[keep], d1[keep])
+        return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
+    D = hamming_matrix(desc_q, desc_c)
+    two = np.argpartition(D, 1, axis=1)[:, :2]
+    rows = np.arange(len(D))
+    d2 = D[rows[:, None], two]
+    first = np.argmin(d2, axis=1)
+    c = two[rows, first]
+    d1 = d2[rows, first]
+    dsec = d2[rows, 1 - first]
+    keep = (d1 <= cfg.ratio * dsec) & (d1 <= cfg.max_hamming)
+    if cfg.cross_check:
+        keep &= np.argmin(D, axis=0)[c] == rows
+    return Matches(rows[keep].astype(np.int64), c[keep].astype(np.int64), d1[keep].astype(np.float32))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -209,9 +212,24 @@ def refine_bearings(T: np.ndarray, X: np.ndarray, b: np.ndarray, iterations: int
     return T, r, H
 
 
+def _look_along_batch(m: np.ndarray) -> np.ndarray:
+    """(B,3,3) rotations ``view_R_sensor`` whose third rows are the unit vectors ``m`` (B,3)."""
+    a = np.where(np.abs(m[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    x = np.cross(a, m)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(m, x), m], 1)
+
+
 def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None = None
                         ) -> tuple[np.ndarray | None, np.ndarray]:
-    """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices)."""
+    """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices).
+
+    Samples are drawn in batches; each is rotated into its virtual pinhole (see
+    :func:`p3p_bearings`) in one vectorised step, then solved by ``cv2.solveP3P``.
+    """
+    import cv2
+    from scipy.spatial.transform import Rotation
+
     cfg = cfg or VerifyConfig()
     m = len(X)
     if m < 4:
@@ -219,23 +237,46 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
     rng = np.random.default_rng(cfg.seed)
     best_T, best_in = None, np.zeros(0, np.int64)
     needed, done, batch = cfg.iterations, 0, 32
+    K = np.eye(3)
+    cos_lim = np.cos(cfg.max_sample_angle)
     while done < needed:
-        hyps = []
-        for _ in range(batch):
-            s = rng.choice(m, 3, replace=False)
-            hyps += p3p_bearings(X[s], b[s], cfg.max_sample_angle)
+        S = np.argsort(rng.random((batch, m)), axis=1)[:, :3]     # 3 distinct matches per sample
         done += batch
-        if not hyps:
+        bs, Xs = b[S], X[S]                                        # (B,3,3)
+        mean = bs.sum(1)
+        mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+        good = (np.einsum("bki,bi->bk", bs, mean) >= cos_lim).all(1)
+        if not good.any():
             continue
-        ang = bearing_angles(np.stack(hyps), X, b)
+        V = _look_along_batch(mean[good])
+        bv = np.einsum("bij,bkj->bki", V, bs[good])
+        uv = bv[..., :2] / bv[..., 2:3]
+        rv_all, tv_all, vid = [], [], []
+        for k in range(len(V)):
+            try:
+                n, rvs, tvs = cv2.solveP3P(Xs[good][k], uv[k], K, None, flags=cv2.SOLVEPNP_P3P)
+            except cv2.error:
+                continue
+            for r_, t_ in zip(rvs[:n], tvs[:n]):
+                rv_all.append(np.asarray(r_).reshape(3))
+                tv_all.append(np.asarray(t_).reshape(3))
+                vid.append(k)
+        if not rv_all:
+            continue
+        vid = np.asarray(vid)
+        Rv = Rotation.from_rotvec(np.asarray(rv_all)).as_matrix()   # view_R_query
+        Vt = V[vid].transpose(0, 2, 1)
+        hyps = np.tile(np.eye(4), (len(vid), 1, 1))
+        hyps[:, :3, :3] = Vt @ Rv
+        hyps[:, :3, 3] = np.einsum("bij,bj->bi", Vt, np.asarray(tv_all))
+        ang = bearing_angles(hyps, X, b)
         counts = (ang < cfg.inlier_angle).sum(1)
         k = int(np.argmax(counts))
         if counts[k] > len(best_in):
             best_T, best_in = hyps[k], np.flatnonzero(ang[k] < cfg.inlier_angle)
             w = len(best_in) / m
-            if w > 0:
-                needed = min(cfg.iterations, int(np.ceil(np.log(1 - cfg.confidence)
-                                                        / np.log(max(1 - w ** 3, 1e-12)))))
+            needed = min(cfg.iterations, int(np.ceil(np.log(1 - cfg.confidence)
+                                                    / np.log(max(1 - w ** 3, 1e-12)))))
     return best_T, best_in
 
 

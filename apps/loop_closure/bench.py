@@ -1,0 +1,198 @@
+"""The paper's loop-closure experiment on the simulator: environments x day / night / day-night,
+at the two speeds of its speed table (0.73 and 1.52 m/s), ours vs ISC, IRIS and Scan Context.
+
+Each drive goes out along the scene's path and back (or around it when the path is closed), so
+every place is revisited, in the opposite direction on the way back (a 360 deg panorama must
+still recognise it). ``day`` and ``night`` are separate single-session runs; ``day-night`` queries
+the night drive's keyframes against the day drive's (multi-session, the other session only).
+Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes) and
+the drives with seed ``S``. Bags are cached in ``--cache`` and reused.
+
+Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
+"precision", "recall", "max_f1", "ms_per_query", "ate_odometry", "ate_optimized", ...}]}`` plus,
+in ``--out``, a Markdown table ``loops.md`` and PR curves ``pr_<env>_<condition>_<speed>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_ENVS = "atrium,garden,plaza"
+METHODS = ("ours", "isc", "iris", "sc")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
+    parser.add_argument("--json", default=None, metavar="FILE", help="results, machine-readable")
+    parser.add_argument("--out", default="bench_loops", metavar="DIR", help="tables and PR curves")
+    parser.add_argument("--cache", default=None, metavar="DIR",
+                        help="where simulated bags are kept and reused (default: OUT/bags)")
+    parser.add_argument("--envs", default=DEFAULT_ENVS, help="scene kinds (comma list)")
+    parser.add_argument("--speeds", default="0.73,1.52", help="robot speeds in m/s (comma list)")
+    parser.add_argument("--conditions", default="day,night,day-night", help="comma list")
+    parser.add_argument("--methods", default="all", help="ours, isc, iris, sc (comma list) or all")
+    parser.add_argument("--duration", type=float, default=90.0, help="longest drive (s)")
+    parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"))
+    parser.add_argument("--vocabulary", default=None, help="ORB vocabulary (default: shipped)")
+    parser.add_argument("--radius", type=float, default=3.0, help="true-positive radius (m)")
+    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
+    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--rrd", default=None, metavar="FILE",
+                        help="Rerun recording of the first environment's night run")
+
+
+def closed_path(scene) -> np.ndarray:
+    """The scene's drive path, closed: itself if it already is, else out and back."""
+    wp = np.asarray(scene.drive_path, dtype=float)
+    if np.allclose(wp[0], wp[-1]):
+        return wp
+    return np.concatenate([wp, wp[::-1][1:]])
+
+
+def simulate(kind: str, seed: int, speed: float, condition: str, duration: float, cache: Path):
+    """(bag path, gt path) of one drive, simulated unless already in ``cache``."""
+    from superlidar.sim.cli import simulate_bag
+    from superlidar.sim.drives import make_drive
+    from superlidar.sim.scenes import make_scene
+
+    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}"
+    bag = cache / name
+    gt = Path(str(bag) + ".gt.tum")
+    if bag.exists() and gt.exists():
+        return bag, gt
+    scene = make_scene(kind, seed=1000 + seed)
+    drive_seed = seed if condition == "day" else seed + 1     # the two drives differ a little
+    drive = make_drive(scene, "robot", speed=speed, seed=drive_seed, waypoints=closed_path(scene),
+                       n_stops=0)
+    dur = float(min(duration, drive.duration))
+    simulate_bag(scene, seed=drive_seed, duration=dur, out=bag, condition=condition, drive=drive,
+                 progress=True)
+    return bag, gt
+
+
+def _methods(text):
+    from superlidar.errors import InputError
+
+    names = list(METHODS) if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
+    if not names or any(n not in METHODS for n in names):
+        raise InputError(f"unknown method in {text!r}; choose from {', '.join(METHODS)} or all")
+    return names
+
+
+def run(args) -> int:
+    from superlidar.errors import InputError
+    from superlidar.io import read_scans
+    from superlidar.io.atomic import write_json, write_text
+    from superlidar.odometry import read_tum
+    from superlidar.sim.scenes import SCENE_KINDS
+
+    from .detect import DetectConfig
+    from .evaluate import plot_pr
+    from .experiment import make_baselines, run_method
+    from .keyframes import KeyframeConfig, build_keyframes
+    from .vocabulary import Vocabulary
+
+    envs = [e.strip() for e in args.envs.split(",") if e.strip()]
+    bad = [e for e in envs if e not in SCENE_KINDS]
+    if bad:
+        raise InputError(f"unknown scene kind {bad[0]}; choose from {', '.join(SCENE_KINDS)}")
+    try:
+        speeds = [float(s) for s in args.speeds.split(",") if s.strip()]
+    except ValueError:
+        raise InputError(f"--speeds must be numbers, got {args.speeds!r}") from None
+    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    if any(c not in ("day", "night", "day-night") for c in conditions):
+        raise InputError("--conditions are day, night and/or day-night")
+    methods = _methods(args.methods)
+    vocab = Vocabulary.load(args.vocabulary) if "ours" in methods else None
+    out = Path(args.out)
+    cache = Path(args.cache) if args.cache else out / "bags"
+    cache.mkdir(parents=True, exist_ok=True)
+    baselines = make_baselines()
+    kcfg = KeyframeConfig(distance=args.kf_distance, densifier=args.densifier)
+    rows, rrd_done = [], False
+    t_start = time.time()
+    for env in envs:
+        for speed in speeds:
+            need = {"day"} if conditions == ["day"] else set()
+            for c in conditions:
+                need |= {"day", "night"} if c == "day-night" else {c}
+            kf, gts = {}, {}
+            for cond in sorted(need):
+                bag, gt = simulate(env, args.seed, speed, cond, args.duration, cache)
+                scans = list(read_scans(bag))
+                kf[cond] = build_keyframes([scans], kcfg, methods=tuple(methods), baselines=baselines)
+                gts[cond] = read_tum(gt)
+            curves = {}
+            for cond in conditions:
+                if cond == "day-night":
+                    from .keyframes import KeyframeSet
+
+                    a, b = kf["day"], kf["night"]
+                    for k in b.keyframes:
+                        k.session = 1
+                    ks = KeyframeSet(a.keyframes + b.keyframes, a.densifier, a.odometry + b.odometry,
+                                     a.sweep_stamps + b.sweep_stamps)
+                    for i, k in enumerate(ks.keyframes):
+                        k.index = i
+                    g = [gts["day"], gts["night"]]
+                    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=True)
+                    queries = ks.sessions() == 1
+                else:
+                    ks, g = kf[cond], [gts[cond]]
+                    for i, k in enumerate(ks.keyframes):
+                        k.index, k.session = i, 0
+                    dcfg = DetectConfig(exclusion_s=args.exclusion)
+                    queries = None
+                results = []
+                for m in methods:
+                    res = run_method(ks, m, g, vocab, dcfg, args.radius, baselines, progress=True,
+                                     queries=queries)
+                    row = {"env": env, "condition": cond, "speed": speed, **res.row}
+                    row["trajectory_length_m"] = float(sum(
+                        np.linalg.norm(np.diff(gg[1][:, :3, 3], axis=0), axis=1).sum() for gg in g))
+                    rows.append(row)
+                    results.append(res)
+                    curves[f"{m} ({cond})"] = res.pr_curve
+                    print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} TP {row['tp']} "
+                          f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
+                          f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
+                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
+                if args.rrd and not rrd_done and cond == "night":
+                    from .cli import log_rerun
+
+                    log_rerun(args.rrd, ks, results)
+                    rrd_done = True
+                for k in ks.keyframes:      # restore for the next condition
+                    k.session = 0
+                if cond == "day-night":
+                    for c2 in ("day", "night"):
+                        for i, k in enumerate(kf[c2].keyframes):
+                            k.index = i
+            plot_pr(curves, out / f"pr_{env}_{speed:.2f}.png", f"{env}, {speed} m/s")
+    write_text(out / "loops.md", table(rows))
+    result = {"runs": rows, "seed": args.seed, "radius_m": args.radius, "exclusion_s": args.exclusion,
+              "keyframe_distance_m": args.kf_distance, "wall_s": time.time() - t_start}
+    if args.json:
+        write_json(args.json, result)
+    write_json(out / "bench_loops.json", result)
+    print(table(rows))
+    return 0
+
+
+def table(rows) -> str:
+    def f(v, nd=3):
+        return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
+
+    lines = ["| env | condition | speed m/s | method | detected | TP | FP | precision | recall | max F1 | "
+             "ms/query | ATE odom m | ATE opt m |", "|" + "---|" * 13]
+    for r in rows:
+        lines.append(f"| {r['env']} | {r['condition']} | {r['speed']:.2f} | {r['method']} | {r['detected']} | "
+                     f"{f(r['tp'])} | {f(r['fp'])} | {f(r['precision'])} | {f(r['recall'])} | "
+                     f"{f(r['max_f1'])} | {f(r['ms_per_query'], 1)} | {f(r['ate_odometry'])} | "
+                     f"{f(r['ate_optimized'])} |")
+    return "\n".join(lines) + "\n"

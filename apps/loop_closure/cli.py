@@ -1,0 +1,188 @@
+"""Loop closure on dense intensity panoramas of one bag, or of several bags of one place (a day bag
+and a night bag): keyframes, detection (ours = ORB bag-of-words + PnP-RANSAC; or ISC, IRIS, Scan
+Context), metrics against ground truth, and the GTSAM pose graph.
+
+Writes to DIR: ``summary.json`` (one row per method: detected, TP, FP, precision, recall, max F1,
+ms per query, ATE of odometry and of the optimised graph), ``loops_<method>.csv``,
+``pr_curve.png``, ``odometry.tum`` and ``optimized_<method>.tum`` (keyframe poses; several
+sessions one after the other), and with ``--rrd`` a Rerun recording (trajectories, keyframe
+panoramas, loop edges in 3D, ORB matches of each accepted loop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+METHODS = ("ours", "isc", "iris", "sc")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
+    parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
+    parser.add_argument("--gt", nargs="*", default=None, metavar="GT.tum",
+                        help="ground-truth TUM per bag (default: <bag>.gt.tum when it exists)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--rrd", default=None, metavar="FILE", help="write a Rerun recording")
+    parser.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
+    parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"),
+                        help="panorama densification (auto: shipped model, else ip_basic, noted)")
+    parser.add_argument("--weights", default=None, help="densifier checkpoint (default: shipped)")
+    parser.add_argument("--vocabulary", default=None, help="ORB vocabulary npz (default: shipped)")
+    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--kf-angle", type=float, default=20.0, help="... or every theta degrees")
+    parser.add_argument("--sweeps", type=int, default=5, help="sweeps fused per keyframe")
+    parser.add_argument("--radius", type=float, default=3.0, help="true-positive GT distance (m)")
+    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
+    parser.add_argument("--min-inliers", type=int, default=25, help="PnP inliers to accept a loop")
+    parser.add_argument("--cross-session-only", action="store_true",
+                        help="with several bags: a keyframe queries only the other sessions")
+    parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
+
+
+def _methods(text: str) -> list[str]:
+    from superlidar.errors import InputError
+
+    names = list(METHODS) if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in METHODS]
+    if bad or not names:
+        raise InputError(f"unknown method {', '.join(bad) or text!r}; choose from {', '.join(METHODS)} or all")
+    return names
+
+
+def _read(bag, topic, max_sweeps):
+    from itertools import islice
+
+    from superlidar.errors import InputError
+    from superlidar.io import read_scans
+
+    if not Path(bag).exists():
+        raise InputError(f"bag not found: {bag}")
+    scans = list(islice(read_scans(bag, topic), max_sweeps))
+    if not scans:
+        raise InputError(f"{bag}: no point-cloud messages")
+    return scans
+
+
+def run(args) -> int:
+    from superlidar.errors import InputError
+    from superlidar.odometry import read_tum
+
+    from .detect import DetectConfig
+    from .experiment import make_baselines, run_method
+    from .keyframes import KeyframeConfig, build_keyframes
+    from .verify import VerifyConfig
+
+    methods = _methods(args.method)
+    if args.gt is not None and len(args.gt) not in (0, len(args.bags)):
+        raise InputError(f"{len(args.bags)} bag(s) but {len(args.gt)} ground-truth file(s)")
+    gt_paths = args.gt or [str(b) + ".gt.tum" for b in args.bags]
+    gts = None
+    if all(Path(p).exists() for p in gt_paths):
+        gts = [read_tum(p) for p in gt_paths]
+    elif args.gt:
+        missing = [p for p in gt_paths if not Path(p).exists()]
+        raise InputError(f"ground truth not found: {missing[0]}")
+    vocab = None
+    if "ours" in methods:
+        from .vocabulary import Vocabulary
+
+        vocab = Vocabulary.load(args.vocabulary)
+    sessions = [_read(b, args.topic, args.max_sweeps) for b in args.bags]
+    baselines = make_baselines()
+    kcfg = KeyframeConfig(distance=args.kf_distance, angle_deg=args.kf_angle, sweeps=args.sweeps,
+                          densifier=args.densifier, weights=args.weights)
+    kfset = build_keyframes(sessions, kcfg, methods=tuple(methods), baselines=baselines, progress=True)
+    print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
+          f"densifier: {kfset.densifier}")
+    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only)
+    vcfg = VerifyConfig(min_inliers=args.min_inliers)
+    queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None
+    results = [run_method(kfset, m, gts, vocab, dcfg, args.radius, baselines, progress=True,
+                          queries=queries, verify_config=vcfg) for m in methods]
+    _write(args, kfset, results, gts)
+    return 0
+
+
+def _write(args, kfset, results, gts):
+    from superlidar.io.atomic import write_json, write_text
+    from superlidar.odometry import write_tum
+
+    from .evaluate import plot_pr
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    st = kfset.stamps()
+    write_tum(out / "odometry.tum", st, kfset.poses())
+    rows = []
+    for r in results:
+        rows.append(r.row)
+        write_tum(out / f"optimized_{r.method}.tum", st, r.optimized)
+        lines = ["query,match,query_stamp,match_stamp,score,accepted,gt_distance_m"]
+        for d in r.run.detections:
+            dist = (float(np.linalg.norm(r.gt[d.query, :3, 3] - r.gt[d.match, :3, 3]))
+                    if r.gt is not None else float("nan"))
+            lines.append(f"{d.query},{d.match},{st[d.query]:.6f},{st[d.match]:.6f},{d.score:.4f},"
+                         f"{int(d.accepted)},{dist:.3f}")
+        write_text(out / f"loops_{r.method}.csv", "\n".join(lines) + "\n")
+    if gts is not None:
+        write_tum(out / "ground_truth.tum", st, results[0].gt)
+        plot_pr({r.method: r.pr_curve for r in results}, out / "pr_curve.png",
+                f"radius {args.radius} m, exclusion {args.exclusion} s")
+    summary = {"bags": [str(b) for b in args.bags], "densifier": kfset.densifier,
+               "keyframes": len(kfset.keyframes), "runs": rows}
+    write_json(out / "summary.json", summary)
+    for row in rows:
+        print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}))
+    print(f"results in {out}/summary.json")
+    if args.rrd:
+        log_rerun(args.rrd, kfset, results)
+        print(f"recording: {args.rrd} (open with: rerun {args.rrd})")
+
+
+def log_rerun(path, kfset, results, stride: int | None = None) -> None:
+    """Trajectories, keyframe panoramas, loop edges in 3D and ORB matches of accepted loops."""
+    import rerun as rr
+
+    from superlidar import viz
+
+    kfs = kfset.keyframes
+    with viz.recording(path, "superlidar-loops") as rec:
+        odo = kfset.poses()
+        for s in np.unique(kfset.sessions()):
+            m = kfset.sessions() == s
+            viz.log_trajectory(rec, f"world/odometry/session{s}", list(odo[m]), (255, 160, 0))
+        for r in results:
+            viz.log_trajectory(rec, f"world/optimized/{r.method}", list(r.optimized), (0, 200, 120))
+            if r.gt is not None:
+                viz.log_trajectory(rec, "world/ground_truth", list(r.gt), (200, 200, 200))
+            acc = [d for d in r.run.detections if d.accepted]
+            if acc:
+                P = r.optimized[:, :3, 3]
+                good = [r.gt is None or np.linalg.norm(r.gt[d.query, :3, 3] - r.gt[d.match, :3, 3])
+                        < r.row["radius_m"] for d in acc]
+                for flag, colour in ((True, (0, 220, 0)), (False, (255, 0, 0))):
+                    strips = [[P[d.match], P[d.query]] for d, g in zip(acc, good) if g == flag]
+                    if strips:
+                        viz.log_lines3d(rec, f"world/loops/{r.method}/{'tp' if flag else 'fp'}",
+                                        strips, colour)
+        ours = next((r for r in results if r.method == "ours"), None)
+        by_query = {d.query: d for d in ours.run.detections if d.accepted} if ours else {}
+        for k, kf in enumerate(kfs):
+            if kf.thumbnail is None:
+                continue
+            viz.set_frame(rec, k, kf.stamp)
+            st = kfs[0].features is not None and (1380 // kf.thumbnail.shape[1])
+            rec.log("panorama", rr.Image(kf.thumbnail).compress(jpeg_quality=85))
+            d = by_query.get(k)
+            if d is not None and d.matches is not None and kfs[d.match].thumbnail is not None:
+                top, bot = kf.thumbnail, kfs[d.match].thumbnail
+                rec.log("matches/image", rr.Image(np.vstack([top, bot])).compress(jpeg_quality=85))
+                uq, uc = d.matches
+                s = float(st or 1)
+                strips = [[[a[0] / s, a[1] / s], [b[0] / s, b[1] / s + top.shape[0]]] for a, b in zip(uq, uc)]
+                rec.log("matches/lines", rr.LineStrips2D(strips, colors=[(0, 255, 0)]))
+                rec.log("matches/info", rr.TextLog(f"keyframe {k} -> {d.match}: {int(d.score)} PnP inliers"))

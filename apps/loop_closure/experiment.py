@@ -1,0 +1,137 @@
+"""One loop-closure experiment: detections -> metrics -> pose graph -> ATE (shared by CLI and bench)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .detect import DetectConfig, DetectionRun, detect_descriptor, detect_ours
+from .evaluate import ate_rmse, loop_metrics
+from .pose_graph import PoseGraph, PoseGraphConfig
+
+BASELINES = ("isc", "iris", "sc")
+
+
+def make_baselines() -> dict:
+    from .iris import Iris
+    from .isc import ISC
+    from .scan_context import ScanContext
+
+    return {"isc": ISC(), "iris": Iris(), "sc": ScanContext()}
+
+
+@dataclass
+class Result:
+    method: str
+    row: dict
+    run: DetectionRun
+    pr_curve: np.ndarray
+    odometry: np.ndarray          # (K,4,4) keyframe odometry poses (sessions in their own frames)
+    optimized: np.ndarray         # (K,4,4) after the pose graph (one frame for all sessions)
+    gt: np.ndarray | None         # (K,4,4) ground truth at the keyframes
+    extra: dict = field(default_factory=dict)
+
+
+def gt_at_keyframes(kfset, gts) -> np.ndarray | None:
+    """Ground-truth poses at the keyframe stamps; ``gts``: per session (stamps, poses) or None."""
+    from superlidar.odometry import interpolate_poses
+
+    if gts is None:
+        return None
+    out = np.zeros((len(kfset.keyframes), 4, 4))
+    st, ses = kfset.stamps(), kfset.sessions()
+    for si, (gs, gp) in enumerate(gts):
+        m = ses == si
+        if m.any():
+            out[m] = interpolate_poses(np.asarray(gs), np.asarray(gp), st[m])
+    return out
+
+
+def optimize_sessions(kfset, loops, config: PoseGraphConfig | None = None) -> np.ndarray:
+    """Pose graph over all keyframes; ``loops`` = [(cand, query, cand_T_query, cov)].
+
+    Session 0 keeps its odometry frame. A later session is placed in it by its first loop to an
+    earlier session (else it stays in its own frame, held by a weak prior).
+    """
+    import gtsam
+
+    kfs = kfset.keyframes
+    ses = kfset.sessions()
+    odo = kfset.poses()
+    world_T_session = {0: np.eye(4)}
+    for c, q, T, _ in loops:
+        sq, sc = ses[q], ses[c]
+        if sq != sc and sq not in world_T_session and sc in world_T_session:
+            world_T_session[sq] = world_T_session[sc] @ odo[c] @ T @ np.linalg.inv(odo[q])
+    g = PoseGraph(config)
+    for k, kf in enumerate(kfs):
+        s = ses[k]
+        W = world_T_session.get(s, np.eye(4))
+        if k > 0 and ses[k - 1] == s:
+            g.add_node(k, W @ odo[k])
+            g.add_odometry(k - 1, k, np.linalg.inv(odo[k - 1]) @ odo[k])
+        else:
+            g.add_node(k, W @ odo[k])
+            if k > 0:        # first node of a later session: a weak prior (the gauge of its frame)
+                g._add(gtsam.PriorFactorPose3(k, gtsam.Pose3(W @ odo[k]),
+                                              gtsam.noiseModel.Isotropic.Sigma(6, 1e3)))
+    for c, q, T, cov in loops:
+        g.add_loop(c, q, T, cov)
+    return np.array(g.optimize())
+
+
+def session_ate(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray) -> float:
+    """ATE RMSE with one SE(3) alignment per session (odometry frames differ between bags)."""
+    sq, n = 0.0, 0
+    for s in np.unique(sessions):
+        m = sessions == s
+        if m.sum() >= 3:
+            sq += ate_rmse(est[m], gt[m]) ** 2 * m.sum()
+            n += m.sum()
+    return float(np.sqrt(sq / n)) if n else float("nan")
+
+
+def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | None = None,
+               radius: float = 3.0, baselines: dict | None = None,
+               graph_config: PoseGraphConfig | None = None, progress: bool = False,
+               queries: np.ndarray | None = None, verify_config=None) -> Result:
+    """Detect loops with ``method``, score them against ``gts`` and optimise the pose graph.
+
+    ``queries``: a mask of the keyframes whose detections count (multi-session: the second
+    session's keyframes, which query the first).
+    """
+    cfg = cfg or DetectConfig()
+    if method == "ours":
+        run = detect_ours(kfset, vocab, cfg, verify_config, progress=progress)
+    else:
+        baselines = baselines or make_baselines()
+        clouds = [k.cloud for k in kfset.keyframes]
+        run = detect_descriptor(kfset, baselines[method], cfg, clouds=clouds, progress=progress)
+    dets = [d for d in run.detections if queries is None or queries[d.query]]
+    gt = gt_at_keyframes(kfset, gts)
+    loops = [(d.match, d.query, d.cand_T_query, d.covariance) for d in run.detections
+             if d.accepted and d.cand_T_query is not None]
+    odo = kfset.poses()
+    opt = optimize_sessions(kfset, loops, graph_config) if loops else odo.copy()
+    ms = float(np.mean(run.ms_per_query)) if run.ms_per_query else float("nan")
+    row = {"method": method, "detected": int(sum(d.accepted for d in dets)), "tp": None, "fp": None,
+           "precision": None, "recall": None, "max_f1": None, "ms_per_query": ms,
+           "ate_odometry": None, "ate_optimized": None, "keyframes": len(kfset.keyframes),
+           "loops_in_graph": len(loops), "radius_m": radius, "exclusion_s": cfg.exclusion_s,
+           "densifier": kfset.densifier if method == "ours" else "n/a"}
+    curve = np.zeros((0, 3))
+    if gt is not None:
+        pos = gt[:, :3, 3]
+        m = loop_metrics([(d.query, d.match, d.score) for d in dets], pos, kfset.stamps(),
+                         kfset.sessions(), radius, cfg.exclusion_s, queries,
+                         accepted=np.array([d.accepted for d in dets], bool),
+                         cross_session_only=cfg.cross_session_only)
+        row.update(m.as_dict())
+        ses = kfset.sessions()
+        row["ate_odometry"] = session_ate(odo, gt, ses)
+        row["ate_optimized"] = session_ate(opt, gt, ses)
+        if len(np.unique(ses)) > 1:
+            row["ate_optimized_joint"] = ate_rmse(opt, gt)
+        curve = m.pr_curve
+    return Result(method, row, run, curve, odo, opt, gt)

@@ -1,0 +1,191 @@
+"""Keyframes of a drive: odometry, selection every d metres or theta degrees, fused panoramas.
+
+For each sweep KISS-ICP gives ``world_T_sensor`` (:mod:`superlidar.odometry`). A keyframe is taken
+when the sensor has moved ``distance`` metres or turned ``angle_deg`` since the last one (and at
+least ``sweeps`` sweeps have been seen). Its panorama is the **odometry-fused** last ``sweeps``
+sweeps (paper Eq. 4, :func:`superlidar.accumulate.fuse_with_poses`) projected with
+:class:`~superlidar.projection.PanoramicProjection`, then densified (``densifier``):
+
+* ``"model"``: the shipped densifier (``densifier.Densifier.load()``), its compensated L3 intensity
+  and its D2 depth;
+* ``"ip_basic"``: the classical IP-basic fill (``densifier.baselines.ip_basic``);
+* ``"none"``: the raw sparse fused panorama (the comparison the issue asks for);
+* ``"auto"``: ``model`` when the shipped weights load, else ``ip_basic``; which one ran is recorded
+  in :attr:`KeyframeSet.densifier` and printed by the CLI.
+
+Each keyframe keeps what the detectors need (ORB features, ISC/IRIS/SC descriptors of the fused
+cloud) and a small uint8 copy of its panorama for Rerun, not the full float images, so a long
+drive stays within memory.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from superlidar.projection import PanoramicProjection
+
+
+@dataclass
+class KeyframeConfig:
+    distance: float = 1.0         # metres between keyframes
+    angle_deg: float = 20.0       # or degrees of rotation
+    sweeps: int = 5               # sweeps fused per keyframe (paper: 5)
+    densifier: str = "auto"       # auto | model | ip_basic | none
+    weights: str | None = None    # densifier checkpoint (None = shipped)
+    thumbnail_stride: int = 2     # down-sampling of the panorama kept for Rerun
+    cloud_stride: int = 1         # point subsampling for the ISC/IRIS/SC descriptors
+    icp_voxel: float = 0.2        # voxel of the cloud kept for the baselines' ICP
+
+
+@dataclass
+class Keyframe:
+    index: int
+    session: int
+    sweep: int                    # index of the newest fused sweep in its bag
+    stamp: float
+    odom_pose: np.ndarray         # 4x4 world_T_sensor (the session's odometry frame)
+    features: object = None       # apps.loop_closure.orb.Features
+    descriptors: dict = field(default_factory=dict)   # method name -> descriptor
+    thumbnail: np.ndarray | None = None               # uint8 panorama for display
+    cloud: np.ndarray | None = None                   # voxel-downsampled fused cloud (for ICP)
+    timings: dict = field(default_factory=dict)        # ms: fuse, densify, orb, describe_<m>
+
+
+@dataclass
+class KeyframeSet:
+    keyframes: list
+    densifier: str                # what actually ran, e.g. "model (weights/densifier_pano.pt)"
+    odometry: list                # per session: all sweep poses (list of 4x4)
+    sweep_stamps: list            # per session: (N,) stamps
+
+    def poses(self) -> np.ndarray:
+        return np.array([k.odom_pose for k in self.keyframes])
+
+    def stamps(self) -> np.ndarray:
+        return np.array([k.stamp for k in self.keyframes])
+
+    def sessions(self) -> np.ndarray:
+        return np.array([k.session for k in self.keyframes])
+
+
+def select_keyframes(poses, distance: float = 1.0, angle_deg: float = 20.0, first: int = 0) -> list[int]:
+    """Indices of the poses where the sensor moved ``distance`` m or turned ``angle_deg`` since the
+    previous keyframe (the first keyframe is ``first``)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if len(poses) <= first:
+        return []
+    out = [first]
+    last = poses[first]
+    cos_lim = np.cos(np.radians(angle_deg))
+    for i in range(first + 1, len(poses)):
+        rel = np.linalg.inv(last) @ poses[i]
+        moved = np.linalg.norm(rel[:3, 3]) >= distance
+        turned = (np.trace(rel[:3, :3]) - 1) / 2 <= cos_lim
+        if moved or turned:
+            out.append(i)
+            last = poses[i]
+    return out
+
+
+def make_densify(kind: str = "auto", weights: str | None = None):
+    """``(fn(intensity, depth) -> (intensity, depth), description)`` for a densifier choice."""
+    from superlidar.errors import InputError
+
+    if kind not in ("auto", "model", "ip_basic", "none"):
+        raise InputError(f"unknown densifier '{kind}'; choose auto, model, ip_basic or none")
+    if kind == "none":
+        return (lambda i, d: (i, d)), "none (raw sparse fused panorama)"
+    if kind in ("auto", "model"):
+        try:
+            from densifier import Densifier
+
+            model = Densifier.load(weights, mode="pano") if weights is None else Densifier.load(weights)
+
+            def fn(i, d):
+                out = model.densify(i, d)
+                return out.intensity, out.depth
+
+            return fn, f"model ({weights or 'shipped weights'})"
+        except Exception as exc:  # missing module, missing or bad weights
+            if kind == "model":
+                if isinstance(exc, InputError):
+                    raise
+                raise InputError(f"the densifier model cannot be loaded: {exc}") from None
+            reason = f"densifier model unavailable: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+    else:
+        reason = ""
+    from densifier.baselines import ip_basic
+
+    note = "ip_basic" + (f" (FALLBACK: {reason})" if reason else "")
+    return (lambda i, d: ip_basic(i, d, wrap=True)), note
+
+
+def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, methods=("ours",),
+                    orb=None, baselines: dict | None = None, odometry_poses=None,
+                    progress: bool = True, projection: PanoramicProjection | None = None) -> KeyframeSet:
+    """Keyframes of one or several sessions (``sessions_scans``: list of lists of Scans).
+
+    ``methods``: which detectors' data to compute ("ours" -> ORB features; names in ``baselines``
+    -> ``baselines[name].describe(xyz, intensity)`` of the fused cloud). ``odometry_poses``: per
+    session precomputed sweep poses (else KISS-ICP runs here).
+    """
+    from superlidar.accumulate import fuse_with_poses
+    from superlidar.errors import InputError
+    from superlidar.odometry import run_odometry
+
+    from .orb import OrbExtractor, to_uint8
+
+    cfg = config or KeyframeConfig()
+    proj = projection or PanoramicProjection()
+    densify, what = make_densify(cfg.densifier, cfg.weights) if "ours" in methods else (None, "n/a")
+    orb = orb or (OrbExtractor(projection=proj) if "ours" in methods else None)
+    baselines = baselines or {}
+    kfs, odo_all, stamps_all = [], [], []
+    for si, scans in enumerate(sessions_scans):
+        scans = [s.cleaned() for s in scans]
+        scans = [s for s in scans if len(s)]
+        if len(scans) < cfg.sweeps:
+            raise InputError(f"session {si}: {len(scans)} usable sweeps, need at least {cfg.sweeps}")
+        poses = (odometry_poses[si] if odometry_poses is not None
+                 else run_odometry(scans, progress=progress))
+        odo_all.append(poses)
+        stamps_all.append(np.array([s.stamp for s in scans]))
+        sel = select_keyframes(poses, cfg.distance, cfg.angle_deg, first=cfg.sweeps - 1)
+        it = sel
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(sel, desc=f"keyframes (session {si})", unit="kf")
+        for i in it:
+            t0 = time.perf_counter()
+            window = slice(i - cfg.sweeps + 1, i + 1)
+            fused = fuse_with_poses(scans[window], poses[window])
+            kf = Keyframe(len(kfs), si, i, scans[i].stamp, np.asarray(poses[i], float))
+            t1 = time.perf_counter()
+            kf.timings["fuse"] = 1e3 * (t1 - t0)
+            if "ours" in methods:
+                p = proj.project(fused.xyz, fused.intensity)
+                inten, depth = densify(p.intensity, p.depth)
+                t2 = time.perf_counter()
+                kf.features = orb.extract(inten, depth)
+                t3 = time.perf_counter()
+                kf.timings["densify"] = 1e3 * (t2 - t1)
+                kf.timings["orb"] = 1e3 * (t3 - t2)
+                st = max(1, cfg.thumbnail_stride)
+                kf.thumbnail = to_uint8(inten, clahe=False)[::st, ::st].copy()
+            xyz = fused.xyz[::cfg.cloud_stride]
+            ints = fused.intensity[::cfg.cloud_stride]
+            if any(name in methods for name in baselines):
+                from .icp import voxel_downsample
+
+                kf.cloud = voxel_downsample(fused.xyz, cfg.icp_voxel).astype(np.float32)
+            for name, m in baselines.items():
+                if name in methods:
+                    t4 = time.perf_counter()
+                    kf.descriptors[name] = m.describe(xyz, ints)
+                    kf.timings[f"describe_{name}"] = 1e3 * (time.perf_counter() - t4)
+            kfs.append(kf)
+    return KeyframeSet(kfs, what, odo_all, stamps_all)
