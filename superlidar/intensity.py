@@ -97,12 +97,13 @@ def quantize_livox(I_lin, retro) -> np.ndarray:
     ``151 + 104 * clip(log10(I / 150) / RETRO_DECADES, 0, 1)``."""
     I_lin = _float(I_lin)
     retro = np.broadcast_to(np.asarray(retro, dtype=bool), I_lin.shape)
-    out = np.clip(np.round(I_lin), 0.0, DIFFUSE_MAX).astype(np.float32)
+    out = np.atleast_1d(np.clip(np.round(I_lin), 0.0, DIFFUSE_MAX).astype(np.float32))
+    retro = np.atleast_1d(retro)
     if retro.any():
-        r = I_lin[retro]
+        r = np.atleast_1d(I_lin)[retro]
         frac = np.clip(np.log10(np.maximum(r, 1e-12) / DIFFUSE_MAX) / RETRO_DECADES, 0.0, 1.0)
         out[retro] = np.round(RETRO_MIN + (255.0 - RETRO_MIN) * frac)
-    return out
+    return out.reshape(I_lin.shape)
 
 
 def raw_intensity(R, cos_alpha, rho, params: IntensityModel | None = None) -> np.ndarray:
@@ -356,6 +357,9 @@ def plot_calibration(path, R, cos_alpha, raw, model: IntensityModel, rho: float)
     import matplotlib.pyplot as plt
     from superlidar.io.atomic import atomic_path
 
+    if len(R) > 40_000:  # a readable scatter, and a fast one
+        pick = np.random.default_rng(0).choice(len(R), 40_000, replace=False)
+        R, cos_alpha, raw = R[pick], cos_alpha[pick], raw[pick]
     comp = compensate(raw, R, cos_alpha, model)
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     sc = ax[0].scatter(R, raw, c=np.degrees(np.arccos(np.clip(cos_alpha, 0, 1))), s=2, cmap="viridis")
@@ -364,14 +368,14 @@ def plot_calibration(path, R, cos_alpha, raw, model: IntensityModel, rho: float)
         ax[0].plot(rr, np.clip(intensity_linear(rr, np.cos(np.deg2rad(a)), rho, model), 0, 150),
                    "r-" if a == 0 else "r--", lw=1, label=f"Eq. 6 fit, {a} deg")
     ax[0].set(xlabel="range R (m)", ylabel="raw reflectivity (counts)", title="raw intensity")
-    ax[0].legend(fontsize=8)
+    ax[0].legend(fontsize=8, loc="upper right")
     fig.colorbar(sc, ax=ax[0], label="incidence (deg)")
     unsat = (raw > 0) & (raw < DIFFUSE_MAX)
     ax[1].scatter(R[unsat], comp[unsat], s=2, c="tab:blue", label="compensated (Eq. 8)")
     ax[1].axhline(rho, color="k", lw=1, label=f"true reflectance {rho:g}")
     ax[1].set(xlabel="range R (m)", ylabel="estimated reflectance", title="compensated intensity",
               ylim=(0, max(2.5 * rho, float(np.percentile(comp[unsat], 99)) if unsat.any() else 1)))
-    ax[1].legend(fontsize=8)
+    ax[1].legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -391,6 +395,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", default=None,
                         help="plot path (default: PARAMS with .png)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated session ('sim')")
+    parser.add_argument("--sweeps-per-station", type=int, default=2,
+                        help="sweeps per wall station of the simulated session ('sim')")
     parser.add_argument("--rrd", default=None, help="write a Rerun recording of the wall points")
 
 
@@ -401,7 +407,8 @@ def run(args) -> int:
     if not (0.0 < args.rho <= 1.0):
         raise InputError(f"--rho must be in (0, 1], got {args.rho}")
     if args.bag == "sim":
-        scans = simulate_calibration_session(rho=args.rho, seed=args.seed)
+        scans = simulate_calibration_session(rho=args.rho, seed=args.seed,
+                                             sweeps_per_station=args.sweeps_per_station)
     else:
         from superlidar.io import read_scans
         if not Path(args.bag).exists():

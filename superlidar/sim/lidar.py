@@ -258,7 +258,8 @@ class LidarSimulator:
         return dict(dist=out_dist, rho=out_rho, cos=out_cos, mat=out_mat, dynamic=out_src >= 0, cls=cls)
 
     # ------------------------------------------------------------------------------------------
-    def _measure(self, i0: int, i1: int, R_ws, p_ws, pose_fn=None, t_lo=None, t_hi=None):
+    def _measure(self, i0: int, i1: int, R_ws, p_ws, pose_fn=None, t_lo=None, t_hi=None,
+                 agents: bool = True):
         """Fire pattern rows [i0, i1) from a fixed pose (R_ws, p_ws) or a pose function."""
         pat = self.pattern
         idx = np.arange(i0, i1, dtype=np.int64)
@@ -282,7 +283,7 @@ class LidarSimulator:
             o = pr.astype(f32)
             dw = np.einsum("nij,nj->ni", Rr.astype(f32), dc)
         t_mid = float(t[0] + t[-1]) / 2 if n else 0.0
-        res = self.trace(o, dw, t, rng, self._agents_at(t_mid))
+        res = self.trace(o, dw, t, rng, self._agents_at(t_mid) if agents else None)
         dist = res["dist"]
         h = np.flatnonzero(np.isfinite(dist) & (dist >= sn.min_range))
         R = dist[h].astype(f32)
@@ -367,11 +368,12 @@ class LidarSimulator:
         return Scan(xyz, inten, t, float(t0), extra=extra)
 
     def accumulate(self, pose, n_sweeps: int, t0: float = 0.0, duration: float = 0.1,
-                   progress: bool = False) -> Scan:
+                   progress: bool = False, dynamic: bool = True) -> Scan:
         """``n_sweeps`` consecutive sweeps from a static pose, merged (the 500-sweep ground truth).
 
         Batched by sweep over ``threads`` workers; ``extra["sweep"]`` holds each point's sweep
-        index. Agents keep moving (each sweep sees them at its own time), as in a real recording.
+        index. Agents keep moving (each sweep sees them at its own time), as in a real recording;
+        ``dynamic=False`` leaves them out (the static scene, complete behind them).
         """
         T = np.asarray(pose, np.float64)
         i0, _ = self.pattern.index_range(t0, t0)
@@ -382,7 +384,7 @@ class LidarSimulator:
         sweep_of_job = np.arange(n_sweeps)
 
         def work(j):
-            return self._measure(j[0], j[1], T[:3, :3], T[:3, 3])
+            return self._measure(j[0], j[1], T[:3, :3], T[:3, 3], agents=dynamic)
 
         if self.threads > 1 and len(jobs) > 1:
             with ThreadPoolExecutor(self.threads) as ex:

@@ -311,7 +311,7 @@ class Kit:
             "dark_metal": self.atlas.add(tx.noisy(r, "dark_metal", 0.12, 0.03, label="object")),
             "bark": self.atlas.add(tx.noisy(r, "bark", 0.25, 0.06, cell=6, label="vegetation")),
             "foliage": self.atlas.add(tx.noisy(r, "foliage", 0.5, 0.12, cell=8, pixel=0.05,
-                                                label="vegetation", transmit=0.55, jitter=0.5)),
+                                                label="vegetation", transmit=0.6, jitter=0.6)),
             "hedge": self.atlas.add(tx.noisy(r, "hedge", 0.45, 0.1, cell=6, pixel=0.04,
                                               label="vegetation", transmit=0.3, jitter=0.25)),
             "wood": self.atlas.add(tx.noisy(r, "wood", 0.3, 0.06, cell=4, label="object")),
@@ -373,15 +373,22 @@ class Kit:
         trunk = trimesh.creation.cylinder(radius=self.rng.uniform(0.12, 0.25), height=h - r, sections=7)
         trunk.apply_translation((x, y, (h - r) / 2))
         self.b.mesh(trunk, self.m["bark"])
-        crown = trimesh.creation.icosphere(subdivisions=1, radius=r)
-        crown.vertices *= np.array([1.0, 1.0, self.rng.uniform(0.8, 1.2)])
-        crown.vertices += self.rng.normal(0, 0.12 * r, crown.vertices.shape)
-        crown.apply_translation((x, y, h - r * 0.6))
-        self.b.mesh(crown, self.m["foliage"])
-        # an inner crown: beams that pass the outer leaves hit inner ones
-        inner = trimesh.creation.icosphere(subdivisions=1, radius=r * 0.55)
-        inner.apply_translation((x, y, h - r * 0.6))
-        self.b.mesh(inner, self.m["foliage"])
+        # the crown: a cluster of jittered leaf blobs (semi-transparent, noisy returns) around an
+        # inner core, so beams that pass the outer leaves hit inner ones or the far side
+        zc = h - r * 0.6
+        n_blobs = int(self.rng.integers(4, 7))
+        for j in range(n_blobs + 1):
+            if j == n_blobs:
+                c, rb = np.array([x, y, zc]), r * 0.5
+            else:
+                a = self.rng.uniform(0, 2 * np.pi)
+                el = self.rng.uniform(-0.4, 0.9)
+                c = np.array([x, y, zc]) + 0.5 * r * np.array([np.cos(a) * np.cos(el), np.sin(a) * np.cos(el), np.sin(el)])
+                rb = r * self.rng.uniform(0.45, 0.65)
+            blob = trimesh.creation.icosphere(subdivisions=1, radius=rb)
+            blob.vertices += self.rng.normal(0, 0.12 * rb, blob.vertices.shape)
+            blob.apply_translation(c)
+            self.b.mesh(blob, self.m["foliage"])
         self.occupy(x, y, 0.6)
 
     def hedge(self, x, y, lx, ly, h=1.0, yaw=0.0):
@@ -456,7 +463,7 @@ class Kit:
                                  speed or self.rng.uniform(0.9, 1.5), t_offset, loop))
 
     def road(self, centre, n_lanes, lane_w=3.3, two_way=True, kerb=True, sidewalk_w=2.5,
-             edge_lines=True):
+             edge_lines=True, parking_w=0.0):
         """Asphalt band with painted lanes along ``centre`` ((K, 2)); returns the lane centres.
 
         Markings: edge lines solid, lane dividers dashed (3 m on, 9 m period), the centre of a
@@ -465,6 +472,8 @@ class Kit:
         half = n_lanes * lane_w / 2
         g = self.ground
         g.paint_band(C, half + 0.3, "asphalt")
+        if parking_w > 0:  # a parking strip beyond the right edge line (side -1)
+            g.paint_band(C, parking_w / 2 + 0.3, "asphalt", offset=-(half + parking_w / 2))
         lw = 0.075
         offsets = [-half + i * lane_w for i in range(n_lanes + 1)]
         for i, off in enumerate(offsets):
@@ -485,10 +494,11 @@ class Kit:
             pass  # odd two-way roads: the middle lane is a turn lane bounded by dashed lines
         if kerb:
             for side in (-1, 1):
-                k = offset_polyline(C, side * (half + 0.45), z=0.0)[:, :2]
+                extra = parking_w if side < 0 else 0.0
+                k = offset_polyline(C, side * (half + extra + 0.45), z=0.0)[:, :2]
                 self.kerb_line(k, side)
                 if sidewalk_w > 0:
-                    sw = offset_polyline(C, side * (half + 0.6 + sidewalk_w / 2), z=0.0)[:, :2]
+                    sw = offset_polyline(C, side * (half + extra + 0.6 + sidewalk_w / 2), z=0.0)[:, :2]
                     self.slab_line(sw, sidewalk_w, 0.12, self.m["sidewalk"])
         return [offset_polyline(C, -half + (i + 0.5) * lane_w, z=0.0) for i in range(n_lanes)]
 
@@ -573,15 +583,16 @@ def _street(name, seed):
     n_lanes = 1 + seed % 4
     curved = (seed // 4) % 2 == 1
     k = Kit(name, "street", seed, (-45, -45, 45, 45), fill="paving")
-    curv = (rng0.choice([-1, 1]) * rng0.uniform(1 / 60, 1 / 35)) if curved else 0.0
+    curv = (rng0.choice([-1, 1]) * rng0.uniform(1 / 110, 1 / 55)) if curved else 0.0
     L = 110.0
     C = arc_path(L, curv, start=(0, 0), heading=0.0)
     C -= C[len(C) // 2]
     C = C[np.all(np.abs(C) < 44, axis=1)]
     lane_w = 3.3
-    centres = k.road(C, n_lanes, lane_w, two_way=n_lanes >= 2, sidewalk_w=2.5)
+    park = 2.4 if n_lanes >= 2 else 0.0
+    centres = k.road(C, n_lanes, lane_w, two_way=n_lanes >= 2, sidewalk_w=2.5, parking_w=park)
     half = n_lanes * lane_w / 2
-    k.keep_path_free(C, half + 3.2)
+    k.keep_path_free(C, half + 0.6)
     # drive path: the rightmost lane (robot/car drives on the right)
     k.drive_path = list(centres[0][:, :2][::4])
     # crosswalk
@@ -594,7 +605,7 @@ def _street(name, seed):
             k.ground.paint_rect(p[0], p[1], 3.0, 0.5, np.arctan2(t[1], t[0]), "paint")
     # facades both sides
     for side in (-1, 1):
-        off = half + 0.6 + 2.5 + 0.3
+        off = half + 0.6 + 2.5 + 0.3 + (park if side < 0 else 0.0)
         line = offset_polyline(C, side * off)
         s = 0.0
         cum = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
@@ -611,7 +622,7 @@ def _street(name, seed):
                            yaw=float(np.arctan2(t[1], t[0])))
             s += w + k.rng.uniform(0.5, 4)
         # street furniture on the sidewalk
-        fl = offset_polyline(C, side * (half + 1.3))
+        fl = offset_polyline(C, side * (half + 1.3 + (park if side < 0 else 0.0)))
         for i in range(3, len(fl) - 3, int(k.rng.integers(9, 14))):
             r = k.rng.random()
             x, y = fl[i]
@@ -623,19 +634,24 @@ def _street(name, seed):
             elif r < 0.85:
                 k.tree(x + side * 0.4 * 0, y, k.rng.uniform(4, 7), k.rng.uniform(1.0, 1.8))
     # parked cars along the outer lane edge if there are >= 2 lanes; moving cars in every lane
-    if n_lanes >= 2:
-        pk = offset_polyline(C, -half - 0.0 + 1.2)
-        for i in range(5, len(pk) - 5, int(k.rng.integers(12, 25))):
-            if k.rng.random() < 0.5:
+    if park > 0:
+        pk = offset_polyline(C, -half - park / 2)
+        i = 5
+        while i < len(pk) - 5:
+            if k.rng.random() < 0.6:
                 t = pk[i + 1] - pk[i - 1]
                 k.parked_car(pk[i, 0], pk[i, 1], float(np.arctan2(t[1], t[0])))
+            i += int(k.rng.integers(6, 14))
+    # traffic in every lane but the ego lane (lane 0, the drive path); the far half drives back
     for li, cl in enumerate(centres):
-        direction = 1 if (not (n_lanes >= 2) or li < n_lanes // 2 or n_lanes == 1) else -1
+        if li == 0:
+            continue
+        direction = 1 if (n_lanes < 2 or li < n_lanes // 2) else -1
         path = cl[:, :2] if direction > 0 else cl[::-1, :2]
         for j in range(int(k.rng.integers(1, 3))):
             k.car_agent(path, k.rng.uniform(5, 12), t_offset=k.rng.uniform(-20, 0))
     for side in (-1, 1):
-        sw = offset_polyline(C, side * (half + 1.9))
+        sw = offset_polyline(C, side * (half + 1.9 + (park if side < 0 else 0.0)))
         for _ in range(int(k.rng.integers(1, 4))):
             k.pedestrian_agent(sw, t_offset=k.rng.uniform(-60, 0))
     return k.finish()

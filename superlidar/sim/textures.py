@@ -350,15 +350,24 @@ class GroundMap:
         L = np.linalg.norm(seg, axis=1)
         s_cum = np.concatenate([[0], np.cumsum(L)])
         step = self.pixel * 0.5
-        s = np.arange(0, s_cum[-1] + 1e-9, step)
+        # on a curve the outer edge of the band is longer than the centre line: sample the
+        # centre densely enough that the farthest offset still has no gaps
+        heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        kappa = np.abs(np.diff(heading)) / np.maximum(0.5 * (L[1:] + L[:-1]), 1e-9) if len(L) > 1 else np.zeros(1)
+        reach = abs(offset) + half_width
+        s = np.arange(0, s_cum[-1] + 1e-9, step / (1.0 + reach * float(kappa.max(initial=0.0))))
         if dash is not None:
             on, period = dash
             s = s[np.mod(s, period) < on]
         k = np.clip(np.searchsorted(s_cum, s, side="right") - 1, 0, len(L) - 1)
         f = (s - s_cum[k]) / np.maximum(L[k], 1e-9)
         c = P[k] + seg[k] * f[:, None]
-        tng = seg[k] / np.maximum(L[k], 1e-9)[:, None]
-        nrm = np.stack([-tng[:, 1], tng[:, 0]], -1)
+        # vertex normals (as offset lines use), interpolated along each segment: no wedge gaps
+        vt = np.gradient(P, axis=0)
+        vt /= np.maximum(np.linalg.norm(vt, axis=1, keepdims=True), 1e-9)
+        vn = np.stack([-vt[:, 1], vt[:, 0]], -1)
+        nrm = vn[k] * (1 - f)[:, None] + vn[k + 1] * f[:, None]
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
         w = np.arange(offset - half_width, offset + half_width + 1e-9, step)
         pts = c[:, None, :] + nrm[:, None, :] * w[None, :, None]
         return pts.reshape(-1, 2)
