@@ -127,6 +127,12 @@ class LidarSimulator:
         self.threads = max(1, int(threads))
         self._static = _Caster(scene.mesh)
         self._normals = np.asarray(scene.mesh.face_normals, np.float64)
+        # one gather per hit: [u (3), u0, v (3), v0, normal (3)] of every static face (float32)
+        fu, fv = np.asarray(scene.face_u, np.float64), np.asarray(scene.face_v, np.float64)
+        fo = np.asarray(scene.face_origin, np.float64)
+        self._face_tab = np.column_stack([fu, np.einsum("ij,ij->i", fo, fu), fv, np.einsum("ij,ij->i", fo, fv),
+                                          self._normals]).astype(np.float32)
+        self._face_mat = np.asarray(scene.face_material, np.int32)
         labels = scene.atlas.labels
         self._mat_class = np.array([_CLASS_OF_LABEL.get(lb, 8) for lb in labels], np.uint8)
         self._ground_id = scene.atlas.id("ground") if "ground" in scene.atlas else -1
@@ -185,10 +191,15 @@ class LidarSimulator:
             st = slice(None)
         if n and (not isinstance(st, np.ndarray) or len(st)):
             f = face[st]
-            mat[st] = sc.face_material[f]
-            r_, t_, _ = sc.surface(mat[st], sc.face_origin[f], sc.face_u[f], sc.face_v[f], p_world[st])
+            tab = self._face_tab[f]
+            p = p_world[st]
+            m_ = self._face_mat[f]
+            mat[st] = m_
+            uu = np.einsum("ij,ij->i", p, tab[:, 0:3]) - tab[:, 3]
+            vv = np.einsum("ij,ij->i", p, tab[:, 4:7]) - tab[:, 7]
+            r_, t_ = sc.atlas.lookup(m_, uu, vv)
             rho[st], tr[st] = r_, t_
-            nrm[st] = self._normals[f]
+            nrm[st] = tab[:, 8:11]
         if actx is not None and isinstance(st, np.ndarray):
             poses = actx[3]
             for ai in np.unique(src[src >= 0]):
@@ -216,16 +227,16 @@ class LidarSimulator:
         cls = np.zeros(n, np.uint8)
         total = np.zeros(n)
         active = np.arange(n)
-        cur_o = np.asarray(o, np.float64)
+        cur_o = np.asarray(o, np.float32)
         sc = self.scene
         for it in range(4):
-            dist, src, face = self._first_hit(cur_o, d[active], actx)
+            dist, src, face = self._first_hit(cur_o, d if len(active) == n else d[active], actx)
             hit = np.isfinite(dist)
             active, cur_o, dist, src, face = active[hit], cur_o[hit], dist[hit], src[hit], face[hit]
             if len(active) == 0:
                 break
-            da = d[active]
-            pw = cur_o + da * dist[:, None]
+            da = d if len(active) == n else d[active]
+            pw = cur_o + da * dist.astype(np.float32)[:, None]
             total[active] += dist
             rho, tr, mat, nrm = self._surface(src, face, pw, actx)
             passes = np.zeros(len(active), bool)

@@ -95,9 +95,10 @@ class Atlas:
         h, w = p["h"][mat], p["w"][mat]
         iu = np.floor(u * ip).astype(np.int64)
         iv = np.floor(v * ip).astype(np.int64)
+        # wrapped textures repeat, the others clamp at their border
         wrap = p["wrap"][mat]
-        iu = np.where(wrap, np.mod(iu, w), np.clip(iu, 0, w - 1))
-        iv = np.where(wrap, np.mod(iv, h), np.clip(iv, 0, h - 1))
+        iu = np.where(wrap, iu % w, np.clip(iu, 0, w - 1))
+        iv = np.where(wrap, iv % h, np.clip(iv, 0, h - 1))
         flat = p["off"][mat] + iv * w + iu
         return p["rho"][flat], p["tr"][flat]
 
