@@ -13,9 +13,9 @@ official scan-mode table (``shared/data/real/livox_mid360_pattern_excerpt``) and
   ``E_AMP`` set so that the beams span exactly -7 .. +52 deg.
 
 ``A0, F_ROT, PHI0, F_LINE, O_B, AZ_B, F_NOD`` were fitted (scipy least squares) to the excerpt's
-100 rows: RMS residual 0.07 deg, max 0.22 deg (``tests/test_sim_pattern.py`` checks the first 100
+100 rows: RMS residual 0.066 deg, max 0.22 deg (``tests/test_sim_pattern.py`` checks the first 100
 rows against the file). The excerpt is 0.5 ms long, so the nod frequency (the only part that matters
-beyond a few ms) is an extrapolation: it is taken at the fitted 14.6 Hz and nudged to an irrational
+beyond a few ms) is an extrapolation: it is set near the fitted 14.6 Hz, at an irrational
 ratio with the rotor (``F_ROT / F_NOD = 12 + golden ratio``) so that the three motions never lock and
 the pattern never repeats: the panorama fills up with integration time (docs/simulator.md, Fig. 2).
 
@@ -38,7 +38,7 @@ MID360_RATE = 200_000.0          # points per second
 F_ROT = 175.10                   # rotor, rev/s (fit: 175.105)
 F_LINE = 104.96                  # beam-line rotation, rev/s (fit: 104.96)
 GOLDEN = (1.0 + 5 ** 0.5) / 2.0
-F_NOD = F_ROT / (12.0 + GOLDEN)  # 13.86 Hz (fit: 14.6 Hz, poorly constrained by 0.5 ms of data)
+F_NOD = F_ROT / (12.0 + GOLDEN)  # 12.86 Hz (fit: 14.6 Hz, poorly constrained by 0.5 ms of data)
 A0_DEG = 268.246
 PHI0 = 3.2473                    # rad
 O_B_DEG = np.array([4.3802, 1.54542, -1.17778, -3.75834])
