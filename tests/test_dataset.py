@@ -100,12 +100,204 @@ def test_stationary_spans():
     x = np.where(t < 6, 0.0, np.where(t < 10, (t - 6) * 0.7, np.where(t < 13, 2.8, 2.8 + (t - 13))))
     x = np.where(t >= 14, 3.8, x)                          # still again from 14 s to the end
     poses = np.tile(np.eye(4), (len(t), 1, 1))
-    poses[:, 0, 3] = x + np.random.default_rng(0).normal(0, 0.003, len(t))
-    spans = stationary_spans(t, poses)
-    assert [(round(t[i], 1), round(t[j], 1)) for i, j in spans] == [(0.0, 6.0), (14.0, 19.9)]
-    # a slow rotation (0.05 deg/s) is stationary for 4 s only -> no span
+    # odometry jitter of 1.5 cm per sweep: filtered out, not taken for motion
+    poses[:, 0, 3] = x + np.random.default_rng(0).normal(0, 0.015, len(t))
+    spans = stationary_spans(t, poses, 0.02, 0.2, 5.0)
+    got = [(t[i], t[j]) for i, j in spans]
+    assert len(got) == 2
+    # still 0..6 s and 14..19.9 s (the 1 s filter blurs the edges by up to half a second)
+    assert got[0][0] == 0.0 and 5.0 <= got[0][1] <= 6.0
+    assert 14.0 <= got[1][0] <= 15.0 and got[1][1] == pytest.approx(19.9)
+    # the 3 s pause at 10..13 s is too short
+    # a slow turn (0.05 deg/s) leaves a +-0.2 deg band around its median within 8 s only
     ang = np.deg2rad(0.05) * t
     rot = np.tile(np.eye(4), (len(t), 1, 1))
     rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = np.cos(ang), -np.sin(ang), \
         np.sin(ang), np.cos(ang)
-    assert stationary_spans(t[:60], rot[:60]) == []
+    assert stationary_spans(t[:70], rot[:70], 0.02, 0.2, 5.0) != []   # 7 s x 0.05 = 0.35 deg
+    assert stationary_spans(t, rot, 0.02, 0.1, 5.0) == []             # band 0.2 deg < 5 s
+
+
+# --------------------------------------------------------------------------- simulated bags
+
+def test_simulated_bag_reads_back_the_simulated_points(tmp_path):
+    from superlidar.io import read_imu, read_scans
+    from superlidar.odometry import read_tum
+    from superlidar.sim.cli import simulate_bag
+
+    for ros, name in ((2, "drive"), (1, "drive.bag")):
+        res = simulate_bag("atrium_a", seed=2, duration=0.5, out=tmp_path / name, ros=ros,
+                           storage="sqlite3" if ros == 2 else "mcap", keep_scans=True,
+                           progress=False)
+        back = list(read_scans(res.bag))
+        assert len(back) == len(res.scans) == 5
+        for a, b in zip(res.scans, back):
+            assert len(a) > 1000 and len(a) == len(b)
+            np.testing.assert_array_equal(a.xyz, b.xyz)
+            np.testing.assert_array_equal(np.clip(np.rint(a.intensity), 0, 255), b.intensity)
+            np.testing.assert_allclose(a.time, b.time, rtol=0, atol=1e-6)
+            assert a.stamp == pytest.approx(b.stamp, abs=1e-6)
+        imu = list(read_imu(res.bag))
+        assert len(imu) == 100                                     # 200 Hz over 0.5 s
+        # standing still at the start, level mount: the IMU reads +1 g up (Livox units: g)
+        acc = np.mean([s.linear_acceleration for s in imu[:100]], axis=0)
+        assert acc[2] == pytest.approx(1.0, abs=0.02) and np.abs(acc[:2]).max() < 0.05
+        stamps, poses = read_tum(res.gt_tum)
+        np.testing.assert_allclose(stamps, [s.stamp for s in res.scans], atol=1e-6)
+        np.testing.assert_allclose(poses, res.drive.pose_at(stamps - res.t_offset), atol=1e-6)
+        assert res.lanes_json is None
+
+
+def test_simulate_command_rejects_bad_input(tmp_path, capsys):
+    from superlidar.cli import main
+
+    assert main(["simulate", "--scene", "moon", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown scene 'moon'" in err and "street_1lane_straight" in err
+    assert main(["simulate", "--scene", "atrium_a", "--out", str(tmp_path / "b"),
+                 "--duration", "0"]) == 2
+    assert main(["simulate", "--scene", "atrium_a", "--out", str(tmp_path / "b.bag")]) == 2
+    assert not any(tmp_path.iterdir())                           # nothing half-written
+
+
+# --------------------------------------------------------------------------- dataset builds
+
+TINY = ["--scenes", "atrium_a", "garden_b", "--stops-per-scene", "2", "--sweeps-gt", "20",
+        "--sweeps-raw", "20", "--motion-seqs", "1", "--motion-sweeps", "8", "--seed", "5",
+        "--no-compress", "--no-progress"]
+
+
+def _hashes(root: Path) -> dict:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from superlidar.cli import main
+
+    out = tmp_path_factory.mktemp("tiny") / "ds"
+    assert main(["dataset", "build", "--out", str(out)] + TINY) == 0
+    return out
+
+
+def test_manifest_and_samples_follow_the_contract(tiny):
+    man = json.loads((tiny / "manifest.json").read_text())
+    assert man["format"] == "superlidar-dataset/1" and man["seed"] == 5
+    assert man["projection"]["pano"]["width"] == 1380 and man["projection"]["views"]["width"] == 480
+    assert {"sensor", "splits", "samples"} <= set(man)
+    s = man["samples"]
+    assert len(s) == 2 * (2 + 1) * 5                               # (stops + motion) x 5 views
+    assert len({x["id"] for x in s}) == len(s)
+    for x in s:
+        assert {"id", "split", "scene", "kind", "view", "path"} <= set(x)
+        assert x["split"] in ("train", "val", "test") and x["view"] in (
+            "pano", "front", "left", "back", "right")
+    # split by scene: every scene in exactly one split
+    by_scene = {}
+    for x in s:
+        by_scene.setdefault(x["scene"], set()).add(x["split"])
+    assert all(len(v) == 1 for v in by_scene.values())
+    assert {k: next(iter(v)) for k, v in by_scene.items()} == {
+        n: sp for sp, names in man["splits"].items() for n in names}
+    for x in s:
+        z = np.load(tiny / x["path"])
+        shape = (240, 1380) if x["view"] == "pano" else (240, 480)
+        inputs = ([f"sparse_{n}_{c}" for n in (1, 5, 10) for c in ("intensity", "depth")]
+                  if x["kind"] == "static" else ["fused_5_intensity", "fused_5_depth"])
+        assert set(z.files) == set(inputs + ["dense_intensity", "dense_depth", "reflectance"])
+        for k in z.files:
+            assert z[k].dtype == np.float32 and z[k].shape == shape
+        d = z["dense_depth"] > 0
+        assert 0 <= z["dense_intensity"].min() and z["dense_intensity"].max() <= 1
+        assert (z["reflectance"][~d] == 0).all() and 0 <= z["reflectance"].min() <= 1
+        assert z["reflectance"].max() <= 1 and z["reflectance"][d].mean() > 0.02
+        if x["kind"] == "static":
+            cov = [(z[f"sparse_{n}_depth"] > 0).mean() for n in (1, 5, 10)] + [d.mean()]
+            assert cov == sorted(cov) and cov[0] < cov[-1]         # denser with more sweeps
+            # the 1-sweep points are part of the ground truth's sweeps: where both see a return
+            # and the GT is not nearer, the depth agrees
+            w = np.load(tiny / x["sweeps"])
+            assert set(w.files) == {"xyz", "intensity", "reflectance", "sweep", "time"}
+            assert w["sweep"].dtype == np.int32 and w["sweep"].max() == 19
+            assert w["xyz"].dtype == np.float32 and w["time"].dtype == np.float64
+        else:
+            assert x["speed"] in (0.7, 1.5) and x["odometry_error_m"] < 0.3
+
+
+def test_kill_during_build_then_rerun_gives_the_same_files(tiny, tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "superlidar.cli", "dataset", "build", "--out", str(out)] + TINY
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if (out / "samples").exists() and any((out / "samples").rglob("*.npz")):
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "manifest.json").exists()
+    done = list((out / ".progress").glob("*-*.json"))
+    assert len(done) < 6                                            # killed mid-build
+    rerun = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    a, b = _hashes(tiny), _hashes(out)
+    assert sorted(a) == sorted(b)
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_street_stop_lanes_land_on_paint(tmp_path):
+    """The TuSimple labels of a street stop's front view sit on the painted lines: the true
+    reflectance under the labelled points is far above the asphalt's."""
+    from superlidar.sim.dataset import BuildConfig, build_dataset
+
+    cfg = BuildConfig(scenes=["street_1lane_straight"], stops_per_scene=1, sweeps_gt=60,
+                      motion_seqs=0, seed=1, compress=False)
+    man = build_dataset(tmp_path / "ds", cfg, progress=False)
+    lines = (tmp_path / "ds" / "lanes" / "train.json").read_text().splitlines()
+    assert len(lines) == 1
+    lab = json.loads(lines[0])
+    assert lab["h_samples"] == H_SAMPLES and lab["raw_file"] == "street_1lane_straight-stop00-front"
+    assert lab["raw_file"] in {x["id"] for x in man["samples"]}
+    assert len(lab["lanes"]) == 2                                     # one lane: two edge lines
+    z = np.load(tmp_path / "ds" / "samples" / "street_1lane_straight" / (lab["raw_file"] + ".npz"))
+    refl = z["reflectance"]
+    on, mid = [], []
+    xs = [np.array(lane) for lane in lab["lanes"]]
+    for x in xs:
+        ok = x > -2
+        assert ok.sum() >= 15
+        rows = np.array(H_SAMPLES)[ok]
+        cols = np.rint(x[ok]).astype(int)
+        # best of +-1 px (paint lines are ~0.12 m: a couple of pixels near, < 1 px far)
+        on.append(np.max([refl[rows, np.clip(cols + d, 0, 479)] for d in (-1, 0, 1)], axis=0))
+    both = (xs[0] > -2) & (xs[1] > -2)
+    rows = np.array(H_SAMPLES)[both]
+    mid = refl[rows, np.rint((xs[0][both] + xs[1][both]) / 2).astype(int)]  # the lane's asphalt
+    on, mid = np.concatenate(on), mid[mid > 0]
+    assert len(mid) > 10
+    assert np.median(on) > 2 * np.median(mid) and np.median(on) > 0.3
+
+
+def test_from_bags_finds_the_stationary_span(tmp_path):
+    from superlidar.sim.cli import resolve_scene, simulate_bag
+    from superlidar.sim.dataset import BuildConfig, build_from_bags
+    from superlidar.sim.drives import make_drive
+
+    scene = resolve_scene("atrium_a")
+    drive = make_drive(scene, seed=0, n_stops=0, start_still=6.0, speed=1.0)
+    simulate_bag(scene, seed=0, duration=8.0, out=tmp_path / "mine", drive=drive, progress=False)
+    man = build_from_bags([tmp_path / "mine"], tmp_path / "ds", BuildConfig(scenes=["x"],
+                          compress=False), progress=False)
+    assert {x["id"] for x in man["samples"]} == {f"mine-stop00-{v}" for v in
+                                                 ("pano", "front", "left", "back", "right")}
+    span = man["samples"][0]["span_s"]
+    # still for 6 s, then accelerating at 0.5 m/s^2: within 5 cm until 6.45 s; minus the
+    # half-second trim at the edge that borders motion
+    assert span[1] - span[0] == pytest.approx(5.95, abs=0.3)
+    z = np.load(tmp_path / "ds" / man["samples"][0]["path"])
+    assert (z["reflectance"] == 0).all()
+    assert (z["dense_depth"] > 0).mean() > (z["sparse_10_depth"] > 0).mean()

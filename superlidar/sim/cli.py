@@ -69,6 +69,34 @@ def scene_lanes(scene) -> list[np.ndarray]:
     return out
 
 
+def clear_agents(scene, sensor_xy, t0: float, t1: float, margin: float = 1.0):
+    """A copy of ``scene`` without the agents that would pass through the sensor in [t0, t1].
+
+    Scene agents follow fixed paths and never stop for a robot in their way: a car in the lane
+    the sensor stands or drives in would drive through it (and fill the view with its inside).
+    ``sensor_xy``: a callable times -> (N, 2) sensor positions (or one fixed (2,) position).
+    An agent goes when it comes within its own radius + ``margin`` of the sensor.
+    """
+    import copy
+
+    agents = list(getattr(scene, "agents", None) or [])
+    if not agents:
+        return scene
+    t = np.arange(t0, t1 + 0.05, 0.05)
+    xy = sensor_xy(t) if callable(sensor_xy) else np.broadcast_to(np.asarray(sensor_xy)[:2],
+                                                                     (len(t), 2))
+    kept = []
+    for a in agents:
+        ax, ay, _, _ = a.planar(t)
+        if np.min(np.hypot(ax - xy[:, 0], ay - xy[:, 1])) > getattr(a, "radius", 2.5) + margin:
+            kept.append(a)
+    if len(kept) == len(agents):
+        return scene
+    out = copy.copy(scene)
+    out.agents = kept
+    return out
+
+
 def drive_for(scene, duration: float, start: float = 0.0, kind: str = "robot", seed: int = 0,
               **drive_kwargs):
     """A drive through ``scene`` that lasts at least ``start + duration`` seconds.
@@ -119,7 +147,8 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
                  n_stops: int | None = None, stop_seconds: float | None = None,
                  mount_height: float | None = None, mount_pitch_deg: float | None = None,
                  start: float = 0.0, drive=None, pattern=None, imu_units: str = "g",
-                 progress: bool = True, keep_scans: bool = False, **drive_kwargs) -> SimResult:
+                 progress: bool = True, keep_scans: bool = False, clear_path: bool = True,
+                 **drive_kwargs) -> SimResult:
     """Simulate ``duration`` s of a drive through ``scene`` into a ROS bag at ``out``.
 
     ``scene``: a DEFAULT_SCENES name, a scene kind (built with ``seed``) or a Scene object.
@@ -128,7 +157,8 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
     ``imu_units="g"`` writes linear acceleration in units of g as the real ``livox_ros_driver2``
     does; ``"si"`` writes m/s^2. Writes ``out`` (ROS2 folder, or ROS1 ``.bag`` with ``ros=1``),
     ``<out>.gt.tum`` and, when the scene has lanes, ``<out>.lanes.json``; each file atomically,
-    the bag last.
+    the bag last. ``clear_path``: leave out the agents that would drive through the sensor
+    (:func:`clear_agents`).
     """
     from superlidar.io import write_scans
     from superlidar.io.atomic import write_json
@@ -163,6 +193,8 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
         raise InputError(f"the drive lasts {drive.duration:.1f} s, shorter than "
                          f"{start + duration:.1f} s")
     n = int(np.floor(duration / SWEEP + 1e-9))
+    if clear_path:
+        scene = clear_agents(scene, lambda t: drive.pose_at(t)[:, :2, 3], start, start + duration)
     sim = LidarSimulator(scene, pattern=pattern, condition=condition, seed=seed)
     stamps_drive = start + SWEEP * np.arange(n)
     stamps = stamps_drive + EPOCH

@@ -1,7 +1,7 @@
 """Build the Super LiDAR Intensity dataset: sparse inputs, dense ground truth, reflectance, lanes.
 
 From the simulator (default) or from your own bags (``--from-bags``, stationary spans found by
-KISS-ICP odometry: translation < 2 cm and rotation < 0.2 deg over >= 5 s). Layout (DESIGN.md and
+KISS-ICP odometry: 1 s median-filtered poses within 5 cm and 0.5 deg for >= 5 s). Layout (DESIGN.md and
 INTERFACES.md, "Dataset on disk"): ``DIR/manifest.json``; one ``.npz`` per sample and view under
 ``DIR/samples/<scene>/``; the raw sweeps of every stop under ``DIR/sweeps/<scene>/``; TuSimple
 lane labels of the front views of street drives in ``DIR/lanes/<split>.json``.
@@ -59,6 +59,7 @@ class BuildConfig:
     fused_sweeps: int = 5
     views_pitch_deg: float = 0.0
     day_fraction: float = 0.5
+    compress: bool = True
 
     def validate(self) -> None:
         if self.stops_per_scene < 0 or self.motion_seqs < 0:
@@ -200,15 +201,47 @@ def lane_labels(lanes_world, world_T_sensor, rig=None, view: str = "front",
 def project_all(xyz, intensity, reflectance, pano, rig, views_wanted=("pano",) + VIEWS):
     """{view: (intensity, depth, reflectance-of-the-winner)} float32 images of one cloud."""
     out = {}
+    xyz = np.asarray(xyz, np.float32)
+    intensity = np.asarray(intensity, np.float32)
+    az = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0])) if len(views_wanted) > 1 else None
+    half = np.degrees(np.arctan(rig.width / 2 / rig.fx)) + 1.0
     for v in views_wanted:
-        p = pano.project(xyz, intensity) if v == "pano" else rig.project_view(xyz, intensity, v)
+        if v == "pano":
+            sel, p = None, pano.project(xyz, intensity)
+        elif rig.pitch_deg == 0.0 and az is not None:
+            # a level view only sees azimuths within its half field of view: project only those
+            # (same image: the subset keeps the points' order, so z-buffer ties resolve alike)
+            yaw = rig.yaws_deg[rig.names.index(v)]
+            sel = np.flatnonzero(np.abs((az - yaw + 180.0) % 360.0 - 180.0) < half)
+            p = rig.project_view(xyz[sel], intensity[sel], v)
+        else:
+            sel, p = None, rig.project_view(xyz, intensity, v)
         refl = None
         if reflectance is not None:
             refl = np.zeros(p.index.shape, np.float32)
             m = p.index >= 0
-            refl[m] = np.asarray(reflectance, np.float32)[p.index[m]]
+            idx = p.index[m] if sel is None else sel[p.index[m]]
+            refl[m] = np.asarray(reflectance, np.float32)[idx]
         out[v] = (p.intensity.astype(np.float32), p.depth.astype(np.float32), refl)
     return out
+
+
+def static_ground_truth(dense, keep_dynamic_sweeps: int):
+    """The dense cloud without the moving agents, except in its first ``keep_dynamic_sweeps``.
+
+    Cars and people moving through 50 s of accumulation would leave nearest-wins trails across
+    the ground truth (a car driving off down the lane paints the road with its underside); the
+    ground truth keeps the static scene from every sweep and the agents only where the input
+    window saw them.
+    """
+    from superlidar.scan import Scan
+
+    dyn = dense.extra.get("dynamic") if dense.extra else None
+    if dyn is None:
+        return dense
+    keep = ~np.asarray(dyn, bool) | (np.asarray(dense.extra["sweep"]) < keep_dynamic_sweeps)
+    return Scan(dense.xyz[keep], dense.intensity[keep], dense.time[keep], dense.stamp,
+                extra={"reflectance": _reflectance_of(dense)[keep]})
 
 
 def _reflectance_of(scan):
@@ -231,14 +264,23 @@ def _scene(name: str):
     return _SCENE_CACHE[name]
 
 
+CAR_KINDS = ("street", "campus_road")
+"""Scene kinds driven by a car following the street's right lane (with lane labels); the others
+are driven by the ground robot."""
+
+
+def scene_kind(name: str) -> str:
+    from superlidar.sim import scenes as sc
+
+    if name in sc.DEFAULT_SCENES:
+        return sc.DEFAULT_SCENES[name][0]
+    return _scene(name).kind
+
+
 def scene_setup(name: str, seed: int) -> dict:
     """Drive kind and mount of a scene's stops, seeded from (seed, scene)."""
-    from superlidar.sim.cli import scene_lanes
-
-    scene = _scene(name)
     rng = np.random.default_rng(_sub_seed(seed, name, "mount"))
-    street = bool(scene_lanes(scene))
-    if street:
+    if scene_kind(name) in CAR_KINDS:
         return {"kind": "car", "mount_height": float(rng.uniform(1.6, 1.9)),
                 "mount_pitch_deg": float(rng.uniform(10.0, 20.0)), "street": True}
     return {"kind": "robot", "mount_height": float(rng.uniform(0.35, 0.8)),
@@ -271,11 +313,11 @@ class Task:
         return f"{self.scene}-{'stop' if self.kind == 'static' else 'motion'}{self.index:02d}"
 
 
-def _save(path: Path, **arrays) -> None:
+def _save(path: Path, compress: bool, **arrays) -> None:
     from superlidar.io.atomic import save_npz
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_npz(path, **arrays)
+    save_npz(path, compressed=compress, **arrays)
 
 
 def _condition(cfg: BuildConfig, task: Task) -> str:
@@ -286,7 +328,7 @@ def _condition(cfg: BuildConfig, task: Task) -> str:
 def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """All files of one stop; returns its record (manifest samples + lane lines)."""
     from superlidar.scan import Scan
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.cli import clear_agents, scene_lanes
     from superlidar.sim.lidar import LidarSimulator
 
     scene = _scene(task.scene)
@@ -297,11 +339,12 @@ def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
     cond = _condition(cfg, task)
     seed = _sub_seed(cfg.seed, task.scene, "static", task.index)
     pano, rig = projections(cfg.views_pitch_deg)
+    scene = clear_agents(scene, pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
     sim = LidarSimulator(scene, condition=cond, seed=seed)
     sweeps = [sim.sweep(pose, t0 + 0.5 + i * SWEEP, duration=SWEEP) for i in range(cfg.sweeps_raw)]
-    dense = sim.accumulate(pose, cfg.sweeps_gt, t0=t0 + 0.5)
+    dense = static_ground_truth(sim.accumulate(pose, cfg.sweeps_gt, t0=t0 + 0.5), max(SPARSE))
     sw_rel = Path("sweeps") / task.scene / f"{task.id}.npz"
-    _save(out / sw_rel,
+    _save(out / sw_rel, cfg.compress,
           xyz=np.concatenate([s.xyz for s in sweeps]).astype(np.float32),
           intensity=np.concatenate([s.intensity for s in sweeps]).astype(np.float32),
           reflectance=np.concatenate([_reflectance_of(s) for s in sweeps]),
@@ -310,7 +353,7 @@ def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
     sparse = {n: Scan.concatenate(sweeps[:n]) for n in SPARSE}
     sp_img = {n: project_all(sc.xyz, sc.intensity, None, pano, rig) for n, sc in sparse.items()}
     gt_img = project_all(dense.xyz, dense.intensity, _reflectance_of(dense), pano, rig)
-    lanes = scene_lanes(scene)
+    lanes = scene_lanes(scene) if setup["street"] else []
     samples, lane_lines = [], []
     for v in ("pano",) + VIEWS:
         arrays = {}
@@ -318,7 +361,7 @@ def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
             arrays[f"sparse_{n}_intensity"], arrays[f"sparse_{n}_depth"], _ = sp_img[n][v]
         arrays["dense_intensity"], arrays["dense_depth"], arrays["reflectance"] = gt_img[v]
         rel = Path("samples") / task.scene / f"{task.id}-{v}.npz"
-        _save(out / rel, **arrays)
+        _save(out / rel, cfg.compress, **arrays)
         sid = f"{task.id}-{v}"
         samples.append({"id": sid, "scene": task.scene, "kind": "static", "view": v,
                         "path": rel.as_posix(), "sweeps": sw_rel.as_posix(), "condition": cond,
@@ -342,12 +385,29 @@ at 1.5 m/s with KISS-ICP: 7.4 cm mean at mid-sweep against 14.4 / 14.7 cm at sta
 """
 
 
+def quantise_pose(T: np.ndarray, q: float = 1e-9) -> np.ndarray:
+    """A pose with its rotation vector and translation rounded to ``q`` (rad, m).
+
+    KISS-ICP's results vary in the last bits from run to run (2e-15 seen across processes);
+    rounding 6 orders of magnitude above that keeps the fused input byte-identical between
+    builds, at no cost in accuracy.
+    """
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(T, np.float64)
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(np.round(Rotation.from_matrix(T[:3, :3]).as_rotvec() / q)
+                                       * q).as_matrix()
+    out[:3, 3] = np.round(T[:3, 3] / q) * q
+    return out
+
+
 def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
     from superlidar.accumulate import fuse_with_poses
     from superlidar.io import read_scans
     from superlidar.odometry import run_odometry
-    from superlidar.sim.cli import EPOCH, drive_for, scene_lanes, simulate_bag
+    from superlidar.sim.cli import EPOCH, clear_agents, drive_for, scene_lanes, simulate_bag
     from superlidar.sim.lidar import LidarSimulator
 
     scene = _scene(task.scene)
@@ -364,6 +424,9 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     t_hi = max(t_lo, drive.duration - seq - speed / drive.config.accel - 1.0)
     start = float(np.floor(rng.uniform(t_lo, t_hi) * 10) / 10)
     cond = _condition(cfg, task)
+    t_gt = start + seq - SWEEP                          # the newest sweep's stamp (drive time)
+    scene = clear_agents(scene, lambda t: drive.pose_at(np.minimum(t, t_gt))[:, :2, 3], start,
+                         t_gt + (cfg.sweeps_gt + 1) * SWEEP)
     work = out / ".work" / task.id
     if work.exists():
         shutil.rmtree(work)
@@ -372,7 +435,7 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
         res = simulate_bag(scene, seed=seed, duration=seq, out=work / "bag", condition=cond,
                            drive=drive, start=start, progress=False)
         scans = list(read_scans(res.bag))
-        poses = run_odometry(scans)
+        poses = [quantise_pose(T) for T in run_odometry(scans)]
     finally:
         shutil.rmtree(work, ignore_errors=True)
     k = cfg.fused_sweeps
@@ -386,18 +449,18 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     err_t = float(np.linalg.norm(err[:3, 3]))
     err_r = float(np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1))))
     sim = LidarSimulator(scene, condition=cond, seed=_sub_seed(seed, "gt"))
-    dense = sim.accumulate(pose, cfg.sweeps_gt, t0=t_new)
+    dense = static_ground_truth(sim.accumulate(pose, cfg.sweeps_gt, t0=t_new - GT_TIME_OFFSET), 1)
     pano, rig = projections(cfg.views_pitch_deg)
     in_img = project_all(fused.xyz, fused.intensity, None, pano, rig)
     gt_img = project_all(dense.xyz, dense.intensity, _reflectance_of(dense), pano, rig)
-    lanes = scene_lanes(scene)
+    lanes = scene_lanes(scene) if setup["street"] else []
     samples, lane_lines = [], []
     for v in ("pano",) + VIEWS:
         arrays = {}
         arrays[f"fused_{k}_intensity"], arrays[f"fused_{k}_depth"], _ = in_img[v]
         arrays["dense_intensity"], arrays["dense_depth"], arrays["reflectance"] = gt_img[v]
         rel = Path("samples") / task.scene / f"{task.id}-{v}.npz"
-        _save(out / rel, **arrays)
+        _save(out / rel, cfg.compress, **arrays)
         sid = f"{task.id}-{v}"
         samples.append({"id": sid, "scene": task.scene, "kind": "motion", "view": v,
                         "path": rel.as_posix(), "speed": speed, "condition": cond,
@@ -453,6 +516,10 @@ def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -
                               "field of view (a pitched mount already makes the front view look "
                               "down at the road)"}},
         "seed": cfg.seed,
+        "ground_truth": "dense_*: static accumulation of sweeps_gt sweeps at the sample's true "
+                        "pose; moving agents kept only from the input window (static: the first "
+                        "10 sweeps; motion: the newest sweep); reflectance: true surface "
+                        "reflectance of each dense pixel's z-buffer winner (0 = none/unknown)",
         "build": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in dataclasses.asdict(cfg).items() if k not in ("scenes",)},
         "scenes": list(cfg.scenes),
@@ -560,33 +627,64 @@ def _check_same_build(out: Path, cfg: BuildConfig, source: str = "simulator") ->
 # --------------------------------------------------------------------------- user bags
 
 
-def stationary_spans(stamps, poses, max_translation: float = 0.02, max_rotation_deg: float = 0.2,
-                     min_seconds: float = 5.0) -> list[tuple[int, int]]:
-    """Index spans [i, j] (inclusive) where the sensor stood still for >= ``min_seconds``:
-    every pose of the span within ``max_translation`` m and ``max_rotation_deg`` of its first."""
+STILL_TRANSLATION = 0.05
+STILL_ROTATION_DEG = 0.5
+STILL_SECONDS = 5.0
+
+
+def stationary_spans(stamps, poses, max_translation: float = STILL_TRANSLATION,
+                     max_rotation_deg: float = STILL_ROTATION_DEG,
+                     min_seconds: float = STILL_SECONDS, smooth_s: float = 1.0):
+    """Index spans [i, j] (inclusive) where the sensor stood still for >= ``min_seconds``.
+
+    KISS-ICP poses of a sensor standing still jitter by a few cm from sweep to sweep (measured
+    on simulated MID-360 stops: 5 cm / 0.3 deg in a hall, 14 cm / 0.6 deg among vegetation,
+    with the default 0.7 m voxels), so the poses are first median-filtered over ``smooth_s``;
+    a span is still while every filtered pose stays within ``max_translation`` m and
+    ``max_rotation_deg`` of the span's median pose. Spans are grown greedily, do not overlap, and lose half a filter
+    window at each end that borders motion.
+    """
+    from scipy.ndimage import median_filter
+    from scipy.spatial.transform import Rotation
+
     stamps = np.asarray(stamps, dtype=np.float64)
     P = np.asarray(poses, dtype=np.float64)
     n = len(P)
+    if n == 0:
+        return []
+    rate = 1.0 / max(np.median(np.diff(stamps)), 1e-6) if n > 1 else 10.0
+    w = max(1, int(round(smooth_s * rate)) | 1)
+    rv = Rotation.from_matrix(np.einsum("ji,njk->nik", P[0, :3, :3], P[:, :3, :3])).as_rotvec()
+    X = np.c_[P[:, :3, 3], np.degrees(rv)]
+    Xf = median_filter(X, size=(w, 1), mode="nearest") if w > 1 else X
+
+    def still(i, j):
+        ref = np.median(Xf[i:j + 1], axis=0)
+        d = Xf[i:j + 1] - ref
+        return (np.linalg.norm(d[:, :3], axis=1).max() < max_translation
+                and np.linalg.norm(d[:, 3:], axis=1).max() < max_rotation_deg)
+
     spans, i = [], 0
-    cos_max = np.cos(np.deg2rad(max_rotation_deg))
     while i < n:
-        Ri, ti = P[i, :3, :3], P[i, :3, 3]
-        dt = np.linalg.norm(P[i:, :3, 3] - ti, axis=1)
-        # rotation angle of Ri^T Rj: trace = 1 + 2 cos(angle)
-        tr = np.einsum("ji,njk->nik", Ri, P[i:, :3, :3]).trace(axis1=1, axis2=2)
-        ok = (dt < max_translation) & ((tr - 1) / 2 > cos_max)
-        bad = np.flatnonzero(~ok)
-        j = i + (bad[0] - 1 if len(bad) else n - 1 - i)
-        if stamps[j] - stamps[i] >= min_seconds:
-            spans.append((i, j))
+        j = i
+        step = max(1, int(rate))                     # grow a second at a time, then refine
+        while j + step < n and still(i, j + step):
+            j += step
+        while j + 1 < n and still(i, j + 1):
+            j += 1
+        # the filter blurs the span's edges by half a window: trim them where motion borders
+        a, b = (i + w // 2 if i > 0 else i), (j - w // 2 if j < n - 1 else j)
+        if b > a and stamps[b] - stamps[a] >= min_seconds:
+            spans.append((a, b))
             i = j + 1
         else:
-            i += 1
+            i += max(1, w // 2)
     return spans
 
 
 def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
-                    split: str | None = None, progress: bool = True) -> dict:
+                    split: str | None = None, progress: bool = True,
+                    still: tuple = (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS)) -> dict:
     """A dataset from your own bags: one static sample set per stationary span (no reflectance).
 
     Each bag is a scene; ``split`` forces one split for all, else by scene as for the simulator.
@@ -626,7 +724,7 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
             raise InputError(f"{bag}: only {len(scans)} non-empty sweeps")
         poses = run_odometry(scans, progress=progress)
         stamps = np.array([s.stamp for s in scans])
-        spans = stationary_spans(stamps, poses)
+        spans = stationary_spans(stamps, poses, *still)
         for k, (i, j) in enumerate(spans):
             task = Task(name, "static", k)
             tasks.append(task)
@@ -636,14 +734,16 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
             raw = span[:max(cfg.sweeps_raw, 1)]
             dense = accumulate_static(span[:cfg.sweeps_gt])
             sw_rel = Path("sweeps") / name / f"{task.id}.npz"
-            _save(out / sw_rel, xyz=np.concatenate([s.xyz for s in raw]).astype(np.float32),
+            _save(out / sw_rel, cfg.compress,
+                  xyz=np.concatenate([s.xyz for s in raw]).astype(np.float32),
                   intensity=np.concatenate([s.intensity for s in raw]).astype(np.float32),
                   reflectance=np.zeros(sum(len(s) for s in raw), np.float32),
                   sweep=np.concatenate([np.full(len(s), q, np.int32) for q, s in enumerate(raw)]),
                   time=np.concatenate([s.time for s in raw]).astype(np.float64))
-            sp_img = {n: project_all(accumulate_static(span[:n]).xyz,
-                                     accumulate_static(span[:n]).intensity, None, pano, rig)
-                      for n in SPARSE}
+            sp_img = {}
+            for n in SPARSE:
+                acc = accumulate_static(span[:n])
+                sp_img[n] = project_all(acc.xyz, acc.intensity, None, pano, rig)
             gt_img = project_all(dense.xyz, dense.intensity, None, pano, rig)
             samples = []
             for v in ("pano",) + VIEWS:
@@ -653,7 +753,7 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
                 arrays["dense_intensity"], arrays["dense_depth"], _ = gt_img[v]
                 arrays["reflectance"] = np.zeros_like(arrays["dense_depth"])
                 rel = Path("samples") / name / f"{task.id}-{v}.npz"
-                _save(out / rel, **arrays)
+                _save(out / rel, cfg.compress, **arrays)
                 samples.append({"id": f"{task.id}-{v}", "scene": name, "kind": "static",
                                 "view": v, "path": rel.as_posix(), "sweeps": sw_rel.as_posix(),
                                 "bag": str(bag), "span_s": [float(stamps[i]), float(stamps[j])],
@@ -661,7 +761,8 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
             write_json(out / ".progress" / f"{task.id}.json",
                        {"task": task.id, "samples": samples, "lanes": []})
     if not tasks:
-        raise InputError("no stationary span (>= 5 s, < 2 cm, < 0.2 deg) found in the bags")
+        raise InputError(f"no stationary span (>= {still[2]:g} s, < {still[0]:g} m, "
+                         f"< {still[1]:g} deg) found in the bags")
     return _assemble(out, manifest_header(cfg, splits, source="bags"), tasks, splits)
 
 
@@ -683,6 +784,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="raw sweeps kept per stop (>= 10; the contract's datasets use >= 20)")
     p.add_argument("--motion-seqs", type=int, default=1,
                    help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
+    p.add_argument("--motion-sweeps", type=int, default=15,
+                   help="sweeps simulated per motion sequence (odometry warm-up + the 5 fused)")
+    p.add_argument("--no-compress", action="store_true",
+                   help="store the npz files uncompressed (faster, about 3x larger)")
     p.add_argument("--workers", type=int, default=1, help="processes")
     p.add_argument("--small", action="store_true",
                    help="a tiny dataset in seconds: 2 scenes (one street), 1 stop, 50-sweep GT, "
@@ -691,6 +796,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="build from your own bags (stationary spans >= 5 s) instead of the "
                         "simulator; no reflectance (zeros)")
     p.add_argument("--topic", default=None, help="point-cloud topic of --from-bags")
+    p.add_argument("--still", nargs=3, type=float, default=None,
+                   metavar=("METRES", "DEGREES", "SECONDS"),
+                   help="--from-bags: a span is still when the (1 s median-filtered) odometry "
+                        f"stays within METRES and DEGREES of its median for SECONDS (default "
+                        f"{STILL_TRANSLATION} {STILL_ROTATION_DEG} {STILL_SECONDS})")
     p.add_argument("--split", choices=["train", "val", "test"], default=None,
                    help="--from-bags: put every bag in this split (default: split by bag)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -705,7 +815,8 @@ def config_from_args(args) -> BuildConfig:
 
     scenes = args.scenes
     kw = dict(seed=args.seed, stops_per_scene=args.stops_per_scene, sweeps_gt=args.sweeps_gt,
-              sweeps_raw=args.sweeps_raw, motion_seqs=args.motion_seqs)
+              sweeps_raw=args.sweeps_raw, motion_seqs=args.motion_seqs,
+              motion_sweeps=args.motion_sweeps, compress=not args.no_compress)
     if args.small:
         for k, v in SMALL.items():
             if not _given(args, k, {"stops_per_scene": DEFAULT_STOPS, "sweeps_gt": 500,
@@ -735,7 +846,9 @@ def run(args) -> int:
     t = time.perf_counter()
     if args.from_bags:
         man = build_from_bags(args.from_bags, args.out, cfg, topic=args.topic, split=args.split,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress,
+                              still=tuple(args.still) if args.still else
+                              (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS))
     else:
         man = build_dataset(args.out, cfg, workers=args.workers, progress=not args.no_progress)
     n = len(man["samples"])

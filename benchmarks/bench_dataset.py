@@ -1,0 +1,86 @@
+"""How long the dataset builder takes: one stop, one motion sequence, the default dataset.
+
+    python benchmarks/bench_dataset.py [--scenes A B ...] [--sweeps-gt 500] [--full] [--json F]
+
+Times one static stop and one motion sequence per chosen scene (each in a fresh folder, scene
+construction timed separately), then estimates the default dataset (all 20 scenes,
+``DEFAULT_STOPS`` stops and 1 motion sequence each, 1 worker) from the per-kind means. ``--full``
+builds the default dataset for real instead of estimating (long).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv=None) -> int:
+    from superlidar.sim import dataset as ds
+    from superlidar.sim import scenes as sc
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenes", nargs="+", default=None, help="scenes to time (default: 3)")
+    p.add_argument("--sweeps-gt", type=int, default=500)
+    p.add_argument("--full", action="store_true", help="build the whole default dataset")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    names = list(sc.DEFAULT_SCENES)
+    result = {"cpu_count": os.cpu_count(), "sweeps_gt": args.sweeps_gt}
+    tmp = Path(tempfile.mkdtemp(prefix="bench_dataset_"))
+    try:
+        if args.full:
+            cfg = ds.BuildConfig(scenes=names, stops_per_scene=ds.DEFAULT_STOPS,
+                                 sweeps_gt=args.sweeps_gt)
+            t = time.perf_counter()
+            man = ds.build_dataset(tmp / "full", cfg, workers=1)
+            result["full_dataset_s"] = time.perf_counter() - t
+            result["full_samples"] = len(man["samples"])
+        else:
+            chosen = args.scenes or ([ds.small_scenes()[0]] + ds.small_scenes()[1:] + names[5:6])
+            rows = []
+            for name in chosen:
+                t = time.perf_counter()
+                ds._SCENE_CACHE.clear()
+                ds._scene(name)
+                t_scene = time.perf_counter() - t
+                cfg = ds.BuildConfig(scenes=[name], stops_per_scene=1, sweeps_gt=args.sweeps_gt)
+                out = tmp / name
+                out.mkdir()
+                t = time.perf_counter()
+                ds.build_static_stop(out, cfg, ds.Task(name, "static", 0))
+                t_static = time.perf_counter() - t
+                t = time.perf_counter()
+                ds.build_motion_seq(out, cfg, ds.Task(name, "motion", 0))
+                t_motion = time.perf_counter() - t
+                rows.append({"scene": name, "street": ds.scene_setup(name, 0)["street"],
+                             "scene_build_s": round(t_scene, 2),
+                             "static_stop_s": round(t_static, 2),
+                             "motion_seq_s": round(t_motion, 2)})
+                print(json.dumps(rows[-1]), flush=True)
+            result["per_scene"] = rows
+            mean = lambda k: sum(r[k] for r in rows) / len(rows)  # noqa: E731
+            est = len(names) * (mean("scene_build_s") + ds.DEFAULT_STOPS * mean("static_stop_s")
+                                + 1 * mean("motion_seq_s"))
+            result["one_stop_s"] = round(mean("static_stop_s"), 2)
+            result["estimate"] = {"scenes": len(names), "stops_per_scene": ds.DEFAULT_STOPS,
+                                  "motion_seqs": 1, "workers": 1,
+                                  "default_dataset_s": round(est, 1),
+                                  "method": f"mean of {len(rows)} scenes x 20 scenes"}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(result, indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
