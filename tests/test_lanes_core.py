@@ -26,35 +26,34 @@ def test_anchor_counts_and_angle_sets():
 def test_anchors_start_on_the_borders():
     a = generate_anchors(H, W)
     ys = row_ys(H)
-    # rows: y_k = 240 (1 - k/71); row 0 is the bottom border, row 71 the top
-    assert ys[0] == 240 and ys[-1] == 0 and ys[1] == pytest.approx(240 - 240 / 71)
+    # rows: y_k = 239 (1 - k/71) (pixel centres at integers); row 0 the bottom row, 71 the top
+    assert ys[0] == 239 and ys[-1] == 0 and ys[1] == pytest.approx(239 - 239 / 71)
     left, right, bottom = (a.side == 0), (a.side == 1), (a.side == 2)
     k = np.arange(len(a))
     x_at_start = a.xs[k, a.start]
-    # left anchors start at x = 0, right ones at x = W, at their origin row; origins 1 row apart
+    # left anchors start at x = 0, right ones at x = W - 1, at their origin row; 1 row apart
     assert np.allclose(x_at_start[left], 0.0, atol=1e-3)
-    assert np.allclose(x_at_start[right], W, atol=1e-3)
+    assert np.allclose(x_at_start[right], W - 1, atol=1e-3)
     assert sorted(set(a.start[left])) == list(range(72))
-    # bottom anchors start at row 0 at x0 = W * i / 127, i = 0..127, corners included
+    # bottom anchors start at row 0 at x = 479 i / 127, i = 0..127, corners included
     assert np.all(a.start[bottom] == 0)
     xb = np.unique(np.round(x_at_start[bottom], 3))
-    assert np.allclose(xb, np.arange(128) * W / 127, atol=1e-3)
+    assert np.allclose(xb, np.arange(128) * 479 / 127, atol=1e-3)
 
 
 def test_anchor_direction_matches_its_angle():
     a = generate_anchors(H, W)
-    # bottom anchor from the lower-left corner at 30 deg: x(y=0) = 480 * 1 / tan 30 = 831.38 px
+    # bottom anchor from the lower-left corner at 30 deg: x(y=0) = 479 / tan 30 = 829.65 px
     i = np.flatnonzero((a.side == 2) & (a.origin[:, 0] == 0.0) & (a.angle == 30.0))[0]
-    assert a.xs[i, -1] == pytest.approx(480 / np.tan(np.deg2rad(30)), abs=1e-2)
-    assert a.xs[i, -1] == pytest.approx(831.38, abs=1e-2)
+    assert a.xs[i, -1] == pytest.approx(829.65, abs=1e-2)
     # the vertical bottom anchor keeps its x at every row
     j = np.flatnonzero((a.side == 2) & (a.angle == 90.0))
     assert np.allclose(a.xs[j].std(1), 0.0, atol=1e-3)
     # right anchors go up-left, left anchors up-right
     assert np.all(np.diff(a.xs[a.side == 1][:, :5], axis=1) < 0)
     assert np.all(np.diff(a.xs[a.side == 0][:, :5], axis=1) > 0)
-    # length: the 30 deg anchor from the lower-left corner leaves the image at x = W, i.e. at
-    # y = 240 (1 - tan 30) = 101.44 px -> rows with k = 71 (1 - y/240) <= 71 tan 30 = 40.99,
+    # length: the 30 deg anchor from the lower-left corner leaves the image at x = 479, i.e. at
+    # y = 239 (1 - tan 30) = 101.0 px -> rows with k = 71 (1 - y/239) <= 71 tan 30 = 40.99,
     # i.e. k = 0..40: 41 rows
     assert a.length[i] == 41
 
@@ -65,9 +64,9 @@ def test_lane_on_known_line_encodes_to_its_anchor_and_decodes_within_1px():
     want = np.flatnonzero((a.side == 0) & (a.start == 35) & (a.angle == 30.0))[0]
 
     def x_line(y):                          # that anchor, shifted right by 3 px
-        return W * (y0 - y / H) / np.tan(np.deg2rad(30.0)) + 3.0
+        return (W - 1) * (y0 - y / (H - 1)) / np.tan(np.deg2rad(30.0)) + 3.0
 
-    ys = np.linspace(y0 * H - 1, 60, 30)
+    ys = np.linspace(y0 * (H - 1) - 1, 60, 30)
     lane = np.stack([x_line(ys), ys], 1)
     lane = lane[lane[:, 0] < W]
     tgt = torch.from_numpy(lanes_to_targets([lane], H, W))[:1]
@@ -75,16 +74,16 @@ def test_lane_on_known_line_encodes_to_its_anchor_and_decodes_within_1px():
     best = int(d.argmin())
     assert best == want
     assert float(d[best]) == pytest.approx(3.0, abs=1e-3)
-    # the neighbouring origins are 480 (1/71) / tan 30 = 11.7 px away: farther than 3 px
+    # the neighbouring origins are 479 (1/71) / tan 30 = 11.7 px away: farther than 3 px
     assert float(np.sort(d.numpy())[1]) > 8.0
     # encode: start/length of the target, offsets = target - anchor; decode them back
     start, length, _ = target_rows(tgt)
-    # the lane's lower end: y = y0 H - 1 = 120.69 -> row 71 (1 - 120.69/240) = 35.30 (to 1/8 row)
+    # the lane's lower end: y = y0 239 - 1 = 120.18 -> row 71 (1 - 120.18/239) = 35.30 (1/8 row)
     assert float(start[0]) == pytest.approx(35.30, abs=0.125)
     offsets = torch.nan_to_num(tgt[0, :-2] - torch.from_numpy(a.xs[best]))
     xs = proposal_rows(start, length, torch.from_numpy(a.xs[best])[None] + offsets[None], W)[0]
     pts = decode_points(xs.numpy(), float(start[0]), float(start[0] + length[0]), H, W)
-    h_samples = np.arange(65, 125, 5)         # inside the lane: y from 60 to y0 H - 1 = 120.7
+    h_samples = np.arange(65, 125, 5)         # inside the lane: y from 60 to 120.18
     got = np.array(points_to_tusimple(pts, h_samples, W))
     assert np.all(got >= 0)
     assert np.max(np.abs(got - x_line(h_samples))) < 1.0
@@ -112,16 +111,15 @@ def test_nms_removes_a_duplicate_and_keeps_distinct_lanes():
 
 def test_flip_and_shift_move_image_and_lanes_together():
     img = np.zeros((2, H, W), np.float32)
-    img[0, :, 100] = 1.0                    # a bright column: pixel 100, centre x = 100.5
-    lane = np.stack([np.full(10, 100.5), np.linspace(20, 230, 10)], 1)
+    img[0, :, 100] = 1.0                    # a bright column: pixel 100, centre x = 100
+    lane = np.stack([np.full(10, 100.0), np.linspace(20, 230, 10)], 1)
     out, lanes = apply_affine(img, [lane], 0.0, 1.0, 0.0, 0.0, flip=True)
     assert np.argmax(out[0, 120]) == 479 - 100
-    assert np.allclose(lanes[0][:, 0], 480 - 100.5)
+    assert np.allclose(lanes[0][:, 0], 379.0)
     out, lanes = apply_affine(img, [lane], 0.0, 1.0, 10.0, 0.0, flip=False)
     assert np.argmax(out[0, 120]) == 110
-    assert np.allclose(lanes[0][:, 0], 110.5)
-    # rotation by 90 deg about the centre (239.5, 119.5) of OpenCV's grid (pixel centres at
-    # integers, i.e. ours minus 0.5): x' = cx + (y - cy), y' = cy - (x - cx). Our (100.5, 120.0)
-    # is (100, 119.5) there -> (239.5, 259.0) -> ours (240.0, 259.5)
-    _, lanes = apply_affine(img, [np.array([[100.5, 120.0]])], 90.0, 1.0, 0.0, 0.0, flip=False)
-    assert np.allclose(lanes[0], [[240.0, 259.5]], atol=1e-9)
+    assert np.allclose(lanes[0][:, 0], 110.0)
+    # rotation by 90 deg about the image centre (239.5, 119.5): x' = cx + (y - cy),
+    # y' = cy - (x - cx) (counter-clockwise on screen): (100, 119.5) -> (239.5, 259.0)
+    _, lanes = apply_affine(img, [np.array([[100.0, 119.5]])], 90.0, 1.0, 0.0, 0.0, flip=False)
+    assert np.allclose(lanes[0], [[239.5, 259.0]], atol=1e-9)

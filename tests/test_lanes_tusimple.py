@@ -130,4 +130,4 @@ def test_json_lines_round_trip_and_bad_input(tmp_path):
 def test_points_to_tusimple_interpolates_inside_the_lane_only():
     pts = np.array([[100.0, 50.0], [200.0, 150.0]])
     assert points_to_tusimple(pts, [40, 50, 100, 150, 160], 480) == [-2, 100.0, 150.0, 200.0, -2]
-    assert points_to_tusimple(pts, [100], 120) == [-2]            # x = 150 outside a 120-wide image
+    assert points_to_tusimple(pts, [100], 150) == [-2]            # x = 150 > 149: outside

@@ -61,8 +61,9 @@ def apply_affine(inp: np.ndarray, lanes: list[np.ndarray], angle_deg: float, sca
     """Rotate by ``angle_deg`` and scale about the image centre, shift by (tx, ty) px, then
     mirror left-right if ``flip``; the (M, 2) (x, y) lane polylines follow the image.
 
-    Pixel centres are at ``j + 0.5`` (the projection contract); channel 0 is resampled
-    bilinearly, the others (depth) by nearest neighbour; pixels from outside become 0.
+    Lane coordinates have pixel centres at integers (the TuSimple labels' and OpenCV's
+    convention); channel 0 is resampled bilinearly, the others (depth) by nearest neighbour;
+    pixels from outside become 0.
     """
     C, H, W = inp.shape
     M = cv2.getRotationMatrix2D(((W - 1) / 2.0, (H - 1) / 2.0), angle_deg, scale)
@@ -74,11 +75,11 @@ def apply_affine(inp: np.ndarray, lanes: list[np.ndarray], angle_deg: float, sca
                                 borderValue=0)
     new_lanes = []
     for pts in lanes:
-        p = np.asarray(pts, dtype=np.float64).reshape(-1, 2) - 0.5     # to OpenCV's pixel grid
-        new_lanes.append(p @ M[:, :2].T + M[:, 2] + 0.5)
+        p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+        new_lanes.append(p @ M[:, :2].T + M[:, 2])
     if flip:
         out = out[:, :, ::-1].copy()
-        new_lanes = [np.stack([W - q[:, 0], q[:, 1]], 1) for q in new_lanes]
+        new_lanes = [np.stack([W - 1.0 - q[:, 0], q[:, 1]], 1) for q in new_lanes]
     return out, new_lanes
 
 

@@ -51,6 +51,7 @@ class LaneATTConfig:
     t_neg: float = 20.0
     nms_thres: float = 45.0
     conf_threshold: float = 0.2
+    pre_nms_topk: int = 200
     cls_weight: float = 10.0
     extra: dict = field(default_factory=dict)
 
@@ -82,12 +83,12 @@ def _feature_size(n: int) -> int:
 
 def proposal_rows(start: torch.Tensor, length: torch.Tensor, xs: torch.Tensor, img_w: int) -> torch.Tensor:
     """Lane rows of proposals: x at rows ``start <= k <= start + length`` (continuous row
-    indices; ``length`` is end minus start) with ``0 <= x < W``; NaN elsewhere."""
+    indices; ``length`` is end minus start) inside the image ``0 <= x <= W - 1``; NaN elsewhere."""
     S = xs.shape[-1]
     k = torch.arange(S, device=xs.device, dtype=xs.dtype)
     s = start[..., None] - 1e-3
     e = (start + length)[..., None] + 1e-3
-    ok = (k >= s) & (k <= e) & (xs >= 0) & (xs < img_w)
+    ok = (k >= s) & (k <= e) & (xs >= 0) & (xs <= img_w - 1)
     return torch.where(ok, xs, torch.full_like(xs, float("nan")))
 
 
@@ -165,9 +166,10 @@ class LaneATT(nn.Module):
         local = local.permute(0, 2, 1, 3).reshape(B, self.n_anchors, C * self.fmap_h)
         att = torch.softmax(self.attention(local), dim=-1)             # (B, N, N-1)
         glob = torch.bmm(_insert_zero_diagonal(att), local)
-        feat = torch.cat([glob, local], dim=-1)
-        logits = self.cls_layer(feat)
-        reg = self.reg_layer(feat)
+        with torch.autocast(x.device.type, enabled=False):   # heads in fp32: x offsets in pixels
+            feat = torch.cat([glob, local], dim=-1).float()
+            logits = self.cls_layer(feat)
+            reg = self.reg_layer(feat)
         start = self.anchor_start + reg[..., 0]
         return {"logits": logits.float(), "start": start.float(), "length": reg[..., 1].float(),
                 "xs": (self.anchor_xs + reg[..., 2:]).float()}
@@ -187,6 +189,8 @@ class LaneATT(nn.Module):
         result = []
         for b in range(scores.shape[0]):
             good = torch.nonzero((scores[b] >= conf) & (torch.isfinite(lanes_xs[b]).sum(-1) >= 2))[:, 0]
+            if len(good) > cfg.pre_nms_topk:   # only the best candidates reach the NMS
+                good = good[torch.topk(scores[b, good], cfg.pre_nms_topk).indices]
             keep = good[lane_nms(lanes_xs[b, good], scores[b, good], thr, top)] if len(good) else good
             lanes = []
             for i in keep.tolist():
@@ -270,7 +274,8 @@ def laneatt_loss(model: LaneATT, out: dict[str, torch.Tensor], targets: torch.Te
         reg_total = reg_total + reg
     cls_total, reg_total = cls_total / B, reg_total / B
     loss = cfg.cls_weight * cls_total + reg_total
-    return loss, {"cls": float(cls_total), "reg": float(reg_total), "positives": n_pos_total / B}
+    return loss, {"cls": float(torch.as_tensor(cls_total).detach()),
+                  "reg": float(torch.as_tensor(reg_total).detach()), "positives": n_pos_total / B}
 
 
 def anchor_frequency(anchors: AnchorSet, lanes_xs: list[np.ndarray], t_pos: float) -> np.ndarray:

@@ -64,9 +64,10 @@ def write_json_lines(path: str | os.PathLike, records: list[dict]) -> None:
     write_text(path, "".join(json.dumps(r, separators=(", ", ": ")) + "\n" for r in records))
 
 
-def points_to_tusimple(points: np.ndarray, h_samples, image_width: int) -> list[float]:
+def points_to_tusimple(points: np.ndarray, h_samples, image_width: int, end_tol: float = 0.5) -> list[float]:
     """x of a lane polyline ``points`` (K, 2) (x, y) at each h_sample row; -2 outside the lane's
-    y range or the image."""
+    y range (widened by ``end_tol`` px at both ends, x held constant there) or outside the image
+    (pixel centres at integer x: the image spans [0, W - 1])."""
     hs = np.asarray(h_samples, dtype=np.float64)
     out = np.full(len(hs), -2.0)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -76,9 +77,9 @@ def points_to_tusimple(points: np.ndarray, h_samples, image_width: int) -> list[
         y, idx = np.unique(pts[order, 1], return_index=True)
         x = pts[order, 0][idx]
         if len(y) >= 2:
-            inside = (hs >= y[0]) & (hs <= y[-1])
+            inside = (hs >= y[0] - end_tol) & (hs <= y[-1] + end_tol)
             out[inside] = np.interp(hs[inside], y, x)
-    out[(out < 0) | (out >= image_width)] = -2.0
+    out[(out < 0) | (out > image_width - 1)] = -2.0
     return [round(float(v), 1) if v >= 0 else -2 for v in out]
 
 

@@ -1,0 +1,94 @@
+"""The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
+
+Four scenarios, each a fresh simulated street drive built from ``--seed`` (street seeds
+``1000 + 16 seed + offset``, never used by the dataset, whose street scenes use seeds 0..7):
+``day`` (2 lanes, straight, sunlight), ``night`` (2 lanes, straight, no sunlight), ``curved``
+(2 lanes, curved, night) and ``multi-lane`` (4 lanes, straight, night). Each drive is written to a
+real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
+view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
+The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
+1), ``replay_hz`` the whole bag-to-lanes loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from superlidar.errors import InputError
+
+SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
+    "day": (1, "day"),
+    "night": (9, "night"),
+    "curved": (5, "night"),
+    "multi-lane": (3, "night"),
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0, help="builds fresh drives from this seed")
+    p.add_argument("--json", default=None, help="write the results here")
+    p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
+    p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
+    p.add_argument("--speed", type=float, default=1.5, help="m/s")
+    p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
+    p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
+    p.add_argument("--weights", default=None, help="lane model (default: shipped)")
+    p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
+    p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
+    p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
+    p.add_argument("--fp32", action="store_true")
+    p.add_argument("--threads", type=int, default=2)
+
+
+def scenario_seed(seed: int, name: str) -> int:
+    return 1000 + 16 * int(seed) + SCENARIOS[name][0]
+
+
+def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
+                 mount_height: float, mount_pitch: float, rec=None) -> dict:
+    from apps.lanes.replay import replay_bag
+    from superlidar.sim.cli import simulate_bag
+
+    s = scenario_seed(seed, name)
+    bag = work / f"{name}_{s}"
+    res = simulate_bag("street", seed=s, duration=duration, out=bag, condition=SCENARIOS[name][1],
+                       kind="car", speed=speed, n_stops=0, mount_height=mount_height,
+                       mount_pitch_deg=mount_pitch, progress=False)
+    if res.lanes_json is None:
+        raise InputError(f"scenario {name}: the street scene has no lanes")
+    r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec)
+    sc = r.scores
+    return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
+            "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "frames": r.frames,
+            "street_seed": s, "condition": SCENARIOS[name][1],
+            "median_ms": {k: round(v, 2) for k, v in r.ms.items()}}
+
+
+def run(args) -> int:
+    import torch
+
+    from apps.lanes.replay import LanePipeline
+    from superlidar import viz
+    from superlidar.io.atomic import write_json
+
+    torch.set_num_threads(max(1, args.threads))
+    pipe = LanePipeline(args.weights, args.densifier, "densified", bf16=not args.fp32)
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
+            viz.recording(args.rrd, "superlidar-bench-lanes") as rec:
+        work = Path(args.work) if args.work else Path(tmpdir)
+        work.mkdir(parents=True, exist_ok=True)
+        from tqdm import tqdm
+
+        for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
+            runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
+                                     args.mount_height, args.mount_pitch, rec))
+    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} frames")
+    for r in runs:
+        print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
+              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['frames']:>6}")
+    if args.json:
+        write_json(args.json, {"seed": args.seed, "runs": runs})
+    return 0

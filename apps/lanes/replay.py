@@ -1,0 +1,343 @@
+"""Lane detection on a drive bag: odometry fusion -> front view -> densifier -> LaneATT.
+
+Every sweep of the bag is registered with KISS-ICP; the newest ``--frames`` sweeps are fused into
+its frame (paper Eq. 4), projected to the front virtual camera, densified by the views densifier
+(L3 and D2) and fed to the lane model. Writes to ``--out``: ``predictions.json`` (TuSimple json
+lines, ``raw_file`` = ``frame_<index of the newest sweep>``, ``run_time`` = lane-model ms),
+``lanes_world.json`` (per frame, the lanes in 3D world coordinates: each lane pixel back-projected
+with the densified depth and moved by the odometry pose), ``replay.json`` (timings) and, with
+``--labels``, ``metrics.json`` (TuSimple accuracy, FDR, FNR). ``--labels`` is either TuSimple
+json lines with the same ``raw_file`` names, or the simulator's ``<bag>.lanes.json`` (3D world
+lanes; ground-truth poses from ``<bag>.gt.tum``; each frame's labels are projected as the
+dataset builder does, visibility judged on the densified depth). ``--rrd`` records the dense
+view with the detected lanes drawn on it, the lanes in 3D, the fused points and the trajectory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
+LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--labels", default=None,
+                   help="TuSimple json lines for the frames, or the simulator's <bag>.lanes.json")
+    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
+    p.add_argument("--weights", default=None, help=f"lane model (default: {WEIGHTS.name} shipped)")
+    p.add_argument("--densifier", default=None, help="views densifier weights (default: shipped)")
+    p.add_argument("--source", choices=("densified", "sparse"), default="densified",
+                   help="feed the lane model the densified view, or the sparse fused view")
+    p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
+    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one view")
+    p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
+    p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+
+
+# -- the per-frame pipeline ------------------------------------------------------------------
+def rig_from_projection(projection: dict | None):
+    """The front-view rig of a dataset manifest's ``projection`` (the default rig without one)."""
+    import dataclasses
+
+    from superlidar.projection import VirtualCameraRig
+
+    views = (projection or {}).get("views", {})
+    names = {f.name for f in dataclasses.fields(VirtualCameraRig)}
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in views.items() if k in names}
+    return VirtualCameraRig(**kw)
+
+
+@dataclass
+class FrameLanes:
+    intensity: np.ndarray            # the view fed to the model (L3 or sparse), [0, 1]
+    depth: np.ndarray                # its depth (m)
+    lanes: list                      # decoded lanes (dicts with "points", "score")
+    ms: dict = field(default_factory=dict)
+
+
+class LanePipeline:
+    """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
+
+    def __init__(self, weights=None, densifier=None, source: str = "densified", bf16: bool = True,
+                 conf: float | None = None):
+        import torch
+
+        from apps.lanes.model import load_checkpoint
+
+        path = Path(weights) if weights else WEIGHTS
+        if not path.is_file():
+            raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
+                             " or pass --weights")
+        self.model, ck = load_checkpoint(path)
+        self.model.to(memory_format=torch.channels_last)
+        self.rig = rig_from_projection(ck.get("projection"))
+        if (self.rig.height, self.rig.width) != (self.model.cfg.img_h, self.model.cfg.img_w):
+            raise InputError(f"{path}: model input {self.model.cfg.img_h}x{self.model.cfg.img_w} "
+                             f"differs from the view {self.rig.height}x{self.rig.width}")
+        self.source, self.bf16, self.conf = source, bf16, conf
+        self.densifier = None
+        if source == "densified":
+            from apps.lanes.data import load_densifier
+
+            self.densifier = densifier if densifier is not None and not isinstance(densifier, (str, Path)) \
+                else load_densifier(densifier)
+
+    def detect(self, intensity: np.ndarray, depth: np.ndarray) -> tuple[list, float]:
+        """Lanes of one view (intensity [0, 1], depth m) and the lane-model time in ms."""
+        import torch
+
+        from apps.lanes.model import encode_input
+
+        t = time.perf_counter()
+        x = torch.from_numpy(encode_input(intensity, depth))[None].contiguous(memory_format=torch.channels_last)
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            out = self.model(x)
+        lanes = self.model.decode(out, conf_threshold=self.conf)[0]
+        return lanes, 1000 * (time.perf_counter() - t)
+
+    def process(self, fused) -> FrameLanes:
+        ms = {}
+        t = time.perf_counter()
+        proj = self.rig.project_view(fused.xyz, fused.intensity, "front")
+        ms["project"] = 1000 * (time.perf_counter() - t)
+        inten, depth = proj.intensity, proj.depth
+        if self.densifier is not None:
+            t = time.perf_counter()
+            d = self.densifier.densify(inten, depth)
+            inten, depth = d.intensity, d.depth
+            ms["densify"] = 1000 * (time.perf_counter() - t)
+        lanes, ms["lanes"] = self.detect(inten, depth)
+        return FrameLanes(inten, depth, lanes, ms)
+
+    def lanes_3d(self, frame: FrameLanes, world_T_sensor: np.ndarray) -> list[np.ndarray]:
+        """Each lane's pixels back-projected with the view's depth, in world coordinates."""
+        H, W = frame.depth.shape
+        T = np.asarray(world_T_sensor, dtype=np.float64)
+        out = []
+        for lane in frame.lanes:
+            pts = lane["points"]
+            if len(pts) < 2:
+                continue
+            r = np.clip(np.rint(pts[:, 1]).astype(int), 0, H - 1)
+            c = np.clip(np.rint(pts[:, 0]).astype(int), 0, W - 1)
+            d = frame.depth[r, c]
+            ok = d > 0
+            if ok.sum() < 2:
+                continue
+            # lane x/y have pixel centres at integers; the rig's continuous centres are at +0.5
+            b = self.rig.bearings(pts[ok, 1] + 0.5, pts[ok, 0] + 0.5, "front")
+            p = b * d[ok, None]
+            out.append(p @ T[:3, :3].T + T[:3, 3])
+        return out
+
+
+def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2) -> np.ndarray:
+    """(H, W, 3) uint8 picture of the view with the lanes drawn on it."""
+    import cv2
+
+    g = (np.clip(np.nan_to_num(intensity), 0, 1) * 255 + 0.5).astype(np.uint8)
+    img = np.ascontiguousarray(np.repeat(g[..., None], 3, -1))
+    for i, lane in enumerate(lanes):
+        pts = np.round(np.asarray(lane["points"])).astype(np.int32)
+        if len(pts) >= 2:
+            cv2.polylines(img, [pts], False, LANE_COLORS[i % len(LANE_COLORS)], thickness)
+    return img
+
+
+# -- labels ------------------------------------------------------------------------------------
+class WorldLaneLabels:
+    """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory."""
+
+    def __init__(self, lanes_json: Path, gt_tum: Path, rig):
+        from superlidar.odometry import read_tum
+
+        try:
+            self.lanes = [np.asarray(l, dtype=np.float64) for l in json.loads(Path(lanes_json).read_text())["lanes"]]
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise InputError(f"cannot read world lanes {lanes_json}: {exc}") from None
+        if not Path(gt_tum).exists():
+            raise InputError(f"world lanes need the ground-truth trajectory {gt_tum}")
+        self.stamps, self.poses = read_tum(gt_tum)
+        self.rig = rig
+
+    def record(self, raw_file: str, stamp: float, depth: np.ndarray) -> dict:
+        from superlidar.odometry import interpolate_poses
+        from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, lane_labels
+
+        pose = interpolate_poses(self.stamps, self.poses, np.array([stamp + GT_TIME_OFFSET]))[0]
+        lanes = lane_labels(self.lanes, pose, self.rig, "front", depth=depth)
+        return {"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": raw_file}
+
+
+def _labels_for(path: str, bag: str, rig):
+    """(records by raw_file, None) for TuSimple labels, or (None, WorldLaneLabels)."""
+    from apps.lanes.tusimple import read_json_lines
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"labels not found: {p}")
+    try:
+        whole = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        whole = None
+    if isinstance(whole, dict) and "lanes" in whole and "h_samples" not in whole:
+        gt = Path(str(bag).rstrip("/") + ".gt.tum")
+        return None, WorldLaneLabels(p, gt, rig)
+    return {r["raw_file"]: r for r in read_json_lines(p)}, None
+
+
+# -- the whole replay --------------------------------------------------------------------------
+@dataclass
+class ReplayResult:
+    predictions: list
+    labels: list
+    lanes_world: list
+    frames: int
+    seconds: float
+    ms: dict
+    scores: object = None
+
+    @property
+    def hz(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def lane_fps(self) -> float:
+        t = [p["run_time"] for p in self.predictions]
+        return 1000.0 / float(np.mean(t)) if t else 0.0
+
+
+def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: str | None = None,
+               frames: int = 5, stride: int = 1, max_frames: int | None = None, rec=None,
+               progress: bool = True) -> ReplayResult:
+    """Run the pipeline over a bag; score against ``labels`` when given."""
+    from scipy.ndimage import grey_dilation
+    from tqdm import tqdm
+
+    from apps.lanes.tusimple import evaluate, points_to_tusimple
+    from superlidar import viz
+    from superlidar.io import read_scans
+    from superlidar.project_cmd import fused_frames
+
+    if frames < 1 or stride < 1:
+        raise InputError("--frames and --stride must be at least 1")
+    if not Path(bag).exists():
+        raise InputError(f"{bag}: no such bag")
+    by_file, world = (None, None) if labels is None else _labels_for(labels, bag, pipeline.rig)
+    from superlidar.sim.dataset import H_SAMPLES
+
+    W = pipeline.model.cfg.img_w
+    preds, gts, world_lanes, poses = [], [], [], []
+    ms_all: dict = {}
+    n = 0
+    t_start = time.perf_counter()
+    t_prev = t_start
+    scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=not progress)
+    for k, (i, scan, fused, T) in enumerate(fused_frames(scans, frames, "odometry")):
+        poses.append(T)
+        if k % stride:
+            t_prev = time.perf_counter()
+            continue
+        ms = {"read+odometry+fuse": 1000 * (time.perf_counter() - t_prev)}
+        fr = pipeline.process(fused)
+        ms.update(fr.ms)
+        name = f"frame_{i:06d}"
+        gt = None
+        if by_file is not None:
+            gt = by_file.get(name)
+        elif world is not None:  # visibility judged on the dense depth (sparse: dilated 5x5)
+            vis = fr.depth if pipeline.densifier is not None else grey_dilation(fr.depth, size=(5, 5))
+            gt = world.record(name, scan.stamp, vis)
+        hs = gt["h_samples"] if gt is not None else list(H_SAMPLES)
+        lanes_ts = [l for l in (points_to_tusimple(d["points"], hs, W) for d in fr.lanes)
+                    if any(v >= 0 for v in l)]
+        preds.append({"lanes": lanes_ts, "h_samples": hs, "raw_file": name,
+                      "run_time": round(fr.ms["lanes"], 3)})
+        if gt is not None:
+            gts.append(gt)
+        l3d = pipeline.lanes_3d(fr, T)
+        world_lanes.append({"raw_file": name, "stamp": float(scan.stamp),
+                            "lanes_world": [np.round(l, 3).tolist() for l in l3d]})
+        if rec is not None:
+            t = time.perf_counter()
+            viz.set_frame(rec, i, scan.stamp)
+            viz.log_pose(rec, f"{viz.WORLD}/sensor", T)
+            viz.log_trajectory(rec, f"{viz.WORLD}/trajectory", poses)
+            viz.log_image(rec, "lanes/front/detections", draw_lanes(fr.intensity, fr.lanes))
+            viz.log_depth(rec, "lanes/front/depth", fr.depth)
+            if gt is not None:
+                from apps.lanes.tusimple import tusimple_to_points
+
+                gl = [{"points": tusimple_to_points(l, gt["h_samples"])} for l in gt["lanes"]]
+                viz.log_image(rec, "lanes/front/labels", draw_lanes(fr.intensity, gl))
+            viz.log_lines3d(rec, f"{viz.WORLD}/lanes", l3d, color=(255, 64, 64), radius=0.08)
+            sub = fused.xyz[:: max(1, len(fused) // 20000)] @ T[:3, :3].T + T[:3, 3]
+            viz.log_points(rec, f"{viz.WORLD}/points", sub,
+                           fused.intensity[:: max(1, len(fused) // 20000)] / 255.0, radius=0.03)
+            ms["rerun"] = 1000 * (time.perf_counter() - t)
+        for key, v in ms.items():
+            ms_all.setdefault(key, []).append(v)
+        n += 1
+        t_prev = time.perf_counter()
+        if max_frames is not None and n >= max_frames:
+            break
+    seconds = time.perf_counter() - t_start
+    if n == 0:
+        raise InputError(f"{bag}: fewer than {frames} sweeps, no frame to detect lanes on")
+    res = ReplayResult(preds, gts, world_lanes, n, seconds,
+                       {k: float(np.median(v)) for k, v in ms_all.items()})
+    if labels is not None:
+        if not gts:
+            raise InputError(f"{labels}: no label matches a replayed frame (raw_file frame_NNNNNN)")
+        scored = [p for p in preds if p["raw_file"] in {g["raw_file"] for g in gts}]
+        res.scores = evaluate(scored, gts, W)
+    return res
+
+
+def run(args) -> int:
+    import torch
+
+    from apps.lanes.tusimple import write_json_lines
+    from superlidar import viz
+    from superlidar.io.atomic import atomic_path, write_json
+
+    torch.set_num_threads(max(1, args.threads))
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32, conf=args.conf)
+    out = Path(args.out)
+    with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
+        tmp.mkdir(parents=True)
+        res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
+                         args.max_frames, rec)
+        write_json_lines(tmp / "predictions.json", res.predictions)
+        write_json_lines(tmp / "lanes_world.json", res.lanes_world)
+        if res.labels:
+            write_json_lines(tmp / "labels.json", res.labels)
+        summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
+                   "replay_hz": round(res.hz, 3), "lane_model_fps": round(res.lane_fps, 2),
+                   "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
+                   "source": args.source, "bf16": not args.fp32}
+        write_json(tmp / "replay.json", summary)
+        if res.scores is not None:
+            write_json(tmp / "metrics.json", res.scores.as_dict())
+    msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz (lane model {res.lane_fps:.0f} FPS) -> {out}")
+    if res.scores is not None:
+        s = res.scores
+        msg += f"; accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} FNR {s.fnr:.4f}"
+    if args.rrd:
+        msg += f"; recording {args.rrd}"
+    print(msg)
+    return 0

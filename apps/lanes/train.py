@@ -1,0 +1,339 @@
+"""Train the LaneATT-style lane detector: pretrain on raw views, fine-tune on densified views.
+
+Stage 1 ("pretrain") learns on the dataset's accumulated dense views (``--pretrain-source``,
+default ``dense``), the analogue of the paper's TuSimple pretraining; stage 2 ("finetune") on what
+the deployed system sees: the 5-sweep fused views densified by the shipped densifier
+(``--finetune-source densified``), the paper's "fine-tuned on our dataset". Adam, cosine learning
+rate over each stage's share of ``--minutes``, LaneATT augmentation (affine + flip). The anchors
+kept (``--topk-anchors``) are the ones most often matched by the training lanes. Every
+``--val-every`` steps the model is scored on the val split with the TuSimple metric; at the end the
+confidence threshold is tuned on val. Writes ``RUN/last.pt`` (resumable with ``--resume``),
+``RUN/best.pt`` (best val score), ``RUN/log.jsonl`` and ``RUN/curve.png``. Multi-process with
+``torchrun --nproc_per_node N -m apps.lanes.train ...`` (DDP, gloo on the CPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+SOURCES = ("dense", "reflectance", "sparse", "densified")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset folder (manifest.json, lanes/<split>.json)")
+    p.add_argument("--out", required=True, help="run folder for checkpoints and logs")
+    p.add_argument("--backbone", choices=["resnet34", "resnet18"], default="resnet34")
+    p.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget of both stages")
+    p.add_argument("--pretrain-share", type=float, default=0.35,
+                   help="share of --minutes spent pretraining (0 skips it)")
+    p.add_argument("--pretrain-source", choices=SOURCES, default="dense")
+    p.add_argument("--finetune-source", choices=SOURCES, default="densified")
+    p.add_argument("--densifier", default=None,
+                   help="views densifier weights for the densified source (default: shipped)")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (LaneATT's)")
+    p.add_argument("--topk-anchors", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=None, help="stop after this many steps in all")
+    p.add_argument("--val-every", type=int, default=150, help="steps between val scores")
+    p.add_argument("--val-limit", type=int, default=150, help="val images scored (0 = all)")
+    p.add_argument("--train-limit", type=int, default=None, help="use only the first N train images")
+    p.add_argument("--no-augment", action="store_true", help="no affine/flip augmentation")
+    p.add_argument("--fp32", action="store_true", help="no bf16 autocast (slower on AMX CPUs)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads per process")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    p.add_argument("--no-progress", action="store_true")
+
+
+# -- one optimisation step (shared with the tests) -------------------------------------------
+def train_step(model, optimizer, inputs, targets, bf16: bool = True, core=None) -> dict:
+    """Forward, LaneATT loss, backward, Adam step; returns the loss parts."""
+    import torch
+
+    from apps.lanes.model import laneatt_loss
+
+    core = core or model
+    model.train()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        out = model(inputs)
+    loss, parts = laneatt_loss(core, out, targets)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+    optimizer.step()
+    parts["loss"] = float(loss.detach())
+    return parts
+
+
+def predict(model, inputs: np.ndarray, batch: int = 8, bf16: bool = True, conf_threshold=None):
+    """Decoded lanes (list per image, see :meth:`LaneATT.decode`) of (N, C, H, W) inputs."""
+    import torch
+
+    model.eval()
+    out_all = []
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        for i in range(0, len(inputs), batch):
+            x = torch.from_numpy(np.asarray(inputs[i:i + batch], dtype=np.float32))
+            out_all += model.decode(model(x), conf_threshold=conf_threshold)
+    return out_all
+
+
+def raw_outputs(model, inputs: np.ndarray, batch: int = 8, bf16: bool = True) -> list[dict]:
+    import torch
+
+    model.eval()
+    res = []
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        for i in range(0, len(inputs), batch):
+            x = torch.from_numpy(np.asarray(inputs[i:i + batch], dtype=np.float32))
+            res.append({k: v.float() for k, v in model(x).items()})
+    return res
+
+
+def score_lanes(detections: list[list[dict]], records: list[dict], img_w: int):
+    """TuSimple scores of decoded lanes against their label records."""
+    from apps.lanes.tusimple import evaluate, points_to_tusimple
+
+    preds = [{"raw_file": r["raw_file"], "h_samples": r["h_samples"],
+              "lanes": [l for l in (points_to_tusimple(d["points"], r["h_samples"], img_w) for d in det)
+                        if any(v >= 0 for v in l)]}
+             for det, r in zip(detections, records)]
+    return evaluate(preds, records, img_w)
+
+
+def _combined(s) -> float:
+    """One number to pick the best checkpoint: mean of accuracy, 1 - FDR and 1 - FNR."""
+    return (s.accuracy + (1 - s.fdr) + (1 - s.fnr)) / 3.0
+
+
+def tune_confidence(model, inputs, records, thresholds=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8),
+                    bf16: bool = True):
+    """The decoding confidence with the best combined val score, and that score."""
+    outs = raw_outputs(model, inputs, bf16=bf16)
+    best = None
+    for c in thresholds:
+        dets = [d for o in outs for d in model.decode(o, conf_threshold=c)]
+        s = score_lanes(dets, records, model.cfg.img_w)
+        if best is None or _combined(s) > _combined(best[1]):
+            best = (c, s)
+    return best
+
+
+# -- the run ---------------------------------------------------------------------------------
+def _plot(log: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from superlidar.io.atomic import atomic_path
+
+    tr = [r for r in log if "loss" in r]
+    va = [r for r in log if "val_accuracy" in r]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    if tr:
+        ax[0].plot([r["step"] for r in tr], [r["loss"] for r in tr], lw=0.8)
+    ax[0].set(xlabel="step", ylabel="loss", yscale="log", title="training loss")
+    for key in ("val_accuracy", "val_fdr", "val_fnr"):
+        ax[1].plot([r["step"] for r in va], [r[key] for r in va], marker="o", label=key[4:])
+    ax[1].set(xlabel="step", title="val (TuSimple metric)", ylim=(0, 1))
+    ax[1].legend()
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def _ddp():
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    rank = dist.get_rank() if world > 1 else 0
+    return world, rank
+
+
+def run(args) -> int:
+    import torch
+
+    from apps.lanes import data as D
+    from apps.lanes.model import (LaneATT, LaneATTConfig, anchor_frequency, load_checkpoint,
+                                  save_checkpoint, topk_anchor_ids)
+
+    if args.minutes <= 0:
+        raise InputError("--minutes must be > 0")
+    if not 0 <= args.pretrain_share < 1:
+        raise InputError("--pretrain-share must be in [0, 1)")
+    world, rank = _ddp()
+    torch.set_num_threads(max(1, args.threads))
+    torch.manual_seed(args.seed + rank)
+    out = Path(args.out)
+    bf16 = not args.fp32
+    progress = not args.no_progress and rank == 0
+    man = D.read_manifest(args.data)
+
+    # (name, source, seconds, steps or None); --steps is shared like --minutes
+    share = args.pretrain_share
+    pre_steps = None if args.steps is None else int(round(args.steps * share))
+    stages = []
+    if share > 0 and (pre_steps is None or pre_steps > 0):
+        stages.append(("pretrain", args.pretrain_source, args.minutes * 60 * share, pre_steps))
+    stages.append(("finetune", args.finetune_source, args.minutes * 60 * (1 - share),
+                   None if args.steps is None else args.steps - (pre_steps or 0)))
+    need_densifier = any(st[1] == "densified" for st in stages)
+    densifier = D.load_densifier(args.densifier) if need_densifier else None
+
+    # the labels first (cheap): image size, anchors
+    train_recs = D.lane_records(args.data, "train")
+    if args.train_limit:
+        train_recs = train_recs[:args.train_limit]
+    if not train_recs:
+        raise InputError("no training lane labels")
+
+    state = None
+    last = out / "last.pt"
+    if args.resume:
+        if not last.exists():
+            raise InputError(f"--resume: no checkpoint at {last}")
+        model, state = load_checkpoint(last)
+        if state.get("stage_names") != [s[0] for s in stages]:
+            raise InputError("--resume: the checkpoint was trained with other stages")
+    else:
+        probe = D.load_split(args.data, "train", stages[0][1], densifier, limit=1, progress=False)[0]
+        H, W = probe.shape[2:]
+        cfg = LaneATTConfig(img_h=H, img_w=W, backbone=args.backbone, topk_anchors=args.topk_anchors)
+        model = LaneATT(cfg)
+        lanes_xs = [D.lanes_to_targets([D.tusimple_to_points(l, r["h_samples"]) for l in r["lanes"]],
+                                       H, W)[:, :-2] for r in train_recs]
+        freq = anchor_frequency(model.all_anchors, lanes_xs, cfg.t_pos * cfg.px_scale)
+        model.set_anchors(topk_anchor_ids(freq, model.n_anchors))
+    core = model
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(core)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    log, stage_i, stage_elapsed, stage_step, step, best_score = [], 0, 0.0, 0, 0, -1.0
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+        log, stage_i = state.get("log", []), state["stage"]
+        stage_elapsed, step, best_score = state["stage_elapsed"], state["step"], state.get("best_score", -1.0)
+        stage_step = state.get("stage_step", 0)
+
+    val_cache: dict = {}
+
+    def val_data(source):
+        if source not in val_cache:
+            inputs, _, recs = D.load_split(args.data, "val", source, densifier, cache_dir=out,
+                                           limit=args.val_limit or None, progress=progress)
+            val_cache.clear()
+            val_cache[source] = (inputs, recs)
+        return val_cache[source]
+
+    def save(name, **extra):
+        save_checkpoint(out / name, core, optimizer=opt.state_dict(), stage=stage_i,
+                        stage_elapsed=stage_elapsed, stage_step=stage_step, step=step, log=log, best_score=best_score,
+                        stage_names=[s[0] for s in stages], sources=[s[1] for s in stages],
+                        projection=man.get("projection"), data=str(args.data), **extra)
+
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    from tqdm import tqdm
+
+    total = sum(st[2] for st in stages)
+    done_before = sum(st[2] for st in stages[:stage_i]) + stage_elapsed
+    bar = tqdm(total=int(total), initial=int(done_before), unit="s", disable=not progress,
+               desc="train lanes")
+    while stage_i < len(stages):
+        name, source, budget, max_steps = stages[stage_i]
+        inputs, lanes, _ = D.load_split(args.data, "train", source, densifier, cache_dir=out,
+                                        limit=args.train_limit, progress=progress)
+        ds = D.LaneDataset(inputs, lanes, augment_data=not args.no_augment, seed=args.seed)
+        sampler = (torch.utils.data.distributed.DistributedSampler(ds, world, rank, seed=args.seed)
+                   if world > 1 else None)
+        epoch = stage_step // max(1, len(ds) // args.batch)
+        t_stage0 = time.perf_counter() - stage_elapsed
+        while True:
+            ds.set_epoch(epoch)
+            if sampler is not None:
+                sampler.set_epoch(epoch)
+            g = torch.Generator().manual_seed(args.seed * 1000 + epoch)
+            loader = torch.utils.data.DataLoader(ds, batch_size=args.batch, sampler=sampler,
+                                                 shuffle=sampler is None, generator=g, drop_last=len(ds) >= args.batch)
+            finished = False
+            for x, y, _ in loader:
+                frac = min(1.0, (time.perf_counter() - t_stage0) / budget)
+                for grp in opt.param_groups:
+                    grp["lr"] = args.lr * 0.5 * (1 + math.cos(math.pi * frac))
+                parts = train_step(model, opt, x, y, bf16=bf16, core=core)
+                step += 1
+                stage_step += 1
+                stage_elapsed = time.perf_counter() - t_stage0
+                over = stage_elapsed >= budget or (max_steps is not None and stage_step >= max_steps)
+                if world > 1:  # every rank stops at the same step
+                    flag = torch.tensor([float(over)])
+                    torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+                    over = bool(flag.item())
+                if rank == 0:
+                    log.append({"step": step, "stage": name, **parts, "lr": opt.param_groups[0]["lr"]})
+                    bar.n = int(min(total, sum(st[2] for st in stages[:stage_i]) + stage_elapsed))
+                    bar.set_postfix(stage=name, loss=f"{parts['loss']:.3f}", pos=f"{parts['positives']:.0f}")
+                    if (step % args.val_every == 0 or over) and stage_i == len(stages) - 1:
+                        vin, vrec = val_data(stages[-1][1])
+                        s = score_lanes(predict(core, vin, bf16=bf16), vrec, core.cfg.img_w)
+                        log.append({"step": step, "stage": name, "val_accuracy": s.accuracy,
+                                    "val_fdr": s.fdr, "val_fnr": s.fnr, "val_f1": s.f1})
+                        if _combined(s) > best_score:
+                            best_score = _combined(s)
+                            save("best.pt", val=s.as_dict())
+                    if step % args.val_every == 0 or over:
+                        save("last.pt")
+                        _plot(log, out / "curve.png")
+                        with open(out / "log.jsonl", "w") as f:
+                            f.writelines(json.dumps(r) + "\n" for r in log)
+                if over:
+                    finished = True
+                    break
+            epoch += 1
+            if finished:
+                break
+        stage_i += 1
+        stage_elapsed, stage_step = 0.0, 0
+        if rank == 0:
+            save("last.pt")
+    bar.close()
+    if rank == 0:
+        best_path = out / "best.pt"
+        if not best_path.exists():
+            save("best.pt")
+        best, ck = load_checkpoint(best_path)
+        vin, vrec = val_data(stages[-1][1])
+        conf, s = tune_confidence(best, vin, vrec, bf16=bf16)
+        best.cfg.conf_threshold = conf
+        save_checkpoint(best_path, best, **{k: v for k, v in ck.items()
+                                            if k not in ("arch", "config", "state_dict", "val_tuned")},
+                        val_tuned=s.as_dict())
+        print(f"lanes: {step} steps; best val accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} "
+              f"FNR {s.fnr:.4f} (confidence {conf}); {best_path}")
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return 0
+
+
+def main(argv=None) -> int:  # torchrun entry point
+    from superlidar.cli import main as cli_main
+
+    return cli_main(["train", "lanes"] + list(sys.argv[1:] if argv is None else argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

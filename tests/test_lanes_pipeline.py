@@ -1,0 +1,120 @@
+"""`superlidar train lanes` on a dataset in the builder's layout, and `superlidar lanes` on a bag."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apps.lanes.data import load_split
+from apps.lanes.synthetic import draw_lane_image, tusimple_record
+from superlidar.cli import main
+
+H, W = 96, 192
+
+
+def make_dataset(root: Path, n_train=6, n_val=2) -> None:
+    rng = np.random.default_rng(1)
+    samples = {"train": [], "val": [], "test": []}
+    lines = {"train": [], "val": [], "test": []}
+    for split, n in (("train", n_train), ("val", n_val)):
+        for i in range(n):
+            inten, depth, lanes = draw_lane_image(rng, H, W)
+            sid = f"{split}{i}-front"
+            rel = f"samples/{sid}.npz"
+            (root / "samples").mkdir(parents=True, exist_ok=True)
+            np.savez(root / rel, dense_intensity=inten, dense_depth=depth, reflectance=inten,
+                     fused_5_intensity=inten * (rng.random(inten.shape) < 0.2),
+                     fused_5_depth=depth)
+            samples[split].append({"id": sid, "split": split, "scene": f"s{split}", "kind": "motion",
+                                   "view": "front", "path": rel})
+            lines[split].append(tusimple_record(lanes, list(range(0, H, 2)), W, sid))
+    man = {"format": "superlidar-dataset/1", "seed": 0,
+           "projection": {"views": {"width": W, "height": H}},
+           "samples": samples["train"] + samples["val"]}
+    (root / "manifest.json").write_text(json.dumps(man))
+    (root / "lanes").mkdir()
+    for split in ("train", "val"):
+        (root / "lanes" / f"{split}.json").write_text("".join(json.dumps(r) + "\n" for r in lines[split]))
+
+
+def test_load_split_reads_images_and_lanes(tmp_path):
+    make_dataset(tmp_path)
+    inputs, lanes, recs = load_split(tmp_path, "train", "dense", progress=False)
+    assert inputs.shape == (6, 2, H, W) and len(lanes) == len(recs) == 6
+    z = np.load(tmp_path / "samples" / "train0-front.npz")
+    assert np.allclose(inputs[0, 0], z["dense_intensity"], atol=1e-3)        # float16 storage
+    assert np.allclose(inputs[0, 1], z["dense_depth"] / 40.0, atol=1e-3)
+    # the lanes are the label points (x, y) of the valid h_samples
+    r0 = recs[0]
+    first = np.array(r0["lanes"][0])
+    assert len(lanes[0][0]) == (first >= 0).sum()
+
+
+def test_train_two_stages_then_resume(tmp_path, capsys):
+    make_dataset(tmp_path / "ds")
+    run = tmp_path / "run"
+    base = ["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(run), "--backbone",
+            "resnet18", "--batch", "2", "--pretrain-share", "0.5", "--pretrain-source", "dense",
+            "--finetune-source", "reflectance", "--val-every", "2", "--threads", "1",
+            "--topk-anchors", "200", "--no-progress", "--fp32"]
+    assert main(base + ["--steps", "4"]) == 0
+    import torch
+
+    last = torch.load(run / "last.pt", weights_only=False)
+    assert last["step"] == 4 and last["stage"] == 2
+    assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 2
+    assert (run / "best.pt").exists() and (run / "curve.png").exists()
+    best = torch.load(run / "best.pt", weights_only=False)
+    assert 0.1 <= best["config"]["conf_threshold"] <= 0.8 and "val_tuned" in best
+    # resume: the finished stages are not repeated, a longer run continues the finetune stage
+    last["stage"], last["stage_step"] = 1, 2
+    torch.save(last, run / "last.pt")
+    assert main(base + ["--steps", "6", "--resume"]) == 0
+    last = torch.load(run / "last.pt", weights_only=False)
+    assert last["step"] == 5
+    assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 3
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "superlidar.cli", "train", "lanes", "--data",
+                        str(tmp_path / "nothing"), "--out", str(tmp_path / "r")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+    assert "superlidar: error:" in r.stderr and "manifest.json" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "superlidar.cli", "lanes", str(tmp_path / "nobag"),
+                        "--out", str(tmp_path / "o"), "--weights", str(tmp_path / "none.pt")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "superlidar: error:" in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_replay_a_simulated_street_bag(tmp_path):
+    import torch
+
+    from apps.lanes.model import LaneATT, LaneATTConfig, save_checkpoint
+    from superlidar.sim.cli import simulate_bag
+
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "lanes.pt", LaneATT(LaneATTConfig(backbone="resnet18", topk_anchors=200)))
+    res = simulate_bag("street", seed=1001, duration=0.7, out=tmp_path / "bag", condition="night",
+                       kind="car", speed=1.5, n_stops=0, mount_height=1.7, mount_pitch_deg=15,
+                       progress=False)
+    out = tmp_path / "out"
+    code = main(["lanes", str(res.bag), "--out", str(out), "--weights", str(tmp_path / "lanes.pt"),
+                 "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
+                 "--rrd", str(tmp_path / "lanes.rrd")])
+    assert code == 0
+    preds = [json.loads(l) for l in (out / "predictions.json").read_text().splitlines()]
+    labels = [json.loads(l) for l in (out / "labels.json").read_text().splitlines()]
+    # 7 sweeps, 5 fused per frame -> frames at sweeps 4, 5, 6
+    assert [p["raw_file"] for p in preds] == ["frame_000004", "frame_000005", "frame_000006"]
+    assert [l["raw_file"] for l in labels] == [p["raw_file"] for p in preds]
+    # the 2-lane street: its 3 painted lines ahead of the car are labelled in the front view
+    assert all(len(l["lanes"]) >= 2 for l in labels)
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m) >= {"accuracy", "fdr", "fnr"}
+    assert (tmp_path / "lanes.rrd").stat().st_size > 10_000
+    assert len((out / "lanes_world.json").read_text().splitlines()) == 3
