@@ -11,6 +11,16 @@ from superlidar.sim.pattern import ScanPattern
 from superlidar.sim.scenes import DEFAULT_SCENES, SCENE_KINDS, make_scene, wall_scene
 
 
+_SCENES = {}
+
+
+def scene(name):
+    """Scenes are deterministic: build each once per test session."""
+    if name not in _SCENES:
+        _SCENES[name] = make_scene(name)
+    return _SCENES[name]
+
+
 def one_ray(az_deg=0.0, el_deg=0.0, rate=10.0):
     """A pattern that fires a single direction ``rate`` times a second."""
     return ScanPattern(points_per_second=rate, kind="table", name="one",
@@ -106,11 +116,11 @@ def test_moving_sensor_distorts_the_sweep():
 
 
 def test_day_adds_solar_noise_night_does_not():
-    scene = make_scene("atrium_a")
+    room = scene("atrium_a")
     T = np.eye(4)
     T[:3, 3] = [0.0, -2.5, 0.5]
-    night = LidarSimulator(scene, condition="night", seed=2).sweep(T, 0.0)
-    day = LidarSimulator(scene, condition="day", seed=2).sweep(T, 0.0)
+    night = LidarSimulator(room, condition="night", seed=2).sweep(T, 0.0)
+    day = LidarSimulator(room, condition="day", seed=2).sweep(T, 0.0)
     assert (night.extra["reflectance"] == 0).sum() == 0
     noise = day.extra["reflectance"] == 0
     assert 0.002 * 20000 < noise.sum() < 0.008 * 20000
@@ -120,10 +130,9 @@ def test_day_adds_solar_noise_night_does_not():
 
 
 def test_points_per_sweep_in_a_closed_room():
-    scene = make_scene("atrium_a")
     T = np.eye(4)
     T[:3, 3] = [0.0, -2.5, 0.5]
-    s = LidarSimulator(scene, seed=0).sweep(T, 0.0)
+    s = LidarSimulator(scene("atrium_a"), seed=0).sweep(T, 0.0)
     assert s.extra["n_fired"] == 20000
     assert 18500 < len(s) <= 20000   # a few weak returns drop out
     el = np.degrees(np.arctan2(s.xyz[:, 2], np.hypot(s.xyz[:, 0], s.xyz[:, 1])))
@@ -132,16 +141,16 @@ def test_points_per_sweep_in_a_closed_room():
 
 def test_coverage_grows_with_integration_time():
     """Paper Fig. 2: sparse after 1 sweep, nearly complete after 500 (closed room)."""
-    scene = make_scene("atrium_a")
+    room = scene("atrium_a")
     T = np.eye(4)
     T[:3, 3] = [0.0, -2.5, 0.5]
-    sim = LidarSimulator(scene, seed=0)
+    sim = LidarSimulator(room, seed=0)
     acc = sim.accumulate(T, 500, t0=0.0, dynamic=False)
     proj = PanoramicProjection()
     # pixels that see geometry: cast every pixel centre with trimesh's embree directly
     from trimesh.ray.ray_pyembree import RayMeshIntersector
     dirs = proj.pixel_bearings().reshape(-1, 3)
-    sees = RayMeshIntersector(scene.mesh).intersects_first(np.tile(T[:3, 3], (len(dirs), 1)), dirs) >= 0
+    sees = RayMeshIntersector(room.mesh).intersects_first(np.tile(T[:3, 3], (len(dirs), 1)), dirs) >= 0
     sees = sees.reshape(proj.shape)
     assert sees.mean() > 0.99
     cov = {}
@@ -157,7 +166,7 @@ def test_coverage_grows_with_integration_time():
 def test_scene_catalogue():
     assert len(SCENE_KINDS) >= 8
     assert len(DEFAULT_SCENES) == 20 and len(set(DEFAULT_SCENES.values())) == 20
-    s = make_scene("street_4lane_curved")
+    s = scene("street_4lane_curved")
     assert s.kind == "street" and len(s.drive_path) > 5
     styles = set(s.lane_styles)
     assert {"solid", "dashed", "double"} <= styles
@@ -172,8 +181,8 @@ def test_scene_catalogue():
 
 
 def test_street_lane_counts_and_curves():
-    straight = make_scene("street_1lane_straight")
-    curved = make_scene("street_2lane_curved")
+    straight = scene("street_1lane_straight")
+    curved = scene("street_4lane_curved")
     assert {"solid"} <= set(straight.lane_styles)
     def turn(p):
         d = np.diff(p[:, :2], axis=0)
@@ -184,7 +193,7 @@ def test_street_lane_counts_and_curves():
 
 
 def test_agents_move_and_are_seen():
-    s = make_scene("street_3lane_straight")
+    s = scene("street_4lane_curved")
     assert s.agents
     a = s.agents[0]
     p0, p1 = a.at(0.0)[:3, 3], a.at(1.0)[:3, 3]

@@ -329,9 +329,19 @@ class GroundMap:
         elif fill == "asphalt":
             self.rho[:] = self._asphalt
             self.label[:] = 1
-        elif fill in ("paving", "gravel"):
-            iy, ix = np.mgrid[0:self.H, 0:self.W].reshape(2, -1)
-            self._set(iy, ix, fill, None)
+        elif fill == "paving":   # the paving pattern of _set, by broadcasting rows and columns
+            yy = (np.arange(self.H) * pixel)[:, None]
+            xx = (np.arange(self.W) * pixel)[None, :]
+            t = 0.4
+            row = np.floor(yy / t)
+            joint = (np.mod(yy, t) < 0.015) | (np.mod(xx + 0.2 * row, t) < 0.015)
+            tid = ((row * 131 + np.floor(xx / t)).astype(np.int64)) % 997
+            per = np.random.default_rng(7).normal(0, 0.04, 997).astype(np.float32)
+            self.rho[:] = np.where(joint, np.float32(0.32 * 0.6), np.float32(0.32) + per[tid])
+            self.label[:] = 3
+        elif fill == "gravel":
+            self.rho[:] = 0.27 + 0.06 * rng.normal(0, 1, (self.H, self.W)).astype(np.float32)
+            self.label[:] = 4
         else:
             self.rho[:] = float(fill)
             self.label[:] = 3
