@@ -98,3 +98,19 @@ def test_calibrate_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("superlidar: error:") == 2
     assert not (tmp_path / "p.json").exists()
+
+
+def test_calibrate_from_a_real_bag(tmp_path):
+    """A simulated wall session written as a ROS2 bag and read back by `superlidar calibrate`."""
+    from superlidar.cli import main
+    from superlidar.io import write_scans
+    scans = simulate_calibration_session(
+        stations=calibration_stations(distances=(1, 2, 4, 8, 16, 32), angles_deg=(0, 45, 75)),
+        sweeps_per_station=1, seed=5)
+    write_scans(tmp_path / "wall_bag", scans)
+    out = tmp_path / "p.json"
+    assert main(["calibrate", str(tmp_path / "wall_bag"), "--out", str(out)]) == 0
+    m = json.loads(out.read_text())["model"]
+    assert m["C"] == pytest.approx(15000.0, rel=0.02)
+    assert m["r_d"] == pytest.approx(0.09e-3, rel=0.03)
+    assert m["d"] == pytest.approx(0.10, abs=0.03)
