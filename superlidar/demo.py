@@ -1,0 +1,140 @@
+"""Run the whole chain on a built-in simulated drive: no argument, no download.
+
+1. simulate a night drive down a curved two-lane street (a real ROS2 MCAP bag with Livox
+   CustomMsg sweeps and IMU) and a robot loop through a plaza;
+2. read the street bag back, KISS-ICP odometry, fuse 5 sweeps, project, densify with the
+   shipped model (``superlidar densify``);
+3. detect lanes on the densified front view and score them against the simulator's lane labels
+   (``superlidar lanes``);
+4. close loops on the plaza drive with ORB bag-of-words + PnP-RANSAC and a GTSAM pose graph
+   (``superlidar loops``);
+5. write ``OUT/report.md`` and one Rerun recording ``OUT/demo.rrd`` with everything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from superlidar.errors import InputError
+
+STREET = "street_2lane_curved"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="demo_out", help="output folder")
+    p.add_argument("--street-seconds", type=float, default=6.0, help="length of the street drive")
+    p.add_argument("--loop-seconds", type=float, default=90.0, help="length of the loop drive")
+    p.add_argument("--quick", action="store_true", help="shorter drives (a smoke test, ~1-2 min)")
+
+
+def _stage(title: str, argv: list[str]) -> float:
+    from superlidar.cli import main
+
+    print(f"\n== {title}\n   superlidar {' '.join(argv)}", flush=True)
+    t = time.perf_counter()
+    code = main(argv)
+    if code != 0:
+        raise InputError(f"demo stage '{title}' failed (exit {code})")
+    return time.perf_counter() - t
+
+
+def _merge_recordings(parts: list[Path], out: Path) -> bool:
+    """One .rrd from several with the bundled ``rerun rrd merge``; False if unavailable."""
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    parts = [p for p in parts if p.exists()]
+    if not parts or not Path(exe).exists():
+        return False
+    tmp = out.with_suffix(".rrd.tmp")
+    with open(tmp, "wb") as fh:
+        r = subprocess.run([exe, "rrd", "merge", *map(str, parts)], stdout=fh, stderr=subprocess.PIPE)
+    if r.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        return False
+    tmp.replace(out)
+    return True
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run(args) -> int:
+    from apps.loop_closure.bench import simulate as simulate_loop
+    from superlidar.io.atomic import write_text
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    street_s = 3.0 if args.quick else args.street_seconds
+    loop_s = 45.0 if args.quick else args.loop_seconds
+    timings = {}
+
+    street = out / "street"
+    if not street.exists():
+        timings["simulate street"] = _stage("simulate a night street drive", [
+            "simulate", "--scene", STREET, "--kind", "car", "--night", "--seed", "7",
+            "--duration", str(street_s), "--out", str(street)])
+    print("\n== simulate a robot loop through a plaza (night)", flush=True)
+    t = time.perf_counter()
+    loop_bag, loop_gt = simulate_loop("plaza", seed=3, speed=0.73, condition="night",
+                                      duration=loop_s, cache=out)
+    timings["simulate loop"] = time.perf_counter() - t
+
+    timings["densify"] = _stage("densify the street drive (panorama)", [
+        "densify", str(street), "--mode", "pano", "--out", str(out / "densified"),
+        "--stride", "5", "--rrd", str(out / "densify.rrd")])
+    timings["lanes"] = _stage("lane detection on the densified front view", [
+        "lanes", str(street), "--labels", str(street) + ".lanes.json", "--out", str(out / "lanes"),
+        "--rrd", str(out / "lanes.rrd")])
+    timings["loops"] = _stage("loop closure on the plaza drive", [
+        "loops", str(loop_bag), "--gt", str(loop_gt), "--method", "ours,isc",
+        "--out", str(out / "loops"), "--rrd", str(out / "loops.rrd")])
+
+    rrd = out / "demo.rrd"
+    merged = _merge_recordings([out / "densify.rrd", out / "lanes.rrd", out / "loops.rrd"], rrd)
+    report = _report(out, timings, merged)
+    write_text(out / "report.md", report)
+    print("\n" + report)
+    print(f"report:    {out / 'report.md'}")
+    print(f"recording: {rrd if merged else ', '.join(str(out / n) for n in ('densify.rrd', 'lanes.rrd', 'loops.rrd'))}"
+          f"   (open with: rerun {rrd if merged else out / '*.rrd'})")
+    return 0
+
+
+def _report(out: Path, timings: dict, merged: bool) -> str:
+    lines = ["# SuperLiDAR demo", "",
+             f"Simulated drives: `{out / 'street'}` (night street, {STREET}) and the plaza loop "
+             "bag in this folder; both are real ROS2 MCAP bags (Livox CustomMsg + IMU).", ""]
+    lanes = _read_json(out / "lanes" / "metrics.json")
+    if lanes:
+        lines += ["## Lanes (TuSimple metric against the simulator's labels)", "",
+                  "| accuracy | FDR | FNR | frames | replay Hz |", "|---|---|---|---|---|",
+                  f"| {lanes.get('accuracy', float('nan')):.3f} | {lanes.get('fdr', float('nan')):.3f} | "
+                  f"{lanes.get('fnr', float('nan')):.3f} | {lanes.get('frames', '')} | "
+                  f"{lanes.get('replay_hz', float('nan')):.1f} |", ""]
+    loops = _read_json(out / "loops" / "summary.json")
+    if loops and isinstance(loops, dict) and loops.get("runs"):
+        lines += ["## Loop closure", "", "| method | detected | TP | FP | precision | ATE odometry (m) | "
+                  "ATE optimised (m) |", "|---|---|---|---|---|---|---|"]
+        for r in loops["runs"]:
+            lines.append(f"| {r.get('method')} | {r.get('detected')} | {r.get('tp')} | {r.get('fp')} | "
+                         f"{r.get('precision', float('nan')):.3f} | {r.get('ate_odometry', float('nan')):.3f} | "
+                         f"{r.get('ate_optimized', float('nan')):.3f} |")
+        lines.append("")
+    lines += ["## Outputs", "",
+              f"- densified panoramas (npz + PNG previews): `{out / 'densified'}`",
+              f"- lane predictions (TuSimple json lines) and metrics: `{out / 'lanes'}`",
+              f"- loop closures, PR curve, optimised trajectory (TUM): `{out / 'loops'}`",
+              f"- Rerun recording: `{out / 'demo.rrd'}`" if merged else
+              f"- Rerun recordings: `{out}/*.rrd`", "",
+              "## Time per stage (s, this machine)", ""]
+    lines += [f"- {k}: {v:.1f}" for k, v in timings.items()]
+    return "\n".join(lines) + "\n"
