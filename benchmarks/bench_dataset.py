@@ -3,8 +3,10 @@
     python benchmarks/bench_dataset.py [--scenes A B ...] [--sweeps-gt 500] [--full] [--json F]
 
 Times one static stop and one motion sequence per chosen scene (each in a fresh folder, scene
-construction timed separately), then estimates the default dataset (all 20 scenes,
-``DEFAULT_STOPS`` stops and 1 motion sequence each, 1 worker) from the per-kind means. ``--full``
+construction timed separately; wall and process CPU seconds, with the load average, because the
+development machine is shared), then estimates the default dataset (all 20 scenes,
+``DEFAULT_STOPS`` stops and ``DEFAULT_MOTION`` motion sequences each, 1 worker) from the means:
+as measured (wall) and for an idle 2-core machine (between CPU/2 and CPU seconds). ``--full``
 builds the default dataset for real instead of estimating (long).
 """
 
@@ -38,7 +40,7 @@ def main(argv=None) -> int:
     try:
         if args.full:
             cfg = ds.BuildConfig(scenes=names, stops_per_scene=ds.DEFAULT_STOPS,
-                                 sweeps_gt=args.sweeps_gt)
+                                 motion_seqs=ds.DEFAULT_MOTION, sweeps_gt=args.sweeps_gt)
             t = time.perf_counter()
             man = ds.build_dataset(tmp / "full", cfg, workers=1)
             result["full_dataset_s"] = time.perf_counter() - t
@@ -54,24 +56,33 @@ def main(argv=None) -> int:
                 cfg = ds.BuildConfig(scenes=[name], stops_per_scene=1, sweeps_gt=args.sweeps_gt)
                 out = tmp / name
                 out.mkdir()
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 ds.build_static_stop(out, cfg, ds.Task(name, "static", 0))
-                t_static = time.perf_counter() - t
-                t = time.perf_counter()
+                t_static, c_static = time.perf_counter() - t, time.process_time() - c
+                t, c = time.perf_counter(), time.process_time()
                 ds.build_motion_seq(out, cfg, ds.Task(name, "motion", 0))
-                t_motion = time.perf_counter() - t
+                t_motion, c_motion = time.perf_counter() - t, time.process_time() - c
                 rows.append({"scene": name, "street": ds.scene_setup(name, 0)["street"],
                              "scene_build_s": round(t_scene, 2),
                              "static_stop_s": round(t_static, 2),
-                             "motion_seq_s": round(t_motion, 2)})
+                             "static_stop_cpu_s": round(c_static, 2),
+                             "motion_seq_s": round(t_motion, 2),
+                             "motion_seq_cpu_s": round(c_motion, 2),
+                             "load_avg_1min": round(os.getloadavg()[0], 1)})
                 print(json.dumps(rows[-1]), flush=True)
             result["per_scene"] = rows
             mean = lambda k: sum(r[k] for r in rows) / len(rows)  # noqa: E731
             est = len(names) * (mean("scene_build_s") + ds.DEFAULT_STOPS * mean("static_stop_s")
-                                + 1 * mean("motion_seq_s"))
+                                + ds.DEFAULT_MOTION * mean("motion_seq_s"))
             result["one_stop_s"] = round(mean("static_stop_s"), 2)
+            result["one_stop_cpu_s"] = round(mean("static_stop_cpu_s"), 2)
+            cpu = len(names) * (ds.DEFAULT_STOPS * mean("static_stop_cpu_s")
+                                + ds.DEFAULT_MOTION * mean("motion_seq_cpu_s"))
+            # on an idle machine: wall >= CPU / 2 (two cores busy), <= CPU (one core busy)
+            result["estimate_idle_2core_s"] = [round(cpu / 2 + len(names) * mean("scene_build_s")
+                                                     * 0.5, 1), round(cpu, 1)]
             result["estimate"] = {"scenes": len(names), "stops_per_scene": ds.DEFAULT_STOPS,
-                                  "motion_seqs": 1, "workers": 1,
+                                  "motion_seqs": ds.DEFAULT_MOTION, "workers": 1,
                                   "default_dataset_s": round(est, 1),
                                   "method": f"mean of {len(rows)} scenes x 20 scenes"}
     finally:

@@ -204,8 +204,10 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
     lanes = scene_lanes(scene)
     write_tum(gt_path, stamps, poses)
     if lanes:
+        styles = list(getattr(scene, "lane_styles", None) or [])
         write_json(lanes_path, {"frame": "world", "scene": getattr(scene, "name", scene_name),
-                                "lanes": [np.round(l, 4).tolist() for l in lanes]})
+                                "styles": styles if len(styles) == len(lanes) else [],
+                                "lanes": [np.round(l, 4).tolist() for l in lanes]}, indent=None)
     elif lanes_path.exists():
         lanes_path.unlink()
     imu = drive.imu(rate=200.0, seed=seed, t_offset=EPOCH, t0=start, t1=start + n * SWEEP)
@@ -244,19 +246,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="bag to write (ROS2 folder; *.bag with --ros1)")
     cond = p.add_mutually_exclusive_group()
     cond.add_argument("--night", dest="condition", action="store_const", const="night",
-                      help="no solar background (default)")
+                      help="no solar background")
     cond.add_argument("--day", dest="condition", action="store_const", const="day",
                       help="solar background noise points and a slightly shorter range")
     p.set_defaults(condition="night")
     p.add_argument("--kind", choices=["robot", "car"], default="robot",
                    help="ground robot (0.7 m/s, sensor 0.45 m up) or a car following a street "
                         "lane (6 m/s, sensor 1.7 m up pitched 15 deg forward)")
-    p.add_argument("--speed", type=float, default=None, help="cruise speed m/s (default: by kind)")
-    p.add_argument("--stops", type=int, default=None, help="stops along the path (robot: 2)")
-    p.add_argument("--stop-seconds", type=float, default=None, help="length of each stop (60 s)")
-    p.add_argument("--mount-height", type=float, default=None, help="sensor height above ground m")
+    p.add_argument("--speed", type=float, default=None, help="cruise speed m/s (None: 0.7 robot, 6 car)")
+    p.add_argument("--stops", type=int, default=None, help="stops along the path (None: robot 2, car 1)")
+    p.add_argument("--stop-seconds", type=float, default=None, help="seconds per stop (None: 60)")
+    p.add_argument("--mount-height", type=float, default=None, help="sensor height above ground m (None: robot 0.45, car 1.7)")
     p.add_argument("--mount-pitch", type=float, default=None,
-                   help="sensor pitch, degrees, forward-down positive")
+                   help="sensor pitch deg, forward-down positive (None: robot 0, car 15)")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="ROS2 storage")
     p.add_argument("--ros1", action="store_true", help="write a ROS1 .bag (livox_ros_driver)")
     p.add_argument("--pointcloud2", action="store_true",

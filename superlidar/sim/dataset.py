@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import os
 import shutil
 import time
 import zlib
@@ -53,7 +52,7 @@ class BuildConfig:
     stops_per_scene: int = 3
     sweeps_gt: int = 500
     sweeps_raw: int = 20
-    motion_seqs: int = 1
+    motion_seqs: int = 2
     motion_speeds: tuple = (0.7, 1.5)
     motion_sweeps: int = 15
     fused_sweeps: int = 5
@@ -226,22 +225,29 @@ def project_all(xyz, intensity, reflectance, pano, rig, views_wanted=("pano",) +
     return out
 
 
-def static_ground_truth(dense, keep_dynamic_sweeps: int):
-    """The dense cloud without the moving agents, except in its first ``keep_dynamic_sweeps``.
+def dense_ground_truth(sim, pose, n_sweeps: int, t0: float, window: list):
+    """The dense cloud: the static scene from ``n_sweeps`` sweeps, complete behind the agents,
+    plus the moving agents as the input ``window`` sweeps saw them.
 
     Cars and people moving through 50 s of accumulation would leave nearest-wins trails across
-    the ground truth (a car driving off down the lane paints the road with its underside); the
-    ground truth keeps the static scene from every sweep and the agents only where the input
-    window saw them.
+    the ground truth (a car driving off down the lane paints the road with its underside), so
+    the agents appear only where the input saw them.
     """
     from superlidar.scan import Scan
 
-    dyn = dense.extra.get("dynamic") if dense.extra else None
-    if dyn is None:
-        return dense
-    keep = ~np.asarray(dyn, bool) | (np.asarray(dense.extra["sweep"]) < keep_dynamic_sweeps)
-    return Scan(dense.xyz[keep], dense.intensity[keep], dense.time[keep], dense.stamp,
-                extra={"reflectance": _reflectance_of(dense)[keep]})
+    static = sim.accumulate(pose, n_sweeps, t0=t0, dynamic=False)
+    parts = [static]
+    for w in window:
+        dyn = w.extra.get("dynamic") if w.extra else None
+        if dyn is not None and np.any(dyn):
+            dyn = np.asarray(dyn, bool)
+            parts.append(Scan(w.xyz[dyn], w.intensity[dyn], w.time[dyn], w.stamp,
+                              extra={"reflectance": _reflectance_of(w)[dyn]}))
+    if len(parts) == 1:
+        return static
+    dense = Scan.concatenate(parts)
+    dense.extra = {"reflectance": np.concatenate([_reflectance_of(p) for p in parts])}
+    return dense
 
 
 def _reflectance_of(scan):
@@ -342,7 +348,7 @@ def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
     scene = clear_agents(scene, pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
     sim = LidarSimulator(scene, condition=cond, seed=seed)
     sweeps = [sim.sweep(pose, t0 + 0.5 + i * SWEEP, duration=SWEEP) for i in range(cfg.sweeps_raw)]
-    dense = static_ground_truth(sim.accumulate(pose, cfg.sweeps_gt, t0=t0 + 0.5), max(SPARSE))
+    dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t0 + 0.5, sweeps[:max(SPARSE)])
     sw_rel = Path("sweeps") / task.scene / f"{task.id}.npz"
     _save(out / sw_rel, cfg.compress,
           xyz=np.concatenate([s.xyz for s in sweeps]).astype(np.float32),
@@ -402,17 +408,24 @@ def quantise_pose(T: np.ndarray, q: float = 1e-9) -> np.ndarray:
     return out
 
 
+def motion_speed(cfg: BuildConfig, task: Task) -> float:
+    """Speeds alternate along a scene's sequences, starting at a scene-dependent one (so one
+    sequence per scene still gives both speeds across scenes)."""
+    k = len(cfg.motion_speeds)
+    return float(cfg.motion_speeds[(task.index + zlib.crc32(task.scene.encode())) % k])
+
+
 def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
     from superlidar.accumulate import fuse_with_poses
     from superlidar.io import read_scans
     from superlidar.odometry import run_odometry
-    from superlidar.sim.cli import EPOCH, clear_agents, drive_for, scene_lanes, simulate_bag
+    from superlidar.sim.cli import clear_agents, drive_for, scene_lanes, simulate_bag
     from superlidar.sim.lidar import LidarSimulator
 
     scene = _scene(task.scene)
     setup = scene_setup(task.scene, cfg.seed)
-    speed = float(cfg.motion_speeds[task.index % len(cfg.motion_speeds)])
+    speed = motion_speed(cfg, task)
     seed = _sub_seed(cfg.seed, task.scene, "motion", task.index)
     rng = np.random.default_rng(seed)
     seq = cfg.motion_sweeps * SWEEP
@@ -440,16 +453,19 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     k = cfg.fused_sweeps
     fused = fuse_with_poses(scans[-k:], poses[-k:])
-    t_new = scans[-1].stamp - EPOCH + GT_TIME_OFFSET
+    if len(scans) != cfg.motion_sweeps:
+        raise RuntimeError(f"{task.id}: {len(scans)} sweeps read back, {cfg.motion_sweeps} written")
+    t_new = t_gt + GT_TIME_OFFSET
     pose = drive.pose_at(t_new)
     # odometry error of the fused window: relative pose oldest -> newest against the truth
     rel_odo = np.linalg.inv(poses[-1]) @ poses[-k]
-    truth = np.linalg.inv(pose) @ drive.pose_at(scans[-k].stamp - EPOCH + GT_TIME_OFFSET)
+    truth = np.linalg.inv(pose) @ drive.pose_at(t_new - (k - 1) * SWEEP)
     err = np.linalg.inv(truth) @ rel_odo
     err_t = float(np.linalg.norm(err[:3, 3]))
     err_r = float(np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1))))
     sim = LidarSimulator(scene, condition=cond, seed=_sub_seed(seed, "gt"))
-    dense = static_ground_truth(sim.accumulate(pose, cfg.sweeps_gt, t0=t_new - GT_TIME_OFFSET), 1)
+    t_sweep = t_new - GT_TIME_OFFSET
+    dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t_sweep, [sim.sweep(pose, t_sweep)])
     pano, rig = projections(cfg.views_pitch_deg)
     in_img = project_all(fused.xyz, fused.intensity, None, pano, rig)
     gt_img = project_all(dense.xyz, dense.intensity, _reflectance_of(dense), pano, rig)
@@ -517,9 +533,10 @@ def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -
                               "down at the road)"}},
         "seed": cfg.seed,
         "ground_truth": "dense_*: static accumulation of sweeps_gt sweeps at the sample's true "
-                        "pose; moving agents kept only from the input window (static: the first "
-                        "10 sweeps; motion: the newest sweep); reflectance: true surface "
-                        "reflectance of each dense pixel's z-buffer winner (0 = none/unknown)",
+                        "pose of the static scene (complete behind moving agents), plus the "
+                        "agents as the input window saw them (static: the first 10 sweeps; "
+                        "motion: the newest sweep's time); reflectance: true surface reflectance "
+                        "of each dense pixel's z-buffer winner (0 = none/unknown)",
         "build": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in dataclasses.asdict(cfg).items() if k not in ("scenes",)},
         "scenes": list(cfg.scenes),
@@ -769,6 +786,7 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
 # --------------------------------------------------------------------------- command line
 
 DEFAULT_STOPS = 3
+DEFAULT_MOTION = 2
 SMALL = dict(stops_per_scene=1, sweeps_gt=50, sweeps_raw=20, motion_seqs=1)
 
 
@@ -782,7 +800,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
     p.add_argument("--sweeps-raw", type=int, default=20,
                    help="raw sweeps kept per stop (>= 10; the contract's datasets use >= 20)")
-    p.add_argument("--motion-seqs", type=int, default=1,
+    p.add_argument("--motion-seqs", type=int, default=DEFAULT_MOTION,
                    help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
     p.add_argument("--motion-sweeps", type=int, default=15,
                    help="sweeps simulated per motion sequence (odometry warm-up + the 5 fused)")
@@ -820,7 +838,7 @@ def config_from_args(args) -> BuildConfig:
     if args.small:
         for k, v in SMALL.items():
             if not _given(args, k, {"stops_per_scene": DEFAULT_STOPS, "sweeps_gt": 500,
-                                    "sweeps_raw": 20, "motion_seqs": 1}[k]):
+                                    "sweeps_raw": 20, "motion_seqs": DEFAULT_MOTION}[k]):
                 kw[k] = v
         if scenes is None and args.from_bags is None:
             scenes = small_scenes()
