@@ -145,7 +145,7 @@ def test_bow_query_finds_the_revisit_outside_the_exclusion_window(extractor):
     rooms = [BoxRoom(lo=(-5, -4, -0.8), hi=(5, 4, 2.6), seed=s) for s in range(5)]
     feats = [extractor.extract(*r.render(pose(0.5, 0.2, 0, 30 * i))) for i, r in enumerate(rooms)]
     train = [extractor.extract(*BoxRoom(seed=100 + s).render(pose(0, 0, 0))).desc for s in range(4)]
-    voc = train_vocabulary(train + [f.desc for f in feats], k=200, seed=0)
+    voc = train_vocabulary(train + [f.desc for f in feats], k=8, depth=3, seed=0)
     db = BowDatabase(voc.size)
     for i, f in enumerate(feats):
         db.add(*voc.bow(f.desc), stamp=10.0 * i)

@@ -37,7 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sweeps", type=int, default=5, help="sweeps fused per keyframe")
     parser.add_argument("--radius", type=float, default=3.0, help="true-positive GT distance (m)")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--min-inliers", type=int, default=25, help="PnP inliers to accept a loop")
+    parser.add_argument("--min-inliers", type=int, default=20, help="PnP inliers to accept a loop")
+    parser.add_argument("--verify-k", type=int, default=2,
+                        help="BoW candidates verified per query (best scores first)")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")
     parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
@@ -98,7 +100,8 @@ def run(args) -> int:
     kfset = build_keyframes(sessions, kcfg, methods=tuple(methods), baselines=baselines, progress=True)
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
-    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only)
+    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
+                        verify_k=args.verify_k)
     vcfg = VerifyConfig(min_inliers=args.min_inliers)
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None
     results = [run_method(kfset, m, gts, vocab, dcfg, args.radius, baselines, progress=True,

@@ -1,6 +1,6 @@
 """Train the shipped ORB vocabulary (``weights/vocabulary_orb.npz``) on simulated training drives.
 
-``python -m apps.loop_closure.train_vocab [--out weights/vocabulary_orb.npz] [--k 1000]``
+``python -m apps.loop_closure.train_vocab [--out weights/vocabulary_orb.npz] [--k 10] [--depth 3]``
 
 Images: in each training scene (the dataset's ``DEFAULT_SCENES``, never the benchmark's seed-1000+
 scenes), ``--per-scene`` poses spread along a robot drive, each the 5-sweep static accumulation of
@@ -53,7 +53,8 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--out", default=str(__import__("apps.loop_closure.vocabulary",
                                                     fromlist=["SHIPPED"]).SHIPPED))
-    ap.add_argument("--k", type=int, default=1000, help="words")
+    ap.add_argument("--k", type=int, default=10, help="branching of the vocabulary tree")
+    ap.add_argument("--depth", type=int, default=3, help="levels (words <= k^depth)")
     ap.add_argument("--per-scene", type=int, default=12, help="images per training scene")
     ap.add_argument("--densifier", default="auto")
     ap.add_argument("--seed", type=int, default=0)
@@ -62,11 +63,11 @@ def main(argv=None) -> int:
 
     t0 = time.time()
     sets, what = collect_descriptors(per_scene=args.per_scene, densifier=args.densifier, seed=args.seed)
-    voc = train_vocabulary(sets, k=args.k, seed=args.seed, info={
+    voc = train_vocabulary(sets, k=args.k, depth=args.depth, seed=args.seed, info={
         "scenes": list(TRAIN_SCENES), "images_per_scene": args.per_scene, "densifier": what,
         "image": "5-sweep static accumulation, night, robot mount, 1380x240 panorama",
         "orb": "apps.loop_closure.orb.OrbConfig defaults", "command":
-        f"python -m apps.loop_closure.train_vocab --k {args.k} --per-scene {args.per_scene} "
+        f"python -m apps.loop_closure.train_vocab --k {args.k} --depth {args.depth} --per-scene {args.per_scene} "
         f"--densifier {args.densifier} --seed {args.seed}"})
     voc.save(args.out)
     print(f"vocabulary of {voc.size} words from {len(sets)} images "

@@ -41,7 +41,7 @@ class VerifyConfig:
     iterations: int = 256
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
-    min_inliers: int = 25            # Shan et al.: N_p = 15; a panorama yields more
+    min_inliers: int = 20            # Shan et al.: N_p = 15; a panorama yields more
     min_inlier_ratio: float = 0.3
     refine_iterations: int = 8
     min_sigma_angle: float = 0.002   # floor of the bearing noise used in the covariance (rad)

@@ -1,0 +1,90 @@
+"""Per-query time of each loop-closure method's stages on fixed data (the paper's speed column).
+
+``python benchmarks/bench_loops.py [--threads 2] [--database 200] [--repeats 20] [--json FILE]``
+
+Data: panoramas of textured synthetic rooms (``apps.loop_closure.synthetic``), 1380 x 240, the
+same size as a MID-360 keyframe; a database of ``--database`` keyframes. Times (median ms):
+ORB extraction, BoW (quantise + inverted-index query), verification of one true candidate
+(matching + PnP-RANSAC + refinement), and ISC / IRIS / Scan Context description plus a
+brute-force search over the database. Threads of OpenCV / BLAS are limited to ``--threads``
+(run it under ``taskset -c 0,1`` for a strict 2-core figure). Densification is not included
+(see ``superlidar bench densify``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--database", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--vocabulary", default=None, help="default: the shipped one")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[v] = str(args.threads)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import cv2
+    import numpy as np
+
+    cv2.setNumThreads(args.threads)
+    from apps.loop_closure.database import BowDatabase
+    from apps.loop_closure.iris import Iris
+    from apps.loop_closure.isc import ISC
+    from apps.loop_closure.orb import OrbExtractor
+    from apps.loop_closure.scan_context import ScanContext
+    from apps.loop_closure.synthetic import BoxRoom, pose
+    from apps.loop_closure.verify import verify
+    from apps.loop_closure.vocabulary import Vocabulary
+
+    voc = Vocabulary.load(args.vocabulary)
+    room = BoxRoom(seed=3)
+    ex = OrbExtractor()
+    rng = np.random.default_rng(0)
+    imgs = [room.render(pose(*rng.uniform(-2, 2, 2), 0, rng.uniform(-180, 180))) for _ in range(8)]
+    feats = [ex.extract(*im) for im in imgs]
+    db = BowDatabase(voc.size)
+    for i in range(args.database):
+        db.add(*voc.bow(feats[i % len(feats)].desc), stamp=float(i))
+
+    def med(fn):
+        fn()
+        ts = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            fn()
+            ts.append(1e3 * (time.perf_counter() - t))
+        return float(np.median(ts))
+
+    out = {"threads": args.threads, "database": args.database, "vocabulary_words": voc.size,
+           "features": len(feats[0])}
+    out["orb_ms"] = med(lambda: ex.extract(*imgs[0]))
+    out["bow_ms"] = med(lambda: db.query(*voc.bow(feats[1].desc), stamp=1e9))
+    out["verify_ms"] = med(lambda: verify(feats[1], feats[0]))
+    out["ours_ms_per_query"] = out["orb_ms"] + out["bow_ms"] + out["verify_ms"]
+    xyz, inten = room.points(pose(0, 0, 0), stride=1)
+    xyz, inten = xyz[::3], inten[::3]                     # ~110k points, a 5-sweep keyframe
+    for m in (ISC(), Iris(), ScanContext()):
+        d0 = m.describe(xyz, inten)
+        t_desc = med(lambda: m.describe(xyz, inten))
+        t_one = med(lambda: m.similarity(d0, d0))
+        out[f"{m.name}_describe_ms"] = t_desc
+        out[f"{m.name}_search_ms"] = t_one * args.database
+        out[f"{m.name}_ms_per_query"] = t_desc + t_one * args.database
+    print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in out.items()}, indent=1))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,90 @@
+"""`superlidar loops` end to end on a small synthetic bag (a textured room driven around twice),
+and its bad-input behaviour. Expected values come from the drive's construction: every keyframe
+of the second lap revisits the first lap, and the drive is a closed loop."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from apps.loop_closure.orb import OrbExtractor
+from apps.loop_closure.synthetic import BoxRoom, loop_drive, pose
+from apps.loop_closure.vocabulary import Vocabulary, train_vocabulary
+from superlidar.cli import main
+
+
+@pytest.fixture(scope="module")
+def drive_bag(tmp_path_factory):
+    import cv2
+
+    cv2.setNumThreads(1)
+    from superlidar.io import write_scans
+    from superlidar.odometry import write_tum
+
+    d = tmp_path_factory.mktemp("loops")
+    room = BoxRoom(lo=(-6.0, -4.5, -0.45), hi=(6.0, 4.5, 2.6), seed=9)
+    stamps, poses = loop_drive(4.0, 2.5, speed=1.5, laps=2)
+    stamps = stamps + 1000.0
+    scans = [room.sweep(T, s, 12000, seed=i) for i, (s, T) in enumerate(zip(stamps, poses))]
+    bag = d / "room"
+    write_scans(bag, scans)
+    write_tum(d / "room.gt.tum", stamps, poses)
+    ex = OrbExtractor()
+    train = [ex.extract(*BoxRoom(seed=200 + k).render(pose(0, 0, 0))).desc for k in range(8)]
+    train_vocabulary(train, k=8, depth=3, seed=0).save(d / "voc.npz")
+    return d, bag
+
+
+def test_loops_cli_single_session(drive_bag, capsys):
+    d, bag = drive_bag
+    out = d / "out"
+    code = main(["loops", str(bag), "--method", "ours,isc", "--gt", str(d / "room.gt.tum"),
+                 "--out", str(out), "--densifier", "ip_basic", "--vocabulary", str(d / "voc.npz"),
+                 "--exclusion", "8", "--kf-distance", "1.5", "--verify-k", "4",
+                 "--rrd", str(d / "loops.rrd")])
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert "ip_basic" in s["densifier"]
+    ours = next(r for r in s["runs"] if r["method"] == "ours")
+    # the second lap passes every place of the first: loops must be found, and none wrong
+    assert ours["n_revisits"] > 5
+    assert ours["tp"] >= 3 and ours["fp"] == 0 and ours["precision"] == 1.0
+    assert ours["tp"] + ours["fp"] == ours["detected"]
+    assert ours["ate_optimized"] <= ours["ate_odometry"] + 0.05
+    for name in ("pr_curve.png", "odometry.tum", "optimized_ours.tum", "loops_ours.csv",
+                 "loops_isc.csv", "ground_truth.tum"):
+        assert (out / name).stat().st_size > 0
+    assert (d / "loops.rrd").stat().st_size > 10_000
+    lines = (out / "loops_ours.csv").read_text().splitlines()
+    accepted = [ln.split(",") for ln in lines[1:] if ln.split(",")[5] == "1"]
+    assert len(accepted) == ours["detected"]
+    assert all(float(a[6]) < 3.0 for a in accepted)
+    # written TUM holds one pose per keyframe
+    assert len((out / "odometry.tum").read_text().splitlines()) == s["keyframes"]
+
+
+def test_vocabulary_roundtrip_and_bad_file(drive_bag, tmp_path):
+    from superlidar.errors import InputError
+
+    d, _ = drive_bag
+    v = Vocabulary.load(d / "voc.npz")
+    assert v.words.shape[1] == 32 and v.size == len(v.idf) and np.all(v.idf >= 0)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, nodes=np.zeros((10, 8), np.uint8), children=np.full((11, 4), -1),
+             word_of=np.arange(10), idf=np.zeros(10, np.float32))
+    with pytest.raises(InputError, match="wrong shape"):
+        Vocabulary.load(bad)
+    np.savez(bad, words=np.zeros((10, 32), np.uint8))          # an old/foreign file
+    with pytest.raises(InputError, match="cannot read vocabulary"):
+        Vocabulary.load(bad)
+
+
+def test_loops_cli_bad_input(tmp_path, capsys):
+    code = main(["loops", str(tmp_path / "missing_bag"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("superlidar: error:")
+    assert not (tmp_path / "o").exists()
+    code = main(["loops", str(tmp_path), "--method", "nope", "--out", str(tmp_path / "o")])
+    assert code == 2
