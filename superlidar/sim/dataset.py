@@ -35,6 +35,7 @@ from superlidar.errors import InputError
 
 FORMAT = "superlidar-dataset/1"
 SPARSE = (1, 5, 10)
+MIN_RAW = 20
 VIEWS = ("front", "left", "back", "right")
 SWEEP = 0.1
 H_SAMPLES = list(range(0, 240, 2))
@@ -63,8 +64,8 @@ class BuildConfig:
     def validate(self) -> None:
         if self.stops_per_scene < 0 or self.motion_seqs < 0:
             raise InputError("--stops-per-scene and --motion-seqs must be >= 0")
-        if self.sweeps_raw < max(SPARSE):
-            raise InputError(f"--sweeps-raw must be at least {max(SPARSE)} (the 10-sweep input)")
+        if self.sweeps_raw < MIN_RAW:
+            raise InputError(f"--sweeps-raw must be at least {MIN_RAW} (the dataset contract)")
         if self.sweeps_gt < max(SPARSE):
             raise InputError(f"--sweeps-gt must be at least {max(SPARSE)}")
         if self.motion_sweeps < self.fused_sweeps + 3:
@@ -608,7 +609,8 @@ def build_dataset(out, cfg: BuildConfig, workers: int = 1, progress: bool = True
     cfg.validate()
     for name in cfg.scenes:
         if name not in sc.DEFAULT_SCENES:
-            resolve_scene(name)   # raises InputError listing the known scenes
+            if name not in sc.SCENE_KINDS:
+                resolve_scene(name)   # raises InputError listing the known scenes
             raise InputError(f"dataset scenes must be default scenes (fixed seeds): '{name}' is a "
                              f"kind; known scenes: {', '.join(sc.DEFAULT_SCENES)}")
     out = Path(out)
@@ -724,8 +726,8 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
             name, k = f"{stem}_{k}", k + 1
         names.append(name)
     cfg = dataclasses.replace(cfg, scenes=names, motion_seqs=0)
-    if cfg.sweeps_raw < max(SPARSE):
-        raise InputError(f"--sweeps-raw must be at least {max(SPARSE)}")
+    if cfg.sweeps_raw < MIN_RAW:
+        raise InputError(f"--sweeps-raw must be at least {MIN_RAW} (the dataset contract)")
     if split is not None and split not in ("train", "val", "test"):
         raise InputError(f"--split must be train, val or test, not '{split}'")
     out = Path(out)
@@ -799,7 +801,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stops-per-scene", type=int, default=DEFAULT_STOPS, help="static stops")
     p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
     p.add_argument("--sweeps-raw", type=int, default=20,
-                   help="raw sweeps kept per stop (>= 10; the contract's datasets use >= 20)")
+                   help="consecutive raw sweeps kept per stop (>= 20)")
     p.add_argument("--motion-seqs", type=int, default=DEFAULT_MOTION,
                    help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
     p.add_argument("--motion-sweeps", type=int, default=15,
