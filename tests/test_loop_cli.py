@@ -88,3 +88,32 @@ def test_loops_cli_bad_input(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     code = main(["loops", str(tmp_path), "--method", "nope", "--out", str(tmp_path / "o")])
     assert code == 2
+
+
+def test_loops_cli_multi_session(drive_bag):
+    """A second drive of the same room (other random rays, odometry in its own frame) queried
+    against the first only: it is placed in the first's frame through its loops."""
+    from superlidar.io import write_scans
+    from superlidar.odometry import read_tum, write_tum
+
+    d, bag = drive_bag
+    room = BoxRoom(lo=(-6.0, -4.5, -0.45), hi=(6.0, 4.5, 2.6), seed=9)
+    stamps, poses = loop_drive(4.0, 2.5, speed=1.5, laps=1)
+    stamps = stamps + 5000.0
+    scans = [room.sweep(T, s, 12000, seed=10_000 + i) for i, (s, T) in enumerate(zip(stamps, poses))]
+    write_scans(d / "room2", scans)
+    write_tum(d / "room2.gt.tum", stamps, poses)
+    out = d / "out2"
+    code = main(["loops", str(bag), str(d / "room2"), "--out", str(out), "--densifier", "ip_basic",
+                 "--vocabulary", str(d / "voc.npz"), "--cross-session-only", "--kf-distance", "1.5",
+                 "--verify-k", "4"])
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    ours = s["runs"][0]
+    # every keyframe of session 2 revisits session 1 (same path)
+    n2 = sum(1 for ln in (out / "loops_ours.csv").read_text().splitlines()[1:])
+    assert ours["tp"] >= 3 and ours["fp"] == 0 and ours["tp"] <= ours["n_revisits"] and n2 >= ours["tp"]
+    # the optimised second session lands in the first's frame: the joint ATE is small
+    assert ours["ate_optimized_joint"] < 0.3
+    st, _ = read_tum(out / "optimized_ours.tum")
+    assert len(st) == s["keyframes"]
