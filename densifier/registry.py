@@ -34,7 +34,10 @@ def default_kwargs(arch: str, mode: str, width: int | None = None, afm: bool = T
                    dcm: bool = True) -> dict:
     """Constructor arguments the training command passes for ``arch`` in ``mode`` (pano|views)."""
     if arch != "ours":
-        return {} if width is None else {"width": int(width)}
+        kw = {"circular": mode == "pano"}      # every model wraps the panorama in azimuth
+        if width is not None:
+            kw["width"] = int(width)
+        return kw
     kw = {"afm": bool(afm), "dcm": bool(dcm), "circular": mode == "pano",
           "geometry": "pano" if mode == "pano" else "view"}
     if width is not None:
