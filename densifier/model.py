@@ -182,9 +182,10 @@ def smallest_eigvec_sym3(c: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
 def pca_normals(points: torch.Tensor, circular: bool, k: int = 3, stride: int = 1) -> torch.Tensor:
     """Per-pixel unit normals (B, 3, H, W) of a point image (B, 3, H, W) by local PCA.
 
-    ``stride=1``: the k x k neighbourhood of every pixel. ``stride=2``: one PCA per 2x2 block over
-    the 4x4 window centred on that block (its pixels and their ring of neighbours), shared by the
-    block's four pixels: 4x fewer eigen-solves, which keeps the DCM within the CPU budget.
+    ``stride=1``: the k x k neighbourhood of every pixel. ``stride=s`` (2, 4, 8): one PCA per s x s
+    block over the 2s x 2s window centred on that block, shared by the block's pixels: s^2 fewer
+    eigen-solves, and a wider fit that a few centimetres of noise in the predicted depth D2 do not
+    turn into random normals (with 3x3 windows at 1380 columns, 4.5 cm apart at 10 m, they did).
     W wraps when ``circular``; border rows (and columns otherwise) are replicated. The covariance
     ``E[p p^T] - E[p] E[p]^T`` comes from box filters; in fp32 its cancellation error at 40 m is
     ~1e-4 m^2 against a neighbourhood spread of ~2e-2 m^2 (a normal error of ~0.3 deg).
@@ -199,20 +200,21 @@ def pca_normals(points: torch.Tensor, circular: bool, k: int = 3, stride: int = 
         f = F.pad(wrap_w(f, p), (0, 0, p, p), mode="replicate") if circular else \
             F.pad(f, (p, p, p, p), mode="replicate")
         E = F.avg_pool2d(f, k, stride=1)
-    elif stride == 2:
-        eh, ew = H % 2, W % 2
+    elif stride in (2, 4, 8):
+        q = stride // 2
+        eh, ew = (-H) % stride, (-W) % stride
         f = F.pad(f, (0, ew, 0, eh), mode="replicate") if (eh or ew) else f
-        f = F.pad(wrap_w(f, 1), (0, 0, 1, 1), mode="replicate") if circular and not ew else \
-            F.pad(f, (1, 1, 1, 1), mode="replicate")
-        E = F.avg_pool2d(f, 4, stride=2)
+        f = F.pad(wrap_w(f, q), (0, 0, q, q), mode="replicate") if circular and not ew else \
+            F.pad(f, (q, q, q, q), mode="replicate")
+        E = F.avg_pool2d(f, 2 * stride, stride=stride)
     else:
-        raise ValueError("stride must be 1 or 2")
+        raise ValueError("stride must be 1, 2, 4 or 8")
     m = E[:, :3]
     cov = E[:, 3:] - torch.stack([m[:, 0] * m[:, 0], m[:, 1] * m[:, 1], m[:, 2] * m[:, 2],
                                   m[:, 0] * m[:, 1], m[:, 0] * m[:, 2], m[:, 1] * m[:, 2]], 1)
     v = smallest_eigvec_sym3(cov.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
-    if stride == 2:
-        v = v.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)[:, :, :H, :W]
+    if stride > 1:
+        v = v.repeat_interleave(stride, dim=2).repeat_interleave(stride, dim=3)[:, :, :H, :W]
     return v.contiguous()
 
 
@@ -223,22 +225,33 @@ def compensate(L2: torch.Tensor, R: torch.Tensor, cos_alpha: torch.Tensor, xi, b
     return L2 * g / (cos_alpha * kappa)
 
 
+def saturate(x: torch.Tensor, top: float = 4.0) -> torch.Tensor:
+    """Identity up to ``top / 2``, then a smooth (tanh) approach to ``top``: bounds L3 without
+    the zero gradient of a hard clamp (a hard clamp would freeze pixels that start too bright)."""
+    knee = 0.5 * top
+    return torch.where(x <= knee, x, knee + knee * torch.tanh((x - knee) / knee))
+
+
 class DynamicCompensation(nn.Module):
     """Dynamic Compensation Module (Sec. III-C, Eq. 9-10), computed in fp32.
 
-    The CNN sees (L2, R / depth_scale, cos alpha) and its five outputs ``o`` go through softplus
-    ``sp`` and fixed scales: ``xi = x0 sp``, ``beta = x0 s sp``, ``gamma = x0 s^2 sp``,
-    ``lambda = sp / s``, ``kappa = sp + 1e-3`` (s = depth_scale, ``x0 = 255 / C`` from the
+    The CNN sees (L2, R / depth_scale, cos alpha) and its five outputs ``o`` become
+    ``e = exp(o0 + 6 tanh(o / 6))``: positive, log-scale, within a factor e^6 of the starting
+    point ``o0`` = (0, -9, -12, -6, 0) (an unbounded softplus or exp let the parameters collapse
+    while the U-Net was still untrained), then fixed scales: ``xi = x0 e``, ``beta = x0 s e``,
+    ``gamma = x0 s^2 e``, ``lambda = e / s``, ``kappa = e + 1e-3`` (s = depth_scale, ``x0 = 255 / C`` from the
     intensity model's gain, so that at initialisation, xi = x0 and the rest ~0, L3 is the
     physical inverse of Eq. 6: ``rho = I R^2 / (C eta cos alpha)``). Safety: ``R >= r_min``, ``cos(alpha) >= cos_min``, ``eta >= 1e-4``,
-    L3 clamped to [0, l3_max]. The normals are computed from D2 without gradient (PCA of a
-    noisy network output is not a useful training signal); R keeps its gradient. The small CNN
+    L3 (>= 0 by construction) saturates smoothly above l3_max / 2 towards l3_max (:func:`saturate`). L2, R and the normals enter without gradient: as in the paper, where
+    the DCM's CNN is trained on its own compensation target with an L1 loss, the U-Net learns
+    from the L2/D2 losses only (letting the L3 loss bend L2 and D2 made both worse in training)
+    and the DCM learns to compensate what it is given. The small CNN
     follows the caller's bf16 autocast; everything after it (Eq. 9-10) is fp32.
     """
 
     def __init__(self, hidden: int = 16, depth_scale: float = DEPTH_SCALE, cos_min: float = 0.1,
                  r_min: float = 0.1, l3_max: float = 4.0, circular: bool = True,
-                 eta_params: dict | None = None, normal_window: int = 3, normal_stride: int = 2):
+                 eta_params: dict | None = None, normal_window: int = 3, normal_stride: int = 4):
         super().__init__()
         self.depth_scale = float(depth_scale)
         self.cos_min, self.r_min, self.l3_max = float(cos_min), float(r_min), float(l3_max)
@@ -250,17 +263,19 @@ class DynamicCompensation(nn.Module):
         self.c1 = Conv(3, hidden, 3, circular=circular)
         self.c2 = Conv(hidden, hidden, 3, circular=circular)
         self.c3 = Conv(hidden, 5, 3, circular=circular)
-        # start at the physical inverse: sp(xi) = 1, beta, gamma, lambda ~ 0, kappa = 1
+        # start at the physical inverse: e(xi) = 1, beta, gamma, lambda ~ 0, kappa = 1
         nn.init.normal_(self.c3.conv.weight, std=1e-3)
-        with torch.no_grad():
-            self.c3.conv.bias.copy_(torch.tensor([0.5413, -6.0, -8.0, -6.0, 0.5413]))
+        nn.init.zeros_(self.c3.conv.bias)
+        self.log_init = (0.0, -9.0, -12.0, -6.0, 0.0)
+        self.log_span = 6.0
 
     def parameters_from(self, L2, R, cos_alpha, autocast: bool = False):
         """The five positive per-pixel parameters (xi, beta, gamma, lambda, kappa), each (B,1,H,W)."""
         x = torch.cat([L2, R / self.depth_scale, cos_alpha], 1)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
             o = self.c3(F.relu(self.c2(F.relu(self.c1(x)))))
-        o = F.softplus(o.float())
+        o0 = torch.tensor(self.log_init, device=o.device).view(1, 5, 1, 1)
+        o = torch.exp(o0 + self.log_span * torch.tanh(o.float() / self.log_span))
         s, x0 = self.depth_scale, self.xi_scale
         xi, beta, gamma, lam, kappa = o.unbind(1)
         return (x0 * xi[:, None], x0 * s * beta[:, None], x0 * s * s * gamma[:, None],
@@ -270,18 +285,17 @@ class DynamicCompensation(nn.Module):
         cnn_bf16 = torch.is_autocast_enabled(L2.device.type) and \
             torch.get_autocast_dtype(L2.device.type) == torch.bfloat16
         with torch.autocast(device_type=L2.device.type, enabled=False):
-            L2, D2 = L2.float(), D2.float()
-            R = torch.clamp(D2, min=self.r_min)
+            L2, D2 = L2.detach().float(), D2.float()
+            R = torch.clamp(D2.detach(), min=self.r_min)
             with torch.no_grad():
-                pts = bearings * R.detach()
+                pts = bearings * R
                 n = pca_normals(pts, self.circular, self.normal_window, self.normal_stride)
                 cos = (bearings * n).sum(1, keepdim=True).abs()
                 cos = torch.where(n.abs().sum(1, keepdim=True) > 0, cos, torch.ones_like(cos))
                 cos = torch.clamp(cos, self.cos_min, 1.0)
             xi, beta, gamma, lam, kappa = self.parameters_from(L2, R, cos, cnn_bf16)
             eta = torch.clamp(eta_torch(R, **self.eta_params), min=1e-4)
-            L3 = compensate(L2, R, cos, xi, beta, gamma, lam, kappa, eta)
-            L3 = torch.clamp(L3, 0.0, self.l3_max)
+            L3 = saturate(compensate(L2, R, cos, xi, beta, gamma, lam, kappa, eta), self.l3_max)
         return L3, {"cos_alpha": cos, "normals": n, "xi": xi, "beta": beta, "gamma": gamma,
                     "lambda": lam, "kappa": kappa, "eta": eta}
 
@@ -345,6 +359,7 @@ class SuperDensifier(nn.Module):
             cin = c[i]
         self.up, self.dec = nn.ModuleList(ups), nn.ModuleList(decs)
         self.head = nn.Conv2d(c[0], 2, 1)
+        self._head_bias = (0.0, math.log(math.expm1(10.0 / self.depth_scale)))  # D2 starts ~10 m
         self.dcm = DynamicCompensation(dcm_hidden, self.depth_scale, cos_min, circular=self.circular,
                                        eta_params=eta_params) if self.use_dcm else None
         self._bearings: dict = {}
@@ -354,6 +369,8 @@ class SuperDensifier(nn.Module):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
+        with torch.no_grad():
+            self.head.bias.copy_(torch.tensor(self._head_bias))
 
     def bearings(self, height: int, width: int, device, dtype=torch.float32) -> torch.Tensor:
         key = (height, width, str(device))

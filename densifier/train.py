@@ -256,7 +256,7 @@ def run(args) -> int:
         wall_before = float(resume_ckpt.get("train", {}).get("wall_s", 0.0))
         if "torch_rng" in resume_ckpt:
             torch.set_rng_state(resume_ckpt["torch_rng"])
-    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    net = torch.nn.parallel.DistributedDataParallel(model, broadcast_buffers=False) if world > 1 else model
     steps = args.steps if args.steps is not None else (10 ** 9 if args.minutes else 3000)
     if resume_ckpt is not None and args.steps is None:
         steps = int(resume_ckpt.get("train", {}).get("steps", steps))
@@ -267,7 +267,9 @@ def run(args) -> int:
                dynamic_ncols=True)
     ema = None
 
-    def checkpoint(step: int, val_stats: dict) -> None:
+    last_plot = [time.perf_counter()]
+
+    def checkpoint(step: int, val_stats: dict, final: bool = False) -> None:
         nonlocal best_val
         info = {"seed": args.seed, "steps": steps, "batch": args.batch, "world_size": world,
                 "precision": "bf16" if use_bf16 else "fp32", "device": str(dev),
@@ -289,7 +291,9 @@ def run(args) -> int:
         elif not best_path.exists():
             save_checkpoint(best_path, ckpt)
         save_checkpoint(last_path, ckpt)
-        plot_curve(out_dir / "curve.png", history)
+        if final or time.perf_counter() - last_plot[0] > 60:  # matplotlib is slow: once a minute
+            plot_curve(out_dir / "curve.png", history)
+            last_plot[0] = time.perf_counter()
 
     step = start
     last_ckpt = start
@@ -322,7 +326,7 @@ def run(args) -> int:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         step += 1
-        v = float(ls["total"])
+        v = ls["total"].item()
         if not math.isfinite(v):
             raise RuntimeError(f"loss is {v} at step {step}")
         ema = v if ema is None else 0.95 * ema + 0.05 * v
@@ -335,14 +339,16 @@ def run(args) -> int:
             if main:
                 vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
                 history.append({"step": step, **vs})
-                checkpoint(step, vs)
+                checkpoint(step, vs, final=step == steps)
             last_ckpt = step
             if world > 1:
                 dist.barrier()
     if main and step != last_ckpt:
         vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
         history.append({"step": step, **vs})
-        checkpoint(step, vs)
+        checkpoint(step, vs, final=True)
+    elif main and step == last_ckpt and step != steps:
+        plot_curve(out_dir / "curve.png", history)
     bar.close()
     if main:
         from superlidar.io.atomic import write_json

@@ -1,0 +1,135 @@
+"""Training: a tiny model overfits one sample; resume after a kill is exact; 2-process DDP runs."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from densifier.data import DensifierData, collate
+from densifier.model import SuperDensifier
+from densifier.synthetic import write_tiny_dataset
+from densifier.train import losses
+
+ROOT = Path(__file__).resolve().parents[1]
+torch.set_num_threads(1)  # 2 threads stall badly when the shared cores are busy
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("tiny") / "ds")
+
+
+def _env():
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OMP_NUM_THREADS="1")
+    return env
+
+
+def _train_cmd(data, out, *extra):
+    return [sys.executable, "-m", "densifier.train", "--data", str(data), "--out", str(out),
+            "--width", "4", "--batch", "1", "--precision", "fp32", "--threads", "1",
+            "--no-progress", "--val-samples", "1", *extra]
+
+
+def test_dataset_reader_and_augmented_input(tiny):
+    d = DensifierData(tiny, "train", "pano", 5)
+    assert len(d) == 2
+    s = d.get(0)
+    assert s["intensity"].shape == (32, 64) and s["dense_depth"].shape == (32, 64)
+    assert 0 < (s["depth"] > 0).mean() < (s["dense_depth"] > 0).mean()
+    from densifier.augment import AugmentConfig
+    off = DensifierData(tiny, "train", "pano", 5, augment=AugmentConfig.off())
+    s_off = off.get(0, np.random.default_rng(0))
+    # sweeps 0..4 re-projected on the fly = the stored sparse_5 images (same projection)
+    assert np.array_equal(s_off["intensity"], s["intensity"])
+    assert np.array_equal(s_off["depth"], s["depth"])
+    v = DensifierData(tiny, "val", "views", 5)
+    assert len(v) == 4 and v.get(0)["intensity"].shape == (32, 48)
+
+
+def test_tiny_model_overfits_one_sample(tiny):
+    torch.manual_seed(0)
+    d = DensifierData(tiny, "train", "pano", 5)
+    b = collate([d.get(0)])
+    m = SuperDensifier(width=8)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    first = None
+    for step in range(250):
+        ls = losses(m(b["intensity"], b["depth"]), b)
+        opt.zero_grad()
+        ls["total"].backward()
+        opt.step()
+        first = first if first is not None else {k: v.item() for k, v in ls.items()}
+    with torch.no_grad():
+        final = {k: v.item() for k, v in losses(m(b["intensity"], b["depth"]), b).items()}
+    assert final["total"] < first["total"] / 10, (first, final)
+    assert all(final[k] < first[k] / 3 for k in ("intensity", "depth", "compensated")), (first, final)
+
+
+def _state(path):
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _run_training(argv):
+    import argparse
+
+    from densifier import train
+
+    p = argparse.ArgumentParser()
+    train.add_arguments(p)
+    return train.run(p.parse_args(argv))
+
+
+def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
+    """Uninterrupted run vs a run SIGKILLed after a checkpoint and resumed: identical weights.
+
+    The killed run is a forked child (it inherits the imported torch, so it starts in a moment);
+    the other two run in this process through the same ``train.run``."""
+    import multiprocessing as mp
+
+    steps = "30"
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert _run_training(_train_cmd(tiny, full, "--steps", steps, "--ckpt-every", "3")[3:]) == 0
+    proc = mp.get_context("fork").Process(
+        target=_run_training, args=(_train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3")[3:],))
+    proc.start()
+    t0 = time.time()
+    while not (part / "last.pt").exists() and time.time() - t0 < 300 and proc.is_alive():
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.join()
+    killed_at = int(_state(part / "last.pt")["step"])
+    assert proc.exitcode == -signal.SIGKILL and killed_at < int(steps)
+    assert _run_training(_train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3", "--resume")[3:]) == 0
+    a, b = _state(full / "last.pt"), _state(part / "last.pt")
+    assert a["step"] == b["step"] == int(steps)
+    for k in a["state_dict"]:
+        assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
+    assert (part / "best.pt").exists() and (part / "curve.png").stat().st_size > 1000
+
+
+def test_two_process_ddp_run(tiny, tmp_path):
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+           "29533", "-m", "densifier.train"] + _train_cmd(tiny, out, "--steps", "4", "--ckpt-every", "2")[3:]
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ck = _state(out / "last.pt")
+    assert ck["step"] == 4 and ck["train"]["world_size"] == 2
+    init = SuperDensifier(**ck["kwargs"]).state_dict()
+    assert any(not torch.equal(init[k], v) for k, v in ck["state_dict"].items() if k in init)
+
+
+def test_cli_bad_dataset_is_one_line_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "superlidar.cli", "train", "densifier", "--data",
+                        str(tmp_path / "nope"), "--out", str(tmp_path / "run")],
+                       env=_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().startswith("superlidar: error:") and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
