@@ -1,6 +1,6 @@
 """Speed of the lane model on this CPU: ResNet-34 and ResNet-18 at 240x480, fp32 and bf16 autocast.
 
-Batch 1, like LaneATT's speed script (warm-up, then timed iterations), network + decoding + NMS
+BatchNorm folded into the convolutions (as the replay runs it). Batch 1, like LaneATT's speed script (warm-up, then timed iterations), network + decoding + NMS
 (with the confidence threshold at 0 so NMS sees every anchor: the worst case) and with the
 default threshold on a synthetic lane image. Optionally (``--bag``) the whole bag-to-lanes replay.
 
@@ -26,7 +26,7 @@ def time_model(backbone: str, bf16: bool, iters: int, warmup: int, x, conf) -> d
     from apps.lanes.model import build_model
 
     torch.manual_seed(0)
-    m = build_model(backbone).eval().to(memory_format=torch.channels_last)
+    m = build_model(backbone).fuse_for_inference().to(memory_format=torch.channels_last)
     xs = x.contiguous(memory_format=torch.channels_last)
 
     def once(decode=True):
@@ -38,10 +38,12 @@ def time_model(backbone: str, bf16: bool, iters: int, warmup: int, x, conf) -> d
     for _ in range(warmup):
         once()
     t = []
+    c0 = time.process_time()
     for _ in range(iters):
         t0 = time.perf_counter()
         once()
         t.append(time.perf_counter() - t0)
+    cpu = (time.process_time() - c0) / iters
     net = []
     for _ in range(max(3, iters // 3)):
         t0 = time.perf_counter()
@@ -50,7 +52,8 @@ def time_model(backbone: str, bf16: bool, iters: int, warmup: int, x, conf) -> d
     med = float(np.median(t))
     return {"backbone": backbone, "precision": "bf16" if bf16 else "fp32",
             "conf_threshold": conf, "median_ms": round(1000 * med, 2),
-            "network_ms": round(1000 * float(np.median(net)), 2), "fps": round(1.0 / med, 2)}
+            "network_ms": round(1000 * float(np.median(net)), 2), "fps": round(1.0 / med, 2),
+            "cpu_ms_per_frame": round(1000 * cpu, 2)}
 
 
 def main(argv=None) -> int:
@@ -78,9 +81,10 @@ def main(argv=None) -> int:
             r = time_model(backbone, bf16, args.iters, args.warmup, x, conf=0.0)
             rows.append(r)
             print(f"{r['backbone']:<9} {r['precision']}: {r['median_ms']:7.1f} ms/frame "
-                  f"(network {r['network_ms']:.1f} ms) = {r['fps']:.1f} FPS "
+                  f"(network {r['network_ms']:.1f} ms, CPU {r['cpu_ms_per_frame']:.0f} ms) = {r['fps']:.1f} FPS "
                   f"[{args.threads} threads, 240x480, NMS over all anchors]", flush=True)
-    result = {"threads": args.threads, "torch": torch.__version__, "runs": rows}
+    result = {"threads": args.threads, "torch": torch.__version__, "runs": rows,
+              "loadavg_1min": float(open("/proc/loadavg").read().split()[0])}
     if args.bag:
         from apps.lanes.replay import LanePipeline, replay_bag
 

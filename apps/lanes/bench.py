@@ -38,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
     p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
+    p.add_argument("--figures", default=None,
+                   help="write every 10th frame of each scenario (labels white, detections in colour) here")
     p.add_argument("--fp32", action="store_true")
     p.add_argument("--threads", type=int, default=2)
 
@@ -47,7 +49,7 @@ def scenario_seed(seed: int, name: str) -> int:
 
 
 def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
-                 mount_height: float, mount_pitch: float, rec=None) -> dict:
+                 mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None) -> dict:
     from apps.lanes.replay import replay_bag
     from superlidar.sim.cli import simulate_bag
 
@@ -58,7 +60,12 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
                        mount_pitch_deg=mount_pitch, progress=False)
     if res.lanes_json is None:
         raise InputError(f"scenario {name}: the street scene has no lanes")
-    r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec)
+    fig_dir = None
+    if figures is not None:
+        fig_dir = Path(figures) / name
+        fig_dir.mkdir(parents=True, exist_ok=True)
+    r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec,
+                   previews=10 if fig_dir else 0, preview_dir=fig_dir)
     sc = r.scores
     return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
             "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "frames": r.frames,
@@ -84,7 +91,7 @@ def run(args) -> int:
 
         for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
             runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
-                                     args.mount_height, args.mount_pitch, rec))
+                                     args.mount_height, args.mount_pitch, rec, args.figures))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} frames")
     for r in runs:
         print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "

@@ -5,8 +5,9 @@ takes the feature column it crosses at every feature row) -> attention over the 
 (global feature) -> [global, local] -> classification (2 logits) and regression heads.
 The regression head gives, per anchor, a start-row correction, the length (rows) and 72 x offsets
 (pixels) added to the anchor line. Training: softmax focal loss (alpha 0.25, gamma 2) over
-positive and negative anchors + smooth L1 on start, length and offsets of the positives, total
-``10 * cls + reg`` (LaneATT Sec. 3.3). Decoding: confidence threshold, then :func:`lane_nms`.
+positive and negative anchors + smooth L1 on start, length and offsets of the positives (all in
+pixels), total ``10 * cls + reg`` (LaneATT Sec. 3.3; LaneATT regresses the length in rows and
+takes the start from the anchor; here the start is regressed too so lanes may begin anywhere). Decoding: confidence threshold, then :func:`lane_nms`.
 
 Input: a (B, 2, H, W) tensor: channel 0 the intensity image in [0, 1], channel 1 the depth in
 metres divided by :data:`DEPTH_SCALE` and clipped to [0, 1] (see :func:`encode_input`).
@@ -201,6 +202,28 @@ class LaneATT(nn.Module):
             result.append(lanes)
         return result
 
+    def fuse_for_inference(self) -> "LaneATT":
+        """Fold every BatchNorm of the backbone into the convolution before it (eval only:
+        the same outputs up to rounding, ~10 % less CPU). Returns self, in eval mode."""
+        from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+        self.eval()
+        stem = self.backbone
+        if isinstance(stem[1], nn.BatchNorm2d):
+            stem[0] = fuse_conv_bn_eval(stem[0], stem[1])
+            stem[1] = nn.Identity()
+        for layer in list(stem)[4:]:
+            for block in layer:
+                for c, b in (("conv1", "bn1"), ("conv2", "bn2")):
+                    if isinstance(getattr(block, b), nn.BatchNorm2d):
+                        setattr(block, c, fuse_conv_bn_eval(getattr(block, c), getattr(block, b)))
+                        setattr(block, b, nn.Identity())
+                ds = block.downsample
+                if ds is not None and isinstance(ds[1], nn.BatchNorm2d):
+                    ds[0] = fuse_conv_bn_eval(ds[0], ds[1])
+                    ds[1] = nn.Identity()
+        return self
+
     def config_dict(self) -> dict:
         return asdict(self.cfg)
 
@@ -265,10 +288,11 @@ def laneatt_loss(model: LaneATT, out: dict[str, torch.Tensor], targets: torch.Te
             t_start, t_len, _ = target_rows(tb[idx[pos]])
             tgt = tx[idx[pos]]
             m = torch.isfinite(tgt)
-            px = out["xs"][b][pos]
-            off = F.smooth_l1_loss(px[m], tgt[m], reduction="sum") / m.sum()
-            se = F.smooth_l1_loss(out["start"][b][pos], t_start) + \
-                F.smooth_l1_loss(out["length"][b][pos], t_len)
+            pred_x = out["xs"][b][pos]
+            off = F.smooth_l1_loss(pred_x[m], tgt[m], reduction="sum") / m.sum()
+            px = (cfg.img_h - 1) / (cfg.n_offsets - 1)      # pixels per row: ends to ~1 px
+            se = F.smooth_l1_loss(out["start"][b][pos] * px, t_start * px) + \
+                F.smooth_l1_loss(out["length"][b][pos] * px, t_len * px)
             reg = off + se
         cls_total = cls_total + cls
         reg_total = reg_total + reg

@@ -44,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
+    p.add_argument("--previews", type=int, default=0,
+                   help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
     p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
 
@@ -83,7 +85,7 @@ class LanePipeline:
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
                              " or pass --weights")
         self.model, ck = load_checkpoint(path)
-        self.model.to(memory_format=torch.channels_last)
+        self.model.fuse_for_inference().to(memory_format=torch.channels_last)
         self.rig = rig_from_projection(ck.get("projection"))
         if (self.rig.height, self.rig.width) != (self.model.cfg.img_h, self.model.cfg.img_w):
             raise InputError(f"{path}: model input {self.model.cfg.img_h}x{self.model.cfg.img_w} "
@@ -145,12 +147,18 @@ class LanePipeline:
         return out
 
 
-def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2) -> np.ndarray:
-    """(H, W, 3) uint8 picture of the view with the lanes drawn on it."""
+def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: list | None = None,
+               gain: float = 1.0) -> np.ndarray:
+    """(H, W, 3) uint8 picture of the view (times ``gain``) with the lanes drawn on it in colour
+    and ``labels`` (lanes with "points") as thin white lines."""
     import cv2
 
-    g = (np.clip(np.nan_to_num(intensity), 0, 1) * 255 + 0.5).astype(np.uint8)
+    g = (np.clip(np.nan_to_num(intensity) * gain, 0, 1) * 255 + 0.5).astype(np.uint8)
     img = np.ascontiguousarray(np.repeat(g[..., None], 3, -1))
+    for lane in labels or []:
+        pts = np.round(np.asarray(lane["points"])).astype(np.int32)
+        if len(pts) >= 2:
+            cv2.polylines(img, [pts], False, (255, 255, 255), 1)
     for i, lane in enumerate(lanes):
         pts = np.round(np.asarray(lane["points"])).astype(np.int32)
         if len(pts) >= 2:
@@ -223,8 +231,9 @@ class ReplayResult:
 
 def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: str | None = None,
                frames: int = 5, stride: int = 1, max_frames: int | None = None, rec=None,
-               progress: bool = True) -> ReplayResult:
-    """Run the pipeline over a bag; score against ``labels`` when given."""
+               progress: bool = True, previews: int = 0, preview_dir: Path | None = None) -> ReplayResult:
+    """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
+    write every k-th frame's picture to ``preview_dir``."""
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
@@ -272,6 +281,14 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         l3d = pipeline.lanes_3d(fr, T)
         world_lanes.append({"raw_file": name, "stamp": float(scan.stamp),
                             "lanes_world": [np.round(l, 3).tolist() for l in l3d]})
+        if previews and preview_dir is not None and n % previews == 0:
+            import cv2
+
+            from apps.lanes.tusimple import tusimple_to_points
+
+            gl = [{"points": tusimple_to_points(l, gt["h_samples"])} for l in gt["lanes"]] if gt else []
+            pic = draw_lanes(fr.intensity, fr.lanes, labels=gl, gain=2.0)
+            cv2.imwrite(str(Path(preview_dir) / f"{name}.png"), pic[..., ::-1])
         if rec is not None:
             t = time.perf_counter()
             viz.set_frame(rec, i, scan.stamp)
@@ -321,7 +338,7 @@ def run(args) -> int:
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
-                         args.max_frames, rec)
+                         args.max_frames, rec, previews=args.previews, preview_dir=tmp)
         write_json_lines(tmp / "predictions.json", res.predictions)
         write_json_lines(tmp / "lanes_world.json", res.lanes_world)
         if res.labels:
@@ -332,7 +349,9 @@ def run(args) -> int:
                    "source": args.source, "bf16": not args.fp32}
         write_json(tmp / "replay.json", summary)
         if res.scores is not None:
-            write_json(tmp / "metrics.json", res.scores.as_dict())
+            write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,
+                                              "replay_hz": round(res.hz, 3),
+                                              "lane_model_fps": round(res.lane_fps, 2)})
     msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz (lane model {res.lane_fps:.0f} FPS) -> {out}")
     if res.scores is not None:
         s = res.scores

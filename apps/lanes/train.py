@@ -329,6 +329,38 @@ def run(args) -> int:
     return 0
 
 
+def ship_weights(src, dst, notes: str = "") -> None:
+    """Copy a lane checkpoint without optimizer state and log to ``dst`` and write its model card
+    (``dst`` with ``.md``) from what the checkpoint records."""
+    import torch
+
+    from superlidar.io.atomic import atomic_path, write_text
+
+    ck = torch.load(src, map_location="cpu", weights_only=False)
+    if ck.get("arch") != "laneatt":
+        raise InputError(f"{src} is not a lane-model checkpoint")
+    log = ck.get("log", [])
+    keep = {k: ck[k] for k in ("arch", "config", "state_dict", "projection", "sources", "stage_names",
+                               "step", "val", "val_tuned", "data") if k in ck}
+    with atomic_path(dst, suffix=".pt") as tmp:
+        torch.save(keep, tmp)
+    cfg = ck["config"]
+    v = ck.get("val_tuned") or ck.get("val") or {}
+    lines = [f"# Lane model `{Path(dst).name}`", "",
+             f"LaneATT (apps/lanes/model.py), backbone {cfg['backbone']} (random init, no ImageNet), "
+             f"input {cfg['img_h']}x{cfg['img_w']} (intensity, depth / 40 m), "
+             f"{cfg['topk_anchors']} anchors, confidence threshold {cfg['conf_threshold']}.", "",
+             f"- trained: {ck.get('step', '?')} steps, stages {ck.get('stage_names')} on sources "
+             f"{ck.get('sources')}, dataset `{ck.get('data')}`",
+             f"- training time: {sum(1 for r in log if 'loss' in r)} logged steps",
+             f"- val (TuSimple metric, 480 px): accuracy {v.get('accuracy', float('nan')):.4f}, "
+             f"FDR {v.get('fdr', float('nan')):.4f}, FNR {v.get('fnr', float('nan')):.4f}",
+             "- use: `superlidar lanes BAG --out DIR` (default weights), `superlidar bench lanes`"]
+    if notes:
+        lines += ["", notes]
+    write_text(Path(dst).with_suffix(".md"), "\n".join(lines) + "\n")
+
+
 def main(argv=None) -> int:  # torchrun entry point
     from superlidar.cli import main as cli_main
 
