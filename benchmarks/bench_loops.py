@@ -56,31 +56,41 @@ def main(argv=None) -> int:
     for i in range(args.database):
         db.add(*voc.bow(feats[i % len(feats)].desc), stamp=float(i))
 
-    def med(fn):
+    cpu = {}
+
+    def med(fn, key=None):
+        """Median wall ms; the median process CPU ms goes to ``cpu[key]`` (on a loaded shared
+        machine the CPU time is the better estimate of the unloaded wall time)."""
         fn()
-        ts = []
+        ts, cs = [], []
         for _ in range(args.repeats):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             fn()
             ts.append(1e3 * (time.perf_counter() - t))
+            cs.append(1e3 * (time.process_time() - c))
+        if key:
+            cpu[key] = float(np.median(cs))
         return float(np.median(ts))
 
     out = {"threads": args.threads, "database": args.database, "vocabulary_words": voc.size,
            "features": len(feats[0])}
-    out["orb_ms"] = med(lambda: ex.extract(*imgs[0]))
-    out["bow_ms"] = med(lambda: db.query(*voc.bow(feats[1].desc), stamp=1e9))
-    out["verify_ms"] = med(lambda: verify(feats[1], feats[0]))
+    out["orb_ms"] = med(lambda: ex.extract(*imgs[0]), "orb_ms")
+    out["bow_ms"] = med(lambda: db.query(*voc.bow(feats[1].desc), stamp=1e9), "bow_ms")
+    out["verify_ms"] = med(lambda: verify(feats[1], feats[0]), "verify_ms")
     out["ours_ms_per_query"] = out["orb_ms"] + out["bow_ms"] + out["verify_ms"]
     xyz, inten = room.points(pose(0, 0, 0), stride=1)
     xyz, inten = xyz[::3], inten[::3]                     # ~110k points, a 5-sweep keyframe
     for m in (ISC(), Iris(), ScanContext()):
         d0 = m.describe(xyz, inten)
-        t_desc = med(lambda: m.describe(xyz, inten))
-        t_one = med(lambda: m.similarity(d0, d0))
+        t_desc = med(lambda: m.describe(xyz, inten), f"{m.name}_describe_ms")
+        t_one = med(lambda: m.similarity(d0, d0), f"{m.name}_similarity_ms")
         out[f"{m.name}_describe_ms"] = t_desc
         out[f"{m.name}_search_ms"] = t_one * args.database
         out[f"{m.name}_ms_per_query"] = t_desc + t_one * args.database
-    print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in out.items()}, indent=1))
+    out["cpu_ms"] = cpu
+    out["cpu_ms"]["ours_ms_per_query"] = cpu["orb_ms"] + cpu["bow_ms"] + cpu["verify_ms"]
+    out["load_average_1min"] = os.getloadavg()[0]
+    print(json.dumps(out, indent=1, default=lambda v: round(v, 2)))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     return 0

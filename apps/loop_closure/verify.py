@@ -33,6 +33,7 @@ from .orb import Features
 class VerifyConfig:
     """Thresholds of matching and PnP-RANSAC (angles in radians)."""
 
+    query_features: int = 0          # >0: match only the query's strongest N (Shan et al. N_s = 500)
     ratio: float = 0.8               # Lowe ratio on Hamming distances (best / second best)
     cross_check: bool = True
     max_hamming: int = 64            # of 256 bits
@@ -85,22 +86,22 @@ def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
 
 
 def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
-    """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check."""
+    """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check
+    (OpenCV ``batchDistance``: the two nearest per query, the nearest per candidate)."""
+    import cv2
+
     cfg = cfg or VerifyConfig()
     if len(desc_q) < 2 or len(desc_c) < 2:
         return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-    D = hamming_matrix(desc_q, desc_c)
-    two = np.argpartition(D, 1, axis=1)[:, :2]
-    rows = np.arange(len(D))
-    d2 = D[rows[:, None], two]
-    first = np.argmin(d2, axis=1)
-    c = two[rows, first]
-    d1 = d2[rows, first]
-    dsec = d2[rows, 1 - first]
-    keep = (d1 <= cfg.ratio * dsec) & (d1 <= cfg.max_hamming)
+    dq, iq = cv2.batchDistance(desc_q, desc_c, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    rows = np.arange(len(desc_q))
+    c = iq[:, 0].astype(np.int64)
+    d1, dsec = dq[:, 0].astype(np.float32), dq[:, 1].astype(np.float32)
+    keep = (d1 <= cfg.ratio * dsec) & (d1 <= cfg.max_hamming) & (c >= 0)
     if cfg.cross_check:
-        keep &= np.argmin(D, axis=0)[c] == rows
-    return Matches(rows[keep].astype(np.int64), c[keep].astype(np.int64), d1[keep].astype(np.float32))
+        _, ic = cv2.batchDistance(desc_c, desc_q, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
+        keep &= ic[np.clip(c, 0, len(desc_c) - 1), 0] == rows
+    return Matches(rows[keep].astype(np.int64), c[keep], d1[keep])
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -283,6 +284,8 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
 def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None) -> Verification:
     """Match ``query`` against ``candidate`` and estimate ``candidate_T_query`` by PnP-RANSAC."""
     cfg = cfg or VerifyConfig()
+    if cfg.query_features and len(query) > cfg.query_features:   # features come sorted by response
+        query = query.subset(np.arange(cfg.query_features))
     mt = match_descriptors(query.desc, candidate.desc, cfg)
     if len(mt) < cfg.min_matches:
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
