@@ -103,6 +103,24 @@ def test_whole_file_perturbations(records):
     assert (s.fdr, s.fnr) == (1.0, 1.0) and s.accuracy <= 40 / 48
 
 
+def test_scoring_on_the_labelled_rows_only():
+    # 120 h_samples over a 240-row view; a short lane on the last 10 rows at x = 100 and a
+    # prediction on the last 15 rows at x = 300 (200 px off: nowhere near)
+    h = list(range(0, 240, 2))
+    gt = [[-2] * 110 + [100] * 10]
+    pred = [[-2] * 105 + [300] * 15]
+    rec = [{"raw_file": "a", "h_samples": h, "lanes": gt}]
+    prd = [{"raw_file": "a", "h_samples": h, "lanes": pred}]
+    # the official score on all 120 rows: both missing on rows 0..104 -> 105/120 = 0.875 >= 0.85:
+    # "matched" although 200 px off
+    assert bench(pred, gt, h, image_width=480) == (0.875, 0.0, 0.0)
+    s = evaluate(prd, rec, 480, crop_to_labels=False)
+    assert (s.accuracy, s.fdr, s.fnr) == (0.875, 0.0, 0.0)
+    # on the labelled rows (the last 10) every point misses: FN and FP
+    s = evaluate(prd, rec, 480)
+    assert (s.accuracy, s.fdr, s.fnr) == (0.0, 1.0, 1.0)
+
+
 def test_too_many_predictions_and_more_than_four_lanes():
     h = list(range(100, 200, 10))
     lane = lambda x: [x] * len(h)  # vertical lanes: theta 0, threshold 20 px

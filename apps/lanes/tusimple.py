@@ -15,6 +15,10 @@ A record is ``{"raw_file": str, "h_samples": [y, ...], "lanes": [[x or -2 per h_
 - per image: ``acc = sum / max(min(4, n_gt), 1)``, ``FP / len(pred)`` (0 if none),
   ``FN / max(min(n_gt, 4), 1)``; an image with ``len(pred) > n_gt + 2`` (or too slow) scores
   (0, 0, 1). Accuracy, FDR (the FP rate) and FNR are the means over images.
+
+:func:`bench` is the official per-image score exactly (FP = predictions - matched lanes can even
+go below 0 when one prediction matches two lanes). :func:`evaluate` averages it over images and
+by default first crops each image's h_samples to its labelled rows (see there).
 """
 
 from __future__ import annotations
@@ -152,11 +156,27 @@ class LaneScores:
         return asdict(self)
 
 
-def evaluate(preds: list[dict], gts: list[dict], image_width: int = 480) -> LaneScores:
+def labelled_span(gt: dict) -> slice:
+    """The h_samples from the first to the last row where some gt lane has a point."""
+    valid = np.zeros(len(gt["h_samples"]), bool)
+    for lane in gt["lanes"]:
+        valid |= np.asarray(lane, dtype=np.float64) >= 0
+    if not valid.any():
+        return slice(0, len(valid))
+    k = np.flatnonzero(valid)
+    return slice(int(k[0]), int(k[-1]) + 1)
+
+
+def evaluate(preds: list[dict], gts: list[dict], image_width: int = 480,
+             crop_to_labels: bool = True) -> LaneScores:
     """Score prediction records against gt records (matched by ``raw_file``).
 
     Every gt image needs a prediction (as the official evaluator demands). ``fps`` is
     ``1000 / mean(run_time)`` when the predictions carry ``run_time`` (ms), else None.
+    ``crop_to_labels``: score each image on the h_samples between its first and last labelled
+    row. TuSimple's own h_samples start where its lanes start (rows 160/240 of 720); ours cover
+    the whole 240-row view while lanes fill its lower part, so without the crop the rows missing
+    in both a label and a prediction would let any short prediction "match" a short lane.
     """
     by_file = {p["raw_file"]: p for p in preds}
     if not gts:
@@ -171,7 +191,10 @@ def evaluate(preds: list[dict], gts: list[dict], image_width: int = 480) -> Lane
         rt = float(p.get("run_time", 0.0))
         if "run_time" in p:
             times.append(rt)
-        a, f_p, f_n = bench(p["lanes"], g["lanes"], g["h_samples"], rt, image_width)
+        sl = labelled_span(g) if crop_to_labels else slice(None)
+        a, f_p, f_n = bench([l[sl] for l in p["lanes"] if len(l) == len(g["h_samples"])] +
+                            [l for l in p["lanes"] if len(l) != len(g["h_samples"])],
+                            [l[sl] for l in g["lanes"]], g["h_samples"][sl], rt, image_width)
         acc, fp, fn = acc + a, fp + f_p, fn + f_n
     n = len(gts)
     acc, fp, fn = acc / n, fp / n, fn / n
