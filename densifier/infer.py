@@ -57,10 +57,14 @@ def load_checkpoint(path: str | Path) -> dict:
 
 def build_from_checkpoint(ckpt: dict, path: str | Path = "checkpoint"):
     """Rebuild the network of a checkpoint and load its weights (InputError on any mismatch)."""
+    from densifier.model import V1_KWARGS
     from densifier.registry import build_model
 
+    kwargs = dict(ckpt["kwargs"])
+    if ckpt["arch"] == "ours" and int(ckpt.get("model_version", 1)) == 1:
+        kwargs = {**V1_KWARGS, **kwargs}  # first shipped weights: their DCM variant
     try:
-        model = build_model(ckpt["arch"], **dict(ckpt["kwargs"]))
+        model = build_model(ckpt["arch"], **kwargs)
     except (KeyError, TypeError, ValueError, ImportError) as exc:
         raise InputError(f"{path}: cannot build arch {ckpt.get('arch')!r} ({exc})") from None
     try:

@@ -22,6 +22,12 @@ deeper features see a seam that skips 12 columns (3 deg) instead of wrapping exa
 that is a multiple of 16 the wrap is exact (rolling the input rolls the output). Rows that are not
 a multiple of 16 are zero-padded at the bottom and cropped.
 
+Versions: checkpoints record ``model_version``. Version 1 (the first shipped weights) mapped the
+DCM outputs with softplus, hard-clamped L3, took normals on 2x2 blocks and let the L3 loss reach
+L2/D2; :func:`densifier.infer.build_from_checkpoint` rebuilds those with
+``dcm_param="softplus", l3_bound="clamp", normal_stride=2`` so they keep their trained behaviour.
+Version 2 (``MODEL_VERSION``) is the default described above.
+
 Precision: the U-Net runs under the caller's autocast (bf16 on CPUs with AMX); the deformable
 convolution (no bf16 kernel in torchvision) and the whole DCM (normals, exp, division) run in fp32.
 """
@@ -37,6 +43,8 @@ import torch.nn.functional as F
 from torchvision.ops import DeformConv2d
 
 DEPTH_SCALE = 40.0
+MODEL_VERSION = 2
+V1_KWARGS = {"dcm_param": "softplus", "l3_bound": "clamp", "normal_stride": 2}
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -251,12 +259,16 @@ class DynamicCompensation(nn.Module):
 
     def __init__(self, hidden: int = 16, depth_scale: float = DEPTH_SCALE, cos_min: float = 0.1,
                  r_min: float = 0.1, l3_max: float = 4.0, circular: bool = True,
-                 eta_params: dict | None = None, normal_window: int = 3, normal_stride: int = 4):
+                 eta_params: dict | None = None, normal_window: int = 3, normal_stride: int = 4,
+                 param: str = "exp", bound: str = "soft"):
         super().__init__()
         self.depth_scale = float(depth_scale)
         self.cos_min, self.r_min, self.l3_max = float(cos_min), float(r_min), float(l3_max)
         self.circular = circular
         self.normal_window, self.normal_stride = int(normal_window), int(normal_stride)
+        if param not in ("exp", "softplus") or bound not in ("soft", "clamp"):
+            raise ValueError("param: exp|softplus, bound: soft|clamp")
+        self.param, self.bound = param, bound  # softplus + clamp: checkpoints of model version 1
         params = dict(eta_params or eta_constants())
         self.xi_scale = 255.0 / float(params.pop("C", 255.0 * self.depth_scale ** 2))
         self.eta_params = {k: float(params[k]) for k in ("r_d", "d", "D", "S_d")}
@@ -274,8 +286,11 @@ class DynamicCompensation(nn.Module):
         x = torch.cat([L2, R / self.depth_scale, cos_alpha], 1)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
             o = self.c3(F.relu(self.c2(F.relu(self.c1(x)))))
-        o0 = torch.tensor(self.log_init, device=o.device).view(1, 5, 1, 1)
-        o = torch.exp(o0 + self.log_span * torch.tanh(o.float() / self.log_span))
+        if self.param == "softplus":
+            o = F.softplus(o.float())
+        else:
+            o0 = torch.tensor(self.log_init, device=o.device).view(1, 5, 1, 1)
+            o = torch.exp(o0 + self.log_span * torch.tanh(o.float() / self.log_span))
         s, x0 = self.depth_scale, self.xi_scale
         xi, beta, gamma, lam, kappa = o.unbind(1)
         return (x0 * xi[:, None], x0 * s * beta[:, None], x0 * s * s * gamma[:, None],
@@ -295,7 +310,8 @@ class DynamicCompensation(nn.Module):
                 cos = torch.clamp(cos, self.cos_min, 1.0)
             xi, beta, gamma, lam, kappa = self.parameters_from(L2, R, cos, cnn_bf16)
             eta = torch.clamp(eta_torch(R, **self.eta_params), min=1e-4)
-            L3 = saturate(compensate(L2, R, cos, xi, beta, gamma, lam, kappa, eta), self.l3_max)
+            L3 = compensate(L2, R, cos, xi, beta, gamma, lam, kappa, eta)
+            L3 = saturate(L3, self.l3_max) if self.bound == "soft" else torch.clamp(L3, 0.0, self.l3_max)
         return L3, {"cos_alpha": cos, "normals": n, "xi": xi, "beta": beta, "gamma": gamma,
                     "lambda": lam, "kappa": kappa, "eta": eta}
 
@@ -340,7 +356,8 @@ class SuperDensifier(nn.Module):
     def __init__(self, width: int = 16, afm: bool = True, dcm: bool = True, circular: bool = True,
                  geometry: str = "pano", fov_up_deg: float = 52.0, fov_down_deg: float = -7.0,
                  hfov_deg: float = 90.0, depth_scale: float = DEPTH_SCALE, afm_rates=(1, 2, 4, 6),
-                 dcm_hidden: int = 16, cos_min: float = 0.1, eta_params: dict | None = None):
+                 dcm_hidden: int = 16, cos_min: float = 0.1, eta_params: dict | None = None,
+                 normal_stride: int = 4, dcm_param: str = "exp", l3_bound: str = "soft"):
         super().__init__()
         self.width, self.use_afm, self.use_dcm, self.circular = int(width), bool(afm), bool(dcm), bool(circular)
         self.geometry = geometry
@@ -361,7 +378,8 @@ class SuperDensifier(nn.Module):
         self.head = nn.Conv2d(c[0], 2, 1)
         self._head_bias = (0.0, math.log(math.expm1(10.0 / self.depth_scale)))  # D2 starts ~10 m
         self.dcm = DynamicCompensation(dcm_hidden, self.depth_scale, cos_min, circular=self.circular,
-                                       eta_params=eta_params) if self.use_dcm else None
+                                       eta_params=eta_params, normal_stride=normal_stride,
+                                       param=dcm_param, bound=l3_bound) if self.use_dcm else None
         self._bearings: dict = {}
         for m in self.modules():
             if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)) and m is not getattr(self.afm, "offset", None) \

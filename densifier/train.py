@@ -242,6 +242,10 @@ def run(args) -> int:
             kwargs.update(fov_up_deg=float(src.fov_up_deg), fov_down_deg=float(src.fov_down_deg))
             if args.mode == "views":
                 kwargs["hfov_deg"] = float(rig.hfov_deg)
+    from densifier.model import MODEL_VERSION, V1_KWARGS
+    model_version = MODEL_VERSION
+    if resume_ckpt is not None and arch == "ours" and int(resume_ckpt.get("model_version", 1)) == 1:
+        kwargs, model_version = {**V1_KWARGS, **kwargs}, 1
     torch.manual_seed(args.seed)
     model = build_model(arch, **kwargs).to(dev)
     if dev.type == "cpu":
@@ -279,7 +283,8 @@ def run(args) -> int:
                 "data": str(Path(args.data).resolve()), "augment": aug is not None,
                 "augment_off": sorted(off), "sweeps": args.sweeps, "lr": args.lr,
                 "minutes": args.minutes}
-        ckpt = {"format": CKPT_FORMAT, "arch": arch, "kwargs": kwargs, "mode": args.mode,
+        ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,
+                "kwargs": kwargs, "mode": args.mode,
                 "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
                 "step": step, "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(),
                 "best_val": best_val, "history": history, "train": info,

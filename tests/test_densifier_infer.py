@@ -80,3 +80,15 @@ def test_onnx_export_matches_torch(tmp_path):
     ops = {n.op_type for n in onnx.load(str(tmp_path / "m.onnx")).graph.node}
     assert "DeformConv" in ops
     assert max(res["max_abs_diff"].values()) < 1e-4, res
+
+
+def test_version1_checkpoints_keep_their_dcm(tmp_path):
+    """Checkpoints without ``model_version`` (the first shipped weights) rebuild with the DCM
+    variant they were trained with; version-2 ones with the current default."""
+    _ckpt(tmp_path / "v1.pt")
+    assert Densifier.load(tmp_path / "v1.pt").model.dcm.param == "softplus"
+    ck = torch.load(tmp_path / "v1.pt", weights_only=True)
+    ck["model_version"] = 2
+    torch.save(ck, tmp_path / "v2.pt")
+    d = Densifier.load(tmp_path / "v2.pt")
+    assert d.model.dcm.param == "exp" and d.model.dcm.normal_stride == 4
