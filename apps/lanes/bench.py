@@ -36,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
+    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
+                   help="the lane model's input (default: what it was fine-tuned on)")
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
     p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
     p.add_argument("--figures", default=None,
@@ -81,7 +83,7 @@ def run(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, "densified", bf16=not args.fp32)
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:

@@ -9,7 +9,7 @@ view images; which pair feeds the network is the *source*:
 - ``reflectance``: the true surface reflectance with ``dense_depth``,
 - ``sparse``: ``fused_5_*`` (or ``sparse_5_*`` for static samples), what the sensor gives,
 - ``densified``: the sparse 5-sweep view run through the shipped views densifier (L3 and D2):
-  what the deployed system sees.
+  what the deployed system sees; ``densified-l2``: the same with the uncompensated L2.
 
 Augmentation is LaneATT's: an affine map (translate x +-25 px, y +-10 px at 640x360, scaled to the
 image; rotate +-6 deg; scale 0.85-1.15) and a horizontal flip with p = 0.5 that mirrors the lanes.
@@ -32,7 +32,7 @@ from apps.lanes.model import encode_input
 from apps.lanes.tusimple import read_json_lines, tusimple_to_points
 from superlidar.errors import InputError
 
-SOURCES = ("dense", "reflectance", "sparse", "densified")
+SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
 MAX_TARGET_LANES = 6
 
 
@@ -158,11 +158,11 @@ def view_pair(z, source: str, densifier=None) -> tuple[np.ndarray, np.ndarray]:
         return z["reflectance"], z["dense_depth"]
     if source == "sparse":
         return _sparse_pair(z)
-    if source == "densified":
+    if source in ("densified", "densified-l2"):
         if densifier is None:
-            raise ValueError("source 'densified' needs a densifier")
+            raise ValueError(f"source '{source}' needs a densifier")
         d = densifier.densify(*_sparse_pair(z))
-        return d.intensity, d.depth
+        return (d.intensity if source == "densified" else d.raw_intensity), d.depth
     raise InputError(f"unknown image source '{source}'; choose one of {', '.join(SOURCES)}")
 
 
@@ -197,9 +197,12 @@ def load_split(root: str | os.PathLike, split: str, source: str, densifier=None,
                          f"e.g. {missing[0]}")
     lanes = [[tusimple_to_points(l, r["h_samples"]) for l in r["lanes"]] for r in recs]
     cache = None
-    if cache_dir is not None and source == "densified":
+    if cache_dir is not None and source.startswith("densified"):
         h = hashlib.sha1(json.dumps([r["raw_file"] for r in recs]).encode())
-        h.update(str(getattr(densifier, "weights_id", getattr(densifier, "path", ""))).encode())
+        wpath = Path(str(getattr(densifier, "path", "") or ""))
+        stat = wpath.stat() if wpath.is_file() else None
+        h.update(json.dumps([str(wpath), stat.st_size if stat else 0, stat.st_mtime if stat else 0,
+                             str(getattr(densifier, "info", ""))[:2000]]).encode())
         cache = Path(cache_dir) / f"views_{split}_{source}_{h.hexdigest()[:12]}.npy"
         if cache.exists():
             return np.load(cache), lanes, recs

@@ -37,8 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rrd", default=None, help="write a Rerun recording here")
     p.add_argument("--weights", default=None, help=f"lane model (default: {WEIGHTS.name} shipped)")
     p.add_argument("--densifier", default=None, help="views densifier weights (default: shipped)")
-    p.add_argument("--source", choices=("densified", "sparse"), default="densified",
-                   help="feed the lane model the densified view, or the sparse fused view")
+    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
+                   help="what the lane model sees: the densified view (L3 or L2) or the sparse "
+                        "fused view (default: what the model was fine-tuned on)")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
     p.add_argument("--frames", type=int, default=5, help="sweeps fused into one view")
     p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
@@ -74,7 +75,7 @@ class FrameLanes:
 class LanePipeline:
     """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
 
-    def __init__(self, weights=None, densifier=None, source: str = "densified", bf16: bool = True,
+    def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool = True,
                  conf: float | None = None):
         import torch
 
@@ -90,9 +91,12 @@ class LanePipeline:
         if (self.rig.height, self.rig.width) != (self.model.cfg.img_h, self.model.cfg.img_w):
             raise InputError(f"{path}: model input {self.model.cfg.img_h}x{self.model.cfg.img_w} "
                              f"differs from the view {self.rig.height}x{self.rig.width}")
+        if source is None:  # what the model was fine-tuned on, where the replay can make it
+            trained = (ck.get("sources") or ["densified"])[-1]
+            source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
         self.source, self.bf16, self.conf = source, bf16, conf
         self.densifier = None
-        if source == "densified":
+        if source.startswith("densified"):
             from apps.lanes.data import load_densifier
 
             self.densifier = densifier if densifier is not None and not isinstance(densifier, (str, Path)) \
@@ -120,7 +124,8 @@ class LanePipeline:
         if self.densifier is not None:
             t = time.perf_counter()
             d = self.densifier.densify(inten, depth)
-            inten, depth = d.intensity, d.depth
+            inten = d.intensity if self.source == "densified" else d.raw_intensity
+            depth = d.depth
             ms["densify"] = 1000 * (time.perf_counter() - t)
         lanes, ms["lanes"] = self.detect(inten, depth)
         return FrameLanes(inten, depth, lanes, ms)
@@ -346,7 +351,7 @@ def run(args) -> int:
         summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
                    "replay_hz": round(res.hz, 3), "lane_model_fps": round(res.lane_fps, 2),
                    "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
-                   "source": args.source, "bf16": not args.fp32}
+                   "source": pipe.source, "bf16": not args.fp32}
         write_json(tmp / "replay.json", summary)
         if res.scores is not None:
             write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,

@@ -26,7 +26,7 @@ import numpy as np
 
 from superlidar.errors import InputError
 
-SOURCES = ("dense", "reflectance", "sparse", "densified")
+SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -191,7 +191,7 @@ def run(args) -> int:
         stages.append(("pretrain", args.pretrain_source, args.minutes * 60 * share, pre_steps))
     stages.append(("finetune", args.finetune_source, args.minutes * 60 * (1 - share),
                    None if args.steps is None else args.steps - (pre_steps or 0)))
-    need_densifier = any(st[1] == "densified" for st in stages)
+    need_densifier = any(st[1].startswith("densified") for st in stages)
     densifier = D.load_densifier(args.densifier) if need_densifier else None
 
     # the labels first (cheap): image size, anchors
