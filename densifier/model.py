@@ -72,11 +72,14 @@ class Conv(nn.Module):
         super().__init__()
         self.p = dilation * (k // 2)
         self.circular = circular
-        self.conv = nn.Conv2d(cin, cout, k, dilation=dilation,
-                              padding=(self.p, 0) if circular else self.p)
+        # W padded outside the convolution in both cases: oneDNN's bf16 channels-last kernels
+        # were ~10x slower with the padding inside (measured on 4 x 240 x 480 views)
+        self.conv = nn.Conv2d(cin, cout, k, dilation=dilation, padding=(self.p, 0))
 
     def forward(self, x):
-        return self.conv(wrap_w(x, self.p) if self.circular else x)
+        if not self.p:
+            return self.conv(x)
+        return self.conv(wrap_w(x, self.p) if self.circular else F.pad(x, (self.p, self.p, 0, 0)))
 
 
 class DoubleConv(nn.Module):
