@@ -1,5 +1,6 @@
 """Median forward time of the densifier (U-Net + AFM + DCM) on one 1380x240 panorama and on the
-four 240x480 views (one batch of 4), fp32 and bf16 autocast, on N CPU threads (and the GPU if any).
+four 240x480 views (on CPU one at a time, as densifier.Densifier runs them: a bf16 batch of 4
+was ~10x slower per image here; on GPU as one batch), fp32 and bf16 autocast, on N CPU threads (and the GPU if any).
 
     python benchmarks/bench_densifier.py [--threads 2] [--width 16] [--reps 15] [--weights P]
                                          [--json FILE]
@@ -40,8 +41,11 @@ def time_model(model, b, h, w, device, bf16, reps, warmup):
                 torch.cuda.synchronize()
             t = time.perf_counter()
             with ctx():
-                out = model(I, D)
-            _ = out["compensated"] if "compensated" in out else out["intensity"]
+                if device.type == "cpu":  # as Densifier does: one image at a time on CPU
+                    outs = [model(I[j:j + 1], D[j:j + 1]) for j in range(len(I))]
+                else:
+                    outs = [model(I, D)]
+            _ = [o.get("compensated", o["intensity"]) for o in outs]
             if device.type == "cuda":
                 torch.cuda.synchronize()
             if i >= warmup:

@@ -137,7 +137,12 @@ class Densifier:
         ctx = torch.autocast(device_type=self.device.type, dtype=torch.bfloat16) if self.bf16 \
             else contextlib.nullcontext()
         with torch.inference_mode(), ctx:
-            return self.model(I, D)
+            if self.device.type != "cpu" or len(I) == 1:
+                return self.model(I, D)
+            # CPU: one image at a time; oneDNN's bf16 kernels were ~10x slower per image on a
+            # batch of four 240 x 480 views than on single images (measured, this AMX CPU)
+            outs = [self.model(I[i:i + 1], D[i:i + 1]) for i in range(len(I))]
+            return {k: torch.cat([o[k] for o in outs]) for k in outs[0]}
 
     def densify(self, intensity: np.ndarray, depth: np.ndarray) -> DensifyResult:
         """Dense L3, L2, D2 of sparse images (H, W) or a batch (B, H, W): intensity in [0, 1],
