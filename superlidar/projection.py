@@ -216,13 +216,18 @@ class VirtualCameraRig:
 
     def project_view(self, xyz: np.ndarray, intensity: np.ndarray | None, name: str) -> Projection:
         xyz, intensity = _as_points(xyz, intensity)
-        rng = np.linalg.norm(xyz, axis=1)
-        row, col, ahead = self.pixel_coords(xyz, name)
+        # cheap pre-selection: in front of the view and inside its horizontal field of view
+        # (|y| < x tan(hfov / 2), with a margin); the exact pixel test follows on those only
+        p = xyz @ self.sensor_R_view(name)
+        half = np.tan(np.deg2rad(self.hfov_deg) / 2.0) * 1.01 + 1e-9
+        idx = np.flatnonzero((p[:, 0] > 0) & (np.abs(p[:, 1]) < p[:, 0] * half))
+        row, col, ahead = self.pixel_coords(xyz[idx], name)
         with np.errstate(invalid="ignore"):
             r, c = np.floor(row), np.floor(col)
         keep = ahead & (r >= 0) & (r < self.height) & (c >= 0) & (c < self.width)
-        idx = np.flatnonzero(keep)
-        return zbuffer(r[idx].astype(np.int64), c[idx].astype(np.int64), rng[idx].astype(np.float32),
+        idx = idx[keep]
+        rng = np.linalg.norm(xyz[idx], axis=1)
+        return zbuffer(r[keep].astype(np.int64), c[keep].astype(np.int64), rng.astype(np.float32),
                        intensity[idx], self.height, self.width, idx)
 
     def project(self, xyz: np.ndarray, intensity: np.ndarray | None = None) -> dict[str, Projection]:
