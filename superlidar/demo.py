@@ -125,8 +125,9 @@ def _report(out: Path, timings: dict, merged: bool) -> str:
         lines += ["## Loop closure", "", "| method | detected | TP | FP | precision | ATE odometry (m) | "
                   "ATE optimised (m) |", "|---|---|---|---|---|---|---|"]
         for r in loops["runs"]:
+            precision = f"{r['precision']:.3f}" if r.get("detected") else "-"   # 0/0: undefined
             lines.append(f"| {r.get('method')} | {r.get('detected')} | {r.get('tp')} | {r.get('fp')} | "
-                         f"{r.get('precision', float('nan')):.3f} | {r.get('ate_odometry', float('nan')):.3f} | "
+                         f"{precision} | {r.get('ate_odometry', float('nan')):.3f} | "
                          f"{r.get('ate_optimized', float('nan')):.3f} |")
         lines.append("")
     lines += ["## Outputs", "",
