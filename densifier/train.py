@@ -267,7 +267,7 @@ def run(args) -> int:
     budget = args.minutes * 60.0 if args.minutes else None
     t_start = time.perf_counter()
     bar = tqdm(total=None if budget and args.steps is None else steps, initial=start,
-               disable=not main or args.no_progress, desc=f"train {arch}/{args.mode}",
+               disable=True if (not main or args.no_progress) else None, desc=f"train {arch}/{args.mode}",
                dynamic_ncols=True)
     ema = None
 

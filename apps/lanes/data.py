@@ -207,7 +207,7 @@ def load_split(root: str | os.PathLike, split: str, source: str, densifier=None,
         if cache.exists():
             return np.load(cache), lanes, recs
     inputs = None
-    it = tqdm(recs, desc=f"load {split} ({source})", disable=not progress, leave=False)
+    it = tqdm(recs, desc=f"load {split} ({source})", disable=None if progress else True, leave=False)
     for i, r in enumerate(it):
         npz = root / by_id[r["raw_file"]]["path"]
         try:

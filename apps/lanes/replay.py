@@ -260,7 +260,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     n = 0
     t_start = time.perf_counter()
     t_prev = t_start
-    scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=not progress)
+    scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
     for k, (i, scan, fused, T) in enumerate(fused_frames(scans, frames, "odometry")):
         poses.append(T)
         if k % stride:

@@ -251,7 +251,7 @@ def run(args) -> int:
 
     total = sum(st[2] for st in stages)
     done_before = sum(st[2] for st in stages[:stage_i]) + stage_elapsed
-    bar = tqdm(total=int(total), initial=int(done_before), unit="s", disable=not progress,
+    bar = tqdm(total=int(total), initial=int(done_before), unit="s", disable=None if progress else True,
                desc="train lanes")
     while stage_i < len(stages):
         name, source, budget, max_steps = stages[stage_i]

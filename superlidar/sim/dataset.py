@@ -580,7 +580,7 @@ def _execute(out: Path, cfg: BuildConfig, todo: list[Task], workers: int, progre
              desc: str):
     from tqdm import tqdm
 
-    bar = tqdm(total=len(todo), desc=desc, unit="stop", disable=not progress)
+    bar = tqdm(total=len(todo), desc=desc, unit="stop", disable=None if progress else True)
     timings = []
     try:
         if workers <= 1:
