@@ -18,12 +18,7 @@ def run(args) -> int:
     from evaluation import runner as R
     from evaluation import tables as T
 
-    keys = R.parse_methods(args.methods)
-    cpu = R.set_threads(args.threads)
-    data = R.open_dataset(args)
-    samples = data.select(args.split, "static", args.mode, args.limit)
-    notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    data, samples, methods, notes = R.prepare_static(args)
     from superlidar.viz import recording
 
     rows = []

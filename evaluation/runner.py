@@ -264,6 +264,20 @@ def device_name(device: str, cpu_label: str) -> str:
     return cpu_label
 
 
+def prepare_static(args):
+    """What the static-sample benches share: threads, dataset, samples, methods and a note list.
+
+    Returns ``(data, samples, methods, notes)``.
+    """
+    keys = parse_methods(args.methods)
+    cpu = set_threads(args.threads)
+    data = open_dataset(args)
+    samples = data.select(args.split, "static", args.mode, args.limit)
+    notes: list[str] = []
+    methods = make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    return data, samples, methods, notes
+
+
 def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_label: str,
                  notes: list[str], bf16: bool = False) -> list[Method]:
     """The methods asked for that can run; a learned one without its checkpoint is skipped with a

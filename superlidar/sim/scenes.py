@@ -186,29 +186,13 @@ class Agent:
         return np.stack([c * dirs[:, 0] - s * dirs[:, 1], s * dirs[:, 0] + c * dirs[:, 1], dirs[:, 2]], -1)
 
     def poses(self, t) -> np.ndarray:
-        """(N, 4, 4) world_T_agent at times ``t`` (vectorised)."""
-        t = np.atleast_1d(np.asarray(t, np.float64))
-        L = self._cum[-1]
-        s = self.speed * (t - self.t_offset)
-        if self.loop:
-            s = np.mod(s, L)
-            back = np.zeros_like(s, dtype=bool)
-        else:
-            s = np.mod(s, 2 * L)
-            back = s > L
-            s = np.where(back, 2 * L - s, s)
-        k = np.clip(np.searchsorted(self._cum, s, side="right") - 1, 0, len(self._cum) - 2)
-        seg = self.path[k + 1] - self.path[k]
-        ln = np.maximum(self._cum[k + 1] - self._cum[k], 1e-9)
-        pos = self.path[k] + seg * ((s - self._cum[k]) / ln)[:, None]
-        yaw = np.arctan2(seg[:, 1], seg[:, 0]) + np.where(back, np.pi, 0.0)
-        T = np.zeros((len(t), 4, 4))
+        """(N, 4, 4) world_T_agent at times ``t`` (vectorised; built from :meth:`planar`)."""
+        x, y, yaw, z = self.planar(t)
+        T = np.zeros((len(x), 4, 4))
         c, s_ = np.cos(yaw), np.sin(yaw)
         T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s_, s_, c
         T[:, 2, 2] = T[:, 3, 3] = 1.0
-        T[:, 0, 3], T[:, 1, 3] = pos[:, 0], pos[:, 1]
-        if self.kind == "pedestrian":  # a little gait bob
-            T[:, 2, 3] = 0.02 * np.abs(np.sin(2 * np.pi * 1.8 * t))
+        T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = x, y, z    # z: a pedestrian's little gait bob
         return T
 
     def at(self, t: float) -> np.ndarray:
