@@ -61,7 +61,28 @@ def wrap_w(x: torch.Tensor, p: int) -> torch.Tensor:
         reps = -(-p // W)
         t = torch.cat([x] * (2 * reps + 1), -1)
         return t[..., reps * W - p:(reps + 1) * W + p]
-    return torch.cat([x[..., W - p:], x, x[..., :p]], -1)
+    return _WrapW.apply(x, p)
+
+
+class _WrapW(torch.autograd.Function):
+    """``cat([x[..., -p:], x, x[..., :p]], -1)`` with a backward that folds the 2p edge columns'
+    gradient into a copy of the centre's, instead of autograd's full-size zero tensor per slice
+    (that slice backward was 39 % of a CPU training step)."""
+
+    @staticmethod
+    def forward(ctx, x, p):
+        ctx.p = p
+        W = x.shape[-1]
+        return torch.cat([x[..., W - p:], x, x[..., :p]], -1)
+
+    @staticmethod
+    def backward(ctx, g):
+        p = ctx.p
+        W = g.shape[-1] - 2 * p
+        gx = g[..., p:p + W].clone(memory_format=torch.preserve_format)
+        gx[..., W - p:] += g[..., :p]
+        gx[..., :p] += g[..., p + W:]
+        return gx, None
 
 
 class Conv(nn.Module):

@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -87,25 +86,27 @@ def _run_training(argv):
 
 
 def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
-    """Uninterrupted run vs a run SIGKILLed after a checkpoint and resumed: identical weights.
-
-    The killed run is a forked child (it inherits the imported torch, so it starts in a moment);
-    the other two run in this process through the same ``train.run``."""
-    import multiprocessing as mp
-
+    """Uninterrupted run vs a run SIGKILLed right after its step-12 checkpoint and resumed:
+    identical weights. (A kill between two checkpoints leaves the same files; dying at a fixed
+    step keeps the test independent of the machine's speed.) The killed run is a separate
+    process; the other two run in this one through the same ``train.run``."""
     steps = "30"
     full, part = tmp_path / "full", tmp_path / "part"
     assert _run_training(_train_cmd(tiny, full, "--steps", steps, "--ckpt-every", "3")[3:]) == 0
-    proc = mp.get_context("fork").Process(
-        target=_run_training, args=(_train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3")[3:],))
-    proc.start()
-    t0 = time.time()
-    while not (part / "last.pt").exists() and time.time() - t0 < 300 and proc.is_alive():
-        time.sleep(0.01)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.join()
-    killed_at = int(_state(part / "last.pt")["step"])
-    assert proc.exitcode == -signal.SIGKILL and killed_at < int(steps)
+    code = ("import os, signal, sys\n"
+            "from densifier import train\n"
+            "save = train.save_checkpoint\n"
+            "def save_then_die(path, ckpt):\n"
+            "    save(path, ckpt)\n"
+            "    if path.name == 'last.pt' and ckpt['step'] >= 12:\n"
+            "        os.kill(os.getpid(), signal.SIGKILL)\n"
+            "train.save_checkpoint = save_then_die\n"
+            "sys.argv = ['densifier.train'] + sys.argv[1:]\n"
+            "train.main()\n")
+    cmd = [sys.executable, "-c", code] + _train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3")[3:]
+    r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == -signal.SIGKILL, r.stderr[-2000:]
+    assert int(_state(part / "last.pt")["step"]) == 12
     assert _run_training(_train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3", "--resume")[3:]) == 0
     a, b = _state(full / "last.pt"), _state(part / "last.pt")
     assert a["step"] == b["step"] == int(steps)
