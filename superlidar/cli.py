@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "project": ("superlidar.project_cmd", "fuse sweeps of a bag and project them to images"),
     "simulate": ("superlidar.sim.cli", "simulate a MID-360 drive into a real ROS bag"),
     "dataset build": ("superlidar.sim.dataset", "build the Super LiDAR Intensity dataset"),
+    "dataset lanes": ("apps.lanes.build", "build the lane dataset (1,300/300/200 front views)"),
     "calibrate": ("superlidar.intensity", "fit the intensity model (Eq. 6-8) from a bag"),
     "train densifier": ("densifier.train", "train the U-Net + AFM + DCM densifier"),
     "train lanes": ("apps.lanes.train", "train the LaneATT-style lane detector"),

@@ -150,8 +150,15 @@ def _sparse_pair(z) -> tuple[np.ndarray, np.ndarray]:
     raise InputError("sample has neither fused_5_* nor sparse_5_* images")
 
 
-def view_pair(z, source: str, densifier=None) -> tuple[np.ndarray, np.ndarray]:
-    """(intensity [0, 1], depth m) of one sample npz for ``source`` (see module doc)."""
+def view_pair(z, source: str, densifier=None, stored: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(intensity [0, 1], depth m) of one sample npz for ``source`` (see module doc).
+
+    ``stored``: take the densified views the lane dataset builder saved in the npz
+    (``densified_intensity``, ``densified_raw_intensity``, ``densified_depth``) where present
+    instead of running the densifier (the caller checks they come from the same weights)."""
+    if stored and source in ("densified", "densified-l2") and "densified_intensity" in z:
+        key = "densified_intensity" if source == "densified" else "densified_raw_intensity"
+        return z[key], z["densified_depth"]
     if source == "dense":
         return z["dense_intensity"], z["dense_depth"]
     if source == "reflectance":
@@ -175,13 +182,32 @@ def load_densifier(path: str | None = None):
     return Densifier.load(path, mode="views") if path is None else Densifier.load(path)
 
 
+def stored_densified_ok(manifest: dict, densifier=None) -> bool:
+    """True when the dataset's stored densified views were made by ``densifier``'s weights (the
+    shipped views densifier when None): the manifest's ``densifier.sha256`` equals the file's."""
+    sha = (manifest.get("densifier") or {}).get("sha256")
+    if not sha:
+        return False
+    path = getattr(densifier, "path", None) if densifier is not None else None
+    if path is None:
+        from densifier.infer import SHIPPED
+
+        path = SHIPPED["views"]
+    path = Path(str(path))
+    if not path.is_file():
+        return False
+    return hashlib.sha256(path.read_bytes()).hexdigest() == sha
+
+
 def load_split(root: str | os.PathLike, split: str, source: str, densifier=None,
                cache_dir: str | os.PathLike | None = None, limit: int | None = None,
                progress: bool = True) -> tuple[np.ndarray, list[list[np.ndarray]], list[dict]]:
     """Inputs (N, 2, H, W) float16, lane polylines per image and the label records of a split.
 
-    With ``cache_dir`` the (slow to make) ``densified`` inputs are cached there, keyed by the
-    split's labels and the densifier weights.
+    ``densified`` inputs come from the views the lane dataset builder stored in the npz when
+    they were made with the same densifier weights (:func:`stored_densified_ok`); otherwise the
+    densifier runs, and with ``cache_dir`` its (slow to make) outputs are cached there, keyed by
+    the split's labels and the densifier weights.
     """
     from tqdm import tqdm
 
@@ -196,8 +222,9 @@ def load_split(root: str | os.PathLike, split: str, source: str, densifier=None,
         raise InputError(f"lanes/{split}.json names {len(missing)} sample(s) not in the manifest, "
                          f"e.g. {missing[0]}")
     lanes = [[tusimple_to_points(l, r["h_samples"]) for l in r["lanes"]] for r in recs]
+    stored = source.startswith("densified") and stored_densified_ok(man, densifier)
     cache = None
-    if cache_dir is not None and source.startswith("densified"):
+    if cache_dir is not None and source.startswith("densified") and not stored:
         h = hashlib.sha1(json.dumps([r["raw_file"] for r in recs]).encode())
         wpath = Path(str(getattr(densifier, "path", "") or ""))
         stat = wpath.stat() if wpath.is_file() else None
@@ -212,7 +239,7 @@ def load_split(root: str | os.PathLike, split: str, source: str, densifier=None,
         npz = root / by_id[r["raw_file"]]["path"]
         try:
             with np.load(npz) as z:
-                inten, depth = view_pair(z, source, densifier)
+                inten, depth = view_pair(z, source, densifier, stored=stored)
         except (OSError, KeyError, ValueError) as exc:
             raise InputError(f"cannot read sample {npz}: {exc}") from None
         x = encode_input(inten, depth)

@@ -172,6 +172,27 @@ def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: l
 
 
 # -- labels ------------------------------------------------------------------------------------
+def merge_double_lines(lanes: list, styles: list | None) -> list[np.ndarray]:
+    """The scene's lane polylines with each double line (two strands 0.24 m apart, style
+    ``"double"``, consecutive) replaced by its centre line: one lane boundary is one label, as
+    in TuSimple (whose annotators draw a double line as one lane). Without styles (or with a
+    style list of another length) the lanes are returned as they are."""
+    lanes = [np.asarray(l, dtype=np.float64) for l in lanes]
+    if not styles or len(styles) != len(lanes):
+        return lanes
+    out, i = [], 0
+    while i < len(lanes):
+        a = lanes[i]
+        if (styles[i] == "double" and i + 1 < len(lanes) and styles[i + 1] == "double"
+                and lanes[i + 1].shape == a.shape):
+            out.append(0.5 * (a + lanes[i + 1]))
+            i += 2
+        else:
+            out.append(a)
+            i += 1
+    return out
+
+
 class WorldLaneLabels:
     """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory."""
 
@@ -179,7 +200,8 @@ class WorldLaneLabels:
         from superlidar.odometry import read_tum
 
         try:
-            self.lanes = [np.asarray(l, dtype=np.float64) for l in json.loads(Path(lanes_json).read_text())["lanes"]]
+            doc = json.loads(Path(lanes_json).read_text())
+            self.lanes = merge_double_lines(doc["lanes"], doc.get("styles"))
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise InputError(f"cannot read world lanes {lanes_json}: {exc}") from None
         if not Path(gt_tum).exists():

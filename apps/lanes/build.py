@@ -1,0 +1,424 @@
+"""Build the lane dataset: front views of simulated street drives with TuSimple labels.
+
+``superlidar dataset lanes --out DIR`` gives the paper's split sizes (1,300 train / 300 val /
+200 test front views; ``--train/--val/--test``) with up to four lanes, day and night, straight
+and curved, 1-4 lane roads. Every street drive is made the way ``superlidar bench lanes`` makes
+its drives and replayed the way ``superlidar lanes`` replays a bag:
+
+1. a procedural street (``make_scene("street", seed=s)``: 1 + s % 4 lanes, curved if
+   (s // 4) % 2) is driven by a car (sensor 1.7 m up, pitched 15 deg forward, 1-3.5 m/s) into a
+   real ROS2 bag (``simulate_bag``), day or night;
+2. the bag is read back, every sweep registered with KISS-ICP and the newest 5 sweeps fused
+   (``superlidar.project_cmd.fused_frames``, paper Eq. 4); every ``--stride``-th fused frame is
+   kept (consecutive fused frames share 4 of their 5 sweeps; the default stride 3 keeps frames
+   0.3 s apart, 0.3-1 m at the drive speeds);
+3. the fused cloud is projected to the front view (``fused_5_intensity``/``fused_5_depth``: the
+   sparse input the sensor gives) and densified by the shipped views densifier
+   (``densified_intensity`` L3, ``densified_raw_intensity`` L2, ``densified_depth`` D2: what
+   the deployed system feeds the lane model);
+4. the exact dense view is ray cast at the true pose, one ray per pixel centre through
+   ``LidarSimulator.trace`` (noise-free; the sensor's reflectivity-dependent range limit and the
+   day range factor applied; moving agents where they are at that time): ``dense_intensity``
+   (Eq. 6-7, quantised like the sensor), ``dense_depth`` (range, m) and ``reflectance``;
+5. the labels are the scene's 3D lanes (a double centre line counts as one lane, its centre:
+   ``apps.lanes.replay.merge_double_lines``, as the replay's labels do) projected at the true pose (the newest sweep's mid-time,
+   ``GT_TIME_OFFSET``) with ``superlidar.sim.dataset.lane_labels``, visibility judged on the
+   densified depth: exactly the rule ``superlidar lanes --labels <bag>.lanes.json`` (and so
+   ``superlidar bench lanes``) scores with, so training targets and benchmark labels agree.
+   Frames with no visible lane are left out.
+
+Street seeds: train 100 + j, val 500 + j, test 700 + j (j = 0, 1, ...): no street in two splits,
+none shared with the default dataset (0..7) or the bench (1000 + 16 seed + offset); within a
+split the lane count and curvature cycle every 8 streets and day/night alternate so that each
+combination gets both. ``--seed`` seeds the drives (speed, start, sensor noise), not the
+streets. Layout (``apps.lanes.data.load_split`` reads it): ``DIR/manifest.json``
+(``superlidar-dataset/1``), ``DIR/samples/<street>/<id>.npz``, ``DIR/lanes/<split>.json``
+(TuSimple json lines, ``raw_file`` = sample id). Every file is written atomically; a street
+counts as done once its record is in ``DIR/.progress/``, so a killed build resumes where it
+stopped (rerun the same command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+SPLITS = ("train", "val", "test")
+SEED_BASE = {"train": 100, "val": 500, "test": 700}
+MAX_STREETS = {"train": 400, "val": 200, "test": 200}   # seeds stay below the next split's base
+
+
+@dataclass
+class LaneBuildConfig:
+    """Everything that decides the lane dataset's content (all of it goes into the manifest)."""
+
+    train: int = 1300
+    val: int = 300
+    test: int = 200
+    seed: int = 0
+    frames_per_street: int = 30     # kept frames per street drive (before frames without lanes)
+    stride: int = 3
+    fused_sweeps: int = 5
+    speed: tuple = (1.0, 3.5)       # m/s, uniform per drive
+    mount_height: float = 1.7
+    mount_pitch_deg: float = 15.0
+    min_lanes: int = 1
+    compress: bool = True
+
+    def validate(self) -> None:
+        for s in SPLITS:
+            if getattr(self, s) < 0:
+                raise InputError(f"--{s} must be >= 0")
+        if self.train + self.val + self.test == 0:
+            raise InputError("nothing to build: --train, --val and --test are all 0")
+        if self.frames_per_street < 1 or self.stride < 1 or self.fused_sweeps < 1:
+            raise InputError("--frames-per-street, --stride and --fused-sweeps must be >= 1")
+        if not (0 < self.speed[0] <= self.speed[1]):
+            raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
+
+    def target(self, split: str) -> int:
+        return int(getattr(self, split))
+
+
+def street_seed(split: str, j: int) -> int:
+    return SEED_BASE[split] + j
+
+
+def street_condition(j: int) -> str:
+    """Day/night alternate, and flip every 8 streets, so every (lanes, curved) combination of a
+    split's 8-street cycle is seen by day and by night."""
+    return ("day", "night")[(j + j // 8) % 2]
+
+
+def _drive_rng(cfg: LaneBuildConfig, s: int) -> np.random.Generator:
+    return np.random.default_rng([int(cfg.seed) & 0xFFFFFFFF, s, 7])
+
+
+# --------------------------------------------------------------------------- one frame
+
+
+def dense_view(sim, world_T_sensor: np.ndarray, rig, t: float, view: str = "front",
+               seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exact dense view at a pose: one ray per pixel centre (H * W rays).
+
+    Returns float32 (intensity [0, 1], range m, reflectance [0, 1]) images, 0 where no return.
+    Noise-free: a return counts where the sensor's reflectivity-dependent maximum range
+    (``R_max = 40 m (rho sqrt(cos a) / 0.1)^0.269``, x 0.9 by day) reaches it; intensity is
+    Eq. 6-7 quantised to Livox counts, like a sweep's points. Moving agents stand at time ``t``.
+    """
+    from superlidar.intensity import intensity_linear, quantize_livox
+
+    T = np.asarray(world_T_sensor, np.float64)
+    b = rig.pixel_bearings(view).reshape(-1, 3)
+    d = np.ascontiguousarray((b @ T[:3, :3].T).astype(np.float32))
+    o = np.ascontiguousarray(np.broadcast_to(T[:3, 3].astype(np.float32), d.shape))
+    res = sim.trace(o, d, np.full(len(d), t), np.random.default_rng(seed), sim._agents_at(t))
+    dist, rho, cos_a = res["dist"], res["rho"], res["cos"]
+    sn = sim.sensor
+    ok = np.isfinite(dist) & (dist >= sn.min_range)
+    rho_eff = np.maximum(rho, 1e-4) * np.sqrt(np.clip(cos_a, 1e-4, 1.0))
+    r_max = np.minimum(sn.range_at_10pct * (rho_eff * 10.0) ** sn.range_exponent, sn.max_range_cap)
+    if sim.condition == "day":
+        r_max = r_max * sn.day_range_factor
+    ok &= dist <= r_max
+    R = np.where(ok, dist, 0.0).astype(np.float32)
+    raw = np.zeros(len(R), np.float32)
+    if ok.any():
+        raw[ok] = quantize_livox(intensity_linear(R[ok], cos_a[ok], rho[ok], sim.model), rho[ok] > 1.0)
+    refl = np.where(ok, np.minimum(rho, 1.0), 0.0).astype(np.float32)
+    shape = (rig.height, rig.width)
+    return (raw / 255.0).reshape(shape), R.reshape(shape), refl.reshape(shape)
+
+
+# --------------------------------------------------------------------------- one street
+
+
+@dataclass(frozen=True)
+class Street:
+    split: str
+    index: int
+
+    @property
+    def seed(self) -> int:
+        return street_seed(self.split, self.index)
+
+    @property
+    def id(self) -> str:
+        return f"street{self.seed:04d}"
+
+
+def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) -> dict:
+    """Simulate, replay and label one street drive; returns its record (samples + lane lines)."""
+    from apps.lanes.data import load_densifier
+    from apps.lanes.replay import merge_double_lines
+    from superlidar.io import read_scans
+    from superlidar.odometry import interpolate_poses, read_tum
+    from superlidar.project_cmd import fused_frames
+    from superlidar.projection import VirtualCameraRig
+    from superlidar.sim import scenes
+    from superlidar.sim.cli import EPOCH, drive_for, scene_lanes, simulate_bag
+    from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP, lane_labels
+    from superlidar.sim.lidar import LidarSimulator
+
+    s = st.seed
+    rng = _drive_rng(cfg, s)
+    n_lanes, curved = 1 + s % 4, bool((s // 4) % 2)
+    cond = street_condition(st.index)
+    speed = float(rng.uniform(*cfg.speed))
+    n_sweeps = cfg.fused_sweeps + cfg.stride * (cfg.frames_per_street - 1)
+    duration = n_sweeps * SWEEP
+    scene = scenes.make_scene("street", seed=s)
+    lanes_world = merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
+    if not lanes_world:
+        raise RuntimeError(f"street {s} has no lanes")
+    drive_seed = int(rng.integers(0, 2**31 - 1))
+    drive = drive_for(scene, duration + 0.5, kind="car", seed=drive_seed, speed=speed, n_stops=0,
+                      mount_height=cfg.mount_height, mount_pitch_deg=cfg.mount_pitch_deg)
+    start = float(np.floor(rng.uniform(0.0, max(0.0, drive.duration - duration - 0.5)) * 10) / 10)
+    densifier = densifier or load_densifier(None)
+    rig = VirtualCameraRig()
+    work = out / ".work" / st.id
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    samples, lines = [], []
+    try:
+        res = simulate_bag(scene, seed=drive_seed, duration=duration, out=work / "bag",
+                           condition=cond, drive=drive, start=start, progress=False)
+        stamps, poses = read_tum(res.gt_tum)
+        sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
+        for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
+                                                              "odometry")):
+            if k % cfg.stride:
+                continue
+            t_abs = scan.stamp + GT_TIME_OFFSET
+            pose = interpolate_poses(stamps, poses, np.array([t_abs]))[0]
+            sp = rig.project_view(fused.xyz, fused.intensity, "front")
+            dn = densifier.densify(sp.intensity, sp.depth)
+            lanes = lane_labels(lanes_world, pose, rig, "front", depth=dn.depth)
+            if len(lanes) < cfg.min_lanes:
+                continue
+            di, dd, dr = dense_view(sim, pose, rig, t_abs - EPOCH, seed=i)
+            sid = f"{st.id}-f{i:04d}"
+            rel = Path("samples") / st.id / f"{sid}.npz"
+            from superlidar.io.atomic import save_npz
+
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            save_npz(out / rel, compressed=cfg.compress,
+                     fused_5_intensity=sp.intensity.astype(np.float32),
+                     fused_5_depth=sp.depth.astype(np.float32),
+                     densified_intensity=dn.intensity, densified_raw_intensity=dn.raw_intensity,
+                     densified_depth=dn.depth, dense_intensity=di, dense_depth=dd, reflectance=dr)
+            samples.append({"id": sid, "split": st.split, "scene": st.id, "kind": "motion",
+                            "view": "front", "path": rel.as_posix(), "street_seed": s,
+                            "lanes_on_road": n_lanes, "curved": curved, "condition": cond,
+                            "speed": round(speed, 4), "drive": "car",
+                            "mount_height": cfg.mount_height, "mount_pitch_deg": cfg.mount_pitch_deg,
+                            "fused_sweeps": cfg.fused_sweeps, "frame": i,
+                            "pose": np.round(pose, 6).tolist(), "labelled_lanes": len(lanes)})
+            lines.append({"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": sid})
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines}
+
+
+_WORKER: dict = {}
+
+
+def _run_street(args) -> dict:
+    out, cfg, st = args
+    out = Path(out)
+    import torch
+
+    torch.set_num_threads(1)
+    if "densifier" not in _WORKER:
+        from apps.lanes.data import load_densifier
+
+        _WORKER["densifier"] = load_densifier(None)
+    t = time.perf_counter()
+    rec = build_street(out, cfg, st, _WORKER["densifier"])
+    rec["seconds"] = round(time.perf_counter() - t, 2)
+    from superlidar.io.atomic import write_json
+
+    write_json(out / ".progress" / f"{st.split}-{st.id}.json", rec, indent=None)  # done only now
+    return rec
+
+
+# --------------------------------------------------------------------------- the build
+
+
+def _progress_path(out: Path, st: Street) -> Path:
+    return out / ".progress" / f"{st.split}-{st.id}.json"
+
+
+def _done(out: Path, st: Street) -> dict | None:
+    p = _progress_path(out, st)
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def _densifier_id() -> dict:
+    from densifier.infer import SHIPPED
+
+    p = Path(SHIPPED["views"])
+    h = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+    return {"weights": p.name, "sha256": h}
+
+
+def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
+    from superlidar.io.atomic import write_json
+
+    key = {"build": dataclasses.asdict(cfg), "densifier": dens}
+    key["build"].pop("train"), key["build"].pop("val"), key["build"].pop("test")
+    key = json.loads(json.dumps(key))
+    p = out / ".progress" / "config.json"
+    if p.exists():
+        old = json.loads(p.read_text())
+        if old != key:
+            raise InputError(f"{out} holds a lane build with other settings or another densifier; "
+                             f"use a fresh --out")
+    else:
+        write_json(p, key)
+
+
+def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bool = True) -> dict:
+    """Build (or finish) the lane dataset in ``out``; returns the manifest."""
+    from tqdm import tqdm
+
+    from superlidar.io.atomic import write_json, write_text
+    from superlidar.sim.dataset import H_SAMPLES, manifest_header, BuildConfig, FORMAT
+
+    cfg.validate()
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a folder")
+    (out / ".progress").mkdir(parents=True, exist_ok=True)
+    dens = _densifier_id()
+    _check_same_build(out, cfg, dens)
+    shutil.rmtree(out / ".work", ignore_errors=True)
+    for p in out.rglob(".*.tmp*"):
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+    total = sum(cfg.target(s) for s in SPLITS)
+    bar = tqdm(total=total, desc="lane dataset", unit="view", disable=None if progress else True)
+    got = {s: [] for s in SPLITS}        # per split: records of streets in order
+    order = ("val", "train", "test")     # val first: training can start before test is built
+    pool = None
+    try:
+        if workers > 1:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+        for split in order:
+            need = cfg.target(split)
+            j, have = 0, 0
+            while have < need:
+                # the streets this split still needs (an estimate; more follow if frames drop out)
+                batch = []
+                est = have
+                while est < need:
+                    if j >= MAX_STREETS[split]:
+                        raise InputError(f"split {split}: {MAX_STREETS[split]} streets give fewer "
+                                         f"than {need} labelled views; lower --{split}")
+                    batch.append(Street(split, j))
+                    est += cfg.frames_per_street
+                    j += 1
+                todo = [st for st in batch if _done(out, st) is None]
+                if pool is None:
+                    for st in todo:
+                        _run_street((str(out), cfg, st))
+                        bar.update(len(_done(out, st)["samples"]))
+                else:
+                    from concurrent.futures import as_completed
+
+                    futs = [pool.submit(_run_street, (str(out), cfg, st)) for st in todo]
+                    for f in as_completed(futs):
+                        bar.update(len(f.result()["samples"]))
+                for st in batch:
+                    rec = _done(out, st)
+                    got[split].append(rec)
+                    have += len(rec["samples"])
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    shutil.rmtree(out / ".work", ignore_errors=True)
+
+    # assemble: exactly the target count per split (the last street's surplus frames dropped)
+    samples, streets = [], {s: [] for s in SPLITS}
+    for split in SPLITS:
+        keep, lines = [], []
+        for rec in got[split]:
+            room = cfg.target(split) - len(keep)
+            if room <= 0:
+                break
+            keep += rec["samples"][:room]
+            lines += rec["lanes"][:room]
+            if rec["samples"]:
+                streets[split].append(rec["street"])
+        samples += keep
+        write_text(out / "lanes" / f"{split}.json",
+                   "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+    header = manifest_header(BuildConfig(scenes=["street"]), {"street": "train"})
+    header.update({
+        "format": FORMAT, "source": "simulator (street drives replayed through KISS-ICP fusion)",
+        "seed": cfg.seed, "build": {**{k: (list(v) if isinstance(v, tuple) else v)
+                                      for k, v in dataclasses.asdict(cfg).items()},
+                                   "command": "superlidar dataset lanes"},
+        "scenes": [n for s in SPLITS for n in streets[s]],
+        "splits": streets,
+        "densifier": dens,
+        "ground_truth": "dense_*: one ray per pixel centre cast at the true pose (noise-free, the "
+                        "sensor's range limit); densified_*: the fused_5 view through the shipped "
+                        "views densifier (L3, L2, D2); lanes: scene lanes at the true pose, "
+                        "visibility judged on densified_depth (as `superlidar lanes --labels`)",
+    })
+    header["projection"]["views"]["note"] = ("views in the sensor frame (pitch_deg 0); the sensor "
+                                             f"is mounted {cfg.mount_pitch_deg} deg forward-down")
+    header["lanes"]["h_samples"] = list(H_SAMPLES)
+    manifest = {**header, "samples": samples}
+    write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = LaneBuildConfig()
+    p.add_argument("--out", required=True, help="dataset folder (resumes a build there)")
+    p.add_argument("--train", type=int, default=d.train, help="train views")
+    p.add_argument("--val", type=int, default=d.val, help="val views")
+    p.add_argument("--test", type=int, default=d.test, help="test views")
+    p.add_argument("--seed", type=int, default=d.seed, help="seeds the drives (not the streets)")
+    p.add_argument("--frames-per-street", type=int, default=d.frames_per_street,
+                   help="fused frames kept per street drive")
+    p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
+    p.add_argument("--speed", type=float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
+                   help="drive speed range (m/s)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
+
+
+def run(args) -> int:
+    cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
+                          frames_per_street=args.frames_per_street, stride=args.stride,
+                          speed=tuple(float(v) for v in args.speed), compress=not args.no_compress)
+    if args.workers < 1:
+        raise InputError("--workers must be >= 1")
+    t = time.perf_counter()
+    man = build_lane_dataset(args.out, cfg, workers=args.workers)
+    n = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in SPLITS}
+    print(f"lane dataset: {n['train']} train / {n['val']} val / {n['test']} test front views from "
+          f"{sum(len(v) for v in man['splits'].values())} streets in {time.perf_counter() - t:.0f} s "
+          f"-> {args.out}")
+    return 0

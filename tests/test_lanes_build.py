@@ -1,0 +1,123 @@
+"""`superlidar dataset lanes`: a tiny real build (one street), its layout, labels and geometry."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from apps.lanes.build import LaneBuildConfig, build_lane_dataset
+from apps.lanes.data import load_split, read_manifest, stored_densified_ok
+from apps.lanes.replay import merge_double_lines
+from superlidar.cli import main
+from superlidar.projection import VirtualCameraRig
+from superlidar.sim.dataset import H_SAMPLES, lane_labels
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lanes")
+    # one street (train seed 100: 1 lane, straight), 5 + 2 sweeps, frames 4 and 6
+    cfg = LaneBuildConfig(train=2, val=0, test=0, frames_per_street=2, stride=2, compress=False)
+    build_lane_dataset(out, cfg, progress=False)
+    return out
+
+
+def test_tiny_build_layout_and_labels(tiny):
+    man = read_manifest(tiny)
+    assert man["format"] == "superlidar-dataset/1"
+    assert [s["split"] for s in man["samples"]] == ["train", "train"]
+    assert man["splits"] == {"train": ["street0100"], "val": [], "test": []}
+    assert not (tiny / ".work").exists() and not list(tiny.rglob(".*.tmp*"))
+    assert stored_densified_ok(man)
+    for src in ("sparse", "dense", "densified"):
+        x, lanes, recs = load_split(tiny, "train", src, progress=False)
+        assert x.shape == (2, 2, 240, 480) and np.isfinite(x.astype(np.float32)).all()
+        assert all(1 <= len(l) <= 4 for l in lanes)
+    assert [r["raw_file"] for r in recs] == [s["id"] for s in man["samples"]]
+    assert all(r["h_samples"] == H_SAMPLES for r in recs)
+    # the labels are those the replay scores with: the lanes at the stored true pose, visibility
+    # on the stored densified depth
+    from superlidar.sim import scenes
+    from superlidar.sim.cli import scene_lanes
+
+    sc = scenes.make_scene("street", seed=100)
+    world = merge_double_lines(scene_lanes(sc), sc.lane_styles)
+    for s, r in zip(man["samples"], recs):
+        with np.load(tiny / s["path"]) as z:
+            assert (z["fused_5_depth"] > 0).mean() < 0.3 < (z["dense_depth"] > 0).mean()
+            again = lane_labels(world, np.array(s["pose"]), VirtualCameraRig(), "front",
+                                depth=z["densified_depth"])
+        # the same lanes (the stored pose is rounded to 1e-6: x within 0.02 px)
+        assert len(again) == len(r["lanes"])
+        for a, b in zip(again, r["lanes"]):
+            a, b = np.array(a), np.array(b)
+            both = (a >= 0) & (b >= 0)
+            assert both.sum() >= 0.95 * max((a >= 0).sum(), (b >= 0).sum())
+            assert np.abs(a[both] - b[both]).max() < 0.02
+    # a 1-lane street: its two edge lines, left and right of the car
+    assert all(len(r["lanes"]) == 2 for r in recs)
+
+
+def test_dense_view_hits_the_road_where_flat_ground_says(tiny):
+    """Bottom-centre pixel of the ray-cast dense view: the ray through its centre (row 239.5,
+    col 240.5; elevation phi_min + (H - 1 - 239.5) / H * 59 deg in the sensor frame) meets the
+    ground plane z = 0 at range h / (-d_z) for the sample's true pose."""
+    man = read_manifest(tiny)
+    s = man["samples"][0]
+    T = np.array(s["pose"])
+    H, W = 240, 480
+    fx = W / (2 * math.tan(math.radians(45)))
+    phi = math.radians(-7.0 + (H - 1 - 239.5) / H * 59.0)
+    d = np.array([1.0, -(240.5 - W / 2) / fx, math.tan(phi)])
+    d /= np.linalg.norm(d)
+    dz = (T[:3, :3] @ d)[2]
+    expect = T[2, 3] / -dz
+    with np.load(tiny / s["path"]) as z:
+        got = float(z["dense_depth"][239, 240])
+    assert got == pytest.approx(expect, rel=0.03)          # road roughness: a few cm
+
+
+def test_straight_lane_lands_on_hand_computed_pixels():
+    """A straight lane on flat ground, y0 = -1.8 m beside a sensor h = 1.7 m up pitched 15 deg
+    forward-down: at sample row y (continuous row y + 0.5, elevation phi in the sensor frame) the
+    ground point ahead is X = h (cos t + tan phi sin t) / (sin t - tan phi cos t), its sensor-frame
+    depth x_s = X cos t + h sin t, and the label x = -fx y0 / x_s + cx - 0.5."""
+    h, y0, t = 1.7, -1.8, math.radians(15.0)
+    c, s = math.cos(t), math.sin(t)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]      # R_y(15 deg): x axis tilted down
+    T[2, 3] = h
+    lane = np.array([[0.0, y0, 0.0], [80.0, y0, 0.0]])
+    (lab,) = lane_labels([lane], T, VirtualCameraRig())
+    fx, cx = 240.0, 240.0
+    checked = 0
+    for y, x in zip(H_SAMPLES, lab):
+        if x < 0:
+            continue
+        phi = math.radians(-7.0 + (239 - (y + 0.5)) / 240 * 59.0)
+        X = h * (c + math.tan(phi) * s) / (s - math.tan(phi) * c)
+        xs = X * c + h * s
+        assert x == pytest.approx(-fx * y0 / xs + cx - 0.5, abs=0.05), y
+        checked += 1
+    assert checked > 30
+    # the bottom sample row: ground ~4.2 m ahead; y < 0 is to the right (REP-103): x ~ 335 px
+    assert 330 < lab[-1] < 340
+
+
+def test_double_line_is_one_lane():
+    a = np.array([[0.0, 0.12, 0.0], [10.0, 0.12, 0.0]])
+    b = np.array([[0.0, -0.12, 0.0], [10.0, -0.12, 0.0]])
+    e = np.array([[0.0, 3.0, 0.0], [10.0, 3.0, 0.0]])
+    out = merge_double_lines([e, a, b], ["solid", "double", "double"])
+    assert len(out) == 2 and np.allclose(out[1][:, 1], 0.0)
+    assert len(merge_double_lines([e, a, b], None)) == 3
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    assert main(["dataset", "lanes", "--out", str(tmp_path / "x"), "--train", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("superlidar: error:")
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["dataset", "lanes", "--out", str(f), "--train", "1"]) == 2
