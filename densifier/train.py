@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
     p.add_argument("--w-comp", type=float, default=1.0, help="weight of the L3 loss")
+    p.add_argument("--w-empty", type=float, default=0.0,
+                   help="weight of an L2 -> 0 loss where the ground truth has no return (sky, beyond "
+                        "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
     p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"),
@@ -80,13 +83,22 @@ def masked_l1(pred, target, mask):
 
 
 def losses(out: dict, batch: dict, depth_scale: float = 40.0, w_depth: float = 1.0,
-           w_comp: float = 1.0) -> dict:
-    """Masked L1 losses of one batch: ``{"total", "intensity", "depth", "compensated"}``."""
+           w_comp: float = 1.0, w_empty: float = 0.0) -> dict:
+    """Masked L1 losses of one batch: ``{"total", "intensity", "depth", "compensated"}`` and,
+    with ``w_empty > 0``, ``"empty"``: L2 against 0 where the dense ground truth has no return
+    (sky, beyond range), so the dense image stays dark there as the ground truth is, instead of
+    painting texture into the sky (the paper's loss covers every pixel)."""
+    import torch
+
     valid = batch["dense_depth"] > 0
     li = masked_l1(out["intensity"].float(), batch["dense_intensity"], valid)
     ld = masked_l1(out["depth"].float() / depth_scale, batch["dense_depth"] / depth_scale, valid)
     total = li + w_depth * ld
     res = {"intensity": li, "depth": ld}
+    if w_empty > 0:
+        le = masked_l1(out["intensity"].float(), torch.zeros_like(batch["dense_intensity"]), ~valid)
+        total = total + w_empty * le
+        res["empty"] = le
     if "compensated" in out and w_comp > 0:
         rv = valid & (batch["reflectance"] > 0)
         lc = masked_l1(out["compensated"].float(), batch["reflectance"], rv)
@@ -160,7 +172,7 @@ def validate(model, data, n: int, device, precision_ctx, args) -> dict:
             b = {k: v.to(device) for k, v in collate([data.get(int(i))]).items()}
             with precision_ctx():
                 out = model(b["intensity"], b["depth"])
-            ls = losses(out, b, w_depth=args.w_depth, w_comp=args.w_comp)
+            ls = losses(out, b, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty)
             tot.append(float(ls["total"]))
             li.append(float(ls["intensity"]))
             valid = b["dense_depth"] > 0
@@ -282,6 +294,7 @@ def run(args) -> int:
                            f"{os.cpu_count()} cpus".strip(),
                 "data": str(Path(args.data).resolve()), "augment": aug is not None,
                 "augment_off": sorted(off), "sweeps": args.sweeps, "lr": args.lr,
+                "w_depth": args.w_depth, "w_comp": args.w_comp, "w_empty": args.w_empty,
                 "minutes": args.minutes}
         ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,
                 "kwargs": kwargs, "mode": args.mode,
@@ -325,7 +338,7 @@ def run(args) -> int:
             g["lr"] = lr
         with precision_ctx():
             out = net(batch["intensity"], batch["depth"])
-        ls = losses(out, batch, w_depth=args.w_depth, w_comp=args.w_comp)
+        ls = losses(out, batch, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty)
         opt.zero_grad(set_to_none=True)
         ls["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

@@ -71,6 +71,22 @@ def test_tiny_model_overfits_one_sample(tiny):
     assert all(final[k] < first[k] / 3 for k in ("intensity", "depth", "compensated")), (first, final)
 
 
+def test_losses_by_hand():
+    """Masked L1 per term on a 1 x 1 x 2 x 2 batch, worked out by hand."""
+    t = lambda *v: torch.tensor(v, dtype=torch.float32).reshape(1, 1, 2, 2)
+    batch = {"dense_intensity": t(0.5, 0.2, 0.0, 0.0), "dense_depth": t(10.0, 20.0, 0.0, 0.0),
+             "reflectance": t(0.4, 0.0, 0.0, 0.0)}
+    out = {"intensity": t(0.6, 0.2, 0.3, 0.1), "depth": t(14.0, 20.0, 5.0, 5.0),
+           "compensated": t(0.1, 0.9, 0.9, 0.9)}
+    ls = losses(out, batch, depth_scale=40.0, w_depth=1.0, w_comp=1.0, w_empty=0.5)
+    assert ls["intensity"].item() == pytest.approx((0.1 + 0.0) / 2)       # 2 valid pixels
+    assert ls["depth"].item() == pytest.approx((4.0 / 40.0 + 0.0) / 2)
+    assert ls["compensated"].item() == pytest.approx(0.3)                  # valid & reflectance > 0
+    assert ls["empty"].item() == pytest.approx((0.3 + 0.1) / 2)            # the 2 pixels without return
+    assert ls["total"].item() == pytest.approx(0.05 + 0.05 + 0.3 + 0.5 * 0.2)
+    assert "empty" not in losses(out, batch)
+
+
 def _state(path):
     return torch.load(path, map_location="cpu", weights_only=True)
 
