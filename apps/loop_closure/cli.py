@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
     parser.add_argument("--kf-angle", type=float, default=20.0, help="... or every theta degrees")
     parser.add_argument("--sweeps", type=int, default=5, help="sweeps fused per keyframe")
-    parser.add_argument("--radius", type=float, default=3.0, help="true-positive GT distance (m)")
+    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther apart "
+                        "are rejected, and a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--min-inliers", type=int, default=20, help="PnP inliers to accept a loop")
     parser.add_argument("--verify-k", type=int, default=2,
@@ -102,6 +103,7 @@ def run(args) -> int:
           f"densifier: {kfset.densifier}")
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
                         verify_k=args.verify_k)
+    dcfg.check.max_translation = args.radius
     vcfg = VerifyConfig(min_inliers=args.min_inliers)
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None
     results = [run_method(kfset, m, gts, vocab, dcfg, args.radius, baselines, progress=True,

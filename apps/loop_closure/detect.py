@@ -2,13 +2,17 @@
 
 * ``ours``: ORB bag-of-words query (:class:`BowDatabase`, exclusion window, score threshold,
   ``top_k`` candidates), then :func:`verify.verify` on the best ``verify_k`` of them in score
-  order until one passes; that one (else the one with most PnP inliers) is the query's answer; it
-  is a loop when the verification passes. Its score (for
-  the PR sweep) is the inlier count.
+  order until one passes it and the geometric check; that one (else the one with most PnP
+  inliers) is the query's answer. Its score (for the PR sweep) is the inlier count.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
   exclusion window (other sessions are always allowed); the best one is the answer, a loop when its
-  similarity passes the method's threshold. Its relative pose comes from ICP on the fused clouds
-  started at the descriptor's yaw (as iscloam does), so these loops can enter the pose graph too.
+  similarity passes the method's threshold and the geometric check.
+
+The geometric check (:mod:`apps.loop_closure.check`) is the same for every method: ICP of the
+fused clouds from the method's relative pose (PnP for ours, the descriptor's yaw for the others,
+as iscloam does), then consistency with odometry (same session) or with the other loops
+(between sessions). A detection keeps ``checked`` (it passed the check) apart from ``accepted``
+(it also passed the method's own threshold), so the PR sweep runs over checked candidates only.
 
 Time per query counts what runs for each keyframe after densification: ORB (or the descriptor),
 retrieval and verification.
@@ -21,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .check import CheckConfig, check_candidate, cross_session_consistent, path_length
 from .database import BowDatabase
 from .verify import VerifyConfig, verify
 
@@ -36,9 +41,9 @@ class DetectConfig:
         "sc": 0.87,                  # Scan Context distance 0.13
         "iris": 0.62,                # LiDAR-Iris: Hamming distance < 0.38 (the code has none)
     })
-    icp_max_rmse: float = 0.25       # relative pose of a descriptor loop only if ICP converged
-    icp_min_fraction: float = 0.5
     cross_session_only: bool = False  # multi-session: query only the other sessions' keyframes
+    check: CheckConfig = field(default_factory=CheckConfig)
+    check_all: bool = True           # descriptors: check every query's best candidate (PR sweep)
 
 
 @dataclass
@@ -51,6 +56,7 @@ class Detection:
     covariance: np.ndarray | None = None
     matches: tuple | None = None     # (query uv (n,2), candidate uv (n,2)) of PnP inliers
     info: str = ""
+    checked: bool = True             # passed the geometric check (accepted implies checked)
 
 
 @dataclass
@@ -70,11 +76,37 @@ def _allowed(stamps, sessions, q, exclusion_s, cross_only=False):
     return prev[ok]
 
 
+def _lengths(kfset) -> np.ndarray:
+    """Odometry path length at each keyframe, per session."""
+    ses = kfset.sessions()
+    out = np.zeros(len(ses))
+    poses = kfset.poses()
+    for s in np.unique(ses):
+        m = np.flatnonzero(ses == s)
+        out[m] = path_length(poses[m])
+    return out
+
+
+def finish_cross_session(kfset, dets: list, cfg: "DetectConfig", lengths) -> None:
+    """Test 2 of the check for loops between sessions: each needs support from another loop."""
+    cand = [d for d in dets if d.checked and d.cand_T_query is not None
+            and kfset.keyframes[d.query].session != kfset.keyframes[d.match].session]
+    if not cand or not cfg.check.enabled:
+        return
+    ok = cross_session_consistent(kfset, [(d.match, d.query, d.cand_T_query) for d in cand],
+                                  cfg.check, lengths)
+    for d, good in zip(cand, ok):
+        if not good:
+            d.checked = d.accepted = False
+            d.info += "; no consistent loop between the sessions"
+
+
 def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfig | None = None,
                 progress: bool = False) -> DetectionRun:
     cfg = cfg or DetectConfig()
     vcfg = vcfg or VerifyConfig()
     kfs = kfset.keyframes
+    lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)
     dets, times = [], []
     it = range(len(kfs))
@@ -93,33 +125,42 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         best = None
         for c in cands[: cfg.verify_k]:          # in BoW score order; stop at the first success
             v = verify(kf.features, kfs[c.index].features, vcfg)
-            if best is None or v.n_inliers > best[1].n_inliers:
-                best = (c, v)
-            if v.ok:
+            T, why = v.candidate_T_query, v.reason
+            passed = bool(v.ok)
+            if passed and cfg.check.enabled:
+                T, why = check_candidate(kfset, q, c.index, v.candidate_T_query, cfg.check, lengths,
+                                         pnp=True)
+                passed = T is not None
+            key = (passed, v.n_inliers)
+            if best is None or key > best[0]:
+                best = (key, c, v, T, why)
+            if passed:
                 break
         db.add(words, weights, kf.stamp, session=kf.session)
         times.append(1e3 * (time.perf_counter() - t0) + kf.timings.get("orb", 0.0))
         if best is None:
             continue
-        c, v = best
+        (passed, _), c, v, T, why = best
         uv = None
         if v.ok:
             mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
             uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
-        dets.append(Detection(q, c.index, float(v.n_inliers), bool(v.ok), v.candidate_T_query,
-                              v.covariance, uv, f"bow {c.score:.3f}; {v.reason}"))
+        dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
+                              v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
+    finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun("ours", dets, times)
 
 
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,
                       progress: bool = False) -> DetectionRun:
-    """Brute-force descriptor search (ISC / IRIS / SC); ``clouds`` (per keyframe (M,3)) for ICP."""
-    from .icp import icp, yaw_pose
+    """Brute-force descriptor search (ISC / IRIS / SC), then the geometric check."""
+    from .icp import yaw_pose
 
     cfg = cfg or DetectConfig()
     name = method.name
     kfs = kfset.keyframes
     stamps, sessions = kfset.stamps(), kfset.sessions()
+    lengths = _lengths(kfset)
     thr = cfg.thresholds[name]
     step = {"isc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
             "sc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
@@ -139,18 +180,22 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             s, shift = method.similarity(dq, kfs[j].descriptors[name])
             if s > best[0]:
                 best = (s, int(j), shift)
-        times.append(1e3 * (time.perf_counter() - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
         if best[1] < 0:
+            times.append(1e3 * (time.perf_counter() - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
             continue
         s, j, shift = best
-        acc = bool(s > thr)
-        T = None
-        info = ""
-        if acc and clouds is not None:
-            T0 = yaw_pose(-shift * step)
-            T, rmse, frac = icp(clouds[q], clouds[j], T0)
-            info = f"icp rmse {rmse:.3f} m, overlap {frac:.2f}"
-            if not (rmse <= cfg.icp_max_rmse and frac >= cfg.icp_min_fraction):
-                T = None
-        dets.append(Detection(q, j, float(s), acc, T, None, None, info))
+        over = bool(s > thr)
+        T, info, checked = yaw_pose(-shift * step), "", True
+        t1 = time.perf_counter()
+        if cfg.check.enabled and (over or cfg.check_all):
+            T, info = check_candidate(kfset, q, j, T, cfg.check, lengths)
+            checked = T is not None
+        elif not cfg.check.enabled:
+            T = None                  # no 6-DoF pose without registration
+        # the check counts in the query time only where the method's threshold would run it
+        t_end = time.perf_counter() if over else t1
+        times.append(1e3 * (t_end - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
+        dets.append(Detection(q, j, float(s), over and checked, T if checked else None, None, None,
+                              info, checked=checked))
+    finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun(name, dets, times)

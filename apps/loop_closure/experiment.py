@@ -106,9 +106,9 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
         run = detect_ours(kfset, vocab, cfg, verify_config, progress=progress)
     else:
         baselines = baselines or make_baselines()
-        clouds = [k.cloud for k in kfset.keyframes]
-        run = detect_descriptor(kfset, baselines[method], cfg, clouds=clouds, progress=progress)
-    dets = [d for d in run.detections if queries is None or queries[d.query]]
+        run = detect_descriptor(kfset, baselines[method], cfg, progress=progress)
+    # the PR sweep ranks the candidates that passed the geometric check by the method's score
+    dets = [d for d in run.detections if (queries is None or queries[d.query]) and d.checked]
     gt = gt_at_keyframes(kfset, gts)
     loops = [(d.match, d.query, d.cand_T_query, d.covariance) for d in run.detections
              if d.accepted and d.cand_T_query is not None]
@@ -118,6 +118,7 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
     row = {"method": method, "detected": int(sum(d.accepted for d in dets)), "tp": None, "fp": None,
            "precision": None, "recall": None, "max_f1": None, "ms_per_query": ms,
            "ate_odometry": None, "ate_optimized": None, "keyframes": len(kfset.keyframes),
+           "geometric_check": bool(cfg.check.enabled),
            "loops_in_graph": len(loops), "radius_m": radius, "exclusion_s": cfg.exclusion_s,
            "densifier": kfset.densifier if method == "ours" else "n/a"}
     curve = np.zeros((0, 3))

@@ -37,7 +37,7 @@ class KeyframeConfig:
     weights: str | None = None    # densifier checkpoint (None = shipped)
     thumbnail_stride: int = 2     # down-sampling of the panorama kept for Rerun
     cloud_stride: int = 1         # point subsampling for the ISC/IRIS/SC descriptors
-    icp_voxel: float = 0.2        # voxel of the cloud kept for the baselines' ICP
+    icp_voxel: float = 0.2        # voxel of the cloud kept for the geometric check's ICP (0: none)
 
 
 @dataclass
@@ -178,7 +178,7 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
                 kf.thumbnail = to_uint8(inten, clahe=False)[::st, ::st].copy()
             xyz = fused.xyz[::cfg.cloud_stride]
             ints = fused.intensity[::cfg.cloud_stride]
-            if any(name in methods for name in baselines):
+            if cfg.icp_voxel > 0:        # the geometric check registers every method's loops
                 from .icp import voxel_downsample
 
                 kf.cloud = voxel_downsample(fused.xyz, cfg.icp_voxel).astype(np.float32)

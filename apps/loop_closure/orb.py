@@ -1,10 +1,17 @@
 """ORB features on a 360 deg intensity panorama (Shan et al. 2021, Sec. III-B, on our dense images).
 
 The panorama is turned into an 8-bit image by a robust contrast stretch (the 1st..99th percentile
-of the pixels with a return mapped to 0..255, as Shan et al. "normalise to 0-255"), padded
-circularly by ``pad`` columns on both sides so that corners and descriptors near the seam see their
-true neighbours, and ORB runs on it (OpenCV, ``nfeatures``, ``scale_factor`` 1.2, 8 levels, as in
-the paper). Keypoints in the padding are dropped (each one also appears unpadded), and so are those
+of the pixels with a return mapped to 0..255, as Shan et al. "normalise to 0-255"), reduced by
+``downsample`` (area average; 2 by default: a 690 x 120 image, about the OS1-128's 1024 x 128 of
+the paper), padded circularly by ``pad`` columns on both sides so that corners and descriptors near
+the seam see their true neighbours, and ORB runs on it (OpenCV, ``nfeatures``, ``scale_factor``
+1.2, 8 levels, as in the paper).
+
+Why ``downsample`` 2 and no CLAHE: on 5-sweep fused, densified MID-360 panoramas the finest scale
+is fill texture (the blobs between the sparse returns), not the scene, so full-resolution corners
+repeat poorly between two passes of a place, and CLAHE amplifies that texture.
+
+Keypoints in the padding are dropped (each one also appears unpadded), and so are those
 whose pixel has no depth return (the paper: "keypoints without a depth return dropped"), because
 PnP needs a 3D point or a bearing for each. The result carries, per keypoint, its pixel, its unit
 bearing in the sensor frame and its 3D point back-projected from the (dense) depth image.
@@ -32,7 +39,8 @@ class OrbConfig:
     pad: int = 48                # circular padding (columns) on each side of the panorama
     min_depth: float = 0.3       # keypoints with less depth than this have "no return"
     max_depth: float = 80.0
-    clahe: bool = True           # local contrast equalisation before ORB (dense images are dim)
+    clahe: bool = False          # local contrast equalisation before ORB (amplifies fill texture)
+    downsample: int = 2          # ORB on the panorama reduced by this factor (area average)
 
 
 @dataclass
@@ -84,17 +92,24 @@ class OrbExtractor:
         self.config = config or OrbConfig()
         self.projection = projection or PanoramicProjection()
         c = self.config
-        self._orb = cv2.ORB.create(nfeatures=int(c.nfeatures * (1 + 2 * c.pad / self.projection.width)),
+        w = self.projection.width // max(1, int(c.downsample))
+        self._orb = cv2.ORB.create(nfeatures=int(c.nfeatures * (1 + 2 * c.pad / w)),
                                    scaleFactor=c.scale_factor, nlevels=c.nlevels,
                                    edgeThreshold=c.edge_threshold, patchSize=c.patch_size,
                                    fastThreshold=c.fast_threshold)
 
     def extract(self, intensity: np.ndarray, depth: np.ndarray) -> Features:
         """ORB features of a panorama (intensity [0,1], depth metres, both (H, W))."""
+        import cv2
+
         c = self.config
         depth = np.asarray(depth, dtype=np.float32)
         valid = (depth > c.min_depth) & (depth < c.max_depth)
         img = to_uint8(intensity, valid | (np.asarray(intensity) > 0), c.clahe)
+        H, W = img.shape
+        s = max(1, int(c.downsample))
+        if s > 1:
+            img = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_AREA)
         h, w = img.shape
         p = c.pad
         padded = np.concatenate([img[:, w - p:], img, img[:, :p]], axis=1)
@@ -106,17 +121,20 @@ class OrbExtractor:
         octv = np.array([k.octave for k in kps], dtype=np.int32)
         u = pt[:, 0] - p
         keep = (u >= 0) & (u < w)
-        u, v = u[keep], pt[keep, 1]
+        # continuous full-resolution coordinates (OpenCV puts a pixel's centre at its integer index;
+        # reduced pixel i covers full-resolution [i s, (i + 1) s))
+        U, V = (u[keep] + 0.5) * s, (pt[keep, 1] + 0.5) * s
         desc, resp, octv = desc[keep], resp[keep], octv[keep]
-        r = np.clip(np.floor(v).astype(np.int64), 0, h - 1)
-        cc = np.clip(np.floor(u).astype(np.int64), 0, w - 1)
+        r = np.clip(np.floor(V).astype(np.int64), 0, H - 1)
+        cc = np.clip(np.floor(U).astype(np.int64), 0, W - 1)
         d = depth[r, cc]
         has = (d > c.min_depth) & (d < c.max_depth)
         order = np.flatnonzero(has)[np.argsort(-resp[has], kind="stable")][: c.nfeatures]
-        u, v, d = u[order], v[order], d[order].astype(np.float64)
-        bear = self.projection.bearings(v + 0.5, u + 0.5)  # OpenCV: pixel centre at integer
-        return Features(np.stack([u, v], 1).astype(np.float32), np.ascontiguousarray(desc[order]),
-                        bear, bear * d[:, None], resp[order], octv[order])
+        U, V, d = U[order], V[order], d[order].astype(np.float64)
+        bear = self.projection.bearings(V, U)
+        return Features(np.stack([U - 0.5, V - 0.5], 1).astype(np.float32),
+                        np.ascontiguousarray(desc[order]), bear, bear * d[:, None], resp[order],
+                        octv[order])
 
 
 def _empty() -> Features:

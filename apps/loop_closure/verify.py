@@ -37,13 +37,14 @@ class VerifyConfig:
     ratio: float = 0.8               # Lowe ratio on Hamming distances (best / second best)
     cross_check: bool = True
     max_hamming: int = 64            # of 256 bits
-    inlier_angle: float = 0.009      # about 2 pixels of a 1380-wide panorama (0.26 deg / pixel)
+    inlier_angle: float = 0.025      # 1.4 deg: 5.5 pixels of a 1380-wide panorama, under 3 of the
+                                     # ORB image (downsample 2); fused keyframes are this loose
     max_sample_angle: float = np.deg2rad(75.0)
     iterations: int = 256
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
     min_inliers: int = 20            # Shan et al.: N_p = 15; a panorama yields more
-    min_inlier_ratio: float = 0.3
+    min_inlier_ratio: float = 0.15   # of the ratio/cross-checked matches
     refine_iterations: int = 8
     min_sigma_angle: float = 0.002   # floor of the bearing noise used in the covariance (rad)
     seed: int = 0
