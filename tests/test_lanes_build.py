@@ -121,3 +121,12 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["dataset", "lanes", "--out", str(f), "--train", "1"]) == 2
+
+
+def test_bench_scores_a_dataset_split(tiny, tmp_path):
+    out = tmp_path / "split.json"
+    assert main(["bench", "lanes", "--data", str(tiny), "--split", "train", "--threads", "1",
+                 "--json", str(out)]) == 0
+    rows = {r["scenario"]: r for r in json.loads(out.read_text())["runs"]}
+    assert rows["all"]["frames"] == 2 and rows["1-lane road"]["frames"] == 2
+    assert 0.0 <= rows["all"]["accuracy"] <= 1.0 and rows["all"]["fps"] > 0

@@ -7,7 +7,8 @@ Four scenarios, each a fresh simulated street drive built from ``--seed`` (stree
 real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
 view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
 The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
-1), ``replay_hz`` the whole bag-to-lanes loop.
+1), ``replay_hz`` the whole bag-to-lanes loop. With ``--data DIR`` the model is scored on a split
+of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count.
 """
 
 from __future__ import annotations
@@ -44,6 +45,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write every 10th frame of each scenario (labels white, detections in colour) here")
     p.add_argument("--fp32", action="store_true")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--data", default=None,
+                   help="score a split of a lane dataset (superlidar dataset lanes) instead of "
+                        "simulating drives: rows per condition, road and lane count")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"),
+                   help="the split scored with --data")
 
 
 def scenario_seed(seed: int, name: str) -> int:
@@ -75,8 +81,73 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
             "median_ms": {k: round(v, 2) for k, v in r.ms.items()}}
 
 
+def split_groups(samples: list[dict]) -> dict[str, list[int]]:
+    """Sample indices per table row: all, day, night, straight, curved, 1..4-lane roads."""
+    rows = {"all": list(range(len(samples)))}
+    for name, test in (("day", lambda s: s.get("condition") == "day"),
+                       ("night", lambda s: s.get("condition") == "night"),
+                       ("straight", lambda s: s.get("curved") is False),
+                       ("curved", lambda s: s.get("curved") is True)):
+        rows[name] = [i for i, s in enumerate(samples) if test(s)]
+    for n in (1, 2, 3, 4):
+        rows[f"{n}-lane road"] = [i for i, s in enumerate(samples) if s.get("lanes_on_road") == n]
+    return {k: v for k, v in rows.items() if v}
+
+
+def run_split(args) -> int:
+    """TuSimple scores of the lane model on a dataset split, per condition / road / lane count;
+    ``fps`` is the lane model's at batch 1 on these views."""
+    import time
+
+    import numpy as np
+    import torch
+
+    from apps.lanes import data as D
+    from apps.lanes.model import load_checkpoint
+    from apps.lanes.replay import WEIGHTS
+    from apps.lanes.train import score_lanes
+    from superlidar.io.atomic import write_json
+
+    torch.set_num_threads(max(1, args.threads))
+    path = Path(args.weights) if args.weights else WEIGHTS
+    model, ck = load_checkpoint(path)
+    model.fuse_for_inference().to(memory_format=torch.channels_last)
+    source = args.source or (ck.get("sources") or ["densified"])[-1]
+    dens = D.load_densifier(args.densifier) if source.startswith("densified") else None
+    man = D.read_manifest(args.data)
+    inputs, _, recs = D.load_split(args.data, args.split, source, dens)
+    by_id = {s["id"]: s for s in man["samples"]}
+    samples = [by_id[r["raw_file"]] for r in recs]
+    dets, times = [], []
+    for i in range(len(inputs)):
+        x = torch.from_numpy(np.asarray(inputs[i:i + 1], np.float32)).contiguous(memory_format=torch.channels_last)
+        t = time.perf_counter()
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=not args.fp32):
+            out = model(x)
+        dets += model.decode(out)
+        times.append(time.perf_counter() - t)
+    fps = 1.0 / float(np.mean(times))
+    runs = []
+    for name, idx in split_groups(samples).items():
+        sc = score_lanes([dets[i] for i in idx], [recs[i] for i in idx], model.cfg.img_w)
+        runs.append({"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
+                     "f1": sc.f1, "fps": fps, "frames": len(idx)})
+    print(f"{args.split} split of {args.data} ({source}, {path.name})")
+    print(f"{'rows':<13} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} frames")
+    for r in runs:
+        print(f"{r['scenario']:<13} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
+              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['frames']:>6}")
+    if args.json:
+        write_json(args.json, {"data": str(args.data), "split": args.split, "source": source,
+                               "weights": str(path), "runs": runs})
+    return 0
+
+
 def run(args) -> int:
     import torch
+
+    if args.data is not None:
+        return run_split(args)
 
     from apps.lanes.replay import LanePipeline
     from superlidar import viz
