@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=90.0, help="longest drive (s)")
     parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"))
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary (default: shipped)")
-    parser.add_argument("--radius", type=float, default=3.0, help="true-positive radius (m)")
+    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther "
+                        "apart are rejected; a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
     parser.add_argument("--rrd", default=None, metavar="FILE",
@@ -148,6 +149,7 @@ def run(args) -> int:
                         k.index, k.session = i, 0
                     dcfg = DetectConfig(exclusion_s=args.exclusion)
                     queries = None
+                dcfg.check.max_translation = args.radius   # one definition of a revisit
                 results = []
                 for m in methods:
                     res = run_method(ks, m, g, vocab, dcfg, args.radius, baselines, progress=True,
