@@ -1,9 +1,9 @@
 """The paper's loop-closure experiment on the simulator: environments x day / night / day-night,
 at the two speeds of its speed table (0.73 and 1.52 m/s), ours vs ISC, IRIS and Scan Context.
 
-Each drive goes out along the scene's path and back (or around it when the path is closed), so
-every place is revisited, in the opposite direction on the way back (a 360 deg panorama must
-still recognise it). ``day`` and ``night`` are separate single-session runs; ``day-night`` queries
+Each drive goes out along the scene's path and back 1 m beside it (or around it when the path is
+closed), so every place is revisited, in the opposite direction on the way back (a 360 deg
+panorama must still recognise it). ``day`` and ``night`` are separate single-session runs; ``day-night`` queries
 the night drive's keyframes against the day drive's (multi-session, the other session only).
 Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes) and
 the drives with seed ``S``. Bags are cached in ``--cache`` and reused.
@@ -46,12 +46,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Rerun recording of the first environment's night run")
 
 
-def closed_path(scene) -> np.ndarray:
-    """The scene's drive path, closed: itself if it already is, else out and back."""
+def closed_path(scene, offset: float = 1.0) -> np.ndarray:
+    """The scene's drive path, closed: itself if it already is, else out and back ``offset`` m to
+    the left of the way out (a thin racetrack). Reversing on the very same line would make the
+    drive turn 180 deg on the spot in one sweep (the smoothed path has a cusp there), which no
+    robot does and no LiDAR odometry follows."""
     wp = np.asarray(scene.drive_path, dtype=float)
     if np.allclose(wp[0], wp[-1]):
         return wp
-    return np.concatenate([wp, wp[::-1][1:]])
+    d = np.diff(wp, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    seg_n = np.stack([-d[:, 1], d[:, 0]], 1)                   # left normal of each segment
+    n = np.concatenate([seg_n[:1], seg_n[:-1] + seg_n[1:], seg_n[-1:]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    back = (wp + offset * n)[::-1]
+    return np.concatenate([wp, back, wp[:1]])
 
 
 def simulate(kind: str, seed: int, speed: float, condition: str, duration: float, cache: Path):
@@ -60,7 +69,7 @@ def simulate(kind: str, seed: int, speed: float, condition: str, duration: float
     from superlidar.sim.drives import make_drive
     from superlidar.sim.scenes import make_scene
 
-    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}"
+    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}_loop"
     bag = cache / name
     gt = Path(str(bag) + ".gt.tum")
     if bag.exists() and gt.exists():
