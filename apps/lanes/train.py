@@ -4,7 +4,8 @@ Stage 1 ("pretrain") learns on the dataset's accumulated dense views (``--pretra
 default ``dense``), the analogue of the paper's TuSimple pretraining; stage 2 ("finetune") on what
 the deployed system sees: the 5-sweep fused views densified by the shipped densifier
 (``--finetune-source densified``), the paper's "fine-tuned on our dataset". Adam, cosine learning
-rate over each stage's share of ``--minutes``, LaneATT augmentation (affine + flip). The anchors
+rate over each stage's share of ``--steps`` (or, without it, of ``--minutes``), LaneATT
+augmentation (affine + flip). The anchors
 kept (``--topk-anchors``) are the ones most often matched by the training lanes. Every
 ``--val-every`` steps the model is scored on the val split with the TuSimple metric; at the end the
 confidence threshold is tuned on val. Writes ``RUN/last.pt`` (resumable with ``--resume``),
@@ -35,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backbone", choices=["resnet34", "resnet18"], default="resnet34")
     p.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget of both stages")
     p.add_argument("--pretrain-share", type=float, default=0.35,
-                   help="share of --minutes spent pretraining (0 skips it)")
+                   help="share of --steps (or --minutes) spent pretraining (0 skips it)")
     p.add_argument("--pretrain-source", choices=SOURCES, default="dense")
     p.add_argument("--finetune-source", choices=SOURCES, default="densified")
     p.add_argument("--densifier", default=None,
@@ -271,7 +272,9 @@ def run(args) -> int:
                                                  shuffle=sampler is None, generator=g, drop_last=len(ds) >= args.batch)
             finished = False
             for x, y, _ in loader:
-                frac = min(1.0, (time.perf_counter() - t_stage0) / budget)
+                # cosine over the stage: by steps when --steps is given (reproducible), else by time
+                frac = (stage_step / max_steps if max_steps else
+                        min(1.0, (time.perf_counter() - t_stage0) / budget))
                 for grp in opt.param_groups:
                     grp["lr"] = args.lr * 0.5 * (1 + math.cos(math.pi * frac))
                 parts = train_step(model, opt, x, y, bf16=bf16, core=core)
@@ -284,7 +287,8 @@ def run(args) -> int:
                     torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
                     over = bool(flag.item())
                 if rank == 0:
-                    log.append({"step": step, "stage": name, **parts, "lr": opt.param_groups[0]["lr"]})
+                    log.append({"step": step, "stage": name, **parts, "lr": opt.param_groups[0]["lr"],
+                                "stage_seconds": round(stage_elapsed, 1)})
                     bar.n = int(min(total, sum(st[2] for st in stages[:stage_i]) + stage_elapsed))
                     bar.set_postfix(stage=name, loss=f"{parts['loss']:.3f}", pos=f"{parts['positives']:.0f}")
                     if (step % args.val_every == 0 or over) and stage_i == len(stages) - 1:
@@ -329,6 +333,15 @@ def run(args) -> int:
     return 0
 
 
+def training_seconds(log: list[dict]) -> float:
+    """Wall time of the optimisation steps in a run's log: the last ``stage_seconds`` of each stage."""
+    last: dict = {}
+    for r in log:
+        if "stage_seconds" in r:
+            last[r["stage"]] = r["stage_seconds"]
+    return float(sum(last.values()))
+
+
 def ship_weights(src, dst, notes: str = "") -> None:
     """Copy a lane checkpoint without optimizer state and log to ``dst`` and write its model card
     (``dst`` with ``.md``) from what the checkpoint records."""
@@ -352,7 +365,8 @@ def ship_weights(src, dst, notes: str = "") -> None:
              f"{cfg['topk_anchors']} anchors, confidence threshold {cfg['conf_threshold']}.", "",
              f"- trained: {ck.get('step', '?')} steps, stages {ck.get('stage_names')} on sources "
              f"{ck.get('sources')}, dataset `{ck.get('data')}`",
-             f"- training time: {sum(1 for r in log if 'loss' in r)} logged steps",
+             f"- training time: {training_seconds(log) / 60:.1f} min of optimisation steps "
+             f"(val scoring included, data loading not)",
              f"- val (TuSimple metric, 480 px): accuracy {v.get('accuracy', float('nan')):.4f}, "
              f"FDR {v.get('fdr', float('nan')):.4f}, FNR {v.get('fnr', float('nan')):.4f}",
              "- use: `superlidar lanes BAG --out DIR` (default weights), `superlidar bench lanes`"]
