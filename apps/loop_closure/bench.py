@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speeds", default="0.73,1.52", help="robot speeds in m/s (comma list)")
     parser.add_argument("--conditions", default="day,night,day-night", help="comma list")
     parser.add_argument("--methods", default="all", help="ours, isc, iris, sc (comma list) or all")
-    parser.add_argument("--duration", type=float, default=90.0, help="longest drive (s)")
+    parser.add_argument("--duration", type=float, default=90.0, help="out-and-back drives last at most this long (s); "
+                        "closed paths are driven one whole lap")
     parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"))
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary (default: shipped)")
     parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther "
@@ -46,14 +47,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Rerun recording of the first environment's night run")
 
 
-def closed_path(scene, offset: float = 1.0) -> np.ndarray:
-    """The scene's drive path, closed: itself if it already is, else out and back ``offset`` m to
-    the left of the way out (a thin racetrack). Reversing on the very same line would make the
-    drive turn 180 deg on the spot in one sweep (the smoothed path has a cusp there), which no
-    robot does and no LiDAR odometry follows."""
+def closed_path(scene, offset: float = 1.0, max_length: float | None = None) -> np.ndarray:
+    """The scene's drive path, closed: itself if it already is (one lap), else out and back
+    ``offset`` m to the left of the way out (a thin racetrack), the way out cut to
+    ``max_length / 2`` so that the drive comes back within its duration. Reversing on the very
+    same line would make the drive turn 180 deg on the spot in one sweep (the smoothed path has a
+    cusp there), which no robot does and no LiDAR odometry follows."""
     wp = np.asarray(scene.drive_path, dtype=float)
     if np.allclose(wp[0], wp[-1]):
         return wp
+    if max_length is not None:
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))]
+        half = 0.5 * max_length
+        if s[-1] > half:
+            k = int(np.searchsorted(s, half))
+            end = wp[k - 1] + (wp[k] - wp[k - 1]) * (half - s[k - 1]) / max(s[k] - s[k - 1], 1e-9)
+            wp = np.concatenate([wp[:k], end[None]])
     d = np.diff(wp, axis=0)
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
     seg_n = np.stack([-d[:, 1], d[:, 0]], 1)                   # left normal of each segment
@@ -64,21 +73,24 @@ def closed_path(scene, offset: float = 1.0) -> np.ndarray:
 
 
 def simulate(kind: str, seed: int, speed: float, condition: str, duration: float, cache: Path):
-    """(bag path, gt path) of one drive, simulated unless already in ``cache``."""
+    """(bag path, gt path) of one drive, simulated unless already in ``cache``. An out-and-back
+    drive fits in ``duration``; a closed path is driven for one whole lap, however long."""
     from superlidar.sim.cli import simulate_bag
     from superlidar.sim.drives import make_drive
     from superlidar.sim.scenes import make_scene
 
-    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}_loop"
+    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}_back"
     bag = cache / name
     gt = Path(str(bag) + ".gt.tum")
     if bag.exists() and gt.exists():
         return bag, gt
     scene = make_scene(kind, seed=1000 + seed)
     drive_seed = seed if condition == "day" else seed + 1     # the two drives differ a little
-    drive = make_drive(scene, "robot", speed=speed, seed=drive_seed, waypoints=closed_path(scene),
-                       n_stops=0)
-    dur = float(min(duration, drive.duration))
+    # 0.85: the turns and the start and stop are slower than the cruise speed
+    path = closed_path(scene, max_length=0.85 * speed * duration)
+    drive = make_drive(scene, "robot", speed=speed, seed=drive_seed, waypoints=path, n_stops=0)
+    closed = np.allclose(np.asarray(scene.drive_path)[0], np.asarray(scene.drive_path)[-1])
+    dur = float(drive.duration if closed else min(duration, drive.duration))
     simulate_bag(scene, seed=drive_seed, duration=dur, out=bag, condition=condition, drive=drive,
                  progress=True)
     return bag, gt
