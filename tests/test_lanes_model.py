@@ -84,9 +84,10 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "known gap (2026-12-12): after 200 steps the loss falls 47x and accuracy reaches 0.905, but "
-    "FDR is 0.375 and FNR 0.29 (> 0.2): duplicate/shifted detections survive decoding; see the "
-    "lane issue's closing note"))
+    "known gap (2026-12-14): after 200 steps the loss falls > 10x and the lanes are found, but "
+    "at this 192 px width TuSimple's tolerance is 3 px and one or two of the 7 lanes stay a few "
+    "px off (FDR/FNR 0.17 with 1 torch thread, 0.29-0.38 with 2): the test is at the edge of "
+    "its thresholds"))
 def test_tiny_model_overfits_a_few_images():
     torch.manual_seed(0)
     H, W = 96, 192                      # TuSimple threshold here: 20 * 192/1280 = 3 px / cos
