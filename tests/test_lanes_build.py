@@ -125,8 +125,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
 
 def test_bench_scores_a_dataset_split(tiny, tmp_path):
     out = tmp_path / "split.json"
+    figs = tmp_path / "figs"
     assert main(["bench", "lanes", "--data", str(tiny), "--split", "train", "--threads", "1",
-                 "--json", str(out)]) == 0
+                 "--json", str(out), "--figures", str(figs)]) == 0
+    pngs = sorted(figs.glob("train_*.png"))
+    assert pngs and all(p.stat().st_size > 1000 for p in pngs)
     rows = {r["scenario"]: r for r in json.loads(out.read_text())["runs"]}
     assert rows["all"]["frames"] == 2 and rows["1-lane road"]["frames"] == 2
     assert 0.0 <= rows["all"]["accuracy"] <= 1.0 and rows["all"]["fps"] > 0

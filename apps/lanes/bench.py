@@ -42,7 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
     p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
     p.add_argument("--figures", default=None,
-                   help="write every 10th frame of each scenario (labels white, detections in colour) here")
+                   help="write every 10th frame of each scenario (labels white, detections in colour) "
+                        "here; with --data, a day and a night grid of the split")
     p.add_argument("--fp32", action="store_true")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", default=None,
@@ -94,6 +95,43 @@ def split_groups(samples: list[dict]) -> dict[str, list[int]]:
     return {k: v for k, v in rows.items() if v}
 
 
+def write_split_figures(out: Path, split: str, inputs, dets, recs, samples, n: int = 6) -> list[Path]:
+    """``out/<split>_<day|night>.png``: ``n`` views of that condition spread over the split, the
+    network's input intensity (contrast-stretched) with the labels in white and the detections
+    in colour, stacked in two columns."""
+    import cv2
+    import numpy as np
+
+    from apps.lanes.replay import draw_lanes
+    from apps.lanes.tusimple import tusimple_to_points
+    from superlidar.io.atomic import atomic_path
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for cond in ("day", "night"):
+        idx = [i for i, s in enumerate(samples) if s.get("condition") == cond]
+        if not idx:
+            continue
+        pick = [idx[int(k)] for k in np.linspace(0, len(idx) - 1, min(n, len(idx)))]
+        tiles = []
+        for i in pick:
+            inten = np.asarray(inputs[i][0], np.float32)
+            gain = 1.0 / max(float(np.percentile(inten[inten > 0], 99)) if (inten > 0).any() else 1.0, 1e-3)
+            labels = [{"points": tusimple_to_points(l, recs[i]["h_samples"])} for l in recs[i]["lanes"]]
+            tile = draw_lanes(inten, dets[i], labels=labels, gain=gain)
+            cv2.putText(tile, recs[i]["raw_file"], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                        (255, 255, 0), 1, cv2.LINE_AA)
+            tiles.append(tile)
+        while len(tiles) % 2:
+            tiles.append(np.zeros_like(tiles[0]))
+        grid = np.concatenate([np.concatenate(tiles[k:k + 2], 1) for k in range(0, len(tiles), 2)], 0)
+        path = out / f"{split}_{cond}.png"
+        with atomic_path(path, suffix=".png") as tmp:
+            cv2.imwrite(str(tmp), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+        written.append(path)
+    return written
+
+
 def run_split(args) -> int:
     """TuSimple scores of the lane model on a dataset split, per condition / road / lane count;
     ``fps`` is the lane model's at batch 1 on these views."""
@@ -132,6 +170,8 @@ def run_split(args) -> int:
         sc = score_lanes([dets[i] for i in idx], [recs[i] for i in idx], model.cfg.img_w)
         runs.append({"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
                      "f1": sc.f1, "fps": fps, "frames": len(idx)})
+    if args.figures:
+        write_split_figures(Path(args.figures), args.split, inputs, dets, recs, samples)
     print(f"{args.split} split of {args.data} ({source}, {path.name})")
     print(f"{'rows':<13} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} frames")
     for r in runs:

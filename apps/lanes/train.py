@@ -342,9 +342,10 @@ def training_seconds(log: list[dict]) -> float:
     return float(sum(last.values()))
 
 
-def ship_weights(src, dst, notes: str = "") -> None:
+def ship_weights(src, dst, notes: str = "", half: bool = True) -> None:
     """Copy a lane checkpoint without optimizer state and log to ``dst`` and write its model card
-    (``dst`` with ``.md``) from what the checkpoint records."""
+    (``dst`` with ``.md``) from what the checkpoint records. ``half``: floating-point tensors
+    stored as float16 (half the size in the repository; they load into the float32 model)."""
     import torch
 
     from superlidar.io.atomic import atomic_path, write_text
@@ -355,6 +356,9 @@ def ship_weights(src, dst, notes: str = "") -> None:
     log = ck.get("log", [])
     keep = {k: ck[k] for k in ("arch", "config", "state_dict", "projection", "sources", "stage_names",
                                "step", "val", "val_tuned", "data") if k in ck}
+    if half:
+        keep["state_dict"] = {k: (v.half() if v.is_floating_point() else v)
+                              for k, v in keep["state_dict"].items()}
     with atomic_path(dst, suffix=".pt") as tmp:
         torch.save(keep, tmp)
     cfg = ck["config"]
