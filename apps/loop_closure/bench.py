@@ -181,6 +181,7 @@ def run(args) -> int:
                     rows.append(row)
                     results.append(res)
                     curves[f"{m} ({cond})"] = res.pr_curve
+                    row["pr_curve"] = np.round(res.pr_curve, 4).tolist()   # [score, P, R] rows
                     print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} TP {row['tp']} "
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
@@ -208,6 +209,7 @@ def run(args) -> int:
 
 
 def table(rows) -> str:
+    """The Markdown loop table (precision '-' where nothing was detected)."""
     def f(v, nd=3):
         return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
@@ -215,7 +217,7 @@ def table(rows) -> str:
              "ms/query | ATE odom m | ATE opt m |", "|" + "---|" * 13]
     for r in rows:
         lines.append(f"| {r['env']} | {r['condition']} | {r['speed']:.2f} | {r['method']} | {r['detected']} | "
-                     f"{f(r['tp'])} | {f(r['fp'])} | {f(r['precision'])} | {f(r['recall'])} | "
+                     f"{f(r['tp'])} | {f(r['fp'])} | {f(r['precision'] if r['detected'] else None)} | {f(r['recall'])} | "
                      f"{f(r['max_f1'])} | {f(r['ms_per_query'], 1)} | {f(r['ate_odometry'])} | "
                      f"{f(r['ate_optimized'])} |")
     return "\n".join(lines) + "\n"

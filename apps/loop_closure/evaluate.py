@@ -138,16 +138,25 @@ def plot_pr(curves: dict[str, np.ndarray], path, title: str = "") -> None:
 
     from superlidar.io.atomic import atomic_path
 
-    fig, ax = plt.subplots(figsize=(4.5, 4))
+    # one colour per method, one line style per condition ("method (condition)" labels)
+    colours = {"ours": "tab:red", "isc": "tab:blue", "iris": "tab:green", "sc": "tab:purple"}
+    styles = ["-", "--", ":", "-."]
+    conds: list[str] = []
+    fig, ax = plt.subplots(figsize=(6.5, 4))
     for label, c in curves.items():
-        if len(c):
-            ax.plot(c[:, 2], c[:, 1], label=label)
+        if not len(c):
+            continue
+        method, _, cond = label.partition(" (")
+        if cond not in conds:
+            conds.append(cond)
+        ax.plot(c[:, 2], c[:, 1], label=label, color=colours.get(method),
+                ls=styles[conds.index(cond) % len(styles)], lw=1.6, alpha=0.85)
     ax.set_xlabel("recall")
     ax.set_ylabel("precision")
     ax.set_xlim(0, 1.02)
-    ax.set_ylim(0, 1.02)
+    ax.set_ylim(0, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower left")
+    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
     with atomic_path(path, suffix=".png") as tmp:
