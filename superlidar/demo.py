@@ -85,7 +85,7 @@ def run(args) -> int:
     print("\n== simulate a robot loop through a plaza (night)", flush=True)
     t = time.perf_counter()
     loop_bag, loop_gt = simulate_loop("plaza", seed=3, speed=0.73, condition="night",
-                                      duration=loop_s, cache=out)
+                                      duration=loop_s, cache=out, whole_lap=False)
     timings["simulate loop"] = time.perf_counter() - t
 
     timings["densify"] = _stage("densify the street drive (panorama)", [

@@ -72,14 +72,16 @@ def closed_path(scene, offset: float = 1.0, max_length: float | None = None) -> 
     return np.concatenate([wp, back, wp[:1]])
 
 
-def simulate(kind: str, seed: int, speed: float, condition: str, duration: float, cache: Path):
+def simulate(kind: str, seed: int, speed: float, condition: str, duration: float, cache: Path,
+             whole_lap: bool = True):
     """(bag path, gt path) of one drive, simulated unless already in ``cache``. An out-and-back
-    drive fits in ``duration``; a closed path is driven for one whole lap, however long."""
+    drive fits in ``duration``; a closed path is driven for one whole lap, however long
+    (``whole_lap=False``: for ``duration`` at most)."""
     from superlidar.sim.cli import simulate_bag
     from superlidar.sim.drives import make_drive
     from superlidar.sim.scenes import make_scene
 
-    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}_back"
+    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}_back{'' if whole_lap else '_cut'}"
     bag = cache / name
     gt = Path(str(bag) + ".gt.tum")
     if bag.exists() and gt.exists():
@@ -90,7 +92,7 @@ def simulate(kind: str, seed: int, speed: float, condition: str, duration: float
     path = closed_path(scene, max_length=0.85 * speed * duration)
     drive = make_drive(scene, "robot", speed=speed, seed=drive_seed, waypoints=path, n_stops=0)
     closed = np.allclose(np.asarray(scene.drive_path)[0], np.asarray(scene.drive_path)[-1])
-    dur = float(drive.duration if closed else min(duration, drive.duration))
+    dur = float(drive.duration if closed and whole_lap else min(duration, drive.duration))
     simulate_bag(scene, seed=drive_seed, duration=dur, out=bag, condition=condition, drive=drive,
                  progress=True)
     return bag, gt
