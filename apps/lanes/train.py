@@ -113,8 +113,10 @@ def score_lanes(detections: list[list[dict]], records: list[dict], img_w: int):
 
 
 def _combined(s) -> float:
-    """One number to pick the best checkpoint: mean of accuracy, 1 - FDR and 1 - FNR."""
-    return (s.accuracy + (1 - s.fdr) + (1 - s.fnr)) / 3.0
+    """One number to pick the best checkpoint and the confidence threshold: the TuSimple F1
+    (the mean of accuracy, 1 - FDR and 1 - FNR would prefer a model that detects nothing, whose
+    FDR is 0, to a weak one that finds a few lanes)."""
+    return float(s.f1)
 
 
 def tune_confidence(model, inputs, records, thresholds=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8),
