@@ -1,7 +1,7 @@
 """Loop closure on the real revisits in ``../shared/data/real`` (issue 6: "report what happens").
 
 * BALM 2.0 real-world (Ouster OS0-64, with poses): the revisit of frames 113-115 by 174-176
-  (about 2.3 m apart, about 100 deg of yaw), against a place the drive never revisits (frames
+  (about 2.3 m apart, about 100 deg of rotation), against a place the drive never revisits (frames
   0-2, the start). Each group of frames is fused with its ground-truth poses into one keyframe
   (as the pipeline fuses 5 odometry-registered sweeps), projected to the 1380 x 240 panorama
   (the MID-360's field of view, which the shipped densifier knows; the OS0's rows outside it are
@@ -19,7 +19,6 @@ acceptance thresholds. Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -57,12 +56,8 @@ def balm_group(frames, poses, base: Path):
     return scans, [poses[f] for f in frames]
 
 
-def rotation_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
 def compare(kq, kc, gt_cand_T_query, baselines, thresholds):
-    from apps.loop_closure.check import CheckConfig, register
+    from apps.loop_closure.check import CheckConfig, register, rotation_deg
     from apps.loop_closure.verify import verify
 
     v = verify(kq.features, kc.features)
@@ -77,7 +72,7 @@ def compare(kq, kc, gt_cand_T_query, baselines, thresholds):
             if T is not None and gt_cand_T_query is not None:
                 E = np.linalg.inv(gt_cand_T_query) @ T
                 row[f"{name}_error_m"] = round(float(np.linalg.norm(E[:3, 3])), 3)
-                row[f"{name}_error_deg"] = round(rotation_deg(E[:3, :3]), 2)
+                row[f"{name}_error_deg"] = round(rotation_deg(E), 2)
     for name, m in baselines.items():
         s, _ = m.similarity(kq.descriptors[name], kc.descriptors[name])
         row[name] = round(float(s), 4)
@@ -95,6 +90,7 @@ def main(argv=None) -> int:
 
     cv2.setNumThreads(1)
     torch.set_num_threads(2)
+    from apps.loop_closure.check import rotation_deg
     from apps.loop_closure.detect import DetectConfig
     from apps.loop_closure.experiment import make_baselines
     from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
@@ -126,7 +122,7 @@ def main(argv=None) -> int:
         gt = np.linalg.inv(world[c]) @ world[q]
         r = {"data": "BALM OS0-64", "query": q, "candidate": c, "pair": what,
              "gt_distance_m": round(float(np.linalg.norm(gt[:3, 3])), 2),
-             "gt_yaw_deg": round(rotation_deg(gt[:3, :3]), 1),
+             "gt_rotation_deg": round(rotation_deg(gt), 1),
              **compare(kf[q], kf[c], gt, baselines, thresholds)}
         rows.append(r)
 
@@ -136,10 +132,10 @@ def main(argv=None) -> int:
         s = read_point_file(lv / f"{name}.pcd")
         kl[name] = keyframe([Scan(s.xyz, s.intensity, None, 0.0)], [np.eye(4)])
     rows.append({"data": "G3Reg Livox Horizon", "query": "source", "candidate": "target",
-                 "pair": "same place (no ground truth)", "gt_distance_m": None, "gt_yaw_deg": None,
+                 "pair": "same place (no ground truth)", "gt_distance_m": None, "gt_rotation_deg": None,
                  **compare(kl["source"], kl["target"], None, baselines, thresholds)})
 
-    cols = ["data", "pair", "gt_distance_m", "gt_yaw_deg", "matches", "inliers", "verified",
+    cols = ["data", "pair", "gt_distance_m", "gt_rotation_deg", "matches", "inliers", "verified",
             "registered", "pnp_error_m", "pnp_error_deg", "isc", "iris", "sc"]
     print(f"densifier: {args.densifier}; thresholds: isc > {thresholds['isc']}, iris > "
           f"{thresholds['iris']}, sc > {thresholds['sc']}")

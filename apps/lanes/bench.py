@@ -135,35 +135,26 @@ def write_split_figures(out: Path, split: str, inputs, dets, recs, samples, n: i
 def run_split(args) -> int:
     """TuSimple scores of the lane model on a dataset split, per condition / road / lane count;
     ``fps`` is the lane model's at batch 1 on these views."""
-    import time
-
     import numpy as np
     import torch
 
     from apps.lanes import data as D
-    from apps.lanes.model import load_checkpoint
-    from apps.lanes.replay import WEIGHTS
+    from apps.lanes.replay import LanePipeline
     from apps.lanes.train import score_lanes
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    path = Path(args.weights) if args.weights else WEIGHTS
-    model, ck = load_checkpoint(path)
-    model.fuse_for_inference().to(memory_format=torch.channels_last)
-    source = args.source or (ck.get("sources") or ["densified"])[-1]
-    dens = D.load_densifier(args.densifier) if source.startswith("densified") else None
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32)
+    model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
-    inputs, _, recs = D.load_split(args.data, args.split, source, dens)
+    inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
     by_id = {s["id"]: s for s in man["samples"]}
     samples = [by_id[r["raw_file"]] for r in recs]
     dets, times = [], []
-    for i in range(len(inputs)):
-        x = torch.from_numpy(np.asarray(inputs[i:i + 1], np.float32)).contiguous(memory_format=torch.channels_last)
-        t = time.perf_counter()
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=not args.fp32):
-            out = model(x)
-        dets += model.decode(out)
-        times.append(time.perf_counter() - t)
+    for x in inputs:
+        lanes, ms = pipe.detect_encoded(x)
+        dets.append(lanes)
+        times.append(ms / 1000.0)
     fps = 1.0 / float(np.mean(times))
     runs = []
     for name, idx in split_groups(samples).items():

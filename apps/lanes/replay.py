@@ -85,6 +85,7 @@ class LanePipeline:
         if not path.is_file():
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
                              " or pass --weights")
+        self.path = path
         self.model, ck = load_checkpoint(path)
         self.model.fuse_for_inference().to(memory_format=torch.channels_last)
         self.rig = rig_from_projection(ck.get("projection"))
@@ -103,15 +104,22 @@ class LanePipeline:
                 else load_densifier(densifier)
 
     def detect(self, intensity: np.ndarray, depth: np.ndarray) -> tuple[list, float]:
-        """Lanes of one view (intensity [0, 1], depth m) and the lane-model time in ms."""
-        import torch
-
+        """Lanes of one view (intensity [0, 1], depth m) and the lane-model time in ms (the
+        input encoding included)."""
         from apps.lanes.model import encode_input
 
         t = time.perf_counter()
-        x = torch.from_numpy(encode_input(intensity, depth))[None].contiguous(memory_format=torch.channels_last)
+        lanes, _ = self.detect_encoded(encode_input(intensity, depth))
+        return lanes, 1000 * (time.perf_counter() - t)
+
+    def detect_encoded(self, x: np.ndarray) -> tuple[list, float]:
+        """Lanes of one encoded (2, H, W) network input and the lane-model time in ms."""
+        import torch
+
+        t = time.perf_counter()
+        xt = torch.from_numpy(np.asarray(x, np.float32))[None].contiguous(memory_format=torch.channels_last)
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            out = self.model(x)
+            out = self.model(xt)
         lanes = self.model.decode(out, conf_threshold=self.conf)[0]
         return lanes, 1000 * (time.perf_counter() - t)
 

@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Rerun recording of the first environment's night run")
 
 
+def is_closed(path) -> bool:
+    """Whether a drive path ends where it starts (a lap) rather than at another place."""
+    wp = np.asarray(path, dtype=float)
+    return bool(np.allclose(wp[0], wp[-1]))
+
+
 def closed_path(scene, offset: float = 1.0, max_length: float | None = None) -> np.ndarray:
     """The scene's drive path, closed: itself if it already is (one lap), else out and back
     ``offset`` m to the left of the way out (a thin racetrack), the way out cut to
@@ -54,7 +60,7 @@ def closed_path(scene, offset: float = 1.0, max_length: float | None = None) -> 
     same line would make the drive turn 180 deg on the spot in one sweep (the smoothed path has a
     cusp there), which no robot does and no LiDAR odometry follows."""
     wp = np.asarray(scene.drive_path, dtype=float)
-    if np.allclose(wp[0], wp[-1]):
+    if is_closed(wp):
         return wp
     if max_length is not None:
         s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))]
@@ -91,8 +97,8 @@ def simulate(kind: str, seed: int, speed: float, condition: str, duration: float
     # 0.85: the turns and the start and stop are slower than the cruise speed
     path = closed_path(scene, max_length=0.85 * speed * duration)
     drive = make_drive(scene, "robot", speed=speed, seed=drive_seed, waypoints=path, n_stops=0)
-    closed = np.allclose(np.asarray(scene.drive_path)[0], np.asarray(scene.drive_path)[-1])
-    dur = float(drive.duration if closed and whole_lap else min(duration, drive.duration))
+    dur = float(drive.duration if is_closed(scene.drive_path) and whole_lap
+                else min(duration, drive.duration))
     simulate_bag(scene, seed=drive_seed, duration=dur, out=bag, condition=condition, drive=drive,
                  progress=True)
     return bag, gt
