@@ -358,6 +358,10 @@ def run(args) -> int:
                 vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
                 history.append({"step": step, **vs})
                 checkpoint(step, vs, final=step == steps)
+                if bar.disable and not args.no_progress:  # no terminal (a log file): one line per check
+                    print(f"step {step}/{steps}: train loss {ema:.4f}, val loss {vs['val']:.4f}, "
+                          f"val PSNR(L2) {vs.get('val_psnr_l2', float('nan')):.2f} dB, "
+                          f"{time.perf_counter() - t_start:.0f} s", flush=True)
             last_ckpt = step
             if world > 1:
                 dist.barrier()

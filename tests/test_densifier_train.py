@@ -131,6 +131,16 @@ def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
     assert (part / "best.pt").exists() and (part / "curve.png").stat().st_size > 1000
 
 
+def test_log_file_gets_one_progress_line_per_check(tiny, tmp_path, capsys):
+    """Without a terminal (nohup, CI) the progress bar is off; each validation prints one line."""
+    argv = [a for a in _train_cmd(tiny, tmp_path / "run", "--steps", "4", "--ckpt-every", "2")[3:]
+            if a != "--no-progress"]
+    assert _run_training(argv) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("step ")]
+    assert [ln.split(":")[0] for ln in lines] == ["step 2/4", "step 4/4"], lines
+    assert all("val PSNR(L2)" in ln and " dB" in ln for ln in lines)
+
+
 def test_two_process_ddp_run(tiny, tmp_path):
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
