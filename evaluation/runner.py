@@ -278,6 +278,17 @@ def prepare_static(args):
     return data, samples, methods, notes
 
 
+def checkpoint_summary(ck: dict) -> str:
+    """What a learned row was trained with, so rows trained for different lengths are not
+    compared blindly: e.g. ``step 1100 of 3000, motion augmentation on``."""
+    train = ck.get("train") or {}
+    steps = train.get("steps")
+    text = f"step {ck.get('step', '?')}" + (f" of {steps}" if steps else "")
+    if "augment" in train:
+        text += ", motion augmentation " + ("on" if train["augment"] else "off")
+    return text
+
+
 def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_label: str,
                  notes: list[str], bf16: bool = False) -> list[Method]:
     """The methods asked for that can run; a learned one without its checkpoint is skipped with a
@@ -303,6 +314,7 @@ def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_lab
             model, ck = load_checkpoint(path, device)
             if ck.get("mode") not in (None, mode):
                 notes.append(f"{name}: checkpoint {path.name} was trained for mode {ck.get('mode')!r}")
+            notes.append(f"{name}: {path.name}, {checkpoint_summary(ck)}")
             dev = device_name(device, cpu_label) + (", bf16" if bf16 else "")
             out.append(Method(key, name, torch_runner(model, device, bf16), dev, ck.get("arch"), path))
     return out

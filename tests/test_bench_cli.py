@@ -112,6 +112,7 @@ def test_bench_densify_end_to_end(tiny, tmp_path, capsys):
     # the released net has a compensated output: rows against the true reflectance
     assert any(r["target"] == "reflectance" and "L3" in r["method"] for r in res["rows"])
     assert any("pNCNN: skipped" in n for n in res["notes"])
+    assert "Sparse-to-Dense: densifier_s2d_pano.pt, step 0" in res["notes"]   # what each row was trained for
     assert "| Method |" in md.read_text() and "IP-basic (fast)" in out
     import matplotlib.image as mpimg
     img = mpimg.imread(fig / "fig8_pano.png")
