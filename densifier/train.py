@@ -313,6 +313,15 @@ def run(args) -> int:
             plot_curve(out_dir / "curve.png", history)
             last_plot[0] = time.perf_counter()
 
+    def validate_and_save(step: int, final: bool) -> None:
+        vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
+        history.append({"step": step, **vs})
+        checkpoint(step, vs, final=final)
+        if bar.disable and not args.no_progress:  # no terminal (a log file): one line per check
+            print(f"step {step}/{steps}: train loss {ema:.4f}, val loss {vs['val']:.4f}, "
+                  f"val PSNR(L2) {vs.get('val_psnr_l2', float('nan')):.2f} dB, "
+                  f"{time.perf_counter() - t_start:.0f} s", flush=True)
+
     step = start
     last_ckpt = start
     while step < steps:
@@ -355,20 +364,12 @@ def run(args) -> int:
             history.append({"step": step, "train": ema, "lr": lr})
         if step % args.ckpt_every == 0 or step == steps:
             if main:
-                vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
-                history.append({"step": step, **vs})
-                checkpoint(step, vs, final=step == steps)
-                if bar.disable and not args.no_progress:  # no terminal (a log file): one line per check
-                    print(f"step {step}/{steps}: train loss {ema:.4f}, val loss {vs['val']:.4f}, "
-                          f"val PSNR(L2) {vs.get('val_psnr_l2', float('nan')):.2f} dB, "
-                          f"{time.perf_counter() - t_start:.0f} s", flush=True)
+                validate_and_save(step, final=step == steps)
             last_ckpt = step
             if world > 1:
                 dist.barrier()
     if main and step != last_ckpt:
-        vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
-        history.append({"step": step, **vs})
-        checkpoint(step, vs, final=True)
+        validate_and_save(step, final=True)
     elif main and step == last_ckpt and step != steps:
         plot_curve(out_dir / "curve.png", history)
     bar.close()
