@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None,
                    help="optimizer steps (default 3000, or unlimited with --minutes)")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget; stops cleanly")
+    p.add_argument("--stop-at", type=int, default=None,
+                   help="stop after this step (with a checkpoint), keeping the --steps learning-rate "
+                        "schedule: equal-training comparisons, or a run split over sessions (--resume)")
     p.add_argument("--batch", type=int, default=2, help="samples per step and process")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
@@ -196,6 +199,8 @@ def run(args) -> int:
     from densifier.model import eta_constants
     from densifier.registry import ARCHS, build_model, default_kwargs
 
+    if args.stop_at is not None and args.stop_at < 1:
+        raise InputError(f"--stop-at must be >= 1, got {args.stop_at}")
     if args.arch not in ARCHS:
         raise InputError(f"unknown --arch {args.arch!r}; choose one of {', '.join(ARCHS)}")
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -324,7 +329,8 @@ def run(args) -> int:
 
     step = start
     last_ckpt = start
-    while step < steps:
+    stop_at = steps if args.stop_at is None else min(steps, args.stop_at)
+    while step < stop_at:
         frac = None
         stop = False
         if budget is not None:
