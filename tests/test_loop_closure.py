@@ -18,7 +18,7 @@ from apps.loop_closure.pose_graph import PoseGraphConfig, optimize_trajectory
 from apps.loop_closure.scan_context import ScanContext
 from apps.loop_closure.synthetic import BoxRoom, pose
 from apps.loop_closure.verify import bearing_angles, p3p_bearings, verify
-from apps.loop_closure.vocabulary import train_vocabulary
+from apps.loop_closure.vocabulary import Vocabulary, train_vocabulary
 
 
 def _pose_error(T_est, T_true):
@@ -138,6 +138,25 @@ def test_isc_iris_sc_prefer_the_revisit():
     isc = ISC()
     _, shift = isc.similarity(isc.describe(*revisit), isc.describe(*a))
     assert min(abs(shift - 10), abs(shift - 50)) <= 1
+
+
+def test_vocabulary_descends_to_the_nearest_child_by_hamming_distance():
+    """A hand-made two-level tree: root -> A (all zeros), B (all ones); A -> words 0 (zeros),
+    1 (first 64 bits set); B -> words 2 (ones), 3 (last 64 bits clear). Each descriptor's word
+    follows from counting bits by hand."""
+    z, o = np.zeros(32, np.uint8), np.full(32, 255, np.uint8)
+    first64, last64_clear = z.copy(), o.copy()
+    first64[:8], last64_clear[24:] = 255, 0
+    nodes = np.stack([z, o, z, first64, o, last64_clear])          # A, B, w0, w1, w2, w3
+    children = np.array([[2, 3], [4, 5], [-1, -1], [-1, -1], [-1, -1], [-1, -1], [0, 1]])
+    voc = Vocabulary(nodes, children, np.array([-1, -1, 0, 1, 2, 3]), np.ones(4, np.float32), {})
+    q = np.zeros((4, 32), np.uint8)
+    q[1, :6] = 255          # 48 bits set: A (48 < 208), then w1 (16 from it vs 48 from w0)
+    q[2, :20] = 255         # 160 bits set: B (96 < 160), then w3 (32 vs 96 from w2)
+    q[3, :] = 255
+    q[3, 0] = 0             # 248 bits: B (8 < 248), then w2 (8 vs 72 from w3)
+    assert voc.quantize(q).tolist() == [0, 1, 3, 2]
+    assert voc.quantize(np.zeros((0, 32), np.uint8)).shape == (0,)
 
 
 def test_bow_query_finds_the_revisit_outside_the_exclusion_window(extractor):

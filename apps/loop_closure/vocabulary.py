@@ -30,6 +30,14 @@ def unpack(desc: np.ndarray) -> np.ndarray:
     return np.unpackbits(np.asarray(desc, dtype=np.uint8), axis=1).astype(np.float32)
 
 
+def _as_words64(desc: np.ndarray) -> np.ndarray:
+    """(N, 32) uint8 descriptors viewed as (N, 4) uint64 words (for XOR + popcount)."""
+    d = np.ascontiguousarray(desc, dtype=np.uint8)
+    if d.ndim != 2 or d.shape[1] != 32:
+        raise ValueError(f"ORB descriptors must be (N, 32) uint8, got {d.shape}")
+    return d.view(np.uint64)
+
+
 @dataclass
 class Vocabulary:
     """A vocabulary tree: ``nodes`` (M, 32) uint8 binary centroids of every tree node,
@@ -43,8 +51,7 @@ class Vocabulary:
     info: dict
 
     def __post_init__(self):
-        self._bits = unpack(self.nodes)                  # (M, 256)
-        self._pop = self._bits.sum(1)
+        self._nodes64 = _as_words64(self.nodes)          # (M, 4) uint64: 256 bits per node
 
     @property
     def size(self) -> int:
@@ -57,12 +64,12 @@ class Vocabulary:
         return self.nodes[leaf[np.argsort(self.word_of[leaf])]]
 
     def quantize(self, desc: np.ndarray) -> np.ndarray:
-        """Word id of each descriptor, (N,) int64, by descending the tree."""
+        """Word id of each descriptor, (N,) int64, by descending the tree to the child of least
+        Hamming distance at each level (XOR + popcount on 64-bit words; ties: the first child)."""
         n = len(desc)
         if n == 0:
             return np.zeros(0, np.int64)
-        d = unpack(desc)
-        dpop = d.sum(1)
+        q = _as_words64(desc)
         node = np.full(n, len(self.nodes), np.int64)     # the root
         out = np.full(n, -1, np.int64)
         active = np.arange(n)
@@ -70,9 +77,9 @@ class Vocabulary:
             ch = self.children[node[active]]             # (n_a, B)
             valid = ch >= 0
             chs = np.where(valid, ch, 0)
-            ham = dpop[active, None] + self._pop[chs] - 2.0 * np.einsum(
-                "nj,nbj->nb", d[active], self._bits[chs])
-            ham[~valid] = np.inf
+            bits = np.bitwise_count(self._nodes64[chs] ^ q[active, None])   # (n_a, B, 4) uint8
+            ham = bits[..., 0].astype(np.int32) + bits[..., 1] + bits[..., 2] + bits[..., 3]
+            ham[~valid] = 257
             best = chs[np.arange(len(active)), np.argmin(ham, axis=1)]
             node[active] = best
             leaf = self.word_of[best] >= 0
