@@ -17,7 +17,9 @@ with the asphalt beside it (the median of the pixels 8-12 px left and right on t
 
 A lane model can only place a lane within TuSimple's 7.5 px where the paint shows (or where the
 road's layout implies it). An ``ip-basic`` row scores IP-basic (fast) run on the same 5-sweep
-input, for comparison. The figure stacks the views of one sample, each as it is and with its labels in red.
+input, for comparison, and with ``--densifier W`` rows ``other`` / ``other-l2`` the L3 / L2 of
+the views-densifier weights ``W`` run on it (to check new weights before rebuilding the lane
+dataset). The figure stacks the views of one sample, each as it is and with its labels in red.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def line_vs_asphalt(img: np.ndarray, x: float, y: int, valid: np.ndarray | None)
     return line, float(np.median(img[y, side]))
 
 
-def measure(data: Path, split: str, min_contrast: float) -> dict:
+def measure(data: Path, split: str, min_contrast: float, densifier_path: str | None = None) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from apps.lanes import data as D
     from densifier.baselines.ip_basic import ip_basic
@@ -61,14 +63,19 @@ def measure(data: Path, split: str, min_contrast: float) -> dict:
     man = D.read_manifest(data)
     by_id = {s["id"]: s for s in man["samples"]}
     recs = D.lane_records(data, split)
+    other = D.load_densifier(densifier_path) if densifier_path else None
+    extra = ["ip-basic"] + (["other", "other-l2"] if other is not None else [])
     acc = {name: {"points": 0, "covered": 0, "visible": 0, "diffs": [], "ratios": []}
-           for name in [v[0] for v in VIEWS] + ["ip-basic"]}
+           for name in [v[0] for v in VIEWS] + extra}
     for r in recs:
         with np.load(data / by_id[r["raw_file"]]["path"]) as z:
             imgs = {name: np.nan_to_num(z[key].astype(np.float32)) for name, key in VIEWS if key in z.files}
             ret = z["fused_5_depth"] > 0 if "fused_5_depth" in z.files else None
             if ret is not None:   # the classical fill of the same input, for comparison
                 imgs["ip-basic"] = ip_basic(imgs["fused_5"], z["fused_5_depth"])[0]
+            if other is not None:  # other views-densifier weights, run on the same input
+                d = other.densify(imgs["fused_5"], z["fused_5_depth"])
+                imgs["other"], imgs["other-l2"] = d.intensity, d.raw_intensity
         for lane in r["lanes"]:
             for x, y in zip(lane, r["h_samples"]):
                 if x < 0:
@@ -138,12 +145,14 @@ def main(argv=None) -> int:
     ap.add_argument("--min-contrast", type=float, default=0.05)
     ap.add_argument("--figure", type=Path, default=None, help="write the views of one sample here")
     ap.add_argument("--sample", default=None, help="sample id for --figure (default: the first)")
+    ap.add_argument("--densifier", default=None,
+                    help="also score these views-densifier weights, run on the 5-sweep input")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if not (args.data / "manifest.json").exists():
         print(f"lanes_visibility: no lane dataset at {args.data} (no manifest.json)", file=sys.stderr)
         return 2
-    res = measure(args.data, args.split, args.min_contrast)
+    res = measure(args.data, args.split, args.min_contrast, args.densifier)
     print(f"{res['split']} split of {res['data']}: {res['images']} images; line vs asphalt 8-12 px beside it")
     print("| view | label points | coverage | visible (> %.2f) | median line - asphalt | median line / asphalt |"
           % args.min_contrast)
