@@ -156,3 +156,27 @@ def test_pncnn_normalized_conv_by_hand():
     xo, co = nc(x, c)
     assert xo[0, 0, 1, 1].item() == pytest.approx((2 * 1 + 5 * 3) / 4)
     assert co[0, 0, 1, 1].item() == pytest.approx(4 / 9)
+
+
+def test_pncnn_intensity_is_not_averaged_with_depth():
+    """With the biases zeroed, a constant intensity comes out as that constant (a normalized
+    convolution of a constant is the constant) whatever the depths: they are never mixed."""
+    from densifier.baselines.pncnn import NConv2d, PNCNN
+
+    torch.manual_seed(0)
+    m = PNCNN(width=4).eval()
+    with torch.no_grad():
+        for mod in m.modules():
+            if isinstance(mod, NConv2d):
+                mod.bias.zero_()
+    g = torch.Generator().manual_seed(1)
+    mask = (torch.rand(1, 1, 32, 48, generator=g) < 0.3).float()
+    inten = 0.3 * mask
+    outs = []
+    for scale in (5.0, 40.0):
+        depth = mask * (1.0 + scale * torch.rand(1, 1, 32, 48, generator=g))
+        with torch.no_grad():
+            outs.append(m(inten, depth)["intensity"])
+    for o in outs:
+        assert torch.allclose(o, torch.full_like(o, 0.3), atol=1e-5)
+    assert torch.allclose(outs[0], outs[1], atol=1e-6)

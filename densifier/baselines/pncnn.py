@@ -10,7 +10,8 @@ with non-negative weights ``W = softplus(V, beta=10)``. Downsampling keeps, in e
 the sample of highest confidence (its data value follows its argmax) and divides the confidence by
 4; upsampling is nearest. The network is the NConv U-Net (5 x 5 nconvs at four scales with the
 second and third reused at the coarse scales, 3 x 3 nconvs after each skip concatenation, a 1 x 1
-nconv out), fed by an input-confidence estimator (a small U-Net, softplus) and followed by an
+nconv out), one for the intensity and one for the depth (pNCNN completes depth alone; a shared
+normalized convolution would average intensities with depths), fed by an input-confidence estimator (a small U-Net, softplus) and followed by an
 output-confidence estimator on the propagated confidence (pNCNN's second network).
 Inputs are (intensity, depth / 50 m); the input confidence is the estimator's output times the
 return mask (no return = no confidence). :meth:`PNCNN.prob_loss` is pNCNN's training loss
@@ -119,7 +120,10 @@ class PNCNN(nn.Module):
         super().__init__()
         self.circular, self.depth_scale = circular, float(depth_scale)
         self.conf_in = ConfidenceUNet(3, 1, width)
-        self.nconv = NConvUNet(2, 2, channels)
+        # one NConv U-Net per modality: a normalized convolution is a weighted average of its
+        # inputs, so a shared one would average intensities with depths
+        self.nconv_intensity = NConvUNet(1, 1, channels)
+        self.nconv_depth = NConvUNet(1, 1, channels)
         self.conf_out = ConfidenceUNet(2, 1, width)
 
     def forward(self, intensity: torch.Tensor, depth: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -127,9 +131,10 @@ class PNCNN(nn.Module):
         mask = (depth > 0).to(depth.dtype)
         x, hw = pad_to(torch.cat([intensity, depth / self.depth_scale, mask], 1), circular=self.circular)
         c0 = self.conf_in(x) * x[:, 2:3]
-        xo, co = self.nconv(x[:, :2], c0.expand(-1, 2, -1, -1))
-        conf = self.conf_out(co)
-        return {"intensity": crop(xo[:, :1], hw), "depth": crop(xo[:, 1:2], hw) * self.depth_scale,
+        xi, ci = self.nconv_intensity(x[:, :1], c0)
+        xd, cd = self.nconv_depth(x[:, 1:2], c0)
+        conf = self.conf_out(torch.cat([ci, cd], 1))
+        return {"intensity": crop(xi, hw), "depth": crop(xd, hw) * self.depth_scale,
                 "confidence": crop(conf, hw)}
 
     def prob_loss(self, out: dict[str, torch.Tensor], intensity: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
