@@ -55,20 +55,25 @@ def line_vs_asphalt(img: np.ndarray, x: float, y: int, valid: np.ndarray | None)
     return line, float(np.median(img[y, side]))
 
 
+def split_records(data: Path, split: str) -> tuple[list[dict], dict[str, Path]]:
+    """The split's label records and each labelled sample's npz path."""
+    from apps.lanes import data as D
+
+    samples = D.read_manifest(data)["samples"]
+    return D.lane_records(data, split), {s["id"]: data / s["path"] for s in samples}
+
+
 def measure(data: Path, split: str, min_contrast: float, densifier_path: str | None = None) -> dict:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from apps.lanes import data as D
     from densifier.baselines.ip_basic import ip_basic
 
-    man = D.read_manifest(data)
-    by_id = {s["id"]: s for s in man["samples"]}
-    recs = D.lane_records(data, split)
+    recs, path_of = split_records(data, split)
     other = D.load_densifier(densifier_path) if densifier_path else None
     extra = ["ip-basic"] + (["other", "other-l2"] if other is not None else [])
     acc = {name: {"points": 0, "covered": 0, "visible": 0, "diffs": [], "ratios": []}
            for name in [v[0] for v in VIEWS] + extra}
     for r in recs:
-        with np.load(data / by_id[r["raw_file"]]["path"]) as z:
+        with np.load(path_of[r["raw_file"]]) as z:
             imgs = {name: np.nan_to_num(z[key].astype(np.float32)) for name, key in VIEWS if key in z.files}
             ret = z["fused_5_depth"] > 0 if "fused_5_depth" in z.files else None
             if ret is not None:   # the classical fill of the same input, for comparison
@@ -107,17 +112,14 @@ def measure(data: Path, split: str, min_contrast: float, densifier_path: str | N
 def figure(data: Path, split: str, out: Path, sample: str | None) -> str:
     import cv2
 
-    from apps.lanes import data as D
     from superlidar.io.atomic import atomic_path
 
-    man = D.read_manifest(data)
-    by_id = {s["id"]: s for s in man["samples"]}
-    recs = D.lane_records(data, split)
+    recs, path_of = split_records(data, split)
     r = next((x for x in recs if x["raw_file"] == sample), None) if sample else recs[0]
     if r is None:
         raise SystemExit(f"lanes_visibility: no sample {sample!r} in the {split} split")
     tiles = []
-    with np.load(data / by_id[r["raw_file"]]["path"]) as z:
+    with np.load(path_of[r["raw_file"]]) as z:
         for name, key in VIEWS:
             if key not in z.files:
                 continue
@@ -149,6 +151,7 @@ def main(argv=None) -> int:
                     help="also score these views-densifier weights, run on the 5-sweep input")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     if not (args.data / "manifest.json").exists():
         print(f"lanes_visibility: no lane dataset at {args.data} (no manifest.json)", file=sys.stderr)
         return 2

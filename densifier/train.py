@@ -281,9 +281,10 @@ def run(args) -> int:
     steps = args.steps if args.steps is not None else (10 ** 9 if args.minutes else 3000)
     if resume_ckpt is not None and args.steps is None:
         steps = int(resume_ckpt.get("train", {}).get("steps", steps))
+    stop_at = steps if args.stop_at is None else min(steps, args.stop_at)
     budget = args.minutes * 60.0 if args.minutes else None
     t_start = time.perf_counter()
-    bar = tqdm(total=None if budget and args.steps is None else steps, initial=start,
+    bar = tqdm(total=None if budget and args.steps is None else stop_at, initial=start,
                disable=True if (not main or args.no_progress) else None, desc=f"train {arch}/{args.mode}",
                dynamic_ncols=True)
     ema = None
@@ -329,7 +330,6 @@ def run(args) -> int:
 
     step = start
     last_ckpt = start
-    stop_at = steps if args.stop_at is None else min(steps, args.stop_at)
     while step < stop_at:
         frac = None
         stop = False

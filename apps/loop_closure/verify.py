@@ -79,13 +79,6 @@ class Verification:
         return int(len(self.inliers))
 
 
-def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
-    """(Na, Nb) Hamming distances of packed binary descriptors, ``|a| + |b| - 2 <a, b>`` on bits."""
-    A = np.unpackbits(np.asarray(desc_a, np.uint8), axis=1).astype(np.float32)
-    B = np.unpackbits(np.asarray(desc_b, np.uint8), axis=1).astype(np.float32)
-    return A.sum(1)[:, None] + B.sum(1)[None] - 2.0 * (A @ B.T)
-
-
 def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
     """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check
     (OpenCV ``batchDistance``: the two nearest per query, the nearest per candidate)."""

@@ -11,8 +11,9 @@ the sample of highest confidence (its data value follows its argmax) and divides
 4; upsampling is nearest. The network is the NConv U-Net (5 x 5 nconvs at four scales with the
 second and third reused at the coarse scales, 3 x 3 nconvs after each skip concatenation, a 1 x 1
 nconv out), one for the intensity and one for the depth (pNCNN completes depth alone; a shared
-normalized convolution would average intensities with depths), fed by an input-confidence estimator (a small U-Net, softplus) and followed by an
-output-confidence estimator on the propagated confidence (pNCNN's second network).
+normalized convolution would average intensities with depths), fed by an input-confidence
+estimator (a small U-Net, softplus) and followed by an output-confidence estimator on the
+propagated confidences (pNCNN's second network).
 Inputs are (intensity, depth / 50 m); the input confidence is the estimator's output times the
 return mask (no return = no confidence). :meth:`PNCNN.prob_loss` is pNCNN's training loss
 ``mean(c (t - mu)^2 - log c)`` over the valid target pixels.
