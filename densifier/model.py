@@ -369,6 +369,20 @@ def unit_bearings(geometry: str, height: int, width: int, fov_up_deg: float = 52
 # the network
 
 
+def measured_passthrough(intensity, depth, L2, D2, gate_logits):
+    """Blend the measured returns into the network's prediction: ``L2 = g_I L1 + (1 - g_I) L2_net``
+    and ``D2 = g_D D1 + (1 - g_D) D2_net`` with per-pixel gates ``g = sigmoid(logit)`` where the
+    input has a return (``D1 > 0``) and 0 elsewhere. A U-Net that regresses every pixel smooths
+    away thin bright structures (lane paint is 1-3 px wide in a 480 px view); the gate lets a
+    measured return through unchanged where the network trusts it (the mask that normalized
+    convolution, pNCNN, propagates explicitly), and lets it learn to reject returns that motion
+    or occlusion has misplaced."""
+    valid = (depth > 0).to(L2.dtype)
+    g = torch.sigmoid(gate_logits.float()) * valid
+    g_i, g_d = g[:, 0:1], g[:, 1:2]
+    return g_i * intensity.float() + (1 - g_i) * L2, g_d * depth.float() + (1 - g_d) * D2
+
+
 class SuperDensifier(nn.Module):
     """U-Net + AFM + DCM (paper Sec. III-C). ``forward(intensity, depth) -> dict`` with
     ``"intensity"`` (L2), ``"depth"`` (D2, metres) and, with the DCM, ``"compensated"`` (L3). ``width`` is the first block's channel count (then 2x, 4x, 8x).
@@ -381,9 +395,11 @@ class SuperDensifier(nn.Module):
                  geometry: str = "pano", fov_up_deg: float = 52.0, fov_down_deg: float = -7.0,
                  hfov_deg: float = 90.0, depth_scale: float = DEPTH_SCALE, afm_rates=(1, 2, 4, 6),
                  dcm_hidden: int = 16, cos_min: float = 0.1, eta_params: dict | None = None,
-                 normal_stride: int = 4, dcm_param: str = "exp", l3_bound: str = "soft"):
+                 normal_stride: int = 4, dcm_param: str = "exp", l3_bound: str = "soft",
+                 passthrough: bool = False):
         super().__init__()
         self.width, self.use_afm, self.use_dcm, self.circular = int(width), bool(afm), bool(dcm), bool(circular)
+        self.passthrough = bool(passthrough)
         self.geometry = geometry
         self.fov = dict(fov_up_deg=float(fov_up_deg), fov_down_deg=float(fov_down_deg),
                         hfov_deg=float(hfov_deg))
@@ -399,8 +415,10 @@ class SuperDensifier(nn.Module):
             decs.append(DoubleConv(2 * c[i], c[i], self.circular))
             cin = c[i]
         self.up, self.dec = nn.ModuleList(ups), nn.ModuleList(decs)
-        self.head = nn.Conv2d(c[0], 2, 1)
-        self._head_bias = (0.0, math.log(math.expm1(10.0 / self.depth_scale)))  # D2 starts ~10 m
+        # head: L2 and D2 logits, and with ``passthrough`` the two gate logits (start at g = 1/2)
+        self.head = nn.Conv2d(c[0], 4 if self.passthrough else 2, 1)
+        self._head_bias = (0.0, math.log(math.expm1(10.0 / self.depth_scale))) + \
+            ((0.0, 0.0) if self.passthrough else ())  # D2 starts ~10 m
         self.dcm = DynamicCompensation(dcm_hidden, self.depth_scale, cos_min, circular=self.circular,
                                        eta_params=eta_params, normal_stride=normal_stride,
                                        param=dcm_param, bound=l3_bound) if self.use_dcm else None
@@ -451,6 +469,8 @@ class SuperDensifier(nn.Module):
         out = self.head(x)[..., :H, left:left + W].float()
         L2 = torch.sigmoid(out[:, 0:1])
         D2 = F.softplus(out[:, 1:2]) * self.depth_scale
+        if self.passthrough:
+            L2, D2 = measured_passthrough(intensity, depth, L2, D2, out[:, 2:4])
         return L2, D2
 
     def forward(self, intensity: torch.Tensor, depth: torch.Tensor, return_aux: bool = False) -> dict:

@@ -31,14 +31,14 @@ def build_model(arch: str, **kwargs):
 
 
 def default_kwargs(arch: str, mode: str, width: int | None = None, afm: bool = True,
-                   dcm: bool = True) -> dict:
+                   dcm: bool = True, passthrough: bool = False) -> dict:
     """Constructor arguments the training command passes for ``arch`` in ``mode`` (pano|views)."""
     if arch != "ours":
         kw = {"circular": mode == "pano"}      # every model wraps the panorama in azimuth
         if width is not None:
             kw["width"] = int(width)
         return kw
-    kw = {"afm": bool(afm), "dcm": bool(dcm), "circular": mode == "pano",
+    kw = {"afm": bool(afm), "dcm": bool(dcm), "passthrough": bool(passthrough), "circular": mode == "pano",
           "geometry": "pano" if mode == "pano" else "view"}
     if width is not None:
         kw["width"] = int(width)

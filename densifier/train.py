@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=None, help="channels of the first block (ours: 16)")
     p.add_argument("--no-afm", action="store_true", help="ablation: no Adaptive Fusion Module")
     p.add_argument("--no-dcm", action="store_true", help="ablation: no Dynamic Compensation Module")
+    p.add_argument("--passthrough", action="store_true",
+                   help="ours: gate the measured returns through to L2/D2 (keeps thin lane paint)")
     p.add_argument("--no-augment", action="store_true",
                    help="train on the stored sparse_N images (no motion augmentation)")
     p.add_argument("--augment-off", default="",
@@ -249,7 +251,8 @@ def run(args) -> int:
         kwargs, arch = resume_ckpt["kwargs"], resume_ckpt["arch"]
     else:
         arch = args.arch
-        kwargs = default_kwargs(arch, args.mode, args.width, afm=not args.no_afm, dcm=not args.no_dcm)
+        kwargs = default_kwargs(arch, args.mode, args.width, afm=not args.no_afm, dcm=not args.no_dcm,
+                                passthrough=args.passthrough)
         if arch == "ours":
             kwargs["eta_params"] = eta_constants()
             if args.width is None:

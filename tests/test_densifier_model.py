@@ -57,6 +57,30 @@ def test_ablation_switches():
     assert "compensated" not in out and set(out) == {"intensity", "depth"}
 
 
+def test_passthrough_gate_lets_measured_returns_through():
+    """Gate logits saturated open: every measured pixel comes out as measured, empty pixels as the
+    network predicts; closed: the network alone (the passthrough-free model's output)."""
+    torch.manual_seed(0)
+    m = SuperDensifier(width=4, passthrough=True, dcm=False).eval()
+    I, D = _sparse(1, 32, 64)
+    measured = D > 0
+    with torch.no_grad():
+        m.head.weight[2:].zero_()
+        m.head.bias[2:] = 40.0                       # sigmoid -> 1
+        opened = m(I, D)
+        m.head.bias[2:] = -40.0                      # sigmoid -> 0
+        closed = m(I, D)
+    assert torch.allclose(opened["intensity"][measured], I[measured], atol=1e-6)
+    assert torch.allclose(opened["depth"][measured], D[measured], atol=1e-5)
+    assert torch.equal(opened["intensity"][~measured], closed["intensity"][~measured])
+    assert not torch.allclose(closed["intensity"][measured], I[measured], atol=1e-3)
+    plain = SuperDensifier(width=4, dcm=False).eval()
+    state = {k: (v[:2] if k.startswith("head.") else v) for k, v in m.state_dict().items()}
+    plain.load_state_dict(state)
+    with torch.no_grad():
+        assert torch.allclose(plain(I, D)["intensity"], closed["intensity"], atol=1e-6)
+
+
 def test_panorama_wraps_in_azimuth():
     """With circular padding, turning the sensor by 16 columns turns every output by 16 columns
     (exactly, up to float rounding): the seam at +-180 deg is invisible to the network."""
