@@ -133,3 +133,61 @@ def test_bench_scores_a_dataset_split(tiny, tmp_path):
     rows = {r["scenario"]: r for r in json.loads(out.read_text())["runs"]}
     assert rows["all"]["frames"] == 2 and rows["1-lane road"]["frames"] == 2
     assert 0.0 <= rows["all"]["accuracy"] <= 1.0 and rows["all"]["fps"] > 0
+
+
+def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_path, monkeypatch):
+    """After the shipped views densifier changes, --redensify rewrites every densified view from
+    the stored 5-sweep view, judges the labels again on the new depth and re-keys the manifest;
+    the inputs and the ground truth stay as they were, and a second run changes nothing."""
+    import hashlib
+    import shutil
+
+    import torch
+
+    import densifier.infer as infer
+    from apps.lanes.build import redensify_lane_dataset
+    from densifier import Densifier
+
+    out = tmp_path / "lanes"
+    shutil.copytree(tiny, out)
+    ck = torch.load(infer.SHIPPED["views"], map_location="cpu", weights_only=False)
+    ck["state_dict"]["head.bias"][0] += 1.0          # another densifier: brighter L2
+    new = tmp_path / "densifier_views.pt"
+    torch.save(ck, new)
+    monkeypatch.setitem(infer.SHIPPED, "views", new)
+    before = read_manifest(out)
+    assert not stored_densified_ok(before)
+
+    cfg = LaneBuildConfig(train=2, val=0, test=0, frames_per_street=2, stride=2, compress=False)
+    man = redensify_lane_dataset(out, cfg, progress=False)
+    assert man["densifier"]["sha256"] == hashlib.sha256(new.read_bytes()).hexdigest()
+    assert stored_densified_ok(read_manifest(out))
+    dn = Densifier.load(new)
+    from superlidar.sim import scenes
+    from superlidar.sim.cli import scene_lanes
+
+    sc = scenes.make_scene("street", seed=100)
+    world = merge_double_lines(scene_lanes(sc), sc.lane_styles)
+    _, _, recs = load_split(out, "train", "sparse", progress=False)
+    for s, r in zip(man["samples"], recs):
+        with np.load(out / s["path"]) as z, np.load(tiny / s["path"]) as z0:
+            for k in ("fused_5_intensity", "fused_5_depth", "dense_intensity", "reflectance"):
+                assert np.array_equal(z[k], z0[k])
+            want = dn.densify(z["fused_5_intensity"], z["fused_5_depth"])
+            np.testing.assert_allclose(z["densified_raw_intensity"], want.raw_intensity, atol=1e-6)
+            np.testing.assert_allclose(z["densified_depth"], want.depth, atol=1e-5)
+            assert z["densified_raw_intensity"].mean() > z0["densified_raw_intensity"].mean()
+            labels = lane_labels(world, np.array(s["pose"]), VirtualCameraRig(), "front",
+                                 depth=z["densified_depth"])
+        assert [list(map(float, l)) for l in labels] == [list(map(float, l)) for l in r["lanes"]]
+    stamp = (out / "manifest.json").stat().st_mtime_ns, (out / man["samples"][0]["path"]).stat().st_mtime_ns
+    redensify_lane_dataset(out, cfg, progress=False)
+    assert (out / man["samples"][0]["path"]).stat().st_mtime_ns == stamp[1]   # nothing redone
+
+
+def test_redensify_refuses_a_folder_without_a_build(tmp_path):
+    from apps.lanes.build import redensify_lane_dataset
+    from superlidar.errors import InputError
+
+    with pytest.raises(InputError, match="no lane build"):
+        redensify_lane_dataset(tmp_path, LaneBuildConfig(), progress=False)

@@ -36,6 +36,11 @@ streets. Layout (``apps.lanes.data.load_split`` reads it): ``DIR/manifest.json``
 (TuSimple json lines, ``raw_file`` = sample id). Every file is written atomically; a street
 counts as done once its record is in ``DIR/.progress/``, so a killed build resumes where it
 stopped (rerun the same command).
+
+After the shipped views densifier changes, ``--redensify`` refreshes a built dataset without
+simulating it again: every stored ``fused_5`` view goes through the new densifier, its labels are
+judged again on the new densified depth (the rule of step 5), frames left with no visible lane
+are dropped, and streets are added if a split falls short (:func:`redensify_lane_dataset`).
 """
 
 from __future__ import annotations
@@ -231,7 +236,56 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines}
 
 
+def street_lanes_world(seed: int) -> list:
+    """The 3D lanes of street ``seed`` as the labels use them (double centre lines merged)."""
+    from apps.lanes.replay import merge_double_lines
+    from superlidar.sim import scenes
+    from superlidar.sim.cli import scene_lanes
+
+    scene = scenes.make_scene("street", seed=seed)
+    return merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
+
+
+def redensify_street(out: Path, cfg: LaneBuildConfig, rec: dict, densifier) -> dict:
+    """One built street through another densifier: its samples' ``densified_*`` arrays rewritten
+    (atomically) from their stored ``fused_5`` views and their labels judged again on the new
+    depth; frames left with fewer than ``cfg.min_lanes`` lanes drop out of the returned record
+    (their files are removed by the caller once the record is saved)."""
+    from superlidar.io.atomic import save_npz
+    from superlidar.projection import VirtualCameraRig
+    from superlidar.sim.dataset import H_SAMPLES, lane_labels
+
+    rig = VirtualCameraRig()
+    lanes_world = street_lanes_world(int(rec["samples"][0]["street_seed"])) if rec["samples"] else []
+    samples, lines, dropped = [], [], []
+    for smp in rec["samples"]:
+        path = out / smp["path"]
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+        dn = densifier.densify(arrays["fused_5_intensity"], arrays["fused_5_depth"])
+        lanes = lane_labels(lanes_world, np.asarray(smp["pose"]), rig, "front", depth=dn.depth)
+        if len(lanes) < cfg.min_lanes:
+            dropped.append(smp["path"])
+            continue
+        arrays.update(densified_intensity=dn.intensity, densified_raw_intensity=dn.raw_intensity,
+                      densified_depth=dn.depth)
+        save_npz(path, compressed=cfg.compress, **arrays)
+        samples.append({**smp, "labelled_lanes": len(lanes)})
+        lines.append({"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": smp["id"]})
+    return {**rec, "samples": samples, "lanes": lines, "dropped": dropped}
+
+
 _WORKER: dict = {}
+
+
+def _shipped_densifier():
+    """The shipped views densifier, loaded once per process (and again if the file changes)."""
+    from apps.lanes.data import load_densifier
+
+    sha = _densifier_id()["sha256"]
+    if _WORKER.get("densifier_sha256") != sha:
+        _WORKER["densifier"], _WORKER["densifier_sha256"] = load_densifier(None), sha
+    return _WORKER["densifier"]
 
 
 def _run_street(args) -> dict:
@@ -240,17 +294,30 @@ def _run_street(args) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    if "densifier" not in _WORKER:
-        from apps.lanes.data import load_densifier
-
-        _WORKER["densifier"] = load_densifier(None)
     t = time.perf_counter()
-    rec = build_street(out, cfg, st, _WORKER["densifier"])
+    rec = build_street(out, cfg, st, _shipped_densifier())
     rec["seconds"] = round(time.perf_counter() - t, 2)
     from superlidar.io.atomic import write_json
 
     write_json(out / ".progress" / f"{st.split}-{st.id}.json", rec, indent=None)  # done only now
     return rec
+
+
+def _redensify_record(args) -> int:
+    """Pool task: refresh one street's record to densifier ``sha``; returns its kept frames."""
+    out, cfg, rec_path, sha = args
+    out, rec_path = Path(out), Path(rec_path)
+    import torch
+
+    from superlidar.io.atomic import write_json
+
+    torch.set_num_threads(1)
+    rec = redensify_street(out, cfg, json.loads(rec_path.read_text()), _shipped_densifier())
+    dropped = rec.pop("dropped")
+    write_json(rec_path, {**rec, "densifier_sha256": sha}, indent=None)  # done only now
+    for rel in dropped:
+        (out / rel).unlink(missing_ok=True)
+    return len(rec["samples"])
 
 
 # --------------------------------------------------------------------------- the build
@@ -390,6 +457,54 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
     return manifest
 
 
+def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bool = True) -> dict:
+    """Bring a built lane dataset to the shipped views densifier without simulating it again.
+
+    Every street record in ``DIR/.progress`` not yet made with the shipped weights (its
+    ``densifier_sha256``) is refreshed by :func:`redensify_street`, each saved when done (a
+    killed refresh resumes: rerun it); then the build settings are re-keyed to the new densifier
+    and :func:`build_lane_dataset` reassembles the splits, simulating more streets where frames
+    dropped out. Returns the manifest."""
+    from tqdm import tqdm
+
+    from superlidar.io.atomic import write_json
+
+    out = Path(out)
+    if not (out / "manifest.json").is_file() or not (out / ".progress" / "config.json").is_file():
+        raise InputError(f"{out} holds no lane build to redensify (no manifest.json / .progress)")
+    cfg.validate()
+    dens = _densifier_id()
+    conf_path = out / ".progress" / "config.json"
+    conf = json.loads(conf_path.read_text())
+    key = {"build": dataclasses.asdict(cfg)}
+    for k in SPLITS:
+        key["build"].pop(k)
+    if json.loads(json.dumps(key["build"])) != conf.get("build"):
+        raise InputError(f"{out} was built with other settings; pass the build's own options")
+    recs = sorted(p for p in (out / ".progress").glob("*.json") if p.name != "config.json")
+    todo = [p for p in recs if json.loads(p.read_text()).get("densifier_sha256") != dens["sha256"]]
+    bar = tqdm(total=len(todo), desc="redensify streets", unit="street",
+               disable=None if progress else True)
+    tasks = [(str(out), cfg, str(p), dens["sha256"]) for p in todo]
+    try:
+        if workers > 1 and len(tasks) > 1:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+                for f in as_completed([pool.submit(_redensify_record, t) for t in tasks]):
+                    f.result()
+                    bar.update(1)
+        else:
+            for t in tasks:
+                _redensify_record(t)
+                bar.update(1)
+    finally:
+        bar.close()
+    write_json(conf_path, {**conf, "densifier": dens})
+    return build_lane_dataset(out, cfg, workers=workers, progress=progress)
+
+
 # --------------------------------------------------------------------------- command line
 
 
@@ -407,6 +522,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="drive speed range (m/s)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
+    p.add_argument("--redensify", action="store_true",
+                   help="refresh a built dataset in --out to the shipped views densifier: "
+                        "densified views and labels remade from the stored 5-sweep views")
 
 
 def run(args) -> int:
@@ -416,7 +534,8 @@ def run(args) -> int:
     if args.workers < 1:
         raise InputError("--workers must be >= 1")
     t = time.perf_counter()
-    man = build_lane_dataset(args.out, cfg, workers=args.workers)
+    build = redensify_lane_dataset if args.redensify else build_lane_dataset
+    man = build(args.out, cfg, workers=args.workers)
     n = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in SPLITS}
     print(f"lane dataset: {n['train']} train / {n['val']} val / {n['test']} test front views from "
           f"{sum(len(v) for v in man['splits'].values())} streets in {time.perf_counter() - t:.0f} s "
