@@ -213,3 +213,28 @@ def test_ate_agrees_with_evo(tmp_path):
     assert ours == pytest.approx(ate_rmse(odo, gt), abs=1e-6)
     # a pure rigid transform of the truth has zero ATE (hand value)
     assert ate_rmse(np.array([W @ T for T in gt]), gt) < 1e-9
+
+
+def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
+    """Against a plain loop over unpacked bits: a query keeps its nearest candidate when the
+    nearest is <= 0.8 x the second nearest, <= 64 bits away, and that candidate's own nearest
+    query is it."""
+    from apps.loop_closure.verify import VerifyConfig, hamming_matrix, match_descriptors
+
+    rng = np.random.default_rng(5)
+    cand = rng.integers(0, 256, (40, 32), dtype=np.uint8)
+    query = cand[rng.permutation(40)[:25]].copy()
+    flip = rng.random((25, 256)) < rng.uniform(0, 0.3, (25, 1))      # 0-30 % of the bits flipped
+    query = np.packbits(np.unpackbits(query, axis=1) ^ flip, axis=1)
+    bits_q, bits_c = np.unpackbits(query, axis=1), np.unpackbits(cand, axis=1)
+    D = np.array([[int((bq != bc).sum()) for bc in bits_c] for bq in bits_q])
+    assert np.array_equal(hamming_matrix(query, cand), D)
+    want = []
+    for i in range(len(query)):
+        order = np.argsort(D[i], kind="stable")
+        j, d1, d2 = order[0], D[i, order[0]], D[i, order[1]]
+        if d1 <= 0.8 * d2 and d1 <= 64 and np.argmin(D[:, j]) == i:
+            want.append((i, j))
+    got = match_descriptors(query, cand, VerifyConfig())
+    assert list(zip(got.query.tolist(), got.candidate.tolist())) == want
+    assert 5 < len(want) < 25                        # the test exercises both outcomes

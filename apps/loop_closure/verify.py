@@ -79,23 +79,35 @@ class Verification:
         return int(len(self.inliers))
 
 
-def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
-    """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check
-    (OpenCV ``batchDistance``: the two nearest per query, the nearest per candidate)."""
-    import cv2
+def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
+    """(Na, Nb) Hamming distances of 32-byte ORB descriptors: XOR + popcount on 64-bit words."""
+    from .vocabulary import as_words64
 
+    a, b = as_words64(desc_a), as_words64(desc_b)
+    D = np.zeros((len(a), len(b)), np.uint16)
+    for k in range(a.shape[1]):
+        D += np.bitwise_count(a[:, k:k + 1] ^ b[None, :, k])
+    return D
+
+
+def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
+    """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check.
+
+    One distance matrix serves both directions (the two nearest per query, the nearest per
+    candidate; ties go to the lower index): half the work of two OpenCV ``batchDistance``
+    searches."""
     cfg = cfg or VerifyConfig()
     if len(desc_q) < 2 or len(desc_c) < 2:
         return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-    dq, iq = cv2.batchDistance(desc_q, desc_c, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    D = hamming_matrix(desc_q, desc_c)
     rows = np.arange(len(desc_q))
-    c = iq[:, 0].astype(np.int64)
-    d1, dsec = dq[:, 0].astype(np.float32), dq[:, 1].astype(np.float32)
-    keep = (d1 <= cfg.ratio * dsec) & (d1 <= cfg.max_hamming) & (c >= 0)
+    c = D.argmin(1)
+    d1 = D[rows, c].astype(np.float32)
+    dsec = np.partition(D, 1, axis=1)[:, 1].astype(np.float32)
+    keep = (d1 <= cfg.ratio * dsec) & (d1 <= cfg.max_hamming)
     if cfg.cross_check:
-        _, ic = cv2.batchDistance(desc_c, desc_q, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
-        keep &= ic[np.clip(c, 0, len(desc_c) - 1), 0] == rows
-    return Matches(rows[keep].astype(np.int64), c[keep], d1[keep])
+        keep &= D.argmin(0)[c] == rows
+    return Matches(rows[keep].astype(np.int64), c[keep].astype(np.int64), d1[keep])
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

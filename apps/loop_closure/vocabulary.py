@@ -30,7 +30,7 @@ def unpack(desc: np.ndarray) -> np.ndarray:
     return np.unpackbits(np.asarray(desc, dtype=np.uint8), axis=1).astype(np.float32)
 
 
-def _as_words64(desc: np.ndarray) -> np.ndarray:
+def as_words64(desc: np.ndarray) -> np.ndarray:
     """(N, 32) uint8 descriptors viewed as (N, 4) uint64 words (for XOR + popcount)."""
     d = np.ascontiguousarray(desc, dtype=np.uint8)
     if d.ndim != 2 or d.shape[1] != 32:
@@ -51,7 +51,7 @@ class Vocabulary:
     info: dict
 
     def __post_init__(self):
-        self._nodes64 = _as_words64(self.nodes)          # (M, 4) uint64: 256 bits per node
+        self._nodes64 = as_words64(self.nodes)          # (M, 4) uint64: 256 bits per node
 
     @property
     def size(self) -> int:
@@ -69,7 +69,7 @@ class Vocabulary:
         n = len(desc)
         if n == 0:
             return np.zeros(0, np.int64)
-        q = _as_words64(desc)
+        q = as_words64(desc)
         node = np.full(n, len(self.nodes), np.int64)     # the root
         out = np.full(n, -1, np.int64)
         active = np.arange(n)
