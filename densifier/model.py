@@ -369,6 +369,24 @@ def unit_bearings(geometry: str, height: int, width: int, fov_up_deg: float = 52
 # the network
 
 
+def normalized_fill(x: torch.Tensor, valid: torch.Tensor, sizes, circular: bool) -> torch.Tensor:
+    """The mask and a fixed normalized convolution of every channel of ``x`` at each box size k:
+    ``box_k(x m) / box_k(m)`` (0 where no return falls in the box). It gives the U-Net's first
+    layer what pNCNN computes with learned kernels: each hidden pixel's estimate from the returns
+    around it, at several reaches (Knutsson and Westin's normalized convolution with box
+    applicability). W wraps when ``circular``; rows are zero-padded. Returns
+    (B, 1 + C len(sizes), H, W)."""
+    m = valid.to(x.dtype)
+    out = [m]
+    xm = torch.cat([x * m, m], 1)
+    for k in sizes:
+        p = k // 2
+        padded = F.pad(wrap_w(xm, p) if circular else F.pad(xm, (p, p, 0, 0)), (0, 0, p, p))
+        box = F.avg_pool2d(padded, k, stride=1)
+        out.append(box[:, :-1] / box[:, -1:].clamp(min=1e-6) * (box[:, -1:] > 0))
+    return torch.cat(out, 1)
+
+
 def measured_passthrough(intensity, depth, L2, D2, gate_logits):
     """Blend the measured returns into the network's prediction: ``L2 = g_I L1 + (1 - g_I) L2_net``
     and ``D2 = g_D D1 + (1 - g_D) D2_net`` with per-pixel gates ``g = sigmoid(logit)`` where the
@@ -396,16 +414,18 @@ class SuperDensifier(nn.Module):
                  hfov_deg: float = 90.0, depth_scale: float = DEPTH_SCALE, afm_rates=(1, 2, 4, 6),
                  dcm_hidden: int = 16, cos_min: float = 0.1, eta_params: dict | None = None,
                  normal_stride: int = 4, dcm_param: str = "exp", l3_bound: str = "soft",
-                 passthrough: bool = False):
+                 passthrough: bool = False, prefill: tuple = ()):
         super().__init__()
         self.width, self.use_afm, self.use_dcm, self.circular = int(width), bool(afm), bool(dcm), bool(circular)
         self.passthrough = bool(passthrough)
+        self.prefill = tuple(int(k) for k in prefill)
         self.geometry = geometry
         self.fov = dict(fov_up_deg=float(fov_up_deg), fov_down_deg=float(fov_down_deg),
                         hfov_deg=float(hfov_deg))
         self.depth_scale = float(depth_scale)
         c = [self.width, 2 * self.width, 4 * self.width, 8 * self.width]
-        self.enc = nn.ModuleList([DoubleConv(2 if i == 0 else c[i - 1], c[i], self.circular) for i in range(4)])
+        cin0 = 2 + (1 + 2 * len(self.prefill) if self.prefill else 0)
+        self.enc = nn.ModuleList([DoubleConv(cin0 if i == 0 else c[i - 1], c[i], self.circular) for i in range(4)])
         self.pool = nn.AvgPool2d(2)
         self.afm = AdaptiveFusion(c[3], tuple(afm_rates), circular=self.circular) if self.use_afm else nn.Identity()
         ups, decs = [], []
@@ -456,6 +476,8 @@ class SuperDensifier(nn.Module):
 
     def unet(self, intensity, depth):
         x = torch.cat([intensity, depth / self.depth_scale], 1)
+        if self.prefill:
+            x = torch.cat([x, normalized_fill(x, depth > 0, self.prefill, self.circular)], 1)
         x, (H, W, left) = self._pad(x)
         x = x.contiguous(memory_format=torch.channels_last)  # ~2-3x faster convs on CPU
         skips = []

@@ -31,14 +31,15 @@ def build_model(arch: str, **kwargs):
 
 
 def default_kwargs(arch: str, mode: str, width: int | None = None, afm: bool = True,
-                   dcm: bool = True, passthrough: bool = False) -> dict:
+                   dcm: bool = True, passthrough: bool = False, prefill: tuple = ()) -> dict:
     """Constructor arguments the training command passes for ``arch`` in ``mode`` (pano|views)."""
     if arch != "ours":
         kw = {"circular": mode == "pano"}      # every model wraps the panorama in azimuth
         if width is not None:
             kw["width"] = int(width)
         return kw
-    kw = {"afm": bool(afm), "dcm": bool(dcm), "passthrough": bool(passthrough), "circular": mode == "pano",
+    kw = {"afm": bool(afm), "dcm": bool(dcm), "passthrough": bool(passthrough),
+          "prefill": [int(k) for k in prefill], "circular": mode == "pano",
           "geometry": "pano" if mode == "pano" else "view"}
     if width is not None:
         kw["width"] = int(width)

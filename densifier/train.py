@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-dcm", action="store_true", help="ablation: no Dynamic Compensation Module")
     p.add_argument("--passthrough", action="store_true",
                    help="ours: gate the measured returns through to L2/D2 (keeps thin lane paint)")
+    p.add_argument("--prefill", type=int, nargs="*", default=[], metavar="K",
+                   help="ours: also feed a fixed normalized convolution of the input at these box "
+                        "sizes (e.g. 5 11 23)")
     p.add_argument("--no-augment", action="store_true",
                    help="train on the stored sparse_N images (no motion augmentation)")
     p.add_argument("--augment-off", default="",
@@ -252,7 +255,7 @@ def run(args) -> int:
     else:
         arch = args.arch
         kwargs = default_kwargs(arch, args.mode, args.width, afm=not args.no_afm, dcm=not args.no_dcm,
-                                passthrough=args.passthrough)
+                                passthrough=args.passthrough, prefill=args.prefill)
         if arch == "ours":
             kwargs["eta_params"] = eta_constants()
             if args.width is None:

@@ -81,6 +81,30 @@ def test_passthrough_gate_lets_measured_returns_through():
         assert torch.allclose(plain(I, D)["intensity"], closed["intensity"], atol=1e-6)
 
 
+def test_normalized_fill_is_the_mean_of_the_returns_in_each_box():
+    """One return of value 0.6 at (5, 0) and one of 0.2 at (5, 3): a 5 x 5 box centred on (5, 1)
+    holds both (mean 0.4); centred on (5, 38) it wraps to hold only the first (0.6); centred on
+    (5, 20) it holds none (0). A constant field stays constant wherever a return is in reach."""
+    from densifier.model import normalized_fill
+
+    x = torch.zeros(1, 1, 12, 40)
+    x[0, 0, 5, 0], x[0, 0, 5, 3] = 0.6, 0.2
+    f = normalized_fill(x, x > 0, (5,), circular=True)
+    assert f.shape == (1, 2, 12, 40)
+    assert torch.equal(f[0, 0], (x[0, 0] > 0).float())                  # the mask first
+    assert f[0, 1, 5, 1].item() == pytest.approx(0.4)
+    assert f[0, 1, 5, 38].item() == pytest.approx(0.6)
+    assert f[0, 1, 5, 20].item() == 0.0
+    assert normalized_fill(x, x > 0, (5,), circular=False)[0, 1, 5, 38].item() == 0.0
+    c = torch.full((1, 2, 16, 40), 0.3)
+    v = torch.rand(1, 1, 16, 40, generator=torch.Generator().manual_seed(1)) > 0.8
+    g = normalized_fill(c, v, (3, 7), circular=True)[:, 1:]
+    assert torch.allclose(g[g > 0], torch.tensor(0.3))
+    m = SuperDensifier(width=4, prefill=(5, 11), dcm=False).eval()
+    with torch.no_grad():
+        assert m(*_sparse(1, 32, 64))["intensity"].shape == (1, 1, 32, 64)
+
+
 def test_panorama_wraps_in_azimuth():
     """With circular padding, turning the sensor by 16 columns turns every output by 16 columns
     (exactly, up to float rounding): the seam at +-180 deg is invisible to the network."""
