@@ -369,6 +369,14 @@ def unit_bearings(geometry: str, height: int, width: int, fov_up_deg: float = 52
 # the network
 
 
+def _box_sum(x: torch.Tensor, k: int, dim: int) -> torch.Tensor:
+    """Sums of ``k`` consecutive entries along ``dim`` (the output is k - 1 shorter)."""
+    c = torch.cumsum(x, dim)
+    c = torch.cat([torch.zeros_like(c.narrow(dim, 0, 1)), c], dim)
+    n = c.shape[dim] - k
+    return c.narrow(dim, k, n) - c.narrow(dim, 0, n)
+
+
 def normalized_fill(x: torch.Tensor, valid: torch.Tensor, sizes, circular: bool) -> torch.Tensor:
     """The mask and a fixed normalized convolution of every channel of ``x`` at each box size k:
     ``box_k(x m) / box_k(m)`` (0 where no return falls in the box). It gives the U-Net's first
@@ -376,15 +384,18 @@ def normalized_fill(x: torch.Tensor, valid: torch.Tensor, sizes, circular: bool)
     around it, at several reaches (Knutsson and Westin's normalized convolution with box
     applicability). W wraps when ``circular``; rows are zero-padded. Returns
     (B, 1 + C len(sizes), H, W)."""
-    m = valid.to(x.dtype)
-    out = [m]
-    xm = torch.cat([x * m, m], 1)
-    for k in sizes:
-        p = k // 2
-        padded = F.pad(wrap_w(xm, p) if circular else F.pad(xm, (p, p, 0, 0)), (0, 0, p, p))
-        box = F.avg_pool2d(padded, k, stride=1)
-        out.append(box[:, :-1] / box[:, -1:].clamp(min=1e-6) * (box[:, -1:] > 0))
-    return torch.cat(out, 1)
+    with torch.no_grad(), torch.autocast(device_type=x.device.type, enabled=False):
+        m = valid.float()
+        out = [m]
+        xm = torch.cat([x.float() * m, m], 1)
+        for k in sizes:
+            p = k // 2
+            # box sums from cumulative sums along each axis (O(1) a pixel whatever k)
+            rows = _box_sum(F.pad(xm, (0, 0, p, p)), k, dim=2)
+            box = _box_sum(wrap_w(rows, p) if circular else F.pad(rows, (p, p, 0, 0)), k, dim=3)
+            w = box[:, -1:]
+            out.append(torch.where(w > 1e-6, box[:, :-1] / w.clamp(min=1e-6), 0.0))
+        return torch.cat(out, 1).to(x.dtype)
 
 
 def measured_passthrough(intensity, depth, L2, D2, gate_logits):
