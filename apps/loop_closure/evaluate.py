@@ -156,7 +156,10 @@ def plot_pr(curves: dict[str, np.ndarray], path, title: str = "") -> None:
     ax.set_xlim(0, 1.02)
     ax.set_ylim(0, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
+    if conds:
+        ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
+    else:   # no method had a candidate pair to sweep a threshold over
+        ax.text(0.5, 0.5, "no candidate pairs", ha="center", va="center", transform=ax.transAxes)
     ax.set_title(title)
     fig.tight_layout()
     with atomic_path(path, suffix=".png") as tmp:
