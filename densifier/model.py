@@ -393,8 +393,8 @@ def normalized_fill(x: torch.Tensor, valid: torch.Tensor, sizes, circular: bool)
             # box sums from cumulative sums along each axis (O(1) a pixel whatever k)
             rows = _box_sum(F.pad(xm, (0, 0, p, p)), k, dim=2)
             box = _box_sum(wrap_w(rows, p) if circular else F.pad(rows, (p, p, 0, 0)), k, dim=3)
-            w = box[:, -1:]
-            out.append(torch.where(w > 1e-6, box[:, :-1] / w.clamp(min=1e-6), 0.0))
+            w = box[:, -1:]   # returns in the box: an integer count, exact in float32
+            out.append(torch.where(w > 0.5, box[:, :-1] / w.clamp(min=1.0), 0.0))
         return torch.cat(out, 1).to(x.dtype)
 
 

@@ -165,13 +165,12 @@ class Street:
 def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) -> dict:
     """Simulate, replay and label one street drive; returns its record (samples + lane lines)."""
     from apps.lanes.data import load_densifier
-    from apps.lanes.replay import merge_double_lines
     from superlidar.io import read_scans
     from superlidar.odometry import interpolate_poses, read_tum
     from superlidar.project_cmd import fused_frames
     from superlidar.projection import VirtualCameraRig
     from superlidar.sim import scenes
-    from superlidar.sim.cli import EPOCH, drive_for, scene_lanes, simulate_bag
+    from superlidar.sim.cli import EPOCH, drive_for, simulate_bag
     from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP, lane_labels
     from superlidar.sim.lidar import LidarSimulator
 
@@ -183,7 +182,7 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     n_sweeps = cfg.fused_sweeps + cfg.stride * (cfg.frames_per_street - 1)
     duration = n_sweeps * SWEEP
     scene = scenes.make_scene("street", seed=s)
-    lanes_world = merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
+    lanes_world = label_lanes(scene)
     if not lanes_world:
         raise RuntimeError(f"street {s} has no lanes")
     drive_seed = int(rng.integers(0, 2**31 - 1))
@@ -236,13 +235,11 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines}
 
 
-def street_lanes_world(seed: int) -> list:
-    """The 3D lanes of street ``seed`` as the labels use them (double centre lines merged)."""
+def label_lanes(scene) -> list:
+    """The 3D lanes of a street scene as the labels use them (double centre lines merged)."""
     from apps.lanes.replay import merge_double_lines
-    from superlidar.sim import scenes
     from superlidar.sim.cli import scene_lanes
 
-    scene = scenes.make_scene("street", seed=seed)
     return merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
 
 
@@ -256,7 +253,10 @@ def redensify_street(out: Path, cfg: LaneBuildConfig, rec: dict, densifier) -> d
     from superlidar.sim.dataset import H_SAMPLES, lane_labels
 
     rig = VirtualCameraRig()
-    lanes_world = street_lanes_world(int(rec["samples"][0]["street_seed"])) if rec["samples"] else []
+    from superlidar.sim import scenes
+
+    seed = int(rec["samples"][0]["street_seed"]) if rec["samples"] else None
+    lanes_world = label_lanes(scenes.make_scene("street", seed=seed)) if seed is not None else []
     samples, lines, dropped = [], [], []
     for smp in rec["samples"]:
         path = out / smp["path"]
@@ -340,12 +340,18 @@ def _densifier_id() -> dict:
     return {"weights": p.name, "sha256": h}
 
 
+def _build_settings(cfg: LaneBuildConfig) -> dict:
+    """What decides a street's content (the split sizes do not), as stored in config.json."""
+    build = dataclasses.asdict(cfg)
+    for split in SPLITS:
+        build.pop(split)
+    return json.loads(json.dumps(build))
+
+
 def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
     from superlidar.io.atomic import write_json
 
-    key = {"build": dataclasses.asdict(cfg), "densifier": dens}
-    key["build"].pop("train"), key["build"].pop("val"), key["build"].pop("test")
-    key = json.loads(json.dumps(key))
+    key = {"build": _build_settings(cfg), "densifier": json.loads(json.dumps(dens))}
     p = out / ".progress" / "config.json"
     if p.exists():
         old = json.loads(p.read_text())
@@ -476,10 +482,7 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
     dens = _densifier_id()
     conf_path = out / ".progress" / "config.json"
     conf = json.loads(conf_path.read_text())
-    key = {"build": dataclasses.asdict(cfg)}
-    for k in SPLITS:
-        key["build"].pop(k)
-    if json.loads(json.dumps(key["build"])) != conf.get("build"):
+    if _build_settings(cfg) != conf.get("build"):
         raise InputError(f"{out} was built with other settings; pass the build's own options")
     recs = sorted(p for p in (out / ".progress").glob("*.json") if p.name != "config.json")
     todo = [p for p in recs if json.loads(p.read_text()).get("densifier_sha256") != dens["sha256"]]
