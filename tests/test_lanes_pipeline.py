@@ -76,6 +76,18 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     last = torch.load(run / "last.pt", weights_only=False)
     assert last["step"] == 5
     assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 3
+    # --init: a new run starts from those weights and anchors (at lr 0 they stay as loaded; the
+    # batch-norm statistics move with the one training batch)
+    init_run = tmp_path / "init"
+    args = base[:5] + [str(init_run)] + base[6:]
+    assert main(args + ["--init", str(run / "best.pt"), "--pretrain-share", "0", "--steps", "1",
+                        "--lr", "0"]) == 0
+    started = torch.load(init_run / "last.pt", weights_only=False)
+    assert started["step"] == 1 and started["init"] == str(run / "best.pt")
+    assert started["state_dict"].keys() == best["state_dict"].keys()
+    for k, v in best["state_dict"].items():
+        if "running_" not in k and "num_batches" not in k:
+            assert torch.equal(started["state_dict"][k], v), k
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path):

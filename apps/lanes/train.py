@@ -53,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch threads per process")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    p.add_argument("--init", default=None, metavar="WEIGHTS",
+                   help="start from these lane weights (e.g. weights/lanes_laneatt.pt: their backbone, "
+                        "anchors and image size) with a fresh optimiser and schedule, to fine-tune")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -215,6 +218,12 @@ def run(args) -> int:
     else:
         probe = D.load_split(args.data, "train", stages[0][1], densifier, limit=1, progress=False)[0]
         H, W = probe.shape[2:]
+    if state is None and args.init:
+        model, _ = load_checkpoint(args.init)
+        if (model.cfg.img_h, model.cfg.img_w) != (H, W):
+            raise InputError(f"--init: {args.init} takes {model.cfg.img_h}x{model.cfg.img_w} images, "
+                             f"the dataset has {H}x{W}")
+    elif state is None:
         cfg = LaneATTConfig(img_h=H, img_w=W, backbone=args.backbone, topk_anchors=args.topk_anchors)
         model = LaneATT(cfg)
         lanes_xs = [D.lanes_to_targets([D.tusimple_to_points(l, r["h_samples"]) for l in r["lanes"]],
@@ -246,7 +255,7 @@ def run(args) -> int:
         save_checkpoint(out / name, core, optimizer=opt.state_dict(), stage=stage_i,
                         stage_elapsed=stage_elapsed, stage_step=stage_step, step=step, log=log, best_score=best_score,
                         stage_names=[s[0] for s in stages], sources=[s[1] for s in stages],
-                        projection=man.get("projection"), data=str(args.data), **extra)
+                        projection=man.get("projection"), data=str(args.data), init=args.init, **extra)
 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
