@@ -238,3 +238,40 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     got = match_descriptors(query, cand, VerifyConfig())
     assert list(zip(got.query.tolist(), got.candidate.tolist())) == want
     assert 5 < len(want) < 25                        # the test exercises both outcomes
+
+
+def test_guided_matching_recovers_look_alikes_the_ratio_test_drops():
+    """A place seen again at a known pose: every query keypoint has its true counterpart in the
+    candidate (a few bits flipped) and a look-alike elsewhere in the panorama (as many bits
+    flipped). The ratio test must drop most of them; matching along the true pose keeps every
+    true pair and no look-alike."""
+    from apps.loop_closure.orb import Features
+    from apps.loop_closure.verify import VerifyConfig, guided_matches, hamming_matrix, match_descriptors
+
+    rng = np.random.default_rng(7)
+    n = 60
+    T = pose(0.8, -0.3, 0.05, yaw_deg=150)                 # candidate_T_query
+    X = rng.normal(size=(n, 3)) * 6.0
+    X[:, 2] = rng.uniform(-0.5, 2.0, n)
+    p = X @ T[:3, :3].T + T[:3, 3]
+    b_true = p / np.linalg.norm(p, axis=1, keepdims=True)
+    b_alike = -b_true                                       # the far side of the panorama
+    desc_q = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+
+    def flipped(k):
+        bits = np.unpackbits(desc_q, axis=1)
+        for row in bits:
+            row[rng.choice(256, k, replace=False)] ^= 1
+        return np.packbits(bits, axis=1)
+
+    desc_c = np.concatenate([flipped(10), flipped(11)])
+    bq = X / np.linalg.norm(X, axis=1, keepdims=True)
+    query = Features(np.zeros((n, 2), np.float32), desc_q, bq, X, np.ones(n, np.float32),
+                     np.zeros(n, np.int32))
+    cand = Features(np.zeros((2 * n, 2), np.float32), desc_c, np.concatenate([b_true, b_alike]),
+                    np.zeros((2 * n, 3)), np.ones(2 * n, np.float32), np.zeros(2 * n, np.int32))
+    cfg = VerifyConfig()
+    D = hamming_matrix(desc_q, desc_c)
+    assert len(match_descriptors(desc_q, desc_c, cfg, D)) < n // 2
+    g = guided_matches(T, query, cand, D, cfg)
+    assert np.array_equal(g.query, np.arange(n)) and np.array_equal(g.candidate, np.arange(n))

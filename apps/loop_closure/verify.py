@@ -46,6 +46,10 @@ class VerifyConfig:
     min_inliers: int = 20            # Shan et al.: N_p = 15; a panorama yields more
     min_inlier_ratio: float = 0.15   # of the ratio/cross-checked matches
     refine_iterations: int = 8
+    guided: bool = True              # after RANSAC, match again along the estimated pose
+    guided_min_seed: int = 8         # RANSAC inliers needed to start guided matching
+    guided_window: float = 0.05      # rad (2.9 deg): a keypoint's candidates around its predicted bearing
+    guided_rounds: int = 2
     min_sigma_angle: float = 0.002   # floor of the bearing noise used in the covariance (rad)
     seed: int = 0
 
@@ -96,16 +100,17 @@ def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> n
     return D
 
 
-def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
+def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None,
+                      D: np.ndarray | None = None) -> Matches:
     """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check.
 
-    One distance matrix serves both directions (the two nearest per query, the nearest per
-    candidate; ties go to the lower index): half the work of two OpenCV ``batchDistance``
-    searches."""
+    One distance matrix (``D``, computed here when not given) serves both directions (the two
+    nearest per query, the nearest per candidate; ties go to the lower index): half the work of
+    two OpenCV ``batchDistance`` searches."""
     cfg = cfg or VerifyConfig()
     if len(desc_q) < 2 or len(desc_c) < 2:
         return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-    D = hamming_matrix(desc_q, desc_c)
+    D = hamming_matrix(desc_q, desc_c) if D is None else D
     rows = np.arange(len(desc_q))
     c = D.argmin(1)
     d1 = D[rows, c].astype(np.float32)
@@ -172,6 +177,25 @@ def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.deg2rad(75.
         T[:3, 3] = V.T @ np.asarray(tv).reshape(3)
         out.append(T)
     return out
+
+
+def guided_matches(T: np.ndarray, query: Features, candidate: Features, D: np.ndarray,
+                   cfg: VerifyConfig | None = None) -> Matches:
+    """Matches along a pose (ORB-SLAM's search by projection, on bearings): each query keypoint's
+    3D point is carried into the candidate by ``T`` (``candidate_T_query``), and its match is the
+    nearest descriptor (Hamming ``D``, at most ``max_hamming``) among the candidate keypoints
+    whose bearings lie within ``guided_window`` of it, kept when that choice is mutual. No ratio
+    test: the window has already removed the look-alikes elsewhere in the panorama."""
+    cfg = cfg or VerifyConfig()
+    p = query.points @ T[:3, :3].T + T[:3, 3]
+    u = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    near = (u @ candidate.bearings.T) >= np.cos(cfg.guided_window)
+    Dm = np.where(near, D, np.iinfo(np.uint16).max)
+    rows = np.arange(len(Dm))
+    c = Dm.argmin(1)
+    d = Dm[rows, c]
+    keep = (d <= cfg.max_hamming) & (Dm.argmin(0)[c] == rows)
+    return Matches(rows[keep].astype(np.int64), c[keep].astype(np.int64), d[keep].astype(np.float32))
 
 
 def bearing_angles(T: np.ndarray, X: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -294,11 +318,16 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
 
 
 def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None) -> Verification:
-    """Match ``query`` against ``candidate`` and estimate ``candidate_T_query`` by PnP-RANSAC."""
+    """Match ``query`` against ``candidate`` and estimate ``candidate_T_query`` by PnP-RANSAC.
+
+    With ``guided`` (default), a RANSAC pose with at least ``guided_min_seed`` inliers is used to
+    match again along it (:func:`guided_matches`) and refined on those matches,
+    ``guided_rounds`` times; the inlier counts and ratios then refer to the guided matches."""
     cfg = cfg or VerifyConfig()
     if cfg.query_features and len(query) > cfg.query_features:   # features come sorted by response
         query = query.subset(np.arange(cfg.query_features))
-    mt = match_descriptors(query.desc, candidate.desc, cfg)
+    D = hamming_matrix(query.desc, candidate.desc) if len(query) >= 2 and len(candidate) >= 2 else None
+    mt = match_descriptors(query.desc, candidate.desc, cfg, D)
     if len(mt) < cfg.min_matches:
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
     X = query.points[mt.query].astype(np.float64)
@@ -311,6 +340,17 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
         inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
         if len(inl) < 4:
             return Verification(False, mt, inl, reason="refinement lost the inliers")
+    if cfg.guided and len(inl) >= cfg.guided_min_seed:
+        for _ in range(cfg.guided_rounds):
+            gm = guided_matches(T, query, candidate, D, cfg)
+            Xg = query.points[gm.query].astype(np.float64)
+            bg = candidate.bearings[gm.candidate].astype(np.float64)
+            ig = np.flatnonzero(bearing_angles(T, Xg, bg) < cfg.inlier_angle)
+            if len(ig) < len(inl):
+                break
+            T, _, _ = refine_bearings(T, Xg[ig], bg[ig], cfg.refine_iterations)
+            mt, X, b = gm, Xg, bg
+            inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
     T, r, H = refine_bearings(T, X[inl], b[inl], cfg.refine_iterations)
     dof = max(2 * len(inl) - 6, 1)
     sigma2 = max(float((r ** 2).sum()) / dof, cfg.min_sigma_angle ** 2)
