@@ -5,7 +5,7 @@ and vocabulary), every query keyframe that has a true revisit (an earlier keyfra
 ``--radius`` m by the ground truth, outside the exclusion window) is followed through ours:
 
 * retrieval: the bag-of-words rank of the best-ranked true place among the allowed keyframes
-  (rank 1 = the top result; ours verifies the best ``verify_k`` = 2 of the top ``top_k`` = 4);
+  (rank 1 = the top result; ours verifies the top ``top_k`` = 4, best first, until one passes);
 * verification of that true place, whatever its rank (PnP-RANSAC on bearings: matches, inliers);
 * the geometric check of it (ICP, PnP/ICP agreement, odometry consistency) when PnP passes;
 * and what ours answered for the query (a true loop, a wrong one or none).
