@@ -28,6 +28,8 @@ def main(argv=None) -> int:
     ap.add_argument("--database", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--vocabulary", default=None, help="default: the shipped one")
+    ap.add_argument("--no-guided", action="store_true",
+                    help="verify without the guided matching (the earlier verification)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -43,7 +45,7 @@ def main(argv=None) -> int:
     from apps.loop_closure.orb import OrbExtractor
     from apps.loop_closure.scan_context import ScanContext
     from apps.loop_closure.synthetic import BoxRoom, pose
-    from apps.loop_closure.verify import verify
+    from apps.loop_closure.verify import VerifyConfig, verify
     from apps.loop_closure.vocabulary import Vocabulary
 
     voc = Vocabulary.load(args.vocabulary)
@@ -76,7 +78,8 @@ def main(argv=None) -> int:
            "features": len(feats[0])}
     out["orb_ms"] = med(lambda: ex.extract(*imgs[0]), "orb_ms")
     out["bow_ms"] = med(lambda: db.query(*voc.bow(feats[1].desc), stamp=1e9), "bow_ms")
-    out["verify_ms"] = med(lambda: verify(feats[1], feats[0]), "verify_ms")
+    vcfg = VerifyConfig(guided=not args.no_guided)
+    out["verify_ms"] = med(lambda: verify(feats[1], feats[0], vcfg), "verify_ms")
     out["ours_ms_per_query"] = out["orb_ms"] + out["bow_ms"] + out["verify_ms"]
     xyz, inten = room.points(pose(0, 0, 0), stride=1)
     xyz, inten = xyz[::3], inten[::3]                     # ~110k points, a 5-sweep keyframe
