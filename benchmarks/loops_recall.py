@@ -50,7 +50,8 @@ def main(argv=None) -> int:
     from apps.loop_closure.bench import simulate
     from apps.loop_closure.check import check_candidate
     from apps.loop_closure.database import BowDatabase
-    from apps.loop_closure.detect import DetectConfig, _lengths, detect_ours
+    from apps.loop_closure.detect import DetectConfig, _allowed, _lengths, detect_ours
+    from apps.loop_closure.evaluate import revisit_mask
     from apps.loop_closure.experiment import gt_at_keyframes
     from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
     from apps.loop_closure.verify import VerifyConfig, verify
@@ -74,16 +75,16 @@ def main(argv=None) -> int:
     run = detect_ours(ks, vocab, cfg, vcfg)
     answer = {d.query: d for d in run.detections if d.accepted}
     lengths = _lengths(ks)
-    stamps = ks.stamps()
+    stamps, sessions = ks.stamps(), ks.sessions()
+    has_revisit = revisit_mask(gt, stamps, sessions, args.radius, args.exclusion)  # as the metrics count
     kfs = ks.keyframes
     db = BowDatabase(vocab.size)
     rows = []
     for q, kf in enumerate(kfs):
         words, weights = vocab.bow(kf.features.desc)
-        if q:
-            allowed = np.flatnonzero(np.abs(stamps[:q] - stamps[q]) >= args.exclusion)
-            dist = np.linalg.norm(gt[:q] - gt[q], axis=1)
-            true = allowed[dist[allowed] < args.radius]
+        if has_revisit[q]:
+            allowed = _allowed(stamps, sessions, q, args.exclusion)      # as ours queries
+            true = allowed[np.linalg.norm(gt[allowed] - gt[q], axis=1) < args.radius]
             if len(true):
                 s = db.scores(words, weights)
                 order = allowed[np.argsort(-s[allowed], kind="stable")]
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
                 rows.append({"query": q, "allowed": int(len(allowed)), "true_places": int(len(true)),
                              "best_true": int(best_true), "rank": rank[int(best_true)],
                              "bow_score": float(s[best_true]), "bow_top": float(s[order[0]]),
-                             "matches": int(len(v.matches.query)) if v.matches is not None else 0,
+                             "matches": len(v.matches),
                              "inliers": int(v.n_inliers), "pnp_ok": bool(v.ok), "checked": checked,
                              "reason": why, "ours": got,
                              "gt_distance": float(np.linalg.norm(gt[best_true] - gt[q]))})

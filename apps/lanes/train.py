@@ -218,6 +218,7 @@ def run(args) -> int:
     else:
         probe = D.load_split(args.data, "train", stages[0][1], densifier, limit=1, progress=False)[0]
         H, W = probe.shape[2:]
+    init = args.init if state is None else state.get("init")   # a resumed run keeps its start
     if state is None and args.init:
         model, _ = load_checkpoint(args.init)
         if (model.cfg.img_h, model.cfg.img_w) != (H, W):
@@ -255,7 +256,7 @@ def run(args) -> int:
         save_checkpoint(out / name, core, optimizer=opt.state_dict(), stage=stage_i,
                         stage_elapsed=stage_elapsed, stage_step=stage_step, step=step, log=log, best_score=best_score,
                         stage_names=[s[0] for s in stages], sources=[s[1] for s in stages],
-                        projection=man.get("projection"), data=str(args.data), init=args.init, **extra)
+                        projection=man.get("projection"), data=str(args.data), init=init, **extra)
 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
