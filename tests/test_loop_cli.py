@@ -117,3 +117,25 @@ def test_loops_cli_multi_session(drive_bag):
     assert ours["ate_optimized_joint"] < 0.3
     st, _ = read_tum(out / "optimized_ours.tum")
     assert len(st) == s["keyframes"]
+
+
+def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys):
+    """`bench loops --reuse-keyframes`: the first call builds a drive's keyframes and keeps them
+    beside the bag; the second loads the same ones; other keyframe settings get their own file."""
+    from apps.loop_closure.bench import cached_keyframes, keyframe_cache_path
+    from apps.loop_closure.keyframes import KeyframeConfig
+
+    d, bag = drive_bag
+    kcfg = KeyframeConfig(distance=1.5, densifier="ip_basic")
+    path = keyframe_cache_path(bag, kcfg, ["ours"])
+    assert not path.exists()
+    built = cached_keyframes(bag, kcfg, ["ours"], {}, reuse=True)
+    assert path.is_file() and "reused" not in capsys.readouterr().out
+    again = cached_keyframes(bag, kcfg, ["ours"], {}, reuse=True)
+    assert "keyframes reused" in capsys.readouterr().out
+    assert len(again.keyframes) == len(built.keyframes) > 5
+    for a, b in zip(built.keyframes, again.keyframes):
+        assert np.array_equal(a.features.desc, b.features.desc) and np.allclose(a.odom_pose, b.odom_pose)
+    assert keyframe_cache_path(bag, KeyframeConfig(distance=2.0, densifier="ip_basic"), ["ours"]) != path
+    assert keyframe_cache_path(bag, kcfg, ["ours", "isc"]) != path
+    assert not list(d.glob("*.tmp*"))                      # written under a temporary name, renamed

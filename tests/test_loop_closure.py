@@ -275,3 +275,50 @@ def test_guided_matching_recovers_look_alikes_the_ratio_test_drops():
     assert len(match_descriptors(desc_q, desc_c, cfg, D)) < n // 2
     g = guided_matches(T, query, cand, D, cfg)
     assert np.array_equal(g.query, np.arange(n)) and np.array_equal(g.candidate, np.arange(n))
+
+
+def test_guided_matching_equals_a_brute_force_window_search():
+    """Against a plain loop: a query keypoint's guided match is the lowest-Hamming candidate
+    (ties: the lower index) among those within ``guided_window`` of its predicted bearing, at most
+    ``max_hamming`` away, kept only when no other query whose window holds that candidate is
+    nearer to it (ties: the lower query)."""
+    from apps.loop_closure.orb import Features
+    from apps.loop_closure.verify import VerifyConfig, guided_matches, hamming_matrix
+
+    rng = np.random.default_rng(11)
+    nq, nc = 120, 150
+    T = pose(0.4, 0.2, 0.0, yaw_deg=-70)
+    X = rng.normal(size=(nq, 3)) * 5.0
+    X[:, 2] = rng.uniform(-0.5, 1.5, nq)
+    p = X @ T[:3, :3].T + T[:3, 3]
+    u = p / np.linalg.norm(p, axis=1, keepdims=True)
+    # candidate bearings: near the predicted ones (some inside the window, some just outside)
+    # and at random places
+    src = rng.integers(0, nq, 100)                              # candidate k comes from query src[k]
+    near = u[src] + rng.normal(size=(100, 3)) * 0.03
+    far = rng.normal(size=(nc - 100, 3))
+    bc = np.concatenate([near, far])
+    bc /= np.linalg.norm(bc, axis=1, keepdims=True)
+    desc_q = rng.integers(0, 256, (nq, 32), dtype=np.uint8)
+    desc_c = rng.integers(0, 256, (nc, 32), dtype=np.uint8)
+    desc_c[:100] = desc_q[src]                                   # its descriptor, 0-64 bits flipped
+    desc_c[:100, :8] ^= rng.integers(0, 256, (100, 8), dtype=np.uint8)
+    query = Features(np.zeros((nq, 2), np.float32), desc_q, X / np.linalg.norm(X, axis=1, keepdims=True),
+                     X, np.ones(nq, np.float32), np.zeros(nq, np.int32))
+    cand = Features(np.zeros((nc, 2), np.float32), desc_c, bc, np.zeros((nc, 3)),
+                    np.ones(nc, np.float32), np.zeros(nc, np.int32))
+    cfg = VerifyConfig(max_hamming=110)
+    D = hamming_matrix(desc_q, desc_c).astype(int)
+    inside = [[j for j in range(nc) if float(u[i] @ bc[j]) >= np.cos(cfg.guided_window)] for i in range(nq)]
+    want = []
+    for i in range(nq):
+        if not inside[i]:
+            continue
+        j = min(inside[i], key=lambda jj: (D[i, jj], jj))
+        rivals = [k for k in range(nq) if j in inside[k]]
+        if D[i, j] <= cfg.max_hamming and min(rivals, key=lambda k: (D[k, j], k)) == i:
+            want.append((i, j))
+    got = guided_matches(T, query, cand, D.astype(np.uint16), cfg)
+    assert list(zip(got.query.tolist(), got.candidate.tolist())) == want
+    assert np.array_equal(got.distance, [D[i, j] for i, j in want])
+    assert 10 < len(want) < sum(1 for w in inside if w)        # both outcomes are exercised

@@ -9,7 +9,8 @@ Scenes are built from their kind with seed ``1000 + S`` (never the dataset's tra
 the drives with seed ``S``. Bags are cached in ``--cache`` and reused.
 
 Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
-"precision", "recall", "max_f1", "ms_per_query", "ate_odometry", "ate_optimized", ...}]}`` plus,
+"precision", "recall", "max_f1", "ms_per_query", "ms_check_per_query", "ate_odometry",
+"ate_optimized", ...}]}`` (``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
 in ``--out``, a Markdown table ``loops.md`` and PR curves ``pr_<env>_<condition>_<speed>.png``.
 """
 
@@ -43,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "apart are rejected; a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--reuse-keyframes", action="store_true",
+                        help="keep each drive's keyframes (ORB features, descriptors, clouds) in --cache "
+                        "and reuse them when the bag, the densifier weights and the keyframe and ORB "
+                        "settings are the same: detection settings can then be compared without "
+                        "densifying again; the ORB and descriptor times are those of the run that "
+                        "made them")
     parser.add_argument("--rrd", default=None, metavar="FILE",
                         help="Rerun recording of the first environment's night run")
 
@@ -104,6 +111,56 @@ def simulate(kind: str, seed: int, speed: float, condition: str, duration: float
     return bag, gt
 
 
+KEYFRAME_CACHE_VERSION = 1
+
+
+def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
+    """Where :func:`cached_keyframes` keeps a drive's keyframes: the bag's name plus a hash of
+    everything they depend on (the bag's size and time, the keyframe and ORB settings, the
+    methods, the densifier weights' bytes)."""
+    import hashlib
+    from dataclasses import asdict
+
+    from .orb import OrbConfig
+
+    h = hashlib.sha256()
+    st = bag.stat() if bag.is_file() else None
+    sizes = ([(f.name, f.stat().st_size, int(f.stat().st_mtime)) for f in sorted(bag.iterdir())]
+             if bag.is_dir() else [(st.st_size, int(st.st_mtime))])
+    h.update(repr((KEYFRAME_CACHE_VERSION, sizes, asdict(kcfg), asdict(OrbConfig()),
+                   sorted(methods))).encode())
+    if "ours" in methods and kcfg.densifier in ("auto", "model"):
+        from densifier.infer import SHIPPED
+
+        w = Path(kcfg.weights) if kcfg.weights else SHIPPED["pano"]
+        if w.is_file():
+            h.update(w.read_bytes())
+    return bag.parent / f"{bag.name}.keyframes-{h.hexdigest()[:12]}.pkl"
+
+
+def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
+    """The drive's :class:`KeyframeSet`, built from the bag, or with ``reuse`` loaded from (or
+    saved to) :func:`keyframe_cache_path`."""
+    import pickle
+
+    from superlidar.io import read_scans
+    from superlidar.io.atomic import atomic_path
+
+    from .keyframes import build_keyframes
+
+    path = keyframe_cache_path(bag, kcfg, methods) if reuse else None
+    if path is not None and path.is_file():
+        print(f"keyframes reused from {path}")
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    ks = build_keyframes([list(read_scans(bag))], kcfg, methods=tuple(methods), baselines=baselines)
+    if path is not None:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                pickle.dump(ks, f, protocol=pickle.HIGHEST_PROTOCOL)
+    return ks
+
+
 def _methods(text):
     from superlidar.errors import InputError
 
@@ -115,7 +172,6 @@ def _methods(text):
 
 def run(args) -> int:
     from superlidar.errors import InputError
-    from superlidar.io import read_scans
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import read_tum
     from superlidar.sim.scenes import SCENE_KINDS
@@ -123,7 +179,7 @@ def run(args) -> int:
     from .detect import DetectConfig
     from .evaluate import plot_pr
     from .experiment import make_baselines, run_method
-    from .keyframes import KeyframeConfig, build_keyframes
+    from .keyframes import KeyframeConfig
     from .vocabulary import Vocabulary
 
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
@@ -154,8 +210,7 @@ def run(args) -> int:
             kf, gts = {}, {}
             for cond in sorted(need):
                 bag, gt = simulate(env, args.seed, speed, cond, args.duration, cache)
-                scans = list(read_scans(bag))
-                kf[cond] = build_keyframes([scans], kcfg, methods=tuple(methods), baselines=baselines)
+                kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
             curves = {}
             for cond in conditions:
@@ -193,6 +248,7 @@ def run(args) -> int:
                     print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} TP {row['tp']} "
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
+                          f"(+ check {row['ms_check_per_query']:.1f}) "
                           f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
                 if args.rrd and not rrd_done and cond == "night":
                     from .cli import log_rerun
@@ -222,10 +278,11 @@ def table(rows) -> str:
         return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
     lines = ["| env | condition | speed m/s | method | detected | TP | FP | precision | recall | max F1 | "
-             "ms/query | ATE odom m | ATE opt m |", "|" + "---|" * 13]
+             "ms/query | check ms | ATE odom m | ATE opt m |", "|" + "---|" * 14]
     for r in rows:
         lines.append(f"| {r['env']} | {r['condition']} | {r['speed']:.2f} | {r['method']} | {r['detected']} | "
                      f"{f(r['tp'])} | {f(r['fp'])} | {f(r['precision'] if r['detected'] else None)} | {f(r['recall'])} | "
-                     f"{f(r['max_f1'])} | {f(r['ms_per_query'], 1)} | {f(r['ate_odometry'])} | "
+                     f"{f(r['max_f1'])} | {f(r['ms_per_query'], 1)} | {f(r.get('ms_check_per_query'), 1)} | "
+                     f"{f(r['ate_odometry'])} | "
                      f"{f(r['ate_optimized'])} |")
     return "\n".join(lines) + "\n"

@@ -14,8 +14,10 @@ as iscloam does), then consistency with odometry (same session) or with the othe
 (between sessions). A detection keeps ``checked`` (it passed the check) apart from ``accepted``
 (it also passed the method's own threshold), so the PR sweep runs over checked candidates only.
 
-Time per query counts what runs for each keyframe after densification: ORB (or the descriptor),
-retrieval and verification.
+Time per query (``ms_per_query``) counts what the method runs for each keyframe after
+densification: ORB (or the descriptor), retrieval and, for ours, the PnP verification: the
+paper's speed column. The geometric check, the same ICP for every method and none of the
+paper's, is timed apart (``ms_check``: per query, where the method's threshold would run it).
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ class DetectionRun:
     method: str
     detections: list
     ms_per_query: list
+    ms_check: list = field(default_factory=list)   # the geometric check's time per query
 
     def accepted(self) -> list:
         return [d for d in self.detections if d.accepted]
@@ -108,7 +111,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
     kfs = kfset.keyframes
     lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)
-    dets, times = [], []
+    dets, times, check_times = [], [], []
     it = range(len(kfs))
     if progress:
         from tqdm import tqdm
@@ -122,14 +125,16 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                          min_score=cfg.min_bow_score, top_k=cfg.top_k, session=kf.session,
                          other_sessions_only=cfg.cross_session_only)
         # other sessions are never excluded; same-session ones inside the window were skipped
-        best = None
+        best, t_check = None, 0.0
         for c in cands[: cfg.verify_k]:          # in BoW score order; stop at the first success
             v = verify(kf.features, kfs[c.index].features, vcfg)
             T, why = v.candidate_T_query, v.reason
             passed = bool(v.ok)
             if passed and cfg.check.enabled:
+                t1 = time.perf_counter()
                 T, why = check_candidate(kfset, q, c.index, v.candidate_T_query, cfg.check, lengths,
                                          pnp=True)
+                t_check += time.perf_counter() - t1
                 passed = T is not None
             key = (passed, v.n_inliers)
             if best is None or key > best[0]:
@@ -137,7 +142,8 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             if passed:
                 break
         db.add(words, weights, kf.stamp, session=kf.session)
-        times.append(1e3 * (time.perf_counter() - t0) + kf.timings.get("orb", 0.0))
+        times.append(1e3 * (time.perf_counter() - t0 - t_check) + kf.timings.get("orb", 0.0))
+        check_times.append(1e3 * t_check)
         if best is None:
             continue
         (passed, _), c, v, T, why = best
@@ -148,7 +154,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
                               v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
     finish_cross_session(kfset, dets, cfg, lengths)
-    return DetectionRun("ours", dets, times)
+    return DetectionRun("ours", dets, times, check_times)
 
 
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,
@@ -165,7 +171,7 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
     step = {"isc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
             "sc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
             "iris": 2 * np.pi / getattr(getattr(method, "config", None), "cols", 360)}[name]
-    dets, times = [], []
+    dets, times, check_times = [], [], []
     it = range(len(kfs))
     if progress:
         from tqdm import tqdm
@@ -182,6 +188,7 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
                 best = (s, int(j), shift)
         if best[1] < 0:
             times.append(1e3 * (time.perf_counter() - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
+            check_times.append(0.0)
             continue
         s, j, shift = best
         over = bool(s > thr)
@@ -192,10 +199,10 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             checked = T is not None
         elif not cfg.check.enabled:
             T = None                  # no 6-DoF pose without registration
-        # the check counts in the query time only where the method's threshold would run it
-        t_end = time.perf_counter() if over else t1
-        times.append(1e3 * (t_end - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
+        # the check counts only where the method's threshold would run it
+        times.append(1e3 * (t1 - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
+        check_times.append(1e3 * (time.perf_counter() - t1) if over else 0.0)
         dets.append(Detection(q, j, float(s), over and checked, T if checked else None, None, None,
                               info, checked=checked))
     finish_cross_session(kfset, dets, cfg, lengths)
-    return DetectionRun(name, dets, times)
+    return DetectionRun(name, dets, times, check_times)

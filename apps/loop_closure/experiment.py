@@ -115,8 +115,10 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
     odo = kfset.poses()
     opt = optimize_sessions(kfset, loops, graph_config) if loops else odo.copy()
     ms = float(np.mean(run.ms_per_query)) if run.ms_per_query else float("nan")
+    ms_check = float(np.mean(run.ms_check)) if run.ms_check else float("nan")
     row = {"method": method, "detected": int(sum(d.accepted for d in dets)), "tp": None, "fp": None,
            "precision": None, "recall": None, "max_f1": None, "ms_per_query": ms,
+           "ms_check_per_query": ms_check,
            "ate_odometry": None, "ate_optimized": None, "keyframes": len(kfset.keyframes),
            "geometric_check": bool(cfg.check.enabled),
            "loops_in_graph": len(loops), "radius_m": radius, "exclusion_s": cfg.exclusion_s,
