@@ -139,18 +139,3 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     assert keyframe_cache_path(bag, KeyframeConfig(distance=2.0, densifier="ip_basic"), ["ours"]) != path
     assert keyframe_cache_path(bag, kcfg, ["ours", "isc"]) != path
     assert not list(d.glob("*.tmp*"))                      # written under a temporary name, renamed
-
-
-def test_verifying_side_by_side_finds_the_same_loops(drive_bag):
-    """Two verification threads answer every query as one thread does (candidates are still
-    taken in bag-of-words score order, the first that passes wins)."""
-    from apps.loop_closure.bench import cached_keyframes
-    from apps.loop_closure.detect import DetectConfig, detect_ours
-    from apps.loop_closure.keyframes import KeyframeConfig
-
-    d, bag = drive_bag
-    ks = cached_keyframes(bag, KeyframeConfig(distance=1.5, densifier="ip_basic"), ["ours"], {}, reuse=True)
-    voc = Vocabulary.load(d / "voc.npz")
-    runs = [detect_ours(ks, voc, DetectConfig(exclusion_s=5.0, verify_threads=t)) for t in (1, 2)]
-    sig = [[(x.query, x.match, x.score, x.accepted) for x in r.detections] for r in runs]
-    assert sig[0] == sig[1] and sum(x[3] for x in sig[0]) >= 3

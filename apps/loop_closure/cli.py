@@ -41,8 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-inliers", type=int, default=20, help="PnP inliers to accept a loop")
     parser.add_argument("--verify-k", type=int, default=4,
                         help="BoW candidates verified per query (best scores first, until one passes)")
-    parser.add_argument("--verify-threads", type=int, default=2,
-                        help="candidates verified side by side (the same loops as 1, sooner)")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")
     parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
@@ -104,7 +102,7 @@ def run(args) -> int:
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
-                        verify_k=args.verify_k, verify_threads=args.verify_threads)
+                        verify_k=args.verify_k)
     dcfg.check.max_translation = args.radius
     vcfg = VerifyConfig(min_inliers=args.min_inliers)
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None

@@ -38,8 +38,6 @@ class DetectConfig:
     min_bow_score: float = 0.015     # Shan et al.: lambda_bow = 0.015
     top_k: int = 4                   # Shan et al.: 4 results
     verify_k: int = 4                # candidates verified at most (best BoW scores first): all top_k
-    verify_threads: int = 2          # candidates verified side by side (the same answers as one at
-                                     # a time: they are still taken in score order)
     thresholds: dict = field(default_factory=lambda: {
         "isc": 0.91,                 # iscloam INTENSITY_THRESHOLD
         "sc": 0.87,                  # Scan Context distance 0.13
@@ -113,11 +111,6 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
     kfs = kfset.keyframes
     lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)
-    pool = None
-    if cfg.verify_threads > 1 and cfg.verify_k > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        pool = ThreadPoolExecutor(cfg.verify_threads, thread_name_prefix="verify")
     dets, times, check_times = [], [], []
     it = range(len(kfs))
     if progress:
@@ -133,10 +126,8 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                          other_sessions_only=cfg.cross_session_only)
         # other sessions are never excluded; same-session ones inside the window were skipped
         best, t_check = None, 0.0
-        todo = cands[: cfg.verify_k]
-        pending = _verifications(pool, kf.features, [kfs[c.index].features for c in todo], vcfg)
-        for c in todo:                           # in BoW score order; stop at the first success
-            v = next(pending)
+        for c in cands[: cfg.verify_k]:          # in BoW score order; stop at the first success
+            v = verify(kf.features, kfs[c.index].features, vcfg)
             T, why = v.candidate_T_query, v.reason
             passed = bool(v.ok)
             if passed and cfg.check.enabled:
@@ -150,7 +141,6 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                 best = (key, c, v, T, why)
             if passed:
                 break
-        pending.close()
         db.add(words, weights, kf.stamp, session=kf.session)
         times.append(1e3 * (time.perf_counter() - t0 - t_check) + kf.timings.get("orb", 0.0))
         check_times.append(1e3 * t_check)
@@ -163,30 +153,8 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
         dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
                               v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
-    if pool is not None:
-        pool.shutdown(cancel_futures=True)
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun("ours", dets, times, check_times)
-
-
-def _verifications(pool, query, candidates, vcfg):
-    """:func:`verify` of ``query`` against each of ``candidates``, yielded in their order; with a
-    thread pool, the next ones are already running while one is looked at (close the generator
-    to drop those not needed)."""
-    if pool is None:
-        for cand in candidates:
-            yield verify(query, cand, vcfg)
-        return
-    width = pool._max_workers
-    futures = [pool.submit(verify, query, cand, vcfg) for cand in candidates[:width]]
-    try:
-        for k in range(len(candidates)):
-            if k + width < len(candidates):
-                futures.append(pool.submit(verify, query, candidates[k + width], vcfg))
-            yield futures[k].result()
-    finally:
-        for f in futures:
-            f.cancel()
 
 
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,
