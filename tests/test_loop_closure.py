@@ -229,6 +229,13 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     bits_q, bits_c = np.unpackbits(query, axis=1), np.unpackbits(cand, axis=1)
     D = np.array([[int((bq != bc).sum()) for bc in bits_c] for bq in bits_q])
     assert np.array_equal(hamming_matrix(query, cand), D)
+    from apps.loop_closure.verify import _hamming_popcount, _hamming_signs, descriptor_signs
+
+    assert np.array_equal(_hamming_popcount(query, cand), D)        # both ways, whichever is used
+    assert np.array_equal(_hamming_signs(descriptor_signs(query), descriptor_signs(cand)), D)
+    far = np.array([[int((bq != bc).sum()) for bc in np.unpackbits(~query, axis=1)] for bq in bits_q])
+    assert far.max() == 256 and np.array_equal(
+        _hamming_signs(descriptor_signs(query), descriptor_signs(~query)), far)
     want = []
     for i in range(len(query)):
         order = np.argsort(D[i], kind="stable")

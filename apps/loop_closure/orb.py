@@ -59,6 +59,15 @@ class Features:
     def __len__(self) -> int:
         return len(self.desc)
 
+    @property
+    def signs(self):
+        """The descriptors' bits as +-1 (:func:`verify.descriptor_signs`), made once."""
+        if self.__dict__.get("_signs") is None:
+            from .verify import descriptor_signs
+
+            self.__dict__["_signs"] = descriptor_signs(self.desc)
+        return self.__dict__["_signs"]
+
     def subset(self, idx: np.ndarray) -> "Features":
         return Features(self.uv[idx], self.desc[idx], self.bearings[idx], self.points[idx],
                         self.response[idx], self.octave[idx])

@@ -83,10 +83,16 @@ class Verification:
         return int(len(self.inliers))
 
 
-def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> np.ndarray:
-    """(Na, Nb) uint16 Hamming distances of 32-byte ORB descriptors: XOR + popcount on 64-bit
-    words, ``block`` rows of ``desc_a`` at a time (the temporaries stay in cache: 1.4x faster
-    than whole-matrix passes for 1000 x 1000)."""
+def descriptor_signs(desc: np.ndarray):
+    """(N, 256) bfloat16 tensor of +-1, one per bit of each 32-byte ORB descriptor."""
+    import torch
+
+    bits = np.unpackbits(np.ascontiguousarray(desc, dtype=np.uint8), axis=1)
+    return torch.from_numpy(bits.astype(np.float32) * 2.0 - 1.0).to(torch.bfloat16)
+
+
+def _hamming_popcount(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> np.ndarray:
+    """XOR + popcount on 64-bit words, ``block`` rows of ``desc_a`` at a time."""
     from .vocabulary import as_words64
 
     a, bT = as_words64(desc_a), np.ascontiguousarray(as_words64(desc_b).T)
@@ -98,6 +104,52 @@ def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> n
             acc += np.bitwise_count(x[:, k:k + 1] ^ bT[k])
         D[s:s + block] = acc
     return D
+
+
+def _hamming_signs(signs_a, signs_b) -> np.ndarray:
+    """Hamming distances from the +-1 bit signs: ``d = (256 - a . b) / 2``. Exact: the products
+    are summed in float32 and every even integer of [-256, 256] is a bfloat16."""
+    import torch
+
+    dot = torch.mm(signs_a, signs_b.T).to(torch.int16)
+    return torch.sub(256, dot).bitwise_right_shift_(1).numpy().view(np.uint16)
+
+
+_BF16_FASTER: bool | None = None
+
+
+def _bf16_is_faster() -> bool:
+    """Whether the bfloat16 matrix product beats the popcount here (it does where the CPU
+    multiplies bfloat16 natively, e.g. AMX: 1.4 against 5-8 ms for 950 x 930); timed once."""
+    global _BF16_FASTER
+    if _BF16_FASTER is None:
+        import time
+
+        rng = np.random.default_rng(0)
+        a, b = (rng.integers(0, 256, (512, 32), dtype=np.uint8) for _ in range(2))
+        sa, sb = descriptor_signs(a), descriptor_signs(b)
+        times = []
+        for fn in (lambda: _hamming_popcount(a, b), lambda: _hamming_signs(sa, sb)):
+            fn()
+            t = time.perf_counter()
+            for _ in range(3):
+                fn()
+            times.append(time.perf_counter() - t)
+        _BF16_FASTER = bool(times[1] < times[0])
+    return _BF16_FASTER
+
+
+def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, signs_a=None, signs_b=None) -> np.ndarray:
+    """(Na, Nb) uint16 Hamming distances of 32-byte ORB descriptors.
+
+    Two exact ways, the faster one here (:func:`_bf16_is_faster`): XOR + popcount of 64-bit
+    words, or one bfloat16 matrix product of the bits as +-1 (``signs_*``: their
+    :func:`descriptor_signs`, if already made)."""
+    if _bf16_is_faster():
+        sa = descriptor_signs(desc_a) if signs_a is None else signs_a
+        sb = descriptor_signs(desc_b) if signs_b is None else signs_b
+        return _hamming_signs(sa, sb)
+    return _hamming_popcount(desc_a, desc_b)
 
 
 def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None,
@@ -351,7 +403,8 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
     cfg = cfg or VerifyConfig()
     if cfg.query_features and len(query) > cfg.query_features:   # features come sorted by response
         query = query.subset(np.arange(cfg.query_features))
-    D = hamming_matrix(query.desc, candidate.desc) if len(query) >= 2 and len(candidate) >= 2 else None
+    D = (hamming_matrix(query.desc, candidate.desc, query.signs, candidate.signs)
+         if len(query) >= 2 and len(candidate) >= 2 else None)
     mt = match_descriptors(query.desc, candidate.desc, cfg, D)
     if len(mt) < cfg.min_matches:
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
