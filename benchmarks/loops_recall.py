@@ -41,6 +41,9 @@ def main(argv=None) -> int:
     p.add_argument("--densifier", default="auto")
     p.add_argument("--vocabulary", default=None, help="default: weights/vocabulary_orb.npz")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--reuse-keyframes", action="store_true",
+                   help="the keyframes `superlidar bench loops --reuse-keyframes` (all methods) kept "
+                   "in --cache, made there if missing")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
 
@@ -65,8 +68,15 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     bag, gt_path = simulate(args.env, args.seed, args.speed, args.condition, args.duration, cache)
-    ks = build_keyframes([list(read_scans(bag))], KeyframeConfig(densifier=args.densifier),
-                         methods=("ours",), progress=False)
+    if args.reuse_keyframes:
+        from apps.loop_closure.bench import METHODS, cached_keyframes
+        from apps.loop_closure.experiment import make_baselines
+
+        ks = cached_keyframes(bag, KeyframeConfig(densifier=args.densifier), list(METHODS),
+                              make_baselines(), reuse=True)
+    else:
+        ks = build_keyframes([list(read_scans(bag))], KeyframeConfig(densifier=args.densifier),
+                             methods=("ours",), progress=False)
     vocab = Vocabulary.load(args.vocabulary)
     gt = gt_at_keyframes(ks, [read_tum(gt_path)])[:, :3, 3]
     cfg = DetectConfig(exclusion_s=args.exclusion)
