@@ -63,6 +63,7 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--json", default=None)
     p.add_argument("--bag", default=None, help="also time the replay of this bag")
+    p.add_argument("--no-prefetch", action="store_true", help="replay without the prefetching thread")
     p.add_argument("--weights", default=None, help="lane weights for --bag (default: shipped)")
     p.add_argument("--max-frames", type=int, default=40)
     args = p.parse_args(argv)
@@ -89,8 +90,10 @@ def main(argv=None) -> int:
         from apps.lanes.replay import LanePipeline, replay_bag
 
         pipe = LanePipeline(args.weights)
-        res = replay_bag(args.bag, pipe, max_frames=args.max_frames, progress=False)
+        res = replay_bag(args.bag, pipe, max_frames=args.max_frames, progress=False,
+                         prefetch=not args.no_prefetch)
         result["replay"] = {"bag": args.bag, "frames": res.frames, "hz": round(res.hz, 2),
+                            "prefetch": not args.no_prefetch,
                             "lane_model_fps": round(res.lane_fps, 2),
                             "median_ms": {k: round(v, 2) for k, v in res.ms.items()}}
         print(f"replay {args.bag}: {res.frames} frames at {res.hz:.2f} Hz; median ms {result['replay']['median_ms']}")

@@ -53,6 +53,52 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
         yield i, scan, fused, T
 
 
+def prefetched(items, depth: int = 2):
+    """Iterate ``items`` while a background thread already makes the next ``depth`` of them
+    (reading, odometry and fusion overlap with the network on the frame before). Exceptions
+    reach the consumer; stopping early (``close``, ``break``) stops the thread."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+    done = object()
+
+    def produce():
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+        except BaseException as exc:  # handed to the consumer
+            q.put((done, exc))
+            return
+        q.put((done, None))
+
+    th = threading.Thread(target=produce, name="prefetch", daemon=True)
+    th.start()
+    try:
+        while True:
+            item, exc = q.get()
+            if item is done:
+                if exc is not None:
+                    raise exc
+                return
+            yield item
+    finally:
+        stop.set()
+        while th.is_alive():           # let a blocked put see the stop
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(0.05)
+
+
 def project_images(fused, mode: str, pitch_deg: float = 0.0) -> dict[str, np.ndarray]:
     """``{"intensity", "depth"}`` (pano) or ``{"front_intensity", ...}`` (views) float32 images."""
     from superlidar.projection import PanoramicProjection, VirtualCameraRig

@@ -30,3 +30,38 @@ def test_dispatcher_errors(argv, needle):
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", *argv], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and needle in r.stderr
+
+
+def test_prefetched_keeps_order_passes_errors_and_stops_early():
+    """The background-thread iterator yields what the iterable yields, in order; an exception in
+    the iterable reaches the consumer; breaking off stops the thread."""
+    import threading
+
+    from superlidar.project_cmd import prefetched
+
+    assert list(prefetched(iter(range(50)), depth=3)) == list(range(50))
+
+    def failing():
+        yield 1
+        raise ValueError("bad sweep")
+
+    got = []
+    with pytest.raises(ValueError, match="bad sweep"):
+        for x in prefetched(failing()):
+            got.append(x)
+    assert got == [1]
+    produced = []
+
+    def endless():
+        k = 0
+        while True:
+            produced.append(k)
+            yield k
+            k += 1
+
+    it = prefetched(endless(), depth=2)
+    assert [next(it) for _ in range(3)] == [0, 1, 2]
+    it.close()
+    n = len(produced)
+    assert not any(t.name == "prefetch" and t.is_alive() for t in threading.enumerate())
+    assert len(produced) == n and n <= 3 + 2 + 1             # at most depth (+1 in hand) ahead

@@ -130,3 +130,14 @@ def test_replay_a_simulated_street_bag(tmp_path):
     assert set(m) >= {"accuracy", "fdr", "fnr"}
     assert (tmp_path / "lanes.rrd").stat().st_size > 10_000
     assert len((out / "lanes_world.json").read_text().splitlines()) == 3
+    # without the prefetching thread: the same frames, lanes and 3D lanes
+    out2 = tmp_path / "out2"
+    assert main(["lanes", str(res.bag), "--out", str(out2), "--weights", str(tmp_path / "lanes.pt"),
+                 "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
+                 "--no-prefetch"]) == 0
+    for f in ("predictions.json", "lanes_world.json"):
+        a = [json.loads(l) for l in (out / f).read_text().splitlines()]
+        b = [json.loads(l) for l in (out2 / f).read_text().splitlines()]
+        for x, y in zip(a, b):
+            x.pop("run_time", None), y.pop("run_time", None)
+        assert a == b

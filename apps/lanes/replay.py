@@ -49,6 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
     p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--no-prefetch", action="store_true",
+                   help="read, register and fuse the sweeps in the main thread, one frame at a time")
 
 
 # -- the per-frame pipeline ------------------------------------------------------------------
@@ -266,16 +268,18 @@ class ReplayResult:
 
 def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: str | None = None,
                frames: int = 5, stride: int = 1, max_frames: int | None = None, rec=None,
-               progress: bool = True, previews: int = 0, preview_dir: Path | None = None) -> ReplayResult:
+               progress: bool = True, previews: int = 0, preview_dir: Path | None = None,
+               prefetch: bool = True) -> ReplayResult:
     """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
-    write every k-th frame's picture to ``preview_dir``."""
+    write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
+    read, registered and fused on a second thread while the networks run (the same frames)."""
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
     from apps.lanes.tusimple import evaluate, points_to_tusimple
     from superlidar import viz
     from superlidar.io import read_scans
-    from superlidar.project_cmd import fused_frames
+    from superlidar.project_cmd import fused_frames, prefetched
 
     if frames < 1 or stride < 1:
         raise InputError("--frames and --stride must be at least 1")
@@ -291,12 +295,16 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     t_start = time.perf_counter()
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
-    for k, (i, scan, fused, T) in enumerate(fused_frames(scans, frames, "odometry")):
+    stream = fused_frames(scans, frames, "odometry")
+    if prefetch:
+        stream = prefetched(stream)
+    for k, (i, scan, fused, T) in enumerate(stream):
         poses.append(T)
         if k % stride:
             t_prev = time.perf_counter()
             continue
-        ms = {"read+odometry+fuse": 1000 * (time.perf_counter() - t_prev)}
+        ms = {"waiting for the next fused sweep" if prefetch else "read+odometry+fuse":
+              1000 * (time.perf_counter() - t_prev)}
         fr = pipeline.process(fused)
         ms.update(fr.ms)
         name = f"frame_{i:06d}"
@@ -373,7 +381,8 @@ def run(args) -> int:
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
-                         args.max_frames, rec, previews=args.previews, preview_dir=tmp)
+                         args.max_frames, rec, previews=args.previews, preview_dir=tmp,
+                         prefetch=not args.no_prefetch)
         write_json_lines(tmp / "predictions.json", res.predictions)
         write_json_lines(tmp / "lanes_world.json", res.lanes_world)
         if res.labels:
