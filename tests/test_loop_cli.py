@@ -123,6 +123,7 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     """`bench loops --reuse-keyframes`: the first call builds a drive's keyframes and keeps them
     beside the bag; the second loads the same ones; other keyframe settings get their own file."""
     from apps.loop_closure.bench import cached_keyframes, keyframe_cache_path
+    from apps.loop_closure.isc import ISC
     from apps.loop_closure.keyframes import KeyframeConfig
 
     d, bag = drive_bag
@@ -137,5 +138,10 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     for a, b in zip(built.keyframes, again.keyframes):
         assert np.array_equal(a.features.desc, b.features.desc) and np.allclose(a.odom_pose, b.odom_pose)
     assert keyframe_cache_path(bag, KeyframeConfig(distance=2.0, densifier="ip_basic"), ["ours"]) != path
-    assert keyframe_cache_path(bag, kcfg, ["ours", "isc"]) != path
+    assert keyframe_cache_path(bag, kcfg, ["ours", "isc"]) == path    # one file, its descriptors grow
+    with_isc = cached_keyframes(bag, kcfg, ["ours", "isc"], {"isc": ISC()}, reuse=True)
+    assert "reused" not in capsys.readouterr().out and set(with_isc.methods) == {"ours", "isc"}
+    assert "isc" in with_isc.keyframes[0].descriptors and with_isc.keyframes[0].features is not None
+    cached_keyframes(bag, kcfg, ["ours"], {}, reuse=True)           # a subset: reused
+    assert "keyframes reused" in capsys.readouterr().out
     assert not list(d.glob("*.tmp*"))                      # written under a temporary name, renamed

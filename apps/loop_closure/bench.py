@@ -116,8 +116,9 @@ KEYFRAME_CACHE_VERSION = 1
 
 def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     """Where :func:`cached_keyframes` keeps a drive's keyframes: the bag's name plus a hash of
-    everything they depend on (the bag's size and time, the keyframe and ORB settings, the
-    methods, the densifier weights' bytes)."""
+    everything they depend on (the bag's size and time, the keyframe and ORB settings, whether
+    ours is among the methods, the densifier weights' bytes). Which descriptors a cached set
+    holds is stored in it (``KeyframeSet.methods``)."""
     import hashlib
     from dataclasses import asdict
 
@@ -128,7 +129,7 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     sizes = ([(f.name, f.stat().st_size, int(f.stat().st_mtime)) for f in sorted(bag.iterdir())]
              if bag.is_dir() else [(st.st_size, int(st.st_mtime))])
     h.update(repr((KEYFRAME_CACHE_VERSION, sizes, asdict(kcfg), asdict(OrbConfig()),
-                   sorted(methods))).encode())
+                   "ours" in methods)).encode())
     if "ours" in methods and kcfg.densifier in ("auto", "model"):
         from densifier.infer import SHIPPED
 
@@ -150,9 +151,12 @@ def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
 
     path = keyframe_cache_path(bag, kcfg, methods) if reuse else None
     if path is not None and path.is_file():
-        print(f"keyframes reused from {path}")
         with open(path, "rb") as f:
-            return pickle.load(f)
+            ks = pickle.load(f)
+        if set(methods) <= set(getattr(ks, "methods", ())):
+            print(f"keyframes reused from {path}")
+            return ks
+        methods = sorted(set(methods) | set(getattr(ks, "methods", ())))   # made again, for all
     ks = build_keyframes([list(read_scans(bag))], kcfg, methods=tuple(methods), baselines=baselines)
     if path is not None:
         with atomic_path(path) as tmp:

@@ -60,6 +60,7 @@ class KeyframeSet:
     densifier: str                # what actually ran, e.g. "model (weights/densifier_pano.pt)"
     odometry: list                # per session: all sweep poses (list of 4x4)
     sweep_stamps: list            # per session: (N,) stamps
+    methods: tuple = ()           # the detectors whose data the keyframes hold
 
     def poses(self) -> np.ndarray:
         return np.array([k.odom_pose for k in self.keyframes])
@@ -188,4 +189,4 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
                     kf.descriptors[name] = m.describe(xyz, ints)
                     kf.timings[f"describe_{name}"] = 1e3 * (time.perf_counter() - t4)
             kfs.append(kf)
-    return KeyframeSet(kfs, what, odo_all, stamps_all)
+    return KeyframeSet(kfs, what, odo_all, stamps_all, tuple(sorted(methods)))
