@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "are rejected, and a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--min-inliers", type=int, default=20, help="PnP inliers to accept a loop")
-    parser.add_argument("--verify-k", type=int, default=4,
+    parser.add_argument("--verify-k", type=int, default=6,
                         help="BoW candidates verified per query (best scores first, until one passes)")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")

@@ -47,7 +47,7 @@ class VerifyConfig:
     min_inlier_ratio: float = 0.15   # of the ratio/cross-checked matches
     refine_iterations: int = 8
     guided: bool = True              # after RANSAC, match again along the estimated pose
-    guided_min_seed: int = 8         # RANSAC inliers needed to start guided matching
+    guided_min_seed: int = 6         # RANSAC inliers needed to start guided matching
     guided_window: float = 0.05      # rad (2.9 deg): a keypoint's candidates around its predicted bearing
     guided_rounds: int = 2
     min_sigma_angle: float = 0.002   # floor of the bearing noise used in the covariance (rad)
