@@ -122,13 +122,17 @@ def _report(out: Path, timings: dict, merged: bool) -> str:
                   f"{lanes.get('replay_hz', float('nan')):.1f} |", ""]
     loops = _read_json(out / "loops" / "summary.json")
     if loops and isinstance(loops, dict) and loops.get("runs"):
-        lines += ["## Loop closure", "", "| method | detected | TP | FP | precision | ATE odometry (m) | "
-                  "ATE optimised (m) |", "|---|---|---|---|---|---|---|"]
+        lines += ["## Loop closure", "", "| method | revisits | detected | TP | FP | precision | "
+                  "ATE odometry (m) | ATE optimised (m) |", "|---|---|---|---|---|---|---|---|"]
         for r in loops["runs"]:
             precision = f"{r['precision']:.3f}" if r.get("detected") else "-"   # 0/0: undefined
-            lines.append(f"| {r.get('method')} | {r.get('detected')} | {r.get('tp')} | {r.get('fp')} | "
-                         f"{precision} | {r.get('ate_odometry', float('nan')):.3f} | "
-                         f"{r.get('ate_optimized', float('nan')):.3f} |")
+            lines.append(f"| {r.get('method')} | {r.get('n_revisits', '-')} | {r.get('detected')} | "
+                         f"{r.get('tp')} | {r.get('fp')} | {precision} | "
+                         f"{r.get('ate_odometry', float('nan')):.3f} | {r.get('ate_optimized', float('nan')):.3f} |")
+        if all(r.get("n_revisits") == 0 for r in loops["runs"]):
+            lines += ["", f"This drive comes back to no place outside the {loops['runs'][0].get('exclusion_s', 30):.0f} s "
+                      "exclusion window, so there is no loop to find (`--quick` drives are short; "
+                      "the full demo drives 90 s of the plaza path, out and back)."]
         lines.append("")
     lines += ["## Outputs", "",
               f"- densified panoramas (npz + PNG previews): `{out / 'densified'}`",
