@@ -70,12 +70,12 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     best = torch.load(run / "best.pt", weights_only=False)
     assert 0.1 <= best["config"]["conf_threshold"] <= 0.8 and "val_tuned" in best
     # resume: the finished stages are not repeated, a longer run continues the finetune stage
-    last["stage"], last["stage_step"] = 1, 2
-    torch.save(last, run / "last.pt")
     assert main(base + ["--steps", "6", "--resume"]) == 0
     last = torch.load(run / "last.pt", weights_only=False)
     assert last["step"] == 5
     assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 3
+    assert main(base + ["--steps", "6", "--resume"]) == 0          # nothing left: no more steps
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 5
     # --init: a new run starts from those weights and anchors (at lr 0 they stay as loaded; the
     # batch-norm statistics move with the one training batch)
     init_run = tmp_path / "init"

@@ -241,6 +241,12 @@ def run(args) -> int:
         log, stage_i = state.get("log", []), state["stage"]
         stage_elapsed, step, best_score = state["stage_elapsed"], state["step"], state.get("best_score", -1.0)
         stage_step = state.get("stage_step", 0)
+        ended = state.get("ended_stage")          # (elapsed s, steps) of the stage that ended last
+        if stage_i >= len(stages) and ended is not None:
+            # a finished run resumed with a larger --steps or --minutes goes on with its last stage
+            _, _, budget, max_steps = stages[-1]
+            if ended[0] < budget and (max_steps is None or ended[1] < max_steps):
+                stage_i, (stage_elapsed, stage_step) = len(stages) - 1, ended
 
     val_cache: dict = {}
 
@@ -323,9 +329,10 @@ def run(args) -> int:
             if finished:
                 break
         stage_i += 1
+        ended = (stage_elapsed, stage_step)
         stage_elapsed, stage_step = 0.0, 0
         if rank == 0:
-            save("last.pt")
+            save("last.pt", ended_stage=ended)
     bar.close()
     if rank == 0:
         best_path = out / "best.pt"
