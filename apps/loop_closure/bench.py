@@ -125,9 +125,8 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     from .orb import OrbConfig
 
     h = hashlib.sha256()
-    st = bag.stat() if bag.is_file() else None
-    sizes = ([(f.name, f.stat().st_size, int(f.stat().st_mtime)) for f in sorted(bag.iterdir())]
-             if bag.is_dir() else [(st.st_size, int(st.st_mtime))])
+    files = sorted(bag.iterdir()) if bag.is_dir() else [bag]
+    sizes = [(f.name, f.stat().st_size, int(f.stat().st_mtime)) for f in files]
     h.update(repr((KEYFRAME_CACHE_VERSION, sizes, asdict(kcfg), asdict(OrbConfig()),
                    "ours" in methods)).encode())
     if "ours" in methods and kcfg.densifier in ("auto", "model"):

@@ -19,6 +19,7 @@ bearing in the sensor frame and its 3D point back-projected from the (dense) dep
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,14 +60,12 @@ class Features:
     def __len__(self) -> int:
         return len(self.desc)
 
-    @property
+    @functools.cached_property
     def signs(self):
         """The descriptors' bits as +-1 (:func:`verify.descriptor_signs`), made once."""
-        if self.__dict__.get("_signs") is None:
-            from .verify import descriptor_signs
+        from .verify import descriptor_signs
 
-            self.__dict__["_signs"] = descriptor_signs(self.desc)
-        return self.__dict__["_signs"]
+        return descriptor_signs(self.desc)
 
     def subset(self, idx: np.ndarray) -> "Features":
         return Features(self.uv[idx], self.desc[idx], self.bearings[idx], self.points[idx],

@@ -191,15 +191,6 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
 
 
-def _look_along(m: np.ndarray) -> np.ndarray:
-    """Rotation ``view_R_sensor`` whose third row (the view's z axis) is the unit vector ``m``."""
-    a = np.array([1.0, 0, 0]) if abs(m[0]) < 0.9 else np.array([0, 1.0, 0])
-    x = np.cross(a, m)
-    x /= np.linalg.norm(x)
-    y = np.cross(m, x)
-    return np.stack([x, y, m])
-
-
 def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.deg2rad(75.0)) -> list[np.ndarray]:
     """P3P on three 3D points ``X`` (3,3) and unit bearings ``b`` (3,3): list of 4x4 ``c_T_q``.
 
@@ -215,7 +206,7 @@ def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.deg2rad(75.
     m = m / n
     if np.min(b @ m) < np.cos(max_angle):
         return []
-    V = _look_along(m)
+    V = _look_along_batch(m[None])[0]
     bv = b @ V.T
     uv = bv[:, :2] / bv[:, 2:3]
     try:
@@ -254,9 +245,8 @@ def guided_matches(T: np.ndarray, query: Features, candidate: Features, D: np.nd
     near = np.einsum("mi,mi->m", u[i], candidate.bearings[j]) >= cos_w
     i, j = i[near], j[near]
     d = D[i, j]
-    empty = Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
     if len(i) == 0:
-        return empty
+        return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
     # each query's nearest descriptor in its window (ties: the lower candidate index) ...
     o = np.lexsort((j, d, i))
     row_best = o[np.r_[True, i[o][1:] != i[o][:-1]]]
@@ -300,11 +290,10 @@ def refine_bearings(T: np.ndarray, X: np.ndarray, b: np.ndarray, iterations: int
         p = X @ R.T + t
         n = np.linalg.norm(p, axis=1)
         u = p / n[:, None]
-        Bu = np.einsum("mki,mi->mk", B, u)
-        r = Bu
+        r = np.einsum("mki,mi->mk", B, u)
         # G = B (I - u u^T) / n R: the residual's derivative by the translation part; by the
         # rotation part it is -G [X]x, whose rows are X x g
-        G = ((B - Bu[:, :, None] * u[:, None, :]) / n[:, None, None]) @ R
+        G = ((B - r[:, :, None] * u[:, None, :]) / n[:, None, None]) @ R
         J = np.concatenate([np.cross(X[:, None, :], G), G], axis=2).reshape(-1, 6)
         H = J.T @ J
         if it == iterations:
