@@ -70,6 +70,31 @@ def test_p3p_on_bearings_behind_the_sensor():
     assert np.allclose(bearing_angles(T, X, b), 0.0, atol=1e-7)
 
 
+def test_batched_p3p_recovers_every_random_pose():
+    """2,000 random rotations, translations and point triples, bearings anywhere on the sphere:
+    among each sample's solutions one is the true pose, and every solution reprojects its three
+    points exactly."""
+    from scipy.spatial.transform import Rotation
+
+    from apps.loop_closure.verify import p3p_batch
+
+    rng = np.random.default_rng(7)
+    n = 2000
+    R = Rotation.random(n, random_state=8).as_matrix()
+    t = rng.normal(0, 2, (n, 3))
+    X = rng.normal(0, 5, (n, 3, 3))
+    P = np.einsum("bij,bkj->bki", R, X) + t[:, None]
+    b = P / np.linalg.norm(P, axis=2, keepdims=True)
+    T, sample = p3p_batch(X, b)
+    err = np.full(n, np.inf)
+    for k, i in enumerate(sample):
+        err[i] = min(err[i], np.abs(T[k, :3, :3] - R[i]).max() + np.abs(T[k, :3, 3] - t[i]).max())
+    assert np.quantile(err, 0.999) < 1e-6 and err.max() < 1e-3
+    assert 1 <= len(sample) / n <= 4
+    for k, i in enumerate(sample):
+        assert bearing_angles(T[k], X[i], b[i]).max() < 1e-5
+
+
 def test_verify_rejects_a_different_place(extractor):
     a = BoxRoom(seed=11).render(pose(0, 0, 0))
     b = BoxRoom(lo=(-9, -3, -0.8), hi=(4, 5, 2.8), seed=12).render(pose(0, 0, 0))
@@ -233,6 +258,10 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
 
     assert np.array_equal(_hamming_popcount(query, cand), D)        # both ways, whichever is used
     assert np.array_equal(_hamming_signs(descriptor_signs(query), descriptor_signs(cand)), D)
+    assert np.array_equal(_hamming_signs(descriptor_signs(query), descriptor_signs(cand), rows=1), D)
+    big_q, big_c = (rng.integers(0, 256, (n, 32), dtype=np.uint8) for n in (130, 257))   # > 1 pad block
+    assert np.array_equal(_hamming_signs(descriptor_signs(big_q), descriptor_signs(big_c)),
+                          _hamming_popcount(big_q, big_c))
     far = np.array([[int((bq != bc).sum()) for bc in np.unpackbits(~query, axis=1)] for bq in bits_q])
     assert far.max() == 256 and np.array_equal(
         _hamming_signs(descriptor_signs(query), descriptor_signs(~query)), far)

@@ -5,9 +5,10 @@
 2. PnP-RANSAC between the query's 3D points (back-projected from its dense depth) and the
    candidate's keypoints **as unit bearing vectors**, never as pinhole pixels: a panorama sees
    behind the sensor, where a pinhole model folds the rays onto their antipodes. Each RANSAC sample
-   of three matches is rotated into a local virtual pinhole camera looking along the mean of its
-   three bearings (rejected if one bearing is more than ``max_sample_angle`` away from it), solved
-   by OpenCV's P3P (``cv2.solveP3P``) on normalised coordinates, and rotated back; every solution
+   of three matches (skipped if one bearing is more than ``max_sample_angle`` from their mean) is
+   solved by P3P directly on the bearings, Grunert's quartic, vectorised over a batch of samples
+   (:func:`p3p_batch`; 6.5 against 10.5 ms of RANSAC per candidate for a loop of OpenCV P3P calls,
+   a garden drive's 157 candidates, one thread); every solution
    is scored on all matches by the angle between the measured bearing ``b`` and the predicted one
    ``(R X + t) / |R X + t|``.
 3. The best hypothesis is refined by Gauss-Newton on the inliers' tangent-plane bearing residuals
@@ -106,12 +107,28 @@ def _hamming_popcount(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -
     return D
 
 
-def _hamming_signs(signs_a, signs_b) -> np.ndarray:
-    """Hamming distances from the +-1 bit signs: ``d = (256 - a . b) / 2``. Exact: the products
-    are summed in float32 and every even integer of [-256, 256] is a bfloat16."""
+_ROWS = 128   # the product's row counts are padded to a multiple of this
+
+
+def _padded(signs, rows: int = _ROWS):
     import torch
 
-    dot = torch.mm(signs_a, signs_b.T).to(torch.int16)
+    n = -(-signs.shape[0] // rows) * rows
+    return signs if n == signs.shape[0] else torch.nn.functional.pad(signs, (0, 0, 0, n - signs.shape[0]))
+
+
+def _hamming_signs(signs_a, signs_b, rows: int = _ROWS) -> np.ndarray:
+    """Hamming distances from the +-1 bit signs: ``d = (256 - a . b) / 2``. Exact: the products
+    are summed in float32 and every even integer of [-256, 256] is a bfloat16.
+
+    Both operands are padded with zero rows to a multiple of 128 and the result cropped: oneDNN
+    builds a kernel for each new shape, and every keyframe pair has its own (8 against 1.7 ms
+    median over 40 shapes of 800-1000 rows, one thread: ``hamming_ms`` of
+    ``benchmarks/bench_loops.py``)."""
+    import torch
+
+    na, nb = signs_a.shape[0], signs_b.shape[0]
+    dot = torch.mm(_padded(signs_a, rows), _padded(signs_b, rows).T)[:na, :nb].to(torch.int16)
     return torch.sub(256, dot).bitwise_right_shift_(1).numpy().view(np.uint16)
 
 
@@ -191,37 +208,89 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
 
 
-def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.deg2rad(75.0)) -> list[np.ndarray]:
-    """P3P on three 3D points ``X`` (3,3) and unit bearings ``b`` (3,3): list of 4x4 ``c_T_q``.
-
-    The bearings are rotated into a virtual pinhole looking along their mean, so OpenCV's P3P sees
-    ordinary normalised image coordinates whatever the directions on the sphere.
-    """
-    import cv2
-
-    m = b.sum(0)
-    n = np.linalg.norm(m)
-    if n < 1e-9:
-        return []
-    m = m / n
-    if np.min(b @ m) < np.cos(max_angle):
-        return []
-    V = _look_along_batch(m[None])[0]
-    bv = b @ V.T
-    uv = bv[:, :2] / bv[:, 2:3]
-    try:
-        k, rvecs, tvecs = cv2.solveP3P(X.astype(np.float64), uv.astype(np.float64), np.eye(3), None,
-                                       flags=cv2.SOLVEPNP_P3P)
-    except cv2.error:
-        return []
-    out = []
-    for rv, tv in zip(rvecs[:k], tvecs[:k]):
-        R_vq = cv2.Rodrigues(rv)[0]
-        T = np.eye(4)
-        T[:3, :3] = V.T @ R_vq
-        T[:3, 3] = V.T @ np.asarray(tv).reshape(3)
-        out.append(T)
+def _polymul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Products of batched polynomials, coefficients in ascending order: (B, m) x (B, n) -> (B, m+n-1)."""
+    out = np.zeros((p.shape[0], p.shape[1] + q.shape[1] - 1))
+    for i in range(p.shape[1]):
+        out[:, i:i + q.shape[1]] += p[:, i:i + 1] * q
     return out
+
+
+def _kabsch(X: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """(K,4,4) rigid transforms ``T`` with ``P = R X + t`` in the least-squares sense, X, P (K,n,3)."""
+    mx, mp = X.mean(1, keepdims=True), P.mean(1, keepdims=True)
+    H = np.einsum("kni,knj->kij", X - mx, P - mp)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("kji,klj->kil", Vt, U)))
+    Vt[:, 2] *= d[:, None]
+    R = np.einsum("kji,klj->kil", Vt, U)
+    T = np.tile(np.eye(4), (len(X), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = mp[:, 0] - np.einsum("kij,kj->ki", R, mx[:, 0])
+    return T
+
+
+def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P3P for a batch of samples on unit bearings, Grunert's formulation (Haralick et al., IJCV
+    1994, Sec. 2), vectorised: ``X`` (B,3,3) points of the query frame, ``b`` (B,3,3) their unit
+    bearings in the candidate's. Returns (K,4,4) ``c_T_q`` and (K,) the sample of each.
+
+    With the distances ``s_i`` along the bearings and ``s2 = u s1``, ``s3 = v s1``, the law of
+    cosines on the three sides gives a quartic in ``v`` (roots: eigenvalues of its companion
+    matrix, one Newton step each); ``u`` follows linearly, then ``s1``, and the pose aligns the
+    points ``X_i`` to ``s_i b_i`` (Kabsch). Any directions on the sphere, no image plane."""
+    B = len(X)
+    ca = np.einsum("bi,bi->b", b[:, 1], b[:, 2])
+    cb = np.einsum("bi,bi->b", b[:, 0], b[:, 2])
+    cg = np.einsum("bi,bi->b", b[:, 0], b[:, 1])
+    a2 = ((X[:, 1] - X[:, 2]) ** 2).sum(1)
+    b2 = ((X[:, 0] - X[:, 2]) ** 2).sum(1)
+    c2 = ((X[:, 0] - X[:, 1]) ** 2).sum(1)
+    ok = b2 > 1e-12
+    b2s = np.where(ok, b2, 1.0)
+    A, C = a2 / b2s, c2 / b2s                                   # sides relative to b
+    one = np.ones(B)
+    Q = np.stack([one, -2 * cb, one], 1)                          # 1 + v^2 - 2 v cos(beta)
+    N = np.stack([-one, np.zeros(B), one], 1) + (C - A)[:, None] * Q   # u * Dn = N
+    Dn = np.stack([-2 * cg, 2 * ca], 1)
+    W = -C[:, None] * Q                                           # 1 - (c/b)^2 Q
+    W[:, 0] += 1
+    ND = np.pad(_polymul(N, Dn), ((0, 0), (0, 1)))
+    quart = _polymul(N, N) - 2 * cg[:, None] * ND + _polymul(W, _polymul(Dn, Dn))   # ascending
+    lead = quart[:, 4]
+    ok &= np.abs(lead) > 1e-12 * np.abs(quart).max(1)
+    lead = np.where(ok, lead, 1.0)
+    comp = np.zeros((B, 4, 4))
+    comp[:, 1:, :3] = np.eye(3)
+    comp[:, :, 3] = -quart[:, :4] / lead[:, None]
+    roots = np.linalg.eigvals(comp)                              # (B, 4)
+    real = np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots.real))
+    v = roots.real
+    for _ in range(1):                                           # polish: one Newton step
+        f = sum(quart[:, k:k + 1] * v ** k for k in range(5))
+        df = sum(k * quart[:, k:k + 1] * v ** (k - 1) for k in range(1, 5))
+        v = v - np.where(np.abs(df) > 1e-12, f / np.where(df == 0, 1, df), 0.0)
+    dn = Dn[:, :1] + Dn[:, 1:] * v
+    u = (N[:, :1] + N[:, 1:2] * v + N[:, 2:] * v ** 2) / np.where(np.abs(dn) > 1e-12, dn, np.nan)
+    q = 1 + v ** 2 - 2 * v * cb[:, None]
+    good = ok[:, None] & real & (v > 0) & (u > 0) & (q > 1e-12)
+    bi, ri = np.nonzero(good)
+    if len(bi) == 0:
+        return np.zeros((0, 4, 4)), np.zeros(0, np.int64)
+    s1 = np.sqrt(b2[bi] / q[bi, ri])
+    s = np.stack([s1, u[bi, ri] * s1, v[bi, ri] * s1], 1)       # (K, 3)
+    P = b[bi] * s[:, :, None]
+    return _kabsch(X[bi], P), bi
+
+
+def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list[np.ndarray]:
+    """P3P on three 3D points ``X`` (3,3) and unit bearings ``b`` (3,3): list of 4x4 ``c_T_q``
+    (:func:`p3p_batch` on one sample; none when a bearing is over ``max_angle`` from their mean)."""
+    m = b.sum(0)
+    if np.linalg.norm(m) < 1e-9 or np.min(b @ m) < np.cos(max_angle) * np.linalg.norm(m):
+        return []
+    T, _ = p3p_batch(np.asarray(X, np.float64)[None], np.asarray(b, np.float64)[None])
+    return list(T)
 
 
 def guided_matches(T: np.ndarray, query: Features, candidate: Features, D: np.ndarray,
@@ -312,35 +381,21 @@ def refine_bearings(T: np.ndarray, X: np.ndarray, b: np.ndarray, iterations: int
     return T, r, H
 
 
-def _look_along_batch(m: np.ndarray) -> np.ndarray:
-    """(B,3,3) rotations ``view_R_sensor`` whose third rows are the unit vectors ``m`` (B,3)."""
-    use_x = np.abs(m[:, 0]) < 0.9          # a = e_x, else e_y; x = a cross m written out
-    x = np.where(use_x[:, None], np.stack([np.zeros(len(m)), -m[:, 2], m[:, 1]], 1),
-                 np.stack([m[:, 2], np.zeros(len(m)), -m[:, 0]], 1))
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    y = np.stack([m[:, 1] * x[:, 2] - m[:, 2] * x[:, 1], m[:, 2] * x[:, 0] - m[:, 0] * x[:, 2],
-                  m[:, 0] * x[:, 1] - m[:, 1] * x[:, 0]], 1)
-    return np.stack([x, y, m], 1)
-
-
 def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None = None
                         ) -> tuple[np.ndarray | None, np.ndarray]:
     """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices).
 
-    Samples are drawn in batches; each is rotated into its virtual pinhole (see
-    :func:`p3p_bearings`) in one vectorised step, then solved by ``cv2.solveP3P``.
-    """
-    import cv2
-    from scipy.spatial.transform import Rotation
-
+    Samples are drawn and solved in batches of 64 (:func:`p3p_batch`), every solution scored on
+    all matches; a sample whose bearings spread over ``max_sample_angle`` from their mean is
+    skipped. Stops when the inlier ratio so far makes ``confidence`` of having drawn one clean
+    sample, at most ``iterations`` samples."""
     cfg = cfg or VerifyConfig()
     m = len(X)
     if m < 4:
         return None, np.zeros(0, np.int64)
     rng = np.random.default_rng(cfg.seed)
     best_T, best_in = None, np.zeros(0, np.int64)
-    needed, done, batch = cfg.iterations, 0, 32
-    K = np.eye(3)
+    needed, done, batch = cfg.iterations, 0, 64
     cos_lim = np.cos(cfg.max_sample_angle)
     while done < needed:
         S = np.argsort(rng.random((batch, m)), axis=1)[:, :3]     # 3 distinct matches per sample
@@ -351,27 +406,9 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
         good = (np.einsum("bki,bi->bk", bs, mean) >= cos_lim).all(1)
         if not good.any():
             continue
-        V = _look_along_batch(mean[good])
-        bv = np.einsum("bij,bkj->bki", V, bs[good])
-        uv = bv[..., :2] / bv[..., 2:3]
-        rv_all, tv_all, vid = [], [], []
-        Xg = Xs[good]
-        for k in range(len(V)):
-            try:
-                n, rvs, tvs = cv2.solveP3P(Xg[k], uv[k], K, None, flags=cv2.SOLVEPNP_P3P)
-            except cv2.error:
-                continue
-            rv_all += rvs[:n]
-            tv_all += tvs[:n]
-            vid += [k] * n
-        if not rv_all:
+        hyps, _ = p3p_batch(Xs[good], bs[good])
+        if not len(hyps):
             continue
-        vid = np.asarray(vid)
-        Rv = Rotation.from_rotvec(np.reshape(rv_all, (-1, 3))).as_matrix()   # view_R_query
-        Vt = V[vid].transpose(0, 2, 1)
-        hyps = np.tile(np.eye(4), (len(vid), 1, 1))
-        hyps[:, :3, :3] = Vt @ Rv
-        hyps[:, :3, 3] = np.einsum("bij,bj->bi", Vt, np.reshape(tv_all, (-1, 3)))
         ang = bearing_angles(hyps, X, b)
         counts = (ang < cfg.inlier_angle).sum(1)
         k = int(np.argmax(counts))
