@@ -45,6 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
     p.add_argument("--fp32", action="store_true")
+    p.add_argument("--no-refine", action="store_true",
+                   help="score the lanes as the model drew them, without apps/lanes/refine.py")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", default=None,
                    help="score a split of a lane dataset (superlidar dataset lanes) instead of "
@@ -144,7 +146,8 @@ def run_split(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32)
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32,
+                        refine=not args.no_refine)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
@@ -185,7 +188,8 @@ def run(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32)
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32,
+                        refine=not args.no_refine)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:

@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
     p.add_argument("--previews", type=int, default=0,
                    help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="keep the lanes as the model drew them (default: moved onto the paint "
+                        "ridge of the view, apps/lanes/refine.py)")
     p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
@@ -78,7 +81,7 @@ class LanePipeline:
     """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
 
     def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool = True,
-                 conf: float | None = None):
+                 conf: float | None = None, refine: bool = True):
         import torch
 
         from apps.lanes.model import load_checkpoint
@@ -97,7 +100,7 @@ class LanePipeline:
         if source is None:  # what the model was fine-tuned on, where the replay can make it
             trained = (ck.get("sources") or ["densified"])[-1]
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
-        self.source, self.bf16, self.conf = source, bf16, conf
+        self.source, self.bf16, self.conf, self.refine = source, bf16, conf, refine
         self.densifier = None
         if source.startswith("densified"):
             from apps.lanes.data import load_densifier
@@ -123,6 +126,10 @@ class LanePipeline:
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             out = self.model(xt)
         lanes = self.model.decode(out, conf_threshold=self.conf)[0]
+        if self.refine:              # onto the paint ridge of the view the model saw
+            from apps.lanes.refine import refine_lanes
+
+            lanes = refine_lanes(np.asarray(x[0], np.float32), lanes)
         return lanes, 1000 * (time.perf_counter() - t)
 
     def process(self, fused) -> FrameLanes:
@@ -376,7 +383,8 @@ def run(args) -> int:
     from superlidar.io.atomic import atomic_path, write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32, conf=args.conf)
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32, conf=args.conf,
+                        refine=not args.no_refine)
     out = Path(args.out)
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)

@@ -1,0 +1,124 @@
+"""Lateral refinement of detected lanes on the paint (a post-processing step after LaneATT's NMS).
+
+The lane model places most lanes near the paint but not on it: on the validation split, of the
+labelled lanes it misses under TuSimple's rule (85 % of the points within 7.5 px at 480 px
+width), nine in ten have a detection whose median offset is under three times that tolerance,
+and those near misses count twice, as a missed lane and as a false one. Paint reflects more than
+asphalt, so the view's intensity has a ridge along each painted line. For each detected lane,
+row by row within its vertical extent:
+
+1. look ``half`` px either side of the lane for the brightest pixel of the view (smoothed over
+   three rows), and keep it when it stands ``min_contrast`` above the median of the row around
+   it (``half + background`` px either side): a paint ridge, located to sub-pixel by the
+   centroid of the brightness above that median within 3 px of the peak;
+2. fit ``x = poly(y)`` of degree ``degree`` to the kept ridge points, dropping outliers (three
+   rounds, residual over 2.5 x the median, at least 2 px);
+3. move the lane's points onto the fit, by at most ``half`` px.
+
+A lane with ridge points on fewer than ``min_fraction`` of its rows (a dashed line seen mostly
+between dashes, worn paint, a lane with no paint) is left as the model drew it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class RefineConfig:
+    """Defaults chosen on the validation split of the lane dataset (``EVALUATION.md``, Lanes)."""
+
+    half: int = 8                 # px either side of the detected lane searched for the ridge
+    background: int = 14          # further px either side whose median is the asphalt level
+    min_contrast: float = 0.02    # ridge above that median (intensity in [0, 1])
+    min_fraction: float = 0.4     # rows with a ridge needed to move the lane
+    degree: int = 2
+
+
+def _rows_of(points: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer rows within the lane's extent and the lane's x on them (linear between points)."""
+    o = np.argsort(points[:, 1])
+    py, px = points[o, 1], points[o, 0]
+    ys = np.arange(int(np.ceil(py.min())), int(np.floor(py.max())) + 1)
+    ys = ys[(ys >= 0) & (ys < height)]
+    return ys, np.interp(ys, py, px)
+
+
+def ridge_points(image: np.ndarray, ys: np.ndarray, xs: np.ndarray, cfg: RefineConfig
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, sub-pixel x) of the paint ridge found near ``xs`` on rows ``ys`` of a smoothed image."""
+    H, W = image.shape
+    h, bg = cfg.half, cfg.background
+    c = np.rint(xs).astype(np.int64)
+    ok = (c - h >= 1) & (c + h <= W - 2)          # the search window inside the image
+    ys, c = ys[ok], c[ok]
+    if not len(ys):
+        return ys, ys.astype(np.float64)
+    win = image[ys[:, None], c[:, None] + np.arange(-h, h + 1)]
+    wide = np.pad(image, ((0, 0), (h + bg, h + bg)), mode="edge")   # the asphalt level by the edges
+    around = wide[ys[:, None], c[:, None] + np.arange(0, 2 * (h + bg) + 1)]
+    k = win.argmax(1)
+    n = np.arange(len(ys))
+    level = np.median(around, axis=1)
+    strong = win[n, k] - level >= cfg.min_contrast
+    # sub-pixel: the centroid of the brightness above the asphalt level within 3 px of the peak
+    # (a line several pixels wide has a flat top, where a parabola's vertex is half a pixel off)
+    off = np.arange(-3, 4)
+    j = np.clip(k[:, None] + off, 0, 2 * h)
+    w = np.maximum(win[n[:, None], j] - level[:, None], 0.0)
+    x = c - h + (w * j).sum(1) / np.maximum(w.sum(1), 1e-12)
+    return ys[strong], x[strong]
+
+
+def fit_ridge(ys: np.ndarray, xs: np.ndarray, degree: int) -> np.ndarray | None:
+    """Polynomial coefficients of ``x(y)`` fitted with outlier rejection (None: too few points)."""
+    keep = np.ones(len(ys), bool)
+    coef = None
+    for _ in range(3):
+        if keep.sum() < degree + 3:
+            return None
+        coef = np.polyfit(ys[keep], xs[keep], degree)
+        res = np.abs(np.polyval(coef, ys) - xs)
+        keep = res < max(2.0, 2.5 * float(np.median(res[keep])))
+    return coef
+
+
+def smooth_rows(image: np.ndarray) -> np.ndarray:
+    """The image averaged over three rows (the edge rows kept)."""
+    img = np.asarray(image, np.float32)
+    out = img.copy()
+    out[1:-1] = (img[:-2] + img[1:-1] + img[2:]) / 3.0
+    return out
+
+
+def refine_lane(image: np.ndarray, points: np.ndarray, cfg: RefineConfig | None = None,
+                smoothed: bool = False) -> np.ndarray:
+    """The lane's (K, 2) (x, y) points moved onto the paint ridge of ``image`` (H, W) in [0, 1]
+    (``smoothed``: already :func:`smooth_rows`-ed); unchanged where no ridge is found."""
+    cfg = cfg or RefineConfig()
+    points = np.asarray(points, np.float64)
+    if len(points) < 3:
+        return points
+    img = image if smoothed else smooth_rows(image)
+    ys, xs = _rows_of(points, img.shape[0])
+    if not len(ys):
+        return points
+    ry, rx = ridge_points(img, ys, xs, cfg)
+    if len(ry) < max(5, cfg.min_fraction * len(ys)):
+        return points
+    coef = fit_ridge(ry.astype(np.float64), rx, cfg.degree)
+    if coef is None:
+        return points
+    out = points.copy()
+    out[:, 0] = np.clip(np.polyval(coef, points[:, 1]), points[:, 0] - cfg.half, points[:, 0] + cfg.half)
+    return out
+
+
+def refine_lanes(image: np.ndarray, lanes: list[dict], cfg: RefineConfig | None = None) -> list[dict]:
+    """:func:`refine_lane` on every decoded lane (dicts with ``points``); the rest of each dict kept."""
+    if not lanes:
+        return lanes
+    img = smooth_rows(image)
+    return [dict(l, points=refine_lane(img, l["points"], cfg, smoothed=True)) for l in lanes]

@@ -1,0 +1,59 @@
+"""Ours' per-query time over whole drives: BoW lookup + verification on kept keyframes.
+
+``python benchmarks/loops_drive_time.py CACHE/atrium_s0_0.73_day_90_back.keyframes-*.pkl [...] [--threads 1]``
+
+The keyframes are those ``superlidar bench loops --cache CACHE`` keeps beside its bags. Every
+query of the drive runs as in the benchmark (``detect_ours`` with the default settings: up to
+``verify_k`` candidates verified until one passes); the time printed is per query without the
+ORB extraction (stored with the keyframes, measured when they were made, often under load; add
+``orb_ms`` of ``benchmarks/bench_loops.py``) and without the geometric check (ICP), which is
+printed apart. Unlike ``bench_loops.py``, which verifies one true candidate again and again,
+this sees the real mix: most queries verify several wrong candidates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pickle
+import sys
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("keyframes", nargs="+", help="keyframe pickles kept by `superlidar bench loops --cache`")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[v] = str(args.threads)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import cv2
+    import numpy as np
+    import torch
+
+    cv2.setNumThreads(args.threads)
+    torch.set_num_threads(args.threads)
+    from apps.loop_closure.detect import DetectConfig, detect_ours
+    from apps.loop_closure.vocabulary import Vocabulary
+
+    voc = Vocabulary.load(None)
+    every = []
+    for path in args.keyframes:
+        with open(path, "rb") as f:
+            kfs = pickle.load(f)
+        for i, k in enumerate(kfs.keyframes):
+            k.index, k.session = i, 0
+        run = detect_ours(kfs, voc, DetectConfig())
+        ms = np.array(run.ms_per_query) - np.array([k.timings.get("orb", 0.0) for k in kfs.keyframes])
+        every += ms.tolist()
+        print(f"{Path(path).name}: {len(ms)} queries, BoW + verification mean {ms.mean():.1f} median "
+              f"{np.median(ms):.1f} p90 {np.percentile(ms, 90):.1f} ms; check mean {np.mean(run.ms_check):.1f} ms")
+    print(f"all {len(every)} queries: mean {np.mean(every):.1f} median {np.median(every):.1f} ms "
+          f"(load {os.getloadavg()[0]:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
