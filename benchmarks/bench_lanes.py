@@ -2,7 +2,8 @@
 
 BatchNorm folded into the convolutions (as the replay runs it). Batch 1, like LaneATT's speed script (warm-up, then timed iterations), network + decoding + NMS
 (with the confidence threshold at 0 so NMS sees every anchor: the worst case) and with the
-default threshold on a synthetic lane image. Optionally (``--bag``) the whole bag-to-lanes replay.
+default threshold on a synthetic lane image; the lateral refinement of four lanes drawn 4 px
+beside the paint of that image (``refine_ms``). Optionally (``--bag``) the whole bag-to-lanes replay.
 
     python benchmarks/bench_lanes.py [--threads 2] [--iters 30] [--json FILE] [--bag BAG --weights W]
 """
@@ -74,7 +75,7 @@ def main(argv=None) -> int:
     from apps.lanes.synthetic import draw_lane_image
 
     torch.set_num_threads(args.threads)
-    inten, depth, _ = draw_lane_image(np.random.default_rng(0), 240, 480, n_lanes=4)
+    inten, depth, drawn = draw_lane_image(np.random.default_rng(0), 240, 480, n_lanes=4)
     x = torch.from_numpy(encode_input(inten, depth))[None]
     rows = []
     for backbone in ("resnet34", "resnet18"):
@@ -84,7 +85,17 @@ def main(argv=None) -> int:
             print(f"{r['backbone']:<9} {r['precision']}: {r['median_ms']:7.1f} ms/frame "
                   f"(network {r['network_ms']:.1f} ms, CPU {r['cpu_ms_per_frame']:.0f} ms) = {r['fps']:.1f} FPS "
                   f"[{args.threads} threads, 240x480, NMS over all anchors]", flush=True)
-    result = {"threads": args.threads, "torch": torch.__version__, "runs": rows,
+    from apps.lanes.refine import refine_lanes
+
+    lanes = [{"points": np.column_stack([l[:, 0] + 4.0, l[:, 1]])} for l in drawn]  # 4 px off
+    t = []
+    for _ in range(args.iters):
+        t0 = time.perf_counter()
+        refine_lanes(inten, lanes)
+        t.append(time.perf_counter() - t0)
+    refine_ms = round(1000 * float(np.median(t)), 2)
+    print(f"lane refinement (apps/lanes/refine.py): {refine_ms:.2f} ms/frame for {len(lanes)} lanes", flush=True)
+    result = {"threads": args.threads, "torch": torch.__version__, "runs": rows, "refine_ms": refine_ms,
               "loadavg_1min": float(open("/proc/loadavg").read().split()[0])}
     if args.bag:
         from apps.lanes.replay import LanePipeline, replay_bag

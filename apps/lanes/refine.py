@@ -46,9 +46,10 @@ def _rows_of(points: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
     return ys, np.interp(ys, py, px)
 
 
-def ridge_points(image: np.ndarray, ys: np.ndarray, xs: np.ndarray, cfg: RefineConfig
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, sub-pixel x) of the paint ridge found near ``xs`` on rows ``ys`` of a smoothed image."""
+def ridge_points(image: np.ndarray, ys: np.ndarray, xs: np.ndarray, cfg: RefineConfig,
+                 wide: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, sub-pixel x) of the paint ridge found near ``xs`` on rows ``ys`` of a smoothed image
+    (``wide``: that image edge-padded by ``half + background`` columns, if already made)."""
     H, W = image.shape
     h, bg = cfg.half, cfg.background
     c = np.rint(xs).astype(np.int64)
@@ -57,7 +58,8 @@ def ridge_points(image: np.ndarray, ys: np.ndarray, xs: np.ndarray, cfg: RefineC
     if not len(ys):
         return ys, ys.astype(np.float64)
     win = image[ys[:, None], c[:, None] + np.arange(-h, h + 1)]
-    wide = np.pad(image, ((0, 0), (h + bg, h + bg)), mode="edge")   # the asphalt level by the edges
+    if wide is None:                               # the asphalt level by the edges: edge-padded
+        wide = np.pad(image, ((0, 0), (h + bg, h + bg)), mode="edge")
     around = wide[ys[:, None], c[:, None] + np.arange(0, 2 * (h + bg) + 1)]
     k = win.argmax(1)
     n = np.arange(len(ys))
@@ -94,7 +96,7 @@ def smooth_rows(image: np.ndarray) -> np.ndarray:
 
 
 def refine_lane(image: np.ndarray, points: np.ndarray, cfg: RefineConfig | None = None,
-                smoothed: bool = False) -> np.ndarray:
+                smoothed: bool = False, wide: np.ndarray | None = None) -> np.ndarray:
     """The lane's (K, 2) (x, y) points moved onto the paint ridge of ``image`` (H, W) in [0, 1]
     (``smoothed``: already :func:`smooth_rows`-ed); unchanged where no ridge is found."""
     cfg = cfg or RefineConfig()
@@ -105,7 +107,7 @@ def refine_lane(image: np.ndarray, points: np.ndarray, cfg: RefineConfig | None 
     ys, xs = _rows_of(points, img.shape[0])
     if not len(ys):
         return points
-    ry, rx = ridge_points(img, ys, xs, cfg)
+    ry, rx = ridge_points(img, ys, xs, cfg, wide)
     if len(ry) < max(5, cfg.min_fraction * len(ys)):
         return points
     coef = fit_ridge(ry.astype(np.float64), rx, cfg.degree)
@@ -120,5 +122,8 @@ def refine_lanes(image: np.ndarray, lanes: list[dict], cfg: RefineConfig | None 
     """:func:`refine_lane` on every decoded lane (dicts with ``points``); the rest of each dict kept."""
     if not lanes:
         return lanes
+    cfg = cfg or RefineConfig()
     img = smooth_rows(image)
-    return [dict(l, points=refine_lane(img, l["points"], cfg, smoothed=True)) for l in lanes]
+    m = cfg.half + cfg.background
+    wide = np.pad(img, ((0, 0), (m, m)), mode="edge")
+    return [dict(l, points=refine_lane(img, l["points"], cfg, smoothed=True, wide=wide)) for l in lanes]
