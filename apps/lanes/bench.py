@@ -151,11 +151,14 @@ def run_split(args) -> int:
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
+    paints = [None] * len(inputs)       # the refinement's image: L3, as the replay has it
+    if pipe.refine and source == "densified-l2":
+        paints = [x[0] for x in D.load_split(args.data, args.split, "densified", pipe.densifier)[0]]
     by_id = {s["id"]: s for s in man["samples"]}
     samples = [by_id[r["raw_file"]] for r in recs]
     dets, times = [], []
-    for x in inputs:
-        lanes, ms = pipe.detect_encoded(x)
+    for x, paint in zip(inputs, paints):
+        lanes, ms = pipe.detect_encoded(x, paint)
         dets.append(lanes)
         times.append(ms / 1000.0)
     fps = 1.0 / float(np.mean(times))

@@ -4,8 +4,10 @@ The lane model places most lanes near the paint but not on it: on the validation
 labelled lanes it misses under TuSimple's rule (85 % of the points within 7.5 px at 480 px
 width), nine in ten have a detection whose median offset is under three times that tolerance,
 and those near misses count twice, as a missed lane and as a false one. Paint reflects more than
-asphalt, so the view's intensity has a ridge along each painted line. For each detected lane,
-row by row within its vertical extent:
+asphalt, so the view's intensity has a ridge along each painted line; it stands out most in the
+compensated view L3 (63 % of the labelled lane points at least 0.05 above the asphalt beside
+them, 35 % in L2: ``benchmarks/lanes_visibility.py``), which the pipeline passes even where the
+model sees L2. For each detected lane, row by row within its vertical extent:
 
 1. look ``half`` px either side of the lane for the brightest pixel of the view (smoothed over
    three rows), and keep it when it stands ``min_contrast`` above the median of the row around
@@ -32,7 +34,7 @@ class RefineConfig:
 
     half: int = 8                 # px either side of the detected lane searched for the ridge
     background: int = 14          # further px either side whose median is the asphalt level
-    min_contrast: float = 0.02    # ridge above that median (intensity in [0, 1])
+    min_contrast: float = 0.05    # ridge above that median (the compensated view L3, in [0, 1])
     min_fraction: float = 0.4     # rows with a ridge needed to move the lane
     degree: int = 2
 

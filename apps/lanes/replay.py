@@ -108,17 +108,22 @@ class LanePipeline:
             self.densifier = densifier if densifier is not None and not isinstance(densifier, (str, Path)) \
                 else load_densifier(densifier)
 
-    def detect(self, intensity: np.ndarray, depth: np.ndarray) -> tuple[list, float]:
+    def detect(self, intensity: np.ndarray, depth: np.ndarray, paint: np.ndarray | None = None
+               ) -> tuple[list, float]:
         """Lanes of one view (intensity [0, 1], depth m) and the lane-model time in ms (the
-        input encoding included)."""
+        input encoding and the refinement included); ``paint``: see :meth:`detect_encoded`."""
         from apps.lanes.model import encode_input
 
         t = time.perf_counter()
-        lanes, _ = self.detect_encoded(encode_input(intensity, depth))
+        lanes, _ = self.detect_encoded(encode_input(intensity, depth), paint)
         return lanes, 1000 * (time.perf_counter() - t)
 
-    def detect_encoded(self, x: np.ndarray) -> tuple[list, float]:
-        """Lanes of one encoded (2, H, W) network input and the lane-model time in ms."""
+    def detect_encoded(self, x: np.ndarray, paint: np.ndarray | None = None) -> tuple[list, float]:
+        """Lanes of one encoded (2, H, W) network input and the lane-model time in ms.
+
+        With ``refine``, the lanes are then moved onto the paint ridge of ``paint`` (H, W) in
+        [0, 1]: the compensated view L3 where there is one (the paint stands out more there:
+        ``apps/lanes/refine.py``), else the view the model saw."""
         import torch
 
         t = time.perf_counter()
@@ -126,10 +131,11 @@ class LanePipeline:
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             out = self.model(xt)
         lanes = self.model.decode(out, conf_threshold=self.conf)[0]
-        if self.refine:              # onto the paint ridge of the view the model saw
+        if self.refine:
             from apps.lanes.refine import refine_lanes
 
-            lanes = refine_lanes(np.asarray(x[0], np.float32), lanes)
+            img = x[0] if paint is None else np.clip(np.nan_to_num(paint), 0.0, 1.0)
+            lanes = refine_lanes(np.asarray(img, np.float32), lanes)
         return lanes, 1000 * (time.perf_counter() - t)
 
     def process(self, fused) -> FrameLanes:
@@ -137,14 +143,14 @@ class LanePipeline:
         t = time.perf_counter()
         proj = self.rig.project_view(fused.xyz, fused.intensity, "front")
         ms["project"] = 1000 * (time.perf_counter() - t)
-        inten, depth = proj.intensity, proj.depth
+        inten, depth, paint = proj.intensity, proj.depth, None
         if self.densifier is not None:
             t = time.perf_counter()
             d = self.densifier.densify(inten, depth)
             inten = d.intensity if self.source == "densified" else d.raw_intensity
-            depth = d.depth
+            depth, paint = d.depth, d.intensity
             ms["densify"] = 1000 * (time.perf_counter() - t)
-        lanes, ms["lanes"] = self.detect(inten, depth)
+        lanes, ms["lanes"] = self.detect(inten, depth, paint)
         return FrameLanes(inten, depth, lanes, ms)
 
     def lanes_3d(self, frame: FrameLanes, world_T_sensor: np.ndarray) -> list[np.ndarray]:
