@@ -102,6 +102,15 @@ class Conv(nn.Module):
             return self.conv(x)
         return self.conv(wrap_w(x, self.p) if self.circular else F.pad(x, (self.p, self.p, 0, 0)))
 
+    def valid_w(self, x):
+        """The convolution without W padding (the output is 2p columns narrower): for an input
+        already wrapped, so that convolutions in a row wrap once. A convolution of a periodic
+        row is periodic, so wrapping by p1 + p2 and then two valid convolutions gives exactly
+        what two wrapped ones give (bit for bit, on the shipped weights), with one copy of the
+        tensor instead of two: 162 -> 157 ms median for a bf16 panorama on one thread, 141 -> 137
+        on two (the two forwards alternated in one process, 9-15 times)."""
+        return self.conv(x)
+
 
 class DoubleConv(nn.Module):
     """Two 3x3 conv + ReLU (the paper's encoder/decoder block body)."""
@@ -112,6 +121,8 @@ class DoubleConv(nn.Module):
         self.c2 = Conv(cout, cout, 3, circular=circular)
 
     def forward(self, x):
+        if self.c1.circular:
+            return F.relu(self.c2.valid_w(F.relu(self.c1.valid_w(wrap_w(x, self.c1.p + self.c2.p)))))
         return F.relu(self.c2(F.relu(self.c1(x))))
 
 
@@ -309,7 +320,11 @@ class DynamicCompensation(nn.Module):
         """The five positive per-pixel parameters (xi, beta, gamma, lambda, kappa), each (B,1,H,W)."""
         x = torch.cat([L2, R / self.depth_scale, cos_alpha], 1)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
-            o = self.c3(F.relu(self.c2(F.relu(self.c1(x)))))
+            if self.circular:       # one wrap for the three convolutions (Conv.valid_w)
+                x = wrap_w(x, self.c1.p + self.c2.p + self.c3.p)
+                o = self.c3.valid_w(F.relu(self.c2.valid_w(F.relu(self.c1.valid_w(x)))))
+            else:
+                o = self.c3(F.relu(self.c2(F.relu(self.c1(x)))))
         if self.param == "softplus":
             o = F.softplus(o.float())
         else:
