@@ -271,7 +271,7 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
         j, d1, d2 = order[0], D[i, order[0]], D[i, order[1]]
         if d1 <= 0.8 * d2 and d1 <= 64 and np.argmin(D[:, j]) == i:
             want.append((i, j))
-    got = match_descriptors(query, cand, VerifyConfig())
+    got = match_descriptors(query, cand, VerifyConfig(ratio=0.8))
     assert list(zip(got.query.tolist(), got.candidate.tolist())) == want
     assert 5 < len(want) < 25                        # the test exercises both outcomes
 

@@ -35,13 +35,14 @@ class VerifyConfig:
     """Thresholds of matching and PnP-RANSAC (angles in radians)."""
 
     query_features: int = 0          # >0: match only the query's strongest N (Shan et al. N_s = 500)
-    ratio: float = 0.8               # Lowe ratio on Hamming distances (best / second best)
+    ratio: float = 0.9               # Lowe ratio on Hamming distances (best / second best); 0.8
+                                     # kept too few right matches of a revisit (median 4 of ~46)
     cross_check: bool = True
     max_hamming: int = 64            # of 256 bits
     inlier_angle: float = 0.025      # 1.4 deg: 5.5 pixels of a 1380-wide panorama, under 3 of the
                                      # ORB image (downsample 2); fused keyframes are this loose
     max_sample_angle: float = np.deg2rad(75.0)
-    iterations: int = 256
+    iterations: int = 1536           # at most; a revisit's matches can be 90 % wrong (256 before)
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
     min_inliers: int = 20            # Shan et al.: N_p = 15; a panorama yields more
@@ -385,7 +386,7 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
                         ) -> tuple[np.ndarray | None, np.ndarray]:
     """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices).
 
-    Samples are drawn and solved in batches of 64 (:func:`p3p_batch`), every solution scored on
+    Samples are drawn and solved in batches (:func:`p3p_batch`), every solution scored on
     all matches; a sample whose bearings spread over ``max_sample_angle`` from their mean is
     skipped. Stops when the inlier ratio so far makes ``confidence`` of having drawn one clean
     sample, at most ``iterations`` samples."""
@@ -395,9 +396,12 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
         return None, np.zeros(0, np.int64)
     rng = np.random.default_rng(cfg.seed)
     best_T, best_in = None, np.zeros(0, np.int64)
-    needed, done, batch = cfg.iterations, 0, 64
+    needed, done = cfg.iterations, 0
     cos_lim = np.cos(cfg.max_sample_angle)
     while done < needed:
+        # 64 samples first (a clean set stops there), then up to 256 at a time (fewer, larger
+        # numpy steps); the samples drawn are the same whatever the batch sizes
+        batch = min(64 if done == 0 else 256, needed - done)
         S = np.argsort(rng.random((batch, m)), axis=1)[:, :3]     # 3 distinct matches per sample
         done += batch
         bs, Xs = b[S], X[S]                                        # (B,3,3)
