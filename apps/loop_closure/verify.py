@@ -35,7 +35,7 @@ class VerifyConfig:
     """Thresholds of matching and PnP-RANSAC (angles in radians)."""
 
     query_features: int = 0          # >0: match only the query's strongest N (Shan et al. N_s = 500)
-    ratio: float = 0.9               # Lowe ratio on Hamming distances (best / second best); 0.8
+    ratio: float = 0.85              # Lowe ratio on Hamming distances (best / second best); 0.8
                                      # kept too few right matches of a revisit (median 4 of ~46)
     cross_check: bool = True
     max_hamming: int = 64            # of 256 bits
