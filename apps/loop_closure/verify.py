@@ -43,6 +43,8 @@ class VerifyConfig:
                                      # ORB image (downsample 2); fused keyframes are this loose
     max_sample_angle: float = np.deg2rad(75.0)
     iterations: int = 1536           # at most; a revisit's matches can be 90 % wrong (256 before)
+    hopeless_after: int = 320        # give up after this many samples (0: never) if the best pose
+    hopeless_inliers: int = 5        # has fewer inliers: a third less time, the same loops found
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
     min_inliers: int = 20            # Shan et al.: N_p = 15; a panorama yields more
@@ -389,7 +391,8 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
     Samples are drawn and solved in batches (:func:`p3p_batch`), every solution scored on
     all matches; a sample whose bearings spread over ``max_sample_angle`` from their mean is
     skipped. Stops when the inlier ratio so far makes ``confidence`` of having drawn one clean
-    sample, at most ``iterations`` samples."""
+    sample, at most ``iterations`` samples, or after ``hopeless_after`` samples whose best pose
+    has fewer than ``hopeless_inliers`` inliers (a wrong candidate's random best is 3-5)."""
     cfg = cfg or VerifyConfig()
     m = len(X)
     if m < 4:
@@ -401,6 +404,8 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
     while done < needed:
         # 64 samples first (a clean set stops there), then up to 256 at a time (fewer, larger
         # numpy steps); the samples drawn are the same whatever the batch sizes
+        if cfg.hopeless_after and done >= cfg.hopeless_after and len(best_in) < cfg.hopeless_inliers:
+            break
         batch = min(64 if done == 0 else 256, needed - done)
         S = np.argsort(rng.random((batch, m)), axis=1)[:, :3]     # 3 distinct matches per sample
         done += batch
