@@ -1,12 +1,12 @@
 """Run the whole chain on a built-in simulated drive: no argument, no download.
 
 1. simulate a night drive down a curved two-lane street (a real ROS2 MCAP bag with Livox
-   CustomMsg sweeps and IMU) and a robot loop through a plaza;
+   CustomMsg sweeps and IMU) and a robot drive through a garden, out and back 1 m beside its path;
 2. read the street bag back, KISS-ICP odometry, fuse 5 sweeps, project, densify with the
    shipped model (``superlidar densify``);
 3. detect lanes on the densified front view and score them against the simulator's lane labels
    (``superlidar lanes``);
-4. close loops on the plaza drive with ORB bag-of-words + PnP-RANSAC and a GTSAM pose graph
+4. close loops on the garden drive with ORB bag-of-words + PnP-RANSAC and a GTSAM pose graph
    (``superlidar loops``);
 5. write ``OUT/report.md`` and one Rerun recording ``OUT/demo.rrd`` with everything.
 """
@@ -82,10 +82,12 @@ def run(args) -> int:
         timings["simulate street"] = _stage("simulate a night street drive", [
             "simulate", "--scene", STREET, "--kind", "car", "--night", "--seed", "7",
             "--duration", str(street_s), "--out", str(street)])
-    print("\n== simulate a robot loop through a plaza (night)", flush=True)
+    print("\n== simulate a robot drive through a garden, out and back (night)", flush=True)
     t = time.perf_counter()
-    loop_bag, loop_gt = simulate_loop("plaza", seed=3, speed=0.73, condition="night",
-                                      duration=loop_s, cache=out, whole_lap=False)
+    # out and back: the way back passes every place of the way out (a plaza lap of this length
+    # does not close, and its drive came back to no place)
+    loop_bag, loop_gt = simulate_loop("garden", seed=3, speed=0.73, condition="night",
+                                      duration=loop_s, cache=out)
     timings["simulate loop"] = time.perf_counter() - t
 
     timings["densify"] = _stage("densify the street drive (panorama)", [
@@ -94,7 +96,7 @@ def run(args) -> int:
     timings["lanes"] = _stage("lane detection on the densified front view", [
         "lanes", str(street), "--labels", str(street) + ".lanes.json", "--out", str(out / "lanes"),
         "--rrd", str(out / "lanes.rrd")])
-    timings["loops"] = _stage("loop closure on the plaza drive", [
+    timings["loops"] = _stage("loop closure on the garden drive", [
         "loops", str(loop_bag), "--gt", str(loop_gt), "--method", "ours,isc",
         "--out", str(out / "loops"), "--rrd", str(out / "loops.rrd")])
 
@@ -111,7 +113,7 @@ def run(args) -> int:
 
 def _report(out: Path, timings: dict, merged: bool) -> str:
     lines = ["# SuperLiDAR demo", "",
-             f"Simulated drives: `{out / 'street'}` (night street, {STREET}) and the plaza loop "
+             f"Simulated drives: `{out / 'street'}` (night street, {STREET}) and the garden loop "
              "bag in this folder; both are real ROS2 MCAP bags (Livox CustomMsg + IMU).", ""]
     lanes = _read_json(out / "lanes" / "metrics.json")
     if lanes:
@@ -132,7 +134,7 @@ def _report(out: Path, timings: dict, merged: bool) -> str:
         if all(r.get("n_revisits") == 0 for r in loops["runs"]):
             lines += ["", f"This drive comes back to no place outside the {loops['runs'][0].get('exclusion_s', 30):.0f} s "
                       "exclusion window, so there is no loop to find (`--quick` drives are short; "
-                      "the full demo drives 90 s of the plaza path, out and back)."]
+                      "the full demo drives 90 s, out and back)."]
         lines.append("")
     lines += ["## Outputs", "",
               f"- densified panoramas (npz + PNG previews): `{out / 'densified'}`",
