@@ -102,14 +102,23 @@ class Conv(nn.Module):
             return self.conv(x)
         return self.conv(wrap_w(x, self.p) if self.circular else F.pad(x, (self.p, self.p, 0, 0)))
 
-    def valid_w(self, x):
-        """The convolution without W padding (the output is 2p columns narrower): for an input
-        already wrapped, so that convolutions in a row wrap once. A convolution of a periodic
-        row is periodic, so wrapping by p1 + p2 and then two valid convolutions gives exactly
-        what two wrapped ones give (bit for bit, on the shipped weights), with one copy of the
-        tensor instead of two: 162 -> 157 ms median for a bf16 panorama on one thread, 141 -> 137
-        on two (the two forwards alternated in one process, 9-15 times)."""
-        return self.conv(x)
+
+def conv_chain(convs, x):
+    """``convs`` (:class:`Conv`) in a row with a ReLU between each two (none after the last).
+
+    Circular ones wrap W once, by the sum of their paddings, and then run without W padding:
+    a convolution of a periodic row is periodic, so this is exactly (bit for bit, on the shipped
+    weights) what wrapping before each gives, with one copy of the tensor instead of one per
+    convolution: 162 -> 157 ms median for a bf16 panorama on one thread, 141 -> 137 on two (the
+    two forwards alternated in one process, 9-15 times)."""
+    if convs[0].circular:
+        x = wrap_w(x, sum(c.p for c in convs))
+        run = [c.conv for c in convs]          # rows padded inside, W not
+    else:
+        run = list(convs)
+    for i, f in enumerate(run):
+        x = f(x) if i == 0 else f(F.relu(x))
+    return x
 
 
 class DoubleConv(nn.Module):
@@ -121,9 +130,7 @@ class DoubleConv(nn.Module):
         self.c2 = Conv(cout, cout, 3, circular=circular)
 
     def forward(self, x):
-        if self.c1.circular:
-            return F.relu(self.c2.valid_w(F.relu(self.c1.valid_w(wrap_w(x, self.c1.p + self.c2.p)))))
-        return F.relu(self.c2(F.relu(self.c1(x))))
+        return F.relu(conv_chain((self.c1, self.c2), x))
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -320,11 +327,7 @@ class DynamicCompensation(nn.Module):
         """The five positive per-pixel parameters (xi, beta, gamma, lambda, kappa), each (B,1,H,W)."""
         x = torch.cat([L2, R / self.depth_scale, cos_alpha], 1)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
-            if self.circular:       # one wrap for the three convolutions (Conv.valid_w)
-                x = wrap_w(x, self.c1.p + self.c2.p + self.c3.p)
-                o = self.c3.valid_w(F.relu(self.c2.valid_w(F.relu(self.c1.valid_w(x)))))
-            else:
-                o = self.c3(F.relu(self.c2(F.relu(self.c1(x)))))
+            o = conv_chain((self.c1, self.c2, self.c3), x)
         if self.param == "softplus":
             o = F.softplus(o.float())
         else:

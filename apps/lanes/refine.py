@@ -48,20 +48,26 @@ def _rows_of(points: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
     return ys, np.interp(ys, py, px)
 
 
-def ridge_points(image: np.ndarray, ys: np.ndarray, xs: np.ndarray, cfg: RefineConfig,
-                 wide: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, sub-pixel x) of the paint ridge found near ``xs`` on rows ``ys`` of a smoothed image
-    (``wide``: that image edge-padded by ``half + background`` columns, if already made)."""
-    H, W = image.shape
+def prepare(image: np.ndarray, cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The image averaged over three rows (edge rows kept), and that image edge-padded by
+    ``half + background`` columns (where the asphalt level of a row is read near the borders)."""
+    img = np.asarray(image, np.float32)
+    smooth = img.copy()
+    smooth[1:-1] = (img[:-2] + img[1:-1] + img[2:]) / 3.0
+    m = cfg.half + cfg.background
+    return smooth, np.pad(smooth, ((0, 0), (m, m)), mode="edge")
+
+
+def ridge_points(smooth: np.ndarray, wide: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+                 cfg: RefineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, sub-pixel x) of the paint ridge found near ``xs`` on rows ``ys`` (:func:`prepare`)."""
     h, bg = cfg.half, cfg.background
     c = np.rint(xs).astype(np.int64)
-    ok = (c - h >= 1) & (c + h <= W - 2)          # the search window inside the image
+    ok = (c - h >= 1) & (c + h <= smooth.shape[1] - 2)      # the search window inside the image
     ys, c = ys[ok], c[ok]
     if not len(ys):
         return ys, ys.astype(np.float64)
-    win = image[ys[:, None], c[:, None] + np.arange(-h, h + 1)]
-    if wide is None:                               # the asphalt level by the edges: edge-padded
-        wide = np.pad(image, ((0, 0), (h + bg, h + bg)), mode="edge")
+    win = smooth[ys[:, None], c[:, None] + np.arange(-h, h + 1)]
     around = wide[ys[:, None], c[:, None] + np.arange(0, 2 * (h + bg) + 1)]
     k = win.argmax(1)
     n = np.arange(len(ys))
@@ -69,8 +75,7 @@ def ridge_points(image: np.ndarray, ys: np.ndarray, xs: np.ndarray, cfg: RefineC
     strong = win[n, k] - level >= cfg.min_contrast
     # sub-pixel: the centroid of the brightness above the asphalt level within 3 px of the peak
     # (a line several pixels wide has a flat top, where a parabola's vertex is half a pixel off)
-    off = np.arange(-3, 4)
-    j = np.clip(k[:, None] + off, 0, 2 * h)
+    j = np.clip(k[:, None] + np.arange(-3, 4), 0, 2 * h)
     w = np.maximum(win[n[:, None], j] - level[:, None], 0.0)
     x = c - h + (w * j).sum(1) / np.maximum(w.sum(1), 1e-12)
     return ys[strong], x[strong]
@@ -89,27 +94,14 @@ def fit_ridge(ys: np.ndarray, xs: np.ndarray, degree: int) -> np.ndarray | None:
     return coef
 
 
-def smooth_rows(image: np.ndarray) -> np.ndarray:
-    """The image averaged over three rows (the edge rows kept)."""
-    img = np.asarray(image, np.float32)
-    out = img.copy()
-    out[1:-1] = (img[:-2] + img[1:-1] + img[2:]) / 3.0
-    return out
-
-
-def refine_lane(image: np.ndarray, points: np.ndarray, cfg: RefineConfig | None = None,
-                smoothed: bool = False, wide: np.ndarray | None = None) -> np.ndarray:
-    """The lane's (K, 2) (x, y) points moved onto the paint ridge of ``image`` (H, W) in [0, 1]
-    (``smoothed``: already :func:`smooth_rows`-ed); unchanged where no ridge is found."""
-    cfg = cfg or RefineConfig()
+def _refine(smooth: np.ndarray, wide: np.ndarray, points: np.ndarray, cfg: RefineConfig) -> np.ndarray:
     points = np.asarray(points, np.float64)
     if len(points) < 3:
         return points
-    img = image if smoothed else smooth_rows(image)
-    ys, xs = _rows_of(points, img.shape[0])
+    ys, xs = _rows_of(points, smooth.shape[0])
     if not len(ys):
         return points
-    ry, rx = ridge_points(img, ys, xs, cfg, wide)
+    ry, rx = ridge_points(smooth, wide, ys, xs, cfg)
     if len(ry) < max(5, cfg.min_fraction * len(ys)):
         return points
     coef = fit_ridge(ry.astype(np.float64), rx, cfg.degree)
@@ -120,12 +112,18 @@ def refine_lane(image: np.ndarray, points: np.ndarray, cfg: RefineConfig | None 
     return out
 
 
+def refine_lane(image: np.ndarray, points: np.ndarray, cfg: RefineConfig | None = None) -> np.ndarray:
+    """The lane's (K, 2) (x, y) points moved onto the paint ridge of ``image`` (H, W) in [0, 1];
+    unchanged where no ridge is found."""
+    cfg = cfg or RefineConfig()
+    return _refine(*prepare(image, cfg), points, cfg)
+
+
 def refine_lanes(image: np.ndarray, lanes: list[dict], cfg: RefineConfig | None = None) -> list[dict]:
-    """:func:`refine_lane` on every decoded lane (dicts with ``points``); the rest of each dict kept."""
+    """:func:`refine_lane` on every decoded lane (dicts with ``points``) of one image, prepared
+    once; the rest of each dict kept."""
     if not lanes:
         return lanes
     cfg = cfg or RefineConfig()
-    img = smooth_rows(image)
-    m = cfg.half + cfg.background
-    wide = np.pad(img, ((0, 0), (m, m)), mode="edge")
-    return [dict(l, points=refine_lane(img, l["points"], cfg, smoothed=True, wide=wide)) for l in lanes]
+    smooth, wide = prepare(image, cfg)
+    return [dict(l, points=_refine(smooth, wide, l["points"], cfg)) for l in lanes]

@@ -22,14 +22,16 @@ def voxel_downsample(xyz: np.ndarray, voxel: float = 0.25) -> np.ndarray:
 
 
 def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """4x4 rigid T minimising |dst - T src|^2."""
-    ms, md = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((dst - md).T @ (src - ms))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = md - R @ ms
+    """Rigid T minimising |dst - T src|^2: 4x4 for point sets (n, 3), (K, 4, 4) for batches
+    (K, n, 3) (the P3P solutions of a RANSAC batch)."""
+    ms, md = src.mean(-2, keepdims=True), dst.mean(-2, keepdims=True)
+    U, _, Vt = np.linalg.svd(np.swapaxes(dst - md, -1, -2) @ (src - ms))
+    U[..., :, 2] *= np.sign(np.linalg.det(U @ Vt))[..., None]      # R = U diag(1, 1, det) Vt
+    R = U @ Vt
+    T = np.zeros(src.shape[:-2] + (4, 4))
+    T[..., 3, 3] = 1.0
+    T[..., :3, :3] = R
+    T[..., :3, 3] = md[..., 0, :] - (R @ ms[..., 0, :, None])[..., 0]
     return T
 
 

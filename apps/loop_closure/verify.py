@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .icp import kabsch
 from .orb import Features
 
 
@@ -125,8 +126,8 @@ def _hamming_signs(signs_a, signs_b, rows: int = _ROWS) -> np.ndarray:
     are summed in float32 and every even integer of [-256, 256] is a bfloat16.
 
     Both operands are padded with zero rows to a multiple of 128 and the result cropped: oneDNN
-    builds a kernel for each new shape, and every keyframe pair has its own (8 against 1.7 ms
-    median over 40 shapes of 800-1000 rows, one thread: ``hamming_ms`` of
+    builds a kernel for each new shape, and every keyframe pair has its own (7.4-7.9 against
+    2.0 ms median over 40 shapes of 800-1000 rows, one thread: ``hamming_ms`` of
     ``benchmarks/bench_loops.py``)."""
     import torch
 
@@ -219,20 +220,6 @@ def _polymul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return out
 
 
-def _kabsch(X: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """(K,4,4) rigid transforms ``T`` with ``P = R X + t`` in the least-squares sense, X, P (K,n,3)."""
-    mx, mp = X.mean(1, keepdims=True), P.mean(1, keepdims=True)
-    H = np.einsum("kni,knj->kij", X - mx, P - mp)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("kji,klj->kil", Vt, U)))
-    Vt[:, 2] *= d[:, None]
-    R = np.einsum("kji,klj->kil", Vt, U)
-    T = np.tile(np.eye(4), (len(X), 1, 1))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = mp[:, 0] - np.einsum("kij,kj->ki", R, mx[:, 0])
-    return T
-
-
 def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """P3P for a batch of samples on unit bearings, Grunert's formulation (Haralick et al., IJCV
     1994, Sec. 2), vectorised: ``X`` (B,3,3) points of the query frame, ``b`` (B,3,3) their unit
@@ -268,11 +255,10 @@ def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     comp[:, :, 3] = -quart[:, :4] / lead[:, None]
     roots = np.linalg.eigvals(comp)                              # (B, 4)
     real = np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots.real))
-    v = roots.real
-    for _ in range(1):                                           # polish: one Newton step
-        f = sum(quart[:, k:k + 1] * v ** k for k in range(5))
-        df = sum(k * quart[:, k:k + 1] * v ** (k - 1) for k in range(1, 5))
-        v = v - np.where(np.abs(df) > 1e-12, f / np.where(df == 0, 1, df), 0.0)
+    v = roots.real                                               # polished by one Newton step
+    f = sum(quart[:, k:k + 1] * v ** k for k in range(5))
+    df = sum(k * quart[:, k:k + 1] * v ** (k - 1) for k in range(1, 5))
+    v = v - np.where(np.abs(df) > 1e-12, f / np.where(df == 0, 1, df), 0.0)
     dn = Dn[:, :1] + Dn[:, 1:] * v
     u = (N[:, :1] + N[:, 1:2] * v + N[:, 2:] * v ** 2) / np.where(np.abs(dn) > 1e-12, dn, np.nan)
     q = 1 + v ** 2 - 2 * v * cb[:, None]
@@ -283,7 +269,7 @@ def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s1 = np.sqrt(b2[bi] / q[bi, ri])
     s = np.stack([s1, u[bi, ri] * s1, v[bi, ri] * s1], 1)       # (K, 3)
     P = b[bi] * s[:, :, None]
-    return _kabsch(X[bi], P), bi
+    return kabsch(X[bi], P), bi
 
 
 def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list[np.ndarray]:
