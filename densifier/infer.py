@@ -95,16 +95,14 @@ class Densifier:
                  path: str | Path | None = None):
         import torch
 
-        from densifier.train import bf16_supported
+        from superlidar.precision import use_bf16
 
         self.model, self.path = model, path
         self.arch, self.kwargs = ckpt["arch"], dict(ckpt["kwargs"])
         self.mode = ckpt.get("mode", "pano")
         self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
         self.device = torch.device(device)
-        if precision not in ("auto", "bf16", "fp32"):
-            raise InputError(f"precision {precision!r}: choose auto, bf16 or fp32")
-        self.bf16 = precision == "bf16" or (precision == "auto" and bf16_supported(self.device.type))
+        self.bf16 = use_bf16(precision, self.device.type)
         self.model.to(self.device)
         if self.device.type == "cpu":
             self.model.to(memory_format=torch.channels_last)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.precision import bf16_supported, use_bf16
 
 CKPT_FORMAT = "superlidar-densifier/1"
 
@@ -70,17 +71,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------------------------------ #
-
-
-def bf16_supported(device: str) -> bool:
-    import torch
-
-    if device == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    try:
-        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
-    except AttributeError:
-        return False
 
 
 def masked_l1(pred, target, mask):
@@ -224,12 +214,12 @@ def run(args) -> int:
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if device == "cuda" else "gloo")
     main = rank == 0
-    use_bf16 = args.precision == "bf16" or (args.precision == "auto" and bf16_supported(device))
+    bf16 = use_bf16(args.precision, device)
     if args.precision == "bf16" and not bf16_supported(device):
         raise InputError("--precision bf16: this device has no bf16 support")
 
     def precision_ctx():
-        return torch.autocast(device_type=dev.type, dtype=torch.bfloat16) if use_bf16 \
+        return torch.autocast(device_type=dev.type, dtype=torch.bfloat16) if bf16 \
             else contextlib.nullcontext()
 
     out_dir = Path(args.out)
@@ -300,7 +290,7 @@ def run(args) -> int:
     def checkpoint(step: int, val_stats: dict, final: bool = False) -> None:
         nonlocal best_val
         info = {"seed": args.seed, "steps": steps, "batch": args.batch, "world_size": world,
-                "precision": "bf16" if use_bf16 else "fp32", "device": str(dev),
+                "precision": "bf16" if bf16 else "fp32", "device": str(dev),
                 "wall_s": wall_before + time.perf_counter() - t_start,
                 "machine": f"{platform.machine()} {platform.processor() or ''} "
                            f"{os.cpu_count()} cpus".strip(),

@@ -59,7 +59,7 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     base = ["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(run), "--backbone",
             "resnet18", "--batch", "2", "--pretrain-share", "0.5", "--pretrain-source", "dense",
             "--finetune-source", "reflectance", "--val-every", "2", "--threads", "1",
-            "--topk-anchors", "200", "--no-progress", "--fp32"]
+            "--topk-anchors", "200", "--no-progress", "--precision", "fp32"]
     assert main(base + ["--steps", "4"]) == 0
     import torch
 

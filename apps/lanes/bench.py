@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 
 from superlidar.errors import InputError
+from superlidar.precision import PRECISIONS, use_bf16
 
 SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
     "day": (1, "day"),
@@ -44,7 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figures", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
-    p.add_argument("--fp32", action="store_true")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="auto: bf16 autocast where the CPU multiplies bf16 natively, else fp32")
     p.add_argument("--no-refine", action="store_true",
                    help="score the lanes as the model drew them, without apps/lanes/refine.py")
     p.add_argument("--threads", type=int, default=2)
@@ -146,7 +148,7 @@ def run_split(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32,
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
                         refine=not args.no_refine)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
@@ -191,7 +193,7 @@ def run(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32,
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
                         refine=not args.no_refine)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \

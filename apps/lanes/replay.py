@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.precision import PRECISIONS, use_bf16
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
 LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
@@ -50,7 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the lanes as the model drew them (default: moved onto the paint "
                         "ridge of the view, apps/lanes/refine.py)")
-    p.add_argument("--fp32", action="store_true", help="no bf16 autocast")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, "
+                        "AVX512-BF16), else fp32 (emulated bf16 is several times slower)")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
                    help="read, register and fuse the sweeps in the main thread, one frame at a time")
@@ -80,7 +83,7 @@ class FrameLanes:
 class LanePipeline:
     """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
 
-    def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool = True,
+    def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool | None = None,
                  conf: float | None = None, refine: bool = True):
         import torch
 
@@ -100,7 +103,8 @@ class LanePipeline:
         if source is None:  # what the model was fine-tuned on, where the replay can make it
             trained = (ck.get("sources") or ["densified"])[-1]
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
-        self.source, self.bf16, self.conf, self.refine = source, bf16, conf, refine
+        self.bf16 = use_bf16("auto") if bf16 is None else bool(bf16)   # None: where native
+        self.source, self.conf, self.refine = source, conf, refine
         self.densifier = None
         if source.startswith("densified"):
             from apps.lanes.data import load_densifier
@@ -389,7 +393,7 @@ def run(args) -> int:
     from superlidar.io.atomic import atomic_path, write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=not args.fp32, conf=args.conf,
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision), conf=args.conf,
                         refine=not args.no_refine)
     out = Path(args.out)
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
@@ -404,7 +408,7 @@ def run(args) -> int:
         summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
                    "replay_hz": round(res.hz, 3), "lane_model_fps": round(res.lane_fps, 2),
                    "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
-                   "source": pipe.source, "bf16": not args.fp32}
+                   "source": pipe.source, "bf16": pipe.bf16}
         write_json(tmp / "replay.json", summary)
         if res.scores is not None:
             write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.precision import PRECISIONS, use_bf16
 
 SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
 
@@ -49,7 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-limit", type=int, default=150, help="val images scored (0 = all)")
     p.add_argument("--train-limit", type=int, default=None, help="use only the first N train images")
     p.add_argument("--no-augment", action="store_true", help="no affine/flip augmentation")
-    p.add_argument("--fp32", action="store_true", help="no bf16 autocast (slower on AMX CPUs)")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, AVX512-BF16), "
+                        "else fp32 (emulated bf16 is several times slower)")
     p.add_argument("--threads", type=int, default=2, help="torch threads per process")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
@@ -60,7 +63,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # -- one optimisation step (shared with the tests) -------------------------------------------
-def train_step(model, optimizer, inputs, targets, bf16: bool = True, core=None) -> dict:
+def _bf16(bf16: bool | None) -> bool:
+    """``bf16`` as given, or (None) where the CPU multiplies bf16 natively."""
+    return use_bf16("auto") if bf16 is None else bool(bf16)
+
+
+def train_step(model, optimizer, inputs, targets, bf16: bool | None = None, core=None) -> dict:
     """Forward, LaneATT loss, backward, Adam step; returns the loss parts."""
     import torch
 
@@ -68,7 +76,7 @@ def train_step(model, optimizer, inputs, targets, bf16: bool = True, core=None) 
 
     core = core or model
     model.train()
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=_bf16(bf16)):
         out = model(inputs)
     loss, parts = laneatt_loss(core, out, targets)
     optimizer.zero_grad(set_to_none=True)
@@ -79,25 +87,25 @@ def train_step(model, optimizer, inputs, targets, bf16: bool = True, core=None) 
     return parts
 
 
-def predict(model, inputs: np.ndarray, batch: int = 8, bf16: bool = True, conf_threshold=None):
+def predict(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = None, conf_threshold=None):
     """Decoded lanes (list per image, see :meth:`LaneATT.decode`) of (N, C, H, W) inputs."""
     import torch
 
     model.eval()
     out_all = []
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=_bf16(bf16)):
         for i in range(0, len(inputs), batch):
             x = torch.from_numpy(np.asarray(inputs[i:i + batch], dtype=np.float32))
             out_all += model.decode(model(x), conf_threshold=conf_threshold)
     return out_all
 
 
-def raw_outputs(model, inputs: np.ndarray, batch: int = 8, bf16: bool = True) -> list[dict]:
+def raw_outputs(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = None) -> list[dict]:
     import torch
 
     model.eval()
     res = []
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=_bf16(bf16)):
         for i in range(0, len(inputs), batch):
             x = torch.from_numpy(np.asarray(inputs[i:i + batch], dtype=np.float32))
             res.append({k: v.float() for k, v in model(x).items()})
@@ -123,7 +131,7 @@ def _combined(s) -> float:
 
 
 def tune_confidence(model, inputs, records, thresholds=(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8),
-                    bf16: bool = True):
+                    bf16: bool | None = None):
     """The decoding confidence with the best combined val score, and that score."""
     outs = raw_outputs(model, inputs, bf16=bf16)
     best = None
@@ -185,7 +193,7 @@ def run(args) -> int:
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed + rank)
     out = Path(args.out)
-    bf16 = not args.fp32
+    bf16 = use_bf16(args.precision)
     progress = not args.no_progress and rank == 0
     man = D.read_manifest(args.data)
 

@@ -160,17 +160,17 @@ def _bf16_is_faster() -> bool:
     return _BF16_FASTER
 
 
-def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, signs_a=None, signs_b=None) -> np.ndarray:
-    """(Na, Nb) uint16 Hamming distances of 32-byte ORB descriptors.
+def hamming_matrix(a: np.ndarray | Features, b: np.ndarray | Features) -> np.ndarray:
+    """(Na, Nb) uint16 Hamming distances of 32-byte ORB descriptors (arrays, or the
+    :class:`Features` that hold them).
 
     Two exact ways, the faster one here (:func:`_bf16_is_faster`): XOR + popcount of 64-bit
-    words, or one bfloat16 matrix product of the bits as +-1 (``signs_*``: their
-    :func:`descriptor_signs`, if already made)."""
+    words (where bfloat16 is emulated, e.g. an AVX2-only CPU), or one bfloat16 matrix product
+    of the bits as +-1 (a ``Features``' :attr:`~Features.signs` are made once and kept)."""
     if _bf16_is_faster():
-        sa = descriptor_signs(desc_a) if signs_a is None else signs_a
-        sb = descriptor_signs(desc_b) if signs_b is None else signs_b
+        sa, sb = (x.signs if isinstance(x, Features) else descriptor_signs(x) for x in (a, b))
         return _hamming_signs(sa, sb)
-    return _hamming_popcount(desc_a, desc_b)
+    return _hamming_popcount(*(x.desc if isinstance(x, Features) else x for x in (a, b)))
 
 
 def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None,
@@ -424,8 +424,7 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
     cfg = cfg or VerifyConfig()
     if cfg.query_features and len(query) > cfg.query_features:   # features come sorted by response
         query = query.subset(np.arange(cfg.query_features))
-    D = (hamming_matrix(query.desc, candidate.desc, query.signs, candidate.signs)
-         if len(query) >= 2 and len(candidate) >= 2 else None)
+    D = hamming_matrix(query, candidate) if len(query) >= 2 and len(candidate) >= 2 else None
     mt = match_descriptors(query.desc, candidate.desc, cfg, D)
     if len(mt) < cfg.min_matches:
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
