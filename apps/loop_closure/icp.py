@@ -43,10 +43,12 @@ def yaw_pose(yaw_rad: float) -> np.ndarray:
 
 
 def icp(src: np.ndarray, dst: np.ndarray, T0: np.ndarray | None = None, iterations: int = 30,
-        max_dist: tuple = (2.0, 1.0, 0.5, 0.3)) -> tuple[np.ndarray, float, float]:
+        max_dist: tuple = (2.0, 1.0, 0.5, 0.3), workers: int = -1) -> tuple[np.ndarray, float, float]:
     """``dst_T_src`` by point-to-point ICP; returns (T, inlier RMSE m, inlier fraction).
 
-    ``max_dist``: the correspondence gate, tightened in stages over the iterations.
+    ``max_dist``: the correspondence gate, tightened in stages over the iterations. ``workers``:
+    threads of the nearest-neighbour search (-1: every core; the result does not depend on it),
+    which is most of the time.
     """
     from scipy.spatial import cKDTree
 
@@ -61,7 +63,7 @@ def icp(src: np.ndarray, dst: np.ndarray, T0: np.ndarray | None = None, iteratio
     for gate in max_dist:
         for _ in range(per):
             p = src @ T[:3, :3].T + T[:3, 3]
-            d, j = tree.query(p, distance_upper_bound=gate)
+            d, j = tree.query(p, distance_upper_bound=gate, workers=workers)
             ok = np.isfinite(d)
             if ok.sum() < 10:
                 return T, float("inf"), float(ok.mean())
