@@ -33,3 +33,8 @@ def use_bf16(precision: str = "auto", device: str = "cpu") -> bool:
     if precision not in PRECISIONS:
         raise InputError(f"precision {precision!r}: choose {', '.join(PRECISIONS)}")
     return precision == "bf16" or (precision == "auto" and bf16_supported(device))
+
+
+def bf16_or_auto(bf16: bool | None, device: str = "cpu") -> bool:
+    """An explicit ``bf16`` flag as given; None: :func:`use_bf16` ``("auto")``."""
+    return use_bf16("auto", device) if bf16 is None else bool(bf16)

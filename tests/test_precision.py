@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from superlidar.errors import InputError
-from superlidar.precision import bf16_supported, use_bf16
+from superlidar.precision import bf16_or_auto, bf16_supported, use_bf16
 
 
 def test_explicit_precisions_are_obeyed():
@@ -16,6 +16,8 @@ def test_auto_follows_the_hardware():
     native = bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
     assert bf16_supported("cpu") == native
     assert use_bf16("auto", "cpu") == native
+    assert bf16_or_auto(None) == native
+    assert bf16_or_auto(True) is True and bf16_or_auto(False) is False
 
 
 def test_unknown_precision_is_an_input_error():

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import PRECISIONS, use_bf16
+from superlidar.precision import PRECISIONS, bf16_or_auto, use_bf16
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
 LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
@@ -103,7 +103,7 @@ class LanePipeline:
         if source is None:  # what the model was fine-tuned on, where the replay can make it
             trained = (ck.get("sources") or ["densified"])[-1]
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
-        self.bf16 = use_bf16("auto") if bf16 is None else bool(bf16)   # None: where native
+        self.bf16 = bf16_or_auto(bf16)   # None: where the CPU multiplies bf16 natively
         self.source, self.conf, self.refine = source, conf, refine
         self.densifier = None
         if source.startswith("densified"):
@@ -393,8 +393,8 @@ def run(args) -> int:
     from superlidar.io.atomic import atomic_path, write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision), conf=args.conf,
-                        refine=not args.no_refine)
+    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
+                        conf=args.conf, refine=not args.no_refine)
     out = Path(args.out)
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import PRECISIONS, use_bf16
+from superlidar.precision import PRECISIONS, bf16_or_auto, use_bf16
 
 SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
 
@@ -63,11 +63,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # -- one optimisation step (shared with the tests) -------------------------------------------
-def _bf16(bf16: bool | None) -> bool:
-    """``bf16`` as given, or (None) where the CPU multiplies bf16 natively."""
-    return use_bf16("auto") if bf16 is None else bool(bf16)
-
-
 def train_step(model, optimizer, inputs, targets, bf16: bool | None = None, core=None) -> dict:
     """Forward, LaneATT loss, backward, Adam step; returns the loss parts."""
     import torch
@@ -76,7 +71,7 @@ def train_step(model, optimizer, inputs, targets, bf16: bool | None = None, core
 
     core = core or model
     model.train()
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=_bf16(bf16)):
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_or_auto(bf16)):
         out = model(inputs)
     loss, parts = laneatt_loss(core, out, targets)
     optimizer.zero_grad(set_to_none=True)
@@ -93,7 +88,7 @@ def predict(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = None,
 
     model.eval()
     out_all = []
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=_bf16(bf16)):
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_or_auto(bf16)):
         for i in range(0, len(inputs), batch):
             x = torch.from_numpy(np.asarray(inputs[i:i + batch], dtype=np.float32))
             out_all += model.decode(model(x), conf_threshold=conf_threshold)
@@ -105,7 +100,7 @@ def raw_outputs(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = N
 
     model.eval()
     res = []
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=_bf16(bf16)):
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_or_auto(bf16)):
         for i in range(0, len(inputs), batch):
             x = torch.from_numpy(np.asarray(inputs[i:i + batch], dtype=np.float32))
             res.append({k: v.float() for k, v in model(x).items()})
