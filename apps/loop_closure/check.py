@@ -8,8 +8,11 @@ when both tests pass:
    (:func:`apps.loop_closure.icp.icp`, started at the candidate pose) converges with an inlier RMSE
    of at most ``icp_max_rmse`` and at least ``icp_min_fraction`` of the query's points within the
    last gate (the LIO-SAM / iscloam practice: they verify every loop by registration). The ICP
-   pose replaces the initial one; for ours it must also agree with the PnP pose within
-   ``pnp_icp_max_t`` / ``pnp_icp_max_deg`` (two independent estimators of one relative pose).
+   pose replaces the initial one; for ours, between sessions, it must also agree with the PnP
+   pose within ``pnp_icp_max_t`` / ``pnp_icp_max_deg`` (two independent estimators of one
+   relative pose). Within a session test 2 is that second opinion: there a PnP pose 1-3 m off
+   (bearings of far points hardly constrain the translation) that ICP corrects is a revisit,
+   not a look-alike (EVALUATION.md, loop closure on an AVX2 CPU).
 2. **Consistency with odometry** (same session): the loop says ``odo_c^-1 odo_q`` should be
    ``cand_T_query``; the disagreement ``E = (odo_c^-1 odo_q)^-1 cand_T_query`` is the drift the
    odometry accumulated between the two keyframes, so its translation must stay within
@@ -42,6 +45,7 @@ class CheckConfig:
     icp_points: int = 3000           # query points used by ICP (an even subsample; speed)
     pnp_icp_max_t: float = 1.0       # m: PnP and ICP must agree (ours)
     pnp_icp_max_deg: float = 5.0
+    pnp_icp_same_session: bool = False  # within a session test 2 (odometry) is the second opinion
     drift_t0: float = 1.0            # m allowed at zero path length
     drift_rate: float = 0.05         # m of drift per m travelled (measured KISS-ICP drift: EVALUATION.md)
     drift_r0: float = 5.0            # deg
@@ -102,7 +106,7 @@ def check_candidate(kfset, q: int, c: int, T0: np.ndarray, cfg: CheckConfig, len
     dist = float(np.linalg.norm(T[:3, 3]))
     if dist > cfg.max_translation:
         return None, info + f"; places {dist:.2f} m apart (over {cfg.max_translation:.1f} m)"
-    if pnp:
+    if pnp and (cfg.pnp_icp_same_session or kq.session != kc.session):
         D = np.linalg.inv(T0) @ T
         if np.linalg.norm(D[:3, 3]) > cfg.pnp_icp_max_t or rotation_deg(D) > cfg.pnp_icp_max_deg:
             return None, info + f"; PnP and ICP disagree by {np.linalg.norm(D[:3, 3]):.2f} m / {rotation_deg(D):.1f} deg"

@@ -1,0 +1,65 @@
+"""The geometric check's PnP/ICP agreement gate: between sessions always, within a session only
+with ``pnp_icp_same_session`` (by default the odometry test is the second opinion there)."""
+
+import numpy as np
+
+from apps.loop_closure.check import CheckConfig, check_candidate, path_length
+from apps.loop_closure.keyframes import Keyframe, KeyframeSet
+
+
+def _room(rng, n=6000):
+    """Points on the walls, floor and two pillars of a 12 x 8 x 3 m room (ICP-friendly)."""
+    u = rng.random((n, 3))
+    faces = rng.integers(0, 6, n)
+    p = np.empty((n, 3))
+    p[:, 0] = u[:, 0] * 12 - 6
+    p[:, 1] = u[:, 1] * 8 - 4
+    p[:, 2] = u[:, 2] * 3 - 1
+    p[faces == 0, 0] = -6
+    p[faces == 1, 0] = 6
+    p[faces == 2, 1] = -4
+    p[faces == 3, 1] = 4
+    p[faces == 4, 2] = -1
+    pil = faces == 5                        # two pillars break the corridor symmetry
+    a = u[pil, 0] * 2 * np.pi
+    c = np.where((u[pil, 1] < 0.5)[:, None], [[2.0, 1.0]], [[-3.0, -1.5]])
+    p[pil, 0] = c[:, 0] + 0.4 * np.cos(a)
+    p[pil, 1] = c[:, 1] + 0.4 * np.sin(a)
+    return p
+
+
+def _pose(yaw_deg, t):
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = t
+    return T
+
+
+def _pair(session_q):
+    rng = np.random.default_rng(0)
+    world = _room(rng)
+    odo_c, odo_q = _pose(0, [0, 0, 0]), _pose(8, [1.0, 0.5, 0])    # cand_T_query = odo_c^-1 odo_q
+    cloud = lambda T: ((world - T[:3, 3]) @ T[:3, :3]).astype(np.float32)   # world -> sensor
+    kc = Keyframe(0, 0, 0, 0.0, odo_c, cloud=cloud(odo_c))
+    kq = Keyframe(1, session_q, 50, 60.0, odo_q, cloud=cloud(odo_q))
+    ks = KeyframeSet([kc, kq], "test", [[odo_c, odo_q]], [np.array([0.0, 60.0])])
+    return ks, np.linalg.inv(odo_c) @ odo_q
+
+
+def test_a_poor_pnp_pose_that_icp_corrects_passes_where_odometry_vouches():
+    ks, T_true = _pair(session_q=0)
+    lengths = path_length(ks.poses())
+    T0 = T_true @ _pose(4, [1.3, -0.4, 0])         # PnP 1.36 m / 4 deg off: ICP still finds it
+    T, why = check_candidate(ks, 1, 0, T0, CheckConfig(pnp_icp_same_session=True), lengths, pnp=True)
+    assert T is None and "PnP and ICP disagree" in why
+    T, why = check_candidate(ks, 1, 0, T0, CheckConfig(), lengths, pnp=True)     # the default
+    assert T is not None, why
+    assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.05
+
+
+def test_gate_always_holds_between_sessions():
+    ks, T_true = _pair(session_q=1)
+    T0 = T_true @ _pose(4, [1.3, -0.4, 0])
+    T, why = check_candidate(ks, 1, 0, T0, CheckConfig(), path_length(ks.poses()), pnp=True)
+    assert T is None and "PnP and ICP disagree" in why
