@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.precision import add_precision_argument, use_bf16
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 SHIPPED = {"pano": WEIGHTS_DIR / "densifier_pano.pt", "views": WEIGHTS_DIR / "densifier_views.pt"}
@@ -94,8 +95,6 @@ class Densifier:
     def __init__(self, model, ckpt: dict, device: str = "cpu", precision: str = "auto",
                  path: str | Path | None = None):
         import torch
-
-        from superlidar.precision import use_bf16
 
         self.model, self.path = model, path
         self.arch, self.kwargs = ckpt["arch"], dict(ckpt["kwargs"])
@@ -181,7 +180,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
-    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto")
+    add_precision_argument(p)
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
     p.add_argument("--rrd", default=None, help="write a Rerun recording here")
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import bf16_supported, use_bf16
+from superlidar.precision import add_precision_argument, bf16_supported, use_bf16
 
 CKPT_FORMAT = "superlidar-densifier/1"
 
@@ -61,8 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
-    p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"),
-                   help="auto: bf16 autocast where the CPU (AVX512-BF16/AMX) or GPU supports it")
+    add_precision_argument(p)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, default=None, help="torch threads per process")
     p.add_argument("--ckpt-every", type=int, default=100, help="steps between checkpoints")

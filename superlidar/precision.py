@@ -6,7 +6,8 @@ ResNet several times faster than float32; on one without (e.g. an AVX2-only AMD 
 emulates it and it is several times *slower*: the ResNet-34 lane model, 2 threads of an AVX2-only
 AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python benchmarks/bench_lanes.py
 --threads 2 --iters 10``).
-Every command that runs a network takes ``--precision auto|bf16|fp32``; ``auto`` asks this module.
+``superlidar densify``, ``lanes``, ``bench lanes`` and ``train densifier|lanes`` take
+``--precision auto|bf16|fp32`` (:func:`add_precision_argument`); everything else runs ``auto``.
 """
 
 from __future__ import annotations
@@ -14,6 +15,14 @@ from __future__ import annotations
 from superlidar.errors import InputError
 
 PRECISIONS = ("auto", "bf16", "fp32")
+
+
+def add_precision_argument(parser) -> None:
+    """The ``--precision`` option of a command that runs a network."""
+    parser.add_argument("--precision", choices=PRECISIONS, default="auto",
+                        help="auto: bf16 autocast where the device multiplies bf16 natively (AMX, "
+                             "AVX512-BF16, a recent GPU), else fp32 (emulated bf16 is several times "
+                             "slower)")
 
 
 def bf16_supported(device: str = "cpu") -> bool:

@@ -18,7 +18,7 @@ import tempfile
 from pathlib import Path
 
 from superlidar.errors import InputError
-from superlidar.precision import PRECISIONS, use_bf16
+from superlidar.precision import add_precision_argument, use_bf16
 
 SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
     "day": (1, "day"),
@@ -45,8 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figures", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
-    p.add_argument("--precision", choices=PRECISIONS, default="auto",
-                   help="auto: bf16 autocast where the CPU multiplies bf16 natively, else fp32")
+    add_precision_argument(p)
     p.add_argument("--no-refine", action="store_true",
                    help="score the lanes as the model drew them, without apps/lanes/refine.py")
     p.add_argument("--threads", type=int, default=2)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import PRECISIONS, bf16_or_auto, use_bf16
+from superlidar.precision import add_precision_argument, bf16_or_auto, use_bf16
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
 LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
@@ -51,9 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the lanes as the model drew them (default: moved onto the paint "
                         "ridge of the view, apps/lanes/refine.py)")
-    p.add_argument("--precision", choices=PRECISIONS, default="auto",
-                   help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, "
-                        "AVX512-BF16), else fp32 (emulated bf16 is several times slower)")
+    add_precision_argument(p)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
                    help="read, register and fuse the sweeps in the main thread, one frame at a time")

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import PRECISIONS, bf16_or_auto, use_bf16
+from superlidar.precision import add_precision_argument, bf16_or_auto, use_bf16
 
 SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
 
@@ -50,9 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-limit", type=int, default=150, help="val images scored (0 = all)")
     p.add_argument("--train-limit", type=int, default=None, help="use only the first N train images")
     p.add_argument("--no-augment", action="store_true", help="no affine/flip augmentation")
-    p.add_argument("--precision", choices=PRECISIONS, default="auto",
-                   help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, AVX512-BF16), "
-                        "else fp32 (emulated bf16 is several times slower)")
+    add_precision_argument(p)
     p.add_argument("--threads", type=int, default=2, help="torch threads per process")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
