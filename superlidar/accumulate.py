@@ -47,6 +47,18 @@ def fuse_with_poses(scans: Sequence[Scan], world_T_sensor: Sequence[np.ndarray],
     return fused
 
 
+def fused_stamp(newest: Scan) -> float:
+    """The instant a fused cloud (and its panorama) shows: the middle of its newest sweep.
+
+    :func:`fuse_with_poses` moves whole raw sweeps, whose points were measured along the sweep's
+    0.1 s, by one pose each, so the cloud straddles the newest sweep's time span; its middle is
+    the sensor pose closest to every point on average (the dataset builder's moving ground truth
+    is rendered there too: ``superlidar.sim.dataset.GT_TIME_OFFSET``). A sweep without per-point
+    times shows its stamp."""
+    t = newest.time
+    return float(0.5 * (t.min() + t.max())) if len(t) and np.ptp(t) > 0 else float(newest.stamp)
+
+
 def remove_dynamic_points(older: Sequence[Scan], newest: Scan, bin_deg: float = 1.0,
                           margin_m: float = 0.3, margin_rel: float = 0.05) -> np.ndarray:
     """Keep-mask over the points of ``older`` (concatenated): False for points in free space.

@@ -6,6 +6,13 @@ the world. Per-point times are handed to KISS-ICP normalised to [0, 1] over the 
 constant-velocity deskewing can undo the motion inside a sweep; sweeps without per-point time
 (all points at one instant) are registered without deskewing.
 
+**When a pose holds.** KISS-ICP deskews a sweep to its *last* point, so the pose it returns is the
+sensor's at the end of the sweep, not at the sweep's stamp (its first point): :func:`pose_stamps`
+gives each pose's time. Measured on the simulator's drives (ATE of the per-sweep odometry against
+the ground truth read at ``stamp + dt``): least at ``dt = 0.1 s``, one sweep (0.032 against
+0.077 m at ``dt = 0`` in the garden at 0.73 m/s, 0.035 against 0.147 m at 1.52 m/s);
+``tests/test_accumulate_odometry.py`` checks it on a sweep cast along a known motion.
+
 TUM files hold one pose per line: ``stamp tx ty tz qx qy qz qw`` (what ``evo`` reads).
 """
 
@@ -52,6 +59,13 @@ class Odometry:
         times = self.normalised_times(scan)
         self._icp.register_frame(scan.xyz.astype(np.float64), times)
         return np.array(self._icp.last_pose, dtype=np.float64)
+
+
+def pose_stamps(scans: Iterable[Scan]) -> np.ndarray:
+    """The time at which each pose of :class:`Odometry` holds: the sweep's last point (KISS-ICP
+    deskews to it), or the stamp of a sweep without per-point times (registered as it is)."""
+    return np.array([float(s.time.max()) if len(s) and np.ptp(s.time) > 0 else float(s.stamp)
+                     for s in scans])
 
 
 def run_odometry(scans: Iterable[Scan], progress: bool = False, **kwargs) -> list[np.ndarray]:

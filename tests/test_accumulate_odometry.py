@@ -5,8 +5,8 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from superlidar.accumulate import accumulate_static, fuse_with_poses, remove_dynamic_points
-from superlidar.odometry import Odometry, read_tum, run_odometry, write_tum
+from superlidar.accumulate import accumulate_static, fuse_with_poses, fused_stamp, remove_dynamic_points
+from superlidar.odometry import Odometry, pose_stamps, read_tum, run_odometry, write_tum
 from superlidar.scan import Scan
 
 
@@ -90,6 +90,57 @@ def test_kiss_icp_recovers_a_known_trajectory():
         err = np.linalg.inv(T_true) @ T_est       # truth[0] is the identity, as is est[0]
         assert np.linalg.norm(err[:3, 3]) < 0.05
         assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.5
+
+
+def accelerating_pose(t):
+    """x = 0.5 t + 0.75 t^2 (1.5 m/s^2), yaw 0.2 rad/s: relative poses depend on when they hold.
+    A time gives a 4x4 pose, an array of N times (N, 4, 4)."""
+    t = np.asarray(t, float)
+    T = np.zeros(t.shape + (4, 4))
+    c, s = np.cos(0.2 * t), np.sin(0.2 * t)
+    T[..., 0, 0], T[..., 0, 1], T[..., 1, 0], T[..., 1, 1] = c, -s, s, c
+    T[..., 2, 2] = T[..., 3, 3] = 1.0
+    T[..., 0, 3], T[..., 1, 3] = 0.5 * t + 0.75 * t ** 2, 0.05 * t
+    return T
+
+
+def cast_moving_sweep(mesh, pose_at, rng, stamp, n=20000, period=0.1):
+    """A sweep whose every ray leaves the sensor pose at its own firing time (in [stamp, stamp +
+    period)) and whose point is expressed in the sensor frame of that time, like a real MID-360."""
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    t = np.sort(rng.uniform(stamp, stamp + period, n))
+    T = pose_at(t)
+    az, el = rng.uniform(-np.pi, np.pi, n), np.deg2rad(rng.uniform(-7, 52, n))
+    d_sensor = np.c_[np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+    d_world = np.einsum("nij,nj->ni", T[:, :3, :3], d_sensor)
+    hits, ray, _ = RayMeshIntersector(mesh).intersects_location(T[:, :3, 3], d_world, multiple_hits=False)
+    sensor = np.einsum("nji,nj->ni", T[ray, :3, :3], hits - T[ray, :3, 3])
+    return Scan(sensor, np.full(len(ray), 50.0), t[ray], stamp)
+
+
+def test_odometry_poses_hold_at_the_end_of_their_sweeps():
+    """KISS-ICP deskews each sweep to its last point: with an accelerating sensor the poses match
+    the truth at ``pose_stamps`` (the sweeps' last point times) and not at the sweep stamps."""
+    mesh = room_mesh()
+    rng = np.random.default_rng(1)
+    scans = [cast_moving_sweep(mesh, accelerating_pose, rng, 0.1 * i) for i in range(16)]
+    est = run_odometry(scans, voxel_size=0.25, max_range=40.0)
+    t_pose = pose_stamps(scans)
+    np.testing.assert_allclose(t_pose, 0.1 * np.arange(16) + 0.1, atol=1e-3)
+    def errors(times):   # translation of est vs the truth read at ``times``, in the first frame
+        ref = np.linalg.inv(accelerating_pose(times[0]))
+        return np.array([np.linalg.norm((np.linalg.inv(ref @ accelerating_pose(t)) @ T)[:3, 3])
+                         for t, T in zip(times, est)])
+
+    at_end, at_stamp = errors(t_pose), errors([s.stamp for s in scans])
+    # measured: at most 2.8 cm at the ends (KISS-ICP's constant-velocity deskew under 1.5 m/s^2),
+    # 24 cm at the stamps after 1.5 s: 0.75 (1.6^2 - 0.1^2 - 1.5^2) = 0.22 m from x(t) alone
+    assert at_end.max() < 0.05
+    assert at_stamp[-1] > 0.15 and at_stamp[-1] > 4 * at_end.max()
+    # the fused cloud of raw sweeps shows the middle of its newest sweep
+    assert abs(fused_stamp(scans[-1]) - (scans[-1].stamp + 0.05)) < 1e-3
+    assert fused_stamp(Scan(np.zeros((3, 3)), np.zeros(3), None, 7.0)) == 7.0
 
 
 def test_tum_round_trip(tmp_path):

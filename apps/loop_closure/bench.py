@@ -111,7 +111,7 @@ def simulate(kind: str, seed: int, speed: float, condition: str, duration: float
     return bag, gt
 
 
-KEYFRAME_CACHE_VERSION = 1
+KEYFRAME_CACHE_VERSION = 2   # 2: keyframe time and pose at the fused cloud's instant
 
 
 def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:

@@ -45,8 +45,8 @@ class Keyframe:
     index: int
     session: int
     sweep: int                    # index of the newest fused sweep in its bag
-    stamp: float
-    odom_pose: np.ndarray         # 4x4 world_T_sensor (the session's odometry frame)
+    stamp: float                  # the fused cloud's instant (mid newest sweep: accumulate.fused_stamp)
+    odom_pose: np.ndarray         # 4x4 world_T_sensor at ``stamp`` (the session's odometry frame)
     features: object = None       # apps.loop_closure.orb.Features
     descriptors: dict = field(default_factory=dict)   # method name -> descriptor
     thumbnail: np.ndarray | None = None               # uint8 panorama for display
@@ -59,7 +59,7 @@ class KeyframeSet:
     keyframes: list
     densifier: str                # what actually ran, e.g. "model (weights/densifier_pano.pt)"
     odometry: list                # per session: all sweep poses (list of 4x4)
-    sweep_stamps: list            # per session: (N,) stamps
+    sweep_stamps: list            # per session: (N,) times of those poses (odometry.pose_stamps)
     methods: tuple = ()           # the detectors whose data the keyframes hold
 
     def poses(self) -> np.ndarray:
@@ -133,9 +133,9 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
     -> ``baselines[name].describe(xyz, intensity)`` of the fused cloud). ``odometry_poses``: per
     session precomputed sweep poses (else KISS-ICP runs here).
     """
-    from superlidar.accumulate import fuse_with_poses
+    from superlidar.accumulate import fuse_with_poses, fused_stamp
     from superlidar.errors import InputError
-    from superlidar.odometry import run_odometry
+    from superlidar.odometry import interpolate_poses, pose_stamps, run_odometry
 
     from .orb import OrbExtractor, to_uint8
 
@@ -153,7 +153,8 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
         poses = (odometry_poses[si] if odometry_poses is not None
                  else run_odometry(scans, progress=progress))
         odo_all.append(poses)
-        stamps_all.append(np.array([s.stamp for s in scans]))
+        pose_t = pose_stamps(scans)         # KISS-ICP's poses hold at the end of their sweeps
+        stamps_all.append(pose_t)
         sel = select_keyframes(poses, cfg.distance, cfg.angle_deg, first=cfg.sweeps - 1)
         it = sel
         if progress:
@@ -164,7 +165,11 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
             t0 = time.perf_counter()
             window = slice(i - cfg.sweeps + 1, i + 1)
             fused = fuse_with_poses(scans[window], poses[window])
-            kf = Keyframe(len(kfs), si, i, scans[i].stamp, np.asarray(poses[i], float))
+            # the keyframe's time and pose are those of its fused cloud (mid newest sweep), so
+            # its loops, its odometry and the ground truth all refer to one instant
+            t_kf = fused_stamp(scans[i])
+            kf = Keyframe(len(kfs), si, i, t_kf,
+                          interpolate_poses(pose_t, np.asarray(poses, float), np.array([t_kf]))[0])
             t1 = time.perf_counter()
             kf.timings["fuse"] = 1e3 * (t1 - t0)
             if "ours" in methods:
