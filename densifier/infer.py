@@ -201,6 +201,7 @@ def run(args) -> int:
     from superlidar import viz
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
+    from superlidar.accumulate import fused_stamp
     from superlidar.project_cmd import fused_frames, project_images
 
     if args.frames < 1:
@@ -228,7 +229,9 @@ def run(args) -> int:
             t0 = time.perf_counter()
             r = dens.densify(I, D)
             t_net.append(time.perf_counter() - t0)
-            arrays = {"stamp": np.float64(scan.stamp), "pose": np.asarray(T, np.float64)}
+            # ``pose`` holds at ``pose_stamp``, the instant the fused images show (mid newest sweep)
+            arrays = {"stamp": np.float64(scan.stamp), "pose_stamp": np.float64(fused_stamp(scan)),
+                      "pose": np.asarray(T, np.float64)}
             for j, n in enumerate(names):
                 arrays.update({f"{n}sparse_intensity": I[j], f"{n}sparse_depth": D[j],
                                f"{n}intensity": r.intensity[j], f"{n}raw_intensity": r.raw_intensity[j],
