@@ -21,6 +21,8 @@ METHODS = ("ours", "isc", "iris", "sc")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from .detect import DetectConfig
+
     parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
     parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
     parser.add_argument("--gt", nargs="*", default=None, metavar="GT.tum",
@@ -39,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "are rejected, and a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--min-inliers", type=int, default=20, help="PnP inliers to accept a loop")
-    parser.add_argument("--verify-k", type=int, default=6,
+    parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
                         help="BoW candidates verified per query (best scores first, until one passes)")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")
@@ -102,7 +104,7 @@ def run(args) -> int:
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
-                        verify_k=args.verify_k)
+                        verify_k=args.verify_k, top_k=max(DetectConfig().top_k, args.verify_k))
     dcfg.check.max_translation = args.radius
     vcfg = VerifyConfig(min_inliers=args.min_inliers)
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None

@@ -36,8 +36,9 @@ from .verify import VerifyConfig, verify
 class DetectConfig:
     exclusion_s: float = 30.0        # Shan et al. / LIO-SAM: 30 s
     min_bow_score: float = 0.015     # Shan et al.: lambda_bow = 0.015
-    top_k: int = 6                   # Shan et al.: 4 results; 6 finds 0-4 more revisits per drive
-    verify_k: int = 6                # candidates verified at most (best BoW scores first): all top_k
+    top_k: int = 10                  # Shan et al.: 4 results; 10 finds 0-3 more revisits per drive than 6
+                                     # (day-night, true places ranked 6th-9th: EVALUATION.md)
+    verify_k: int = 10               # candidates verified at most (best BoW scores first): all top_k
     thresholds: dict = field(default_factory=lambda: {
         "isc": 0.91,                 # iscloam INTENSITY_THRESHOLD
         "sc": 0.87,                  # Scan Context distance 0.13
