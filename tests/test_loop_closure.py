@@ -6,6 +6,8 @@ renders of one synthetic room, a known drift), from hand arithmetic, or from evo
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -102,6 +104,12 @@ def test_verify_rejects_a_different_place(extractor):
     assert not v.ok
 
 
+# A noise model loose enough for the square's odometry (a systematic 2 % scale error and 0.15 deg
+# of yaw per 1 m step, which accumulate linearly: far worse than the KISS-ICP drift measured on
+# the simulator's drives, which the defaults describe) and its exact loops.
+SQUARE_GRAPH = PoseGraphConfig(odom_sigmas=(0.01,) * 3 + (0.05,) * 3, loop_min_sigmas=(0.01,) * 3 + (0.05,) * 3)
+
+
 def _square(step_yaw_bias_deg=0.15, scale=1.02):
     gt, x, y, yaw = [], 0.0, 0.0, 0.0
     for _ in range(4):
@@ -127,7 +135,7 @@ def test_one_correct_loop_reduces_ate(method):
     ate_odo = ate_rmse(odo, gt)
     assert ate_odo > 0.15
     loop = (0, n, np.linalg.inv(gt[0]) @ gt[n], None)
-    opt = np.array(optimize_trajectory(list(odo), [loop], method=method))
+    opt = np.array(optimize_trajectory(list(odo), [loop], SQUARE_GRAPH, method=method))
     assert ate_rmse(opt, gt) < 0.8 * ate_odo
     # the loop pulls the end back to the start: end-point error shrinks a lot
     assert np.linalg.norm(opt[n, :3, 3] - opt[0, :3, 3]) < 0.3 * np.linalg.norm(odo[n, :3, 3] - odo[0, :3, 3])
@@ -139,13 +147,13 @@ def test_wrong_loop_under_robust_kernel_does_not_wreck():
     good = (0, n, np.linalg.inv(gt[0]) @ gt[n], None)
     wrong = (5, 25, np.eye(4), None)          # poses 5 and 25 are 10 m apart in truth
     ate_odo = ate_rmse(odo, gt)
-    ate_good = ate_rmse(np.array(optimize_trajectory(list(odo), [good])), gt)
-    ate_both = ate_rmse(np.array(optimize_trajectory(list(odo), [good, wrong])), gt)
-    ate_wrong = ate_rmse(np.array(optimize_trajectory(list(odo), [wrong])), gt)
+    ate_good = ate_rmse(np.array(optimize_trajectory(list(odo), [good], SQUARE_GRAPH)), gt)
+    ate_both = ate_rmse(np.array(optimize_trajectory(list(odo), [good, wrong], SQUARE_GRAPH)), gt)
+    ate_wrong = ate_rmse(np.array(optimize_trajectory(list(odo), [wrong], SQUARE_GRAPH)), gt)
     assert ate_both < 1.05 * ate_good
     assert ate_wrong < 1.1 * ate_odo
     # without the kernel the same wrong loop does wreck the trajectory (the kernel is what helps)
-    plain = optimize_trajectory(list(odo), [good, wrong], PoseGraphConfig(robust="none"))
+    plain = optimize_trajectory(list(odo), [good, wrong], dataclasses.replace(SQUARE_GRAPH, robust="none"))
     assert ate_rmse(np.array(plain), gt) > 3 * ate_odo
 
 

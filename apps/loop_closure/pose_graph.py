@@ -1,7 +1,14 @@
 """GTSAM ``Pose3`` pose graph: odometry between-factors plus robust loop between-factors.
 
 Nodes are keyframes (``world_T_sensor``). Odometry factors ``BetweenFactorPose3(i, i+1, i_T_j)``
-carry a diagonal noise (``odom_sigmas``, rotation first as in GTSAM's tangent space). Loop factors
+carry a diagonal noise (``odom_sigmas``, rotation first as in GTSAM's tangent space): by default
+the drift of KISS-ICP measured on the simulator's drives, a random walk of about 8 mm and 0.001
+rad per 1 m keyframe step (relative errors over 1-40 keyframes against the ground truth;
+EVALUATION.md, "Keyframe time and pose"). Loop floors are loose (0.3 m, 0.05 rad) so that a
+loop after real drift, many odometry sigmas away, still pulls under the Cauchy kernel. On those
+drives a loop's own error is 2-5 cm, and the previous defaults (5 cm and 0.01 rad per odometry
+edge, loops floored at the same) made the optimised ATE 0.9-3.2x the odometry's; these give
+1.00-1.02x (a graph this short cannot do better: the odometry is as good as a loop). Loop factors
 ``BetweenFactorPose3(cand, query, cand_T_query)`` carry the PnP covariance (floored by
 ``loop_min_sigmas``) under a robust M-estimator (Cauchy or Huber, scale ``robust_k`` in whitened
 units), so one wrong loop is down-weighted instead of bending the whole trajectory (the
@@ -21,8 +28,8 @@ import numpy as np
 
 @dataclass
 class PoseGraphConfig:
-    odom_sigmas: tuple = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)   # rad x3, m x3 per edge
-    loop_min_sigmas: tuple = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
+    odom_sigmas: tuple = (0.001, 0.001, 0.001, 0.008, 0.008, 0.008)   # rad x3, m x3 per keyframe edge
+    loop_min_sigmas: tuple = (0.05, 0.05, 0.05, 0.3, 0.3, 0.3)
     prior_sigmas: tuple = (1e-6,) * 6
     robust: str = "cauchy"          # cauchy | huber | none
     robust_k: float = 1.0
