@@ -59,6 +59,22 @@ def fused_stamp(newest: Scan) -> float:
     return float(0.5 * (t.min() + t.max())) if len(t) and np.ptp(t) > 0 else float(newest.stamp)
 
 
+def fused_pose(scans: Sequence[Scan], world_T_sensor: Sequence[np.ndarray]) -> np.ndarray:
+    """The odometry pose at :func:`fused_stamp` of ``scans[-1]``, interpolated between the poses
+    of the last two sweeps, which hold at their sweeps' ends (:func:`superlidar.odometry.pose_stamps`);
+    the newest pose itself when there is no earlier sweep (or no time between the two)."""
+    from superlidar.odometry import interpolate_poses, pose_stamps
+
+    T = np.asarray(world_T_sensor[-1], dtype=np.float64)
+    if len(scans) < 2:
+        return T
+    t_ends = pose_stamps(scans[-2:])
+    if not t_ends[1] > t_ends[0]:
+        return T
+    two = np.array([world_T_sensor[-2], world_T_sensor[-1]], dtype=np.float64)
+    return interpolate_poses(t_ends, two, np.array([fused_stamp(scans[-1])]))[0]
+
+
 def remove_dynamic_points(older: Sequence[Scan], newest: Scan, bin_deg: float = 1.0,
                           margin_m: float = 0.3, margin_rel: float = 0.05) -> np.ndarray:
     """Keep-mask over the points of ``older`` (concatenated): False for points in free space.

@@ -37,33 +37,26 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
     """Yield ``(index, newest_scan, fused_scan, world_T_sensor)`` over a sweep stream.
 
     ``world_T_sensor`` is the odometry pose at the instant the fused cloud shows
-    (:func:`superlidar.accumulate.fused_stamp`, the middle of the newest sweep), interpolated
-    between the poses at the ends of the last two sweeps (KISS-ICP's poses hold there:
-    :func:`superlidar.odometry.pose_stamps`); identity with ``fuse="static"``."""
-    from superlidar.accumulate import accumulate_static, fuse_with_poses, fused_stamp
+    (:func:`superlidar.accumulate.fused_pose`: the middle of the newest sweep); identity with
+    ``fuse="static"``."""
+    from superlidar.accumulate import accumulate_static, fuse_with_poses, fused_pose
 
     odo = None
     if fuse == "odometry":
-        from superlidar.odometry import Odometry, interpolate_poses, pose_stamps
+        from superlidar.odometry import Odometry
 
         odo = Odometry(**(odometry_kwargs or {}))
-    window: deque = deque(maxlen=max(frames, 2))
+    window: deque = deque(maxlen=max(frames, 2))     # one more sweep than fused: its pose's time
     for i, scan in enumerate(scans):
         T = odo.register(scan) if odo is not None else np.eye(4)
         window.append((scan, T))
         if len(window) < frames:
             continue
-        ss, ps = [w[0] for w in window][-frames:], [w[1] for w in window][-frames:]
+        ss, ps = [w[0] for w in window], [w[1] for w in window]
         if odo is None:
-            yield i, scan, accumulate_static(ss), T
-            continue
-        last = list(window)[-2:]
-        t_ends = pose_stamps([w[0] for w in last])
-        T_cloud = T
-        if len(last) == 2 and t_ends[1] > t_ends[0]:
-            T_cloud = interpolate_poses(t_ends, np.array([w[1] for w in last]),
-                                        np.array([fused_stamp(scan)]))[0]
-        yield i, scan, fuse_with_poses(ss, ps), T_cloud
+            yield i, scan, accumulate_static(ss[-frames:]), T
+        else:
+            yield i, scan, fuse_with_poses(ss[-frames:], ps[-frames:]), fused_pose(ss, ps)
 
 
 def prefetched(items, depth: int = 2):

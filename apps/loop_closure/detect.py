@@ -38,7 +38,8 @@ class DetectConfig:
     min_bow_score: float = 0.015     # Shan et al.: lambda_bow = 0.015
     top_k: int = 10                  # Shan et al.: 4 results; 10 finds 0-3 more revisits per drive than 6
                                      # (day-night, true places ranked 6th-9th: EVALUATION.md)
-    verify_k: int = 10               # candidates verified at most (best BoW scores first): all top_k
+    verify_k: int = 10               # candidates verified at most (best BoW scores first); more than
+                                     # top_k retrieves that many
     thresholds: dict = field(default_factory=lambda: {
         "isc": 0.91,                 # iscloam INTENSITY_THRESHOLD
         "sc": 0.87,                  # Scan Context distance 0.13
@@ -123,7 +124,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         t0 = time.perf_counter()
         words, weights = vocab.bow(kf.features.desc)
         cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
-                         min_score=cfg.min_bow_score, top_k=cfg.top_k, session=kf.session,
+                         min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k), session=kf.session,
                          other_sessions_only=cfg.cross_session_only)
         # other sessions are never excluded; same-session ones inside the window were skipped
         best, t_check = None, 0.0

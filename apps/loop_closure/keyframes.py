@@ -133,9 +133,9 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
     -> ``baselines[name].describe(xyz, intensity)`` of the fused cloud). ``odometry_poses``: per
     session precomputed sweep poses (else KISS-ICP runs here).
     """
-    from superlidar.accumulate import fuse_with_poses, fused_stamp
+    from superlidar.accumulate import fuse_with_poses, fused_pose, fused_stamp
     from superlidar.errors import InputError
-    from superlidar.odometry import interpolate_poses, pose_stamps, run_odometry
+    from superlidar.odometry import pose_stamps, run_odometry
 
     from .orb import OrbExtractor, to_uint8
 
@@ -153,8 +153,7 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
         poses = (odometry_poses[si] if odometry_poses is not None
                  else run_odometry(scans, progress=progress))
         odo_all.append(poses)
-        pose_t = pose_stamps(scans)         # KISS-ICP's poses hold at the end of their sweeps
-        stamps_all.append(pose_t)
+        stamps_all.append(pose_stamps(scans))     # KISS-ICP's poses hold at their sweeps' ends
         sel = select_keyframes(poses, cfg.distance, cfg.angle_deg, first=cfg.sweeps - 1)
         it = sel
         if progress:
@@ -167,9 +166,8 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
             fused = fuse_with_poses(scans[window], poses[window])
             # the keyframe's time and pose are those of its fused cloud (mid newest sweep), so
             # its loops, its odometry and the ground truth all refer to one instant
-            t_kf = fused_stamp(scans[i])
-            kf = Keyframe(len(kfs), si, i, t_kf,
-                          interpolate_poses(pose_t, np.asarray(poses, float), np.array([t_kf]))[0])
+            kf = Keyframe(len(kfs), si, i, fused_stamp(scans[i]),
+                          fused_pose(scans[window], poses[window]))
             t1 = time.perf_counter()
             kf.timings["fuse"] = 1e3 * (t1 - t0)
             if "ours" in methods:

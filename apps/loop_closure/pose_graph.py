@@ -7,8 +7,8 @@ rad per 1 m keyframe step (relative errors over 1-40 keyframes against the groun
 EVALUATION.md, "Keyframe time and pose"). Loop floors are loose (0.3 m, 0.05 rad) so that a
 loop after real drift, many odometry sigmas away, still pulls under the Cauchy kernel. On those
 drives a loop's own error is 2-5 cm, and the previous defaults (5 cm and 0.01 rad per odometry
-edge, loops floored at the same) made the optimised ATE 0.9-3.2x the odometry's; these give
-1.00-1.02x (a graph this short cannot do better: the odometry is as good as a loop). Loop factors
+edge, loops floored at the same) made the optimised ATE 0.9-3.2x the odometry's; these keep it within
+2 % of it (a graph this short cannot do better: the odometry is as good as a loop). Loop factors
 ``BetweenFactorPose3(cand, query, cand_T_query)`` carry the PnP covariance (floored by
 ``loop_min_sigmas``) under a robust M-estimator (Cauchy or Huber, scale ``robust_k`` in whitened
 units), so one wrong loop is down-weighted instead of bending the whole trajectory (the
