@@ -6,6 +6,8 @@ from apps.loop_closure import train_vocab
 from apps.loop_closure.vocabulary import Vocabulary
 from superlidar.sim.scenes import DEFAULT_SCENES
 
+
+
 def test_training_scenes_add_seeds_of_each_kind_never_the_benchmarks():
     base = train_vocab.training_scenes(0)
     assert base == list(train_vocab.TRAIN_SCENES)
@@ -15,12 +17,16 @@ def test_training_scenes_add_seeds_of_each_kind_never_the_benchmarks():
     assert extra == [(k, 300) for k in kinds] + [(k, 301) for k in kinds]
     assert all(seed < 1000 for _, seed in extra)          # the loop benchmark's scenes are 1000+
 
+
+
 def test_bad_conditions_are_one_line_and_status_2(capsys, tmp_path):
     out = tmp_path / "voc.npz"
     assert train_vocab._cli(["--conditions", "dusk", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dusk" in err[0]
     assert not out.exists()
+
+
 
 def test_trains_from_kept_descriptors(tmp_path):
     rng = np.random.default_rng(0)
