@@ -1,7 +1,7 @@
 """How well the bag-of-words lookup alone finds revisits: the rank of the first true keyframe.
 
 ``python benchmarks/loops_retrieval.py CACHE [--envs atrium,garden,plaza] [--speeds 0.73]
-[--vocabulary A.npz B.npz ...]``
+[--vocabulary A.npz B.npz ...] [--ranking single|sequence|both]``
 
 ``CACHE``: the folder ``superlidar bench loops --cache`` keeps its bags, ground truth and keyframes
 in (the newest keyframe pickle of each bag is read). For every query that has a revisit (an earlier
@@ -40,15 +40,22 @@ def load_run(cache: Path, env: str, speed: float, cond: str, seed: int, duration
     return ks, read_tum(cache / f"{stem}.gt.tum")
 
 
-def ranks(vocab, feats, stamps, sessions, pos, radius, exclusion_s, queries, cross_only, top):
+def ranks(vocab, feats, stamps, sessions, pos, radius, exclusion_s, queries, cross_only, top,
+          sequence=False):
     """Rank (1-based, 0 = not in the first ``top``) of the first true keyframe for each query with a
-    revisit, in insertion order as ``detect_ours`` queries."""
-    from apps.loop_closure.database import BowDatabase
+    revisit, in insertion order as ``detect_ours`` queries (``sequence``: ranked by
+    ``database.sequence_scores``, as ``DetectConfig.sequence`` does)."""
+    from apps.loop_closure.database import BowDatabase, sequence_scores
 
     db = BowDatabase(vocab.size)
-    out = []
+    out, previous = [], {}
     for q in range(len(feats)):
         words, weights = vocab.bow(feats[q].desc)
+        scores = db.scores(words, weights) if len(db) else np.zeros(0)
+        ranked = scores
+        if sequence and sessions[q] in previous:
+            ranked = sequence_scores(scores, previous[sessions[q]], sessions[:q])
+        previous[sessions[q]] = scores
         if queries[q]:
             prev = np.arange(q)
             allowed = (sessions[prev] != sessions[q]) if cross_only else (
@@ -56,7 +63,8 @@ def ranks(vocab, feats, stamps, sessions, pos, radius, exclusion_s, queries, cro
             true = prev[allowed & (np.linalg.norm(pos[prev] - pos[q], axis=1) < radius)]
             if len(true):
                 cands = db.query(words, weights, stamps[q], exclusion_s=exclusion_s, min_score=0.015,
-                                 top_k=top, session=int(sessions[q]), other_sessions_only=cross_only)
+                                 top_k=top, session=int(sessions[q]), other_sessions_only=cross_only,
+                                 scores=ranked)
                 hit = [i + 1 for i, c in enumerate(cands) if c.index in set(true.tolist())]
                 out.append(hit[0] if hit else 0)
         db.add(words, weights, stamps[q], session=int(sessions[q]))
@@ -76,14 +84,19 @@ def main(argv=None) -> int:
     ap.add_argument("--exclusion", type=float, default=30.0)
     ap.add_argument("--verify-k", type=int, default=10)
     ap.add_argument("--vocabulary", nargs="+", default=[None], help="vocabulary files (default: the shipped one)")
+    ap.add_argument("--ranking", choices=("single", "sequence", "both"), default="both",
+                    help="rank by the query's scores alone, by database.sequence_scores (the detector's "
+                         "default), or print both")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from apps.loop_closure.experiment import gt_at_keyframes
     from apps.loop_closure.vocabulary import Vocabulary
 
-    vocabs = [(v or "shipped", Vocabulary.load(v)) for v in args.vocabulary]
+    rankings = ["single", "sequence"] if args.ranking == "both" else [args.ranking]
+    vocabs = [(f"{Path(v or 'shipped').name} ({r})", Vocabulary.load(v), r == "sequence")
+              for v in args.vocabulary for r in rankings]
     top = max(10, args.verify_k)
-    totals = {name: [] for name, _ in vocabs}
+    totals = {name: [] for name, _, _ in vocabs}
     print("| vocabulary | run | revisits | @1 | @3 | @6 | @10 | candidates verified per revisit |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for env in args.envs.split(","):
@@ -97,19 +110,19 @@ def main(argv=None) -> int:
                 pos = np.concatenate([gt_at_keyframes(ks, [g])[:, :3, 3] for ks, g in parts])
                 queries = sessions == sessions.max()
                 feats = [k.features for k in kfs]
-                for name, voc in vocabs:
+                for name, voc, seq in vocabs:
                     r = ranks(voc, feats, stamps, sessions, pos, args.radius, args.exclusion, queries,
-                              cond == "day-night", top)
+                              cond == "day-night", top, seq)
                     totals[name].append(r)
                     cost = np.where((r > 0) & (r <= args.verify_k), r, args.verify_k)
                     at = lambda k: 100.0 * np.mean((r > 0) & (r <= k)) if len(r) else float("nan")
-                    print(f"| {Path(name).name} | {env} {speed} {cond} | {len(r)} | {at(1):.0f} | {at(3):.0f} | "
+                    print(f"| {name} | {env} {speed} {cond} | {len(r)} | {at(1):.0f} | {at(3):.0f} | "
                           f"{at(6):.0f} | {at(10):.0f} | {cost.mean():.2f} |", flush=True)
     for name, rs in totals.items():
         r = np.concatenate(rs)
         cost = np.where((r > 0) & (r <= args.verify_k), r, args.verify_k)
         at = lambda k: 100.0 * np.mean((r > 0) & (r <= k))
-        print(f"| {Path(name).name} | all | {len(r)} | {at(1):.1f} | {at(3):.1f} | {at(6):.1f} | {at(10):.1f} | "
+        print(f"| {name} | all | {len(r)} | {at(1):.1f} | {at(3):.1f} | {at(6):.1f} | {at(10):.1f} | "
               f"{cost.mean():.2f} |")
     return 0
 

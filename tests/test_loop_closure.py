@@ -366,3 +366,38 @@ def test_guided_matching_equals_a_brute_force_window_search():
     assert list(zip(got.query.tolist(), got.candidate.tolist())) == want
     assert np.array_equal(got.distance, [D[i, j] for i, j in want])
     assert 10 < len(want) < sum(1 for w in inside if w)        # both outcomes are exercised
+
+
+def test_sequence_scores_add_the_predecessors_best_neighbour_in_the_candidates_session():
+    """s(q, c) + max(s(q-1, c-1), s(q-1, c+1)), worked out by hand: neighbours only within c's
+    session and only where q-1 was scored (it saw one keyframe fewer than q)."""
+    from apps.loop_closure.database import sequence_scores
+
+    scores = np.array([0.50, 0.40, 0.30, 0.20, 0.10])      # q against keyframes 0..4
+    previous = np.array([0.05, 0.60, 0.10, 0.70])          # q-1 against keyframes 0..3
+    sessions = np.array([0, 0, 0, 1, 1])
+    got = sequence_scores(scores, previous, sessions)
+    # c=0: only c+1=1 (0.60); c=1: max(0.05, 0.10); c=2: c-1=1 (0.60), c+1=3 is another session;
+    # c=3: c-1=2 is another session, c+1=4 was not scored by q-1; c=4: c-1=3 (0.70)
+    assert np.allclose(got, [0.50 + 0.60, 0.40 + 0.10, 0.30 + 0.60, 0.20 + 0.0, 0.10 + 0.70])
+    assert np.allclose(sequence_scores(scores, np.zeros(0), sessions), scores)
+
+
+def test_a_revisit_run_backwards_outranks_a_single_look_alike():
+    """Keyframes 0-5 of a drive; the query q and its predecessor q-1 revisit keyframes 3 and 4 in
+    the opposite direction (q ~ 3, q-1 ~ 4). Keyframe 1 looks as much like q as keyframe 3 does,
+    but its neighbours do not look like q-1: the sequence score ranks 3 first, the single score
+    cannot tell them apart."""
+    from apps.loop_closure.database import BowDatabase, sequence_scores
+
+    words = [np.arange(30 * i, 30 * i + 30) for i in range(6)]     # disjoint words per place
+    w = lambda ids: (np.asarray(ids, np.int64), np.full(len(ids), 1.0 / len(ids), np.float32))
+    db = BowDatabase(200)
+    for i in range(6):
+        db.add(*w(words[i]), stamp=float(i))
+    s_q = db.scores(*w(np.r_[words[3][:15], words[1][15:]]))   # q: half of place 3, half of 1
+    s_prev = db.scores(*w(words[4][:20]))[:5]                  # q-1 ~ place 4 (it saw 0..4)
+    assert abs(s_q[1] - s_q[3]) < 1e-6 and s_q[1] > 0.4
+    ranked = sequence_scores(s_q, s_prev, np.zeros(6, int))
+    assert np.argmax(ranked) == 3 and ranked[3] > ranked[1] + 0.5
+    assert np.argmax(ranked) == 3

@@ -20,6 +20,30 @@ class Candidate:
     score: float
 
 
+def sequence_scores(scores: np.ndarray, previous: np.ndarray, sessions: np.ndarray) -> np.ndarray:
+    """Scores of a query that also count its predecessor: ``s(q, c) + max(s(q-1, c-1), s(q-1, c+1))``.
+
+    ``scores`` (n,): the query ``q`` against the n keyframes before it; ``previous`` (m <= n,):
+    the previous keyframe of the query's session, ``q-1``, against the m keyframes before *it*;
+    ``sessions`` (n,): each keyframe's session. ``c-1`` and ``c+1`` are ``c``'s neighbours in its
+    own session (either may be the one that ``q-1`` saw: a place revisited in the opposite direction
+    runs backwards), counted only where ``q-1`` was scored against them. A revisit is a sequence
+    of places, a look-alike mostly one: the sequence-matching idea of SeqSLAM (Milford and Wyeth
+    2012) and of DBoW2's temporal consistency, over two keyframes."""
+    s = np.asarray(scores, np.float64)
+    prev = np.asarray(previous, np.float64)
+    ses = np.asarray(sessions)
+    n, m = len(s), len(prev)
+    best = np.zeros(n)
+    c = np.arange(n)
+    for d in (-1, 1):
+        j = c + d
+        ok = (j >= 0) & (j < m)
+        ok[ok] &= ses[j[ok]] == ses[c[ok]]
+        best[ok] = np.maximum(best[ok], prev[j[ok]])
+    return s + best
+
+
 class BowDatabase:
     """Inverted index over sparse tf-idf vectors; ``add`` then ``query``."""
 
@@ -66,13 +90,14 @@ class BowDatabase:
 
     def query(self, words: np.ndarray, weights: np.ndarray, stamp: float, *, exclusion_s: float = 30.0,
               min_score: float = 0.015, top_k: int = 4, session: int | None = None,
-              other_sessions_only: bool = False) -> list[Candidate]:
+              other_sessions_only: bool = False, scores: np.ndarray | None = None) -> list[Candidate]:
         """Best ``top_k`` keyframes with score >= ``min_score``, excluding those within
         ``exclusion_s`` seconds of ``stamp`` in the same session (other sessions are never
-        excluded: a day bag and a night bag of one place)."""
+        excluded: a day bag and a night bag of one place). ``scores``: the query's scores against
+        every keyframe if already made (e.g. :func:`sequence_scores`), else :meth:`scores`."""
         if not len(self):
             return []
-        s = self.scores(words, weights)
+        s = self.scores(words, weights) if scores is None else np.array(scores, np.float64)
         st = np.asarray(self._stamps)
         near = np.abs(st - stamp) < exclusion_s
         if session is not None:

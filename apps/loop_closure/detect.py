@@ -1,7 +1,8 @@
 """Run a loop detector over keyframes in time order, online (each keyframe queries the earlier ones).
 
 * ``ours``: ORB bag-of-words query (:class:`BowDatabase`, exclusion window, score threshold,
-  ``top_k`` candidates), then :func:`verify.verify` on the best ``verify_k`` of them in score
+  ``top_k`` candidates, ranked with ``sequence`` by the query's and its predecessor's scores:
+  :func:`~apps.loop_closure.database.sequence_scores`), then :func:`verify.verify` on the best ``verify_k`` of them in score
   order until one passes it and the geometric check; that one (else the one with most PnP
   inliers) is the query's answer. Its score (for the PR sweep) is the inlier count.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .check import CheckConfig, check_candidate, cross_session_consistent, path_length
-from .database import BowDatabase
+from .database import BowDatabase, sequence_scores
 from .verify import VerifyConfig, verify
 
 
@@ -40,6 +41,8 @@ class DetectConfig:
                                      # (day-night, true places ranked 6th-9th: EVALUATION.md)
     verify_k: int = 10               # candidates verified at most (best BoW scores first); more than
                                      # top_k retrieves that many
+    sequence: bool = True            # rank by database.sequence_scores (the query and its
+                                     # predecessor): recall@1 of the lookup 74.9 -> 81.4 %
     thresholds: dict = field(default_factory=lambda: {
         "isc": 0.91,                 # iscloam INTENSITY_THRESHOLD
         "sc": 0.87,                  # Scan Context distance 0.13
@@ -113,6 +116,8 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
     kfs = kfset.keyframes
     lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)
+    sessions = kfset.sessions()
+    previous = {}                                # session -> its last keyframe's raw scores
     dets, times, check_times = [], [], []
     it = range(len(kfs))
     if progress:
@@ -123,9 +128,14 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         kf = kfs[q]
         t0 = time.perf_counter()
         words, weights = vocab.bow(kf.features.desc)
+        scores = db.scores(words, weights) if len(db) else np.zeros(0)
+        ranked = scores
+        if cfg.sequence and kf.session in previous:
+            ranked = sequence_scores(scores, previous[kf.session], sessions[:q])
+        previous[kf.session] = scores
         cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
                          min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k), session=kf.session,
-                         other_sessions_only=cfg.cross_session_only)
+                         other_sessions_only=cfg.cross_session_only, scores=ranked)
         # other sessions are never excluded; same-session ones inside the window were skipped
         best, t_check = None, 0.0
         for c in cands[: cfg.verify_k]:          # in BoW score order; stop at the first success
