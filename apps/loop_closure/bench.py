@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "apart are rejected; a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--sequence", action="store_true",
+                        help="ours: rank the bag-of-words candidates by the query's and its predecessor's "
+                        "scores (apps.loop_closure.database.sequence_scores)")
     parser.add_argument("--reuse-keyframes", action="store_true",
                         help="keep each drive's keyframes (ORB features, descriptors, clouds) in --cache "
                         "and reuse them when the bag, the densifier weights and the keyframe and ORB "
@@ -228,13 +231,14 @@ def run(args) -> int:
                     for i, k in enumerate(ks.keyframes):
                         k.index = i
                     g = [gts["day"], gts["night"]]
-                    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=True)
+                    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=True,
+                                        sequence=args.sequence)
                     queries = ks.sessions() == 1
                 else:
                     ks, g = kf[cond], [gts[cond]]
                     for i, k in enumerate(ks.keyframes):
                         k.index, k.session = i, 0
-                    dcfg = DetectConfig(exclusion_s=args.exclusion)
+                    dcfg = DetectConfig(exclusion_s=args.exclusion, sequence=args.sequence)
                     queries = None
                 dcfg.check.max_translation = args.radius   # one definition of a revisit
                 results = []
