@@ -22,6 +22,7 @@ METHODS = ("ours", "isc", "iris", "sc")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from .detect import DetectConfig
+    from .verify import VerifyConfig
 
     parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
     parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
@@ -40,7 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther apart "
                         "are rejected, and a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--min-inliers", type=int, default=20, help="PnP inliers to accept a loop")
+    parser.add_argument("--min-inliers", type=int, default=VerifyConfig().min_inliers,
+                        help="PnP inliers to accept a loop")
     parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
                         help="BoW candidates verified per query (best scores first, until one passes)")
     parser.add_argument("--cross-session-only", action="store_true",

@@ -48,7 +48,9 @@ class VerifyConfig:
     hopeless_inliers: int = 5        # has fewer inliers: a third less time, the same loops found
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
-    min_inliers: int = 20            # Shan et al.: N_p = 15; a panorama yields more
+    min_inliers: int = 25            # Shan et al.: N_p = 15; a panorama yields more: every loop
+                                     # accepted in 33 benchmark rows had >= 31, and 30 % of the
+                                     # PnP passes that ICP rejects have 20-24 (EVALUATION.md)
     min_inlier_ratio: float = 0.15   # of the ratio/cross-checked matches
     refine_iterations: int = 8
     guided: bool = True              # after RANSAC, match again along the estimated pose
