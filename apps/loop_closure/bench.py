@@ -27,6 +27,8 @@ METHODS = ("ours", "isc", "iris", "sc")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from .detect import DetectConfig
+
     parser.add_argument("--seed", type=int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
     parser.add_argument("--json", default=None, metavar="FILE", help="results, machine-readable")
     parser.add_argument("--out", default="bench_loops", metavar="DIR", help="tables and PR curves")
@@ -44,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "apart are rejected; a detection is true within it of the ground truth")
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
-    parser.add_argument("--sequence", action="store_true",
+    parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
                         help="ours: rank the bag-of-words candidates by the query's and its predecessor's "
                         "scores (apps.loop_closure.database.sequence_scores)")
     parser.add_argument("--reuse-keyframes", action="store_true",

@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="PnP inliers to accept a loop")
     parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
                         help="BoW candidates verified per query (best scores first, until one passes)")
+    parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
+                        help="rank the BoW candidates by the query's and its predecessor's scores "
+                        "(apps.loop_closure.database.sequence_scores)")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")
     parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
@@ -106,7 +109,7 @@ def run(args) -> int:
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
-                        verify_k=args.verify_k)
+                        verify_k=args.verify_k, sequence=args.sequence)
     dcfg.check.max_translation = args.radius
     vcfg = VerifyConfig(min_inliers=args.min_inliers)
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None

@@ -1,7 +1,7 @@
 """Run a loop detector over keyframes in time order, online (each keyframe queries the earlier ones).
 
 * ``ours``: ORB bag-of-words query (:class:`BowDatabase`, exclusion window, score threshold,
-  ``top_k`` candidates; with ``sequence``, ranked by the query's and its predecessor's scores:
+  ``top_k`` candidates, ranked (``sequence``) by the query's and its predecessor's scores:
   :func:`~apps.loop_closure.database.sequence_scores`), then :func:`verify.verify` on the best ``verify_k`` of them in score
   order until one passes it and the geometric check; that one (else the one with most PnP
   inliers) is the query's answer. Its score (for the PR sweep) is the inlier count.
@@ -41,9 +41,9 @@ class DetectConfig:
                                      # (day-night, true places ranked 6th-9th: EVALUATION.md)
     verify_k: int = 10               # candidates verified at most (best BoW scores first); more than
                                      # top_k retrieves that many
-    sequence: bool = False           # rank by database.sequence_scores (the query and its
-                                     # predecessor): recall@1 of the lookup 74.9 -> 81.4 %, but
-                                     # the same 315 loops on the 0.73 m/s table (EVALUATION.md)
+    sequence: bool = True            # rank by database.sequence_scores (the query and its
+                                     # predecessor): recall@1 of the lookup 74.9 -> 81.4 % (0.73 m/s)
+                                     # and 65.8 -> 75.1 % (1.52); loops 315 -> 315 and 337 -> 342
     thresholds: dict = field(default_factory=lambda: {
         "isc": 0.91,                 # iscloam INTENSITY_THRESHOLD
         "sc": 0.87,                  # Scan Context distance 0.13
