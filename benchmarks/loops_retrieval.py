@@ -44,18 +44,14 @@ def ranks(vocab, feats, stamps, sessions, pos, radius, exclusion_s, queries, cro
           sequence=False):
     """Rank (1-based, 0 = not in the first ``top``) of the first true keyframe for each query with a
     revisit, in insertion order as ``detect_ours`` queries (``sequence``: ranked by
-    ``database.sequence_scores``, as ``DetectConfig.sequence`` does)."""
-    from apps.loop_closure.database import BowDatabase, sequence_scores
+    ``BowDatabase.ranking_scores``, as ``DetectConfig.sequence`` does)."""
+    from apps.loop_closure.database import BowDatabase
 
     db = BowDatabase(vocab.size)
-    out, previous = [], {}
+    out = []
     for q in range(len(feats)):
         words, weights = vocab.bow(feats[q].desc)
-        scores = db.scores(words, weights) if len(db) else np.zeros(0)
-        ranked = scores
-        if sequence and sessions[q] in previous:
-            ranked = sequence_scores(scores, previous[sessions[q]], sessions[:q])
-        previous[sessions[q]] = scores
+        ranked = db.ranking_scores(words, weights, int(sessions[q]), sequence)
         if queries[q]:
             prev = np.arange(q)
             allowed = (sessions[prev] != sessions[q]) if cross_only else (

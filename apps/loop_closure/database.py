@@ -54,6 +54,7 @@ class BowDatabase:
         self._stamps: list[float] = []
         self._session: list[int] = []
         self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._last_scores: dict[int, np.ndarray] = {}     # session -> its last query's raw scores
 
     def __len__(self) -> int:
         return len(self._stamps)
@@ -88,13 +89,23 @@ class BowDatabase:
             return np.zeros(len(self))
         return np.bincount(np.concatenate(kfs), np.concatenate(vals), minlength=len(self))
 
+    def ranking_scores(self, words: np.ndarray, weights: np.ndarray, session: int = 0,
+                       sequence: bool = True) -> np.ndarray:
+        """The query's scores against every keyframe, to rank its candidates by: with
+        ``sequence``, :func:`sequence_scores` with the raw scores of this session's previous call
+        (online use, each keyframe queries before it is added, makes that its predecessor)."""
+        s = self.scores(words, weights)
+        prev = self._last_scores.get(session)
+        self._last_scores[session] = s
+        return sequence_scores(s, prev, np.asarray(self._session)) if sequence and prev is not None else s
+
     def query(self, words: np.ndarray, weights: np.ndarray, stamp: float, *, exclusion_s: float = 30.0,
               min_score: float = 0.015, top_k: int = 4, session: int | None = None,
               other_sessions_only: bool = False, scores: np.ndarray | None = None) -> list[Candidate]:
         """Best ``top_k`` keyframes with score >= ``min_score``, excluding those within
         ``exclusion_s`` seconds of ``stamp`` in the same session (other sessions are never
         excluded: a day bag and a night bag of one place). ``scores``: the query's scores against
-        every keyframe if already made (e.g. :func:`sequence_scores`), else :meth:`scores`."""
+        every keyframe if already made (e.g. :meth:`ranking_scores`), else :meth:`scores`."""
         if not len(self):
             return []
         s = self.scores(words, weights) if scores is None else np.array(scores, np.float64)

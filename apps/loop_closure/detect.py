@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .check import CheckConfig, check_candidate, cross_session_consistent, path_length
-from .database import BowDatabase, sequence_scores
+from .database import BowDatabase
 from .verify import VerifyConfig, verify
 
 
@@ -117,8 +117,6 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
     kfs = kfset.keyframes
     lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)
-    sessions = kfset.sessions()
-    previous = {}                                # session -> its last keyframe's raw scores
     dets, times, check_times = [], [], []
     it = range(len(kfs))
     if progress:
@@ -129,11 +127,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         kf = kfs[q]
         t0 = time.perf_counter()
         words, weights = vocab.bow(kf.features.desc)
-        scores = db.scores(words, weights) if len(db) else np.zeros(0)
-        ranked = scores
-        if cfg.sequence and kf.session in previous:
-            ranked = sequence_scores(scores, previous[kf.session], sessions[:q])
-        previous[kf.session] = scores
+        ranked = db.ranking_scores(words, weights, kf.session, cfg.sequence)
         cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
                          min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k), session=kf.session,
                          other_sessions_only=cfg.cross_session_only, scores=ranked)
