@@ -1,6 +1,7 @@
 """Ours' per-query time over whole drives: BoW lookup + verification on kept keyframes.
 
-``python benchmarks/loops_drive_time.py CACHE/atrium_s0_0.73_day_90_back.keyframes-*.pkl [...] [--threads 1]``
+``python benchmarks/loops_drive_time.py CACHE/atrium_s0_0.73_day_90_back.keyframes-*.pkl [...] [--threads 1]
+[--against yaw_window=0 ...]``
 
 The keyframes are those ``superlidar bench loops --cache CACHE`` keeps beside its bags. Every
 query of the drive runs as in the benchmark (``detect_ours`` with the default settings: up to
@@ -9,11 +10,17 @@ ORB extraction (stored with the keyframes, measured when they were made, often u
 ``orb_ms`` of ``benchmarks/bench_loops.py``) and without the geometric check (ICP), which is
 printed apart. Unlike ``bench_loops.py``, which verifies one true candidate again and again,
 this sees the real mix: most queries verify several wrong candidates.
+
+``--against KEY=VALUE ...`` (fields of ``VerifyConfig``) also runs every drive with those values,
+alternating with the defaults drive by drive in the same process, so that the two rows share the
+host's state (a baseline measured in the same run).
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import os
 import pickle
 import sys
@@ -25,6 +32,8 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("keyframes", nargs="+", help="keyframe pickles kept by `superlidar bench loops --cache`")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--against", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="VerifyConfig values of a second setting run beside the defaults")
     args = ap.parse_args(argv)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[v] = str(args.threads)
@@ -36,22 +45,42 @@ def main(argv=None) -> int:
     cv2.setNumThreads(args.threads)
     torch.set_num_threads(args.threads)
     from apps.loop_closure.detect import DetectConfig, detect_ours
+    from apps.loop_closure.verify import VerifyConfig
     from apps.loop_closure.vocabulary import Vocabulary
 
+    missing = [p for p in args.keyframes if not Path(p).is_file()]
+    if missing:
+        print(f"error: no keyframe file {missing[0]}", file=sys.stderr)
+        return 2
+    settings = {"defaults": VerifyConfig()}
+    if args.against:
+        fields = {f.name: f.type for f in dataclasses.fields(VerifyConfig)}
+        values = {}
+        for kv in args.against:
+            key, _, value = kv.partition("=")
+            if key not in fields or not value:
+                print(f"error: --against {kv!r}: expected KEY=VALUE with KEY a VerifyConfig field "
+                      f"({', '.join(fields)})", file=sys.stderr)
+                return 2
+            values[key] = ast.literal_eval(value)
+        settings[" ".join(args.against)] = VerifyConfig(**values)
     voc = Vocabulary.load(None)
-    every = []
+    every = {name: [] for name in settings}
     for path in args.keyframes:
         with open(path, "rb") as f:
             kfs = pickle.load(f)
         for i, k in enumerate(kfs.keyframes):
             k.index, k.session = i, 0
-        run = detect_ours(kfs, voc, DetectConfig())
-        ms = np.array(run.ms_per_query) - np.array([k.timings.get("orb", 0.0) for k in kfs.keyframes])
-        every += ms.tolist()
-        print(f"{Path(path).name}: {len(ms)} queries, BoW + verification mean {ms.mean():.1f} median "
-              f"{np.median(ms):.1f} p90 {np.percentile(ms, 90):.1f} ms; check mean {np.mean(run.ms_check):.1f} ms")
-    print(f"all {len(every)} queries: mean {np.mean(every):.1f} median {np.median(every):.1f} ms "
-          f"(load {os.getloadavg()[0]:.2f})")
+        for name, vcfg in settings.items():
+            run = detect_ours(kfs, voc, DetectConfig(), vcfg)
+            ms = np.array(run.ms_per_query) - np.array([k.timings.get("orb", 0.0) for k in kfs.keyframes])
+            every[name] += ms.tolist()
+            print(f"{Path(path).name} [{name}]: {len(ms)} queries, {len(run.accepted())} loops, BoW + "
+                  f"verification mean {ms.mean():.1f} median {np.median(ms):.1f} p90 "
+                  f"{np.percentile(ms, 90):.1f} ms; check mean {np.mean(run.ms_check):.1f} ms", flush=True)
+    for name, ms in every.items():
+        print(f"all {len(ms)} queries [{name}]: mean {np.mean(ms):.1f} median {np.median(ms):.1f} ms "
+              f"(load {os.getloadavg()[0]:.2f})")
     return 0
 
 

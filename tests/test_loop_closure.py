@@ -19,7 +19,7 @@ from apps.loop_closure.orb import OrbExtractor
 from apps.loop_closure.pose_graph import PoseGraphConfig, optimize_trajectory
 from apps.loop_closure.scan_context import ScanContext
 from apps.loop_closure.synthetic import BoxRoom, pose
-from apps.loop_closure.verify import bearing_angles, p3p_bearings, verify
+from apps.loop_closure.verify import bearing_angles, p3p_bearings, verify, yaw_consistent
 from apps.loop_closure.vocabulary import Vocabulary, train_vocabulary
 
 
@@ -102,6 +102,24 @@ def test_verify_rejects_a_different_place(extractor):
     b = BoxRoom(lo=(-9, -3, -0.8), hi=(4, 5, 2.8), seed=12).render(pose(0, 0, 0))
     v = verify(extractor.extract(*b), extractor.extract(*a))
     assert not v.ok
+
+
+def _bearing(az_deg, el_deg):
+    az, el = np.radians(az_deg), np.radians(el_deg)
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
+
+
+def test_yaw_gate_keeps_the_matches_that_share_one_azimuth_shift():
+    """30 matches shifted by 358 +- 4 deg (the cluster wraps through 0), 40 look-alikes shifted by
+    30-330 deg more: the gate (window 15 deg) returns exactly the 30, whatever their elevations."""
+    rng = np.random.default_rng(5)
+    az = rng.uniform(-180, 180, 70)
+    shift = np.r_[358 + rng.uniform(-4, 4, 30), 358 + rng.uniform(30, 330, 40)]
+    bq = _bearing(az, rng.uniform(-7, 50, 70))
+    bc = _bearing(az + shift, rng.uniform(-7, 50, 70))
+    keep = yaw_consistent(bq, bc, np.radians(15.0))
+    assert keep.tolist() == list(range(30))
+    assert len(yaw_consistent(bq[:0], bc[:0], 0.1)) == 0
 
 
 # A noise model loose enough for the square's odometry (a systematic 2 % scale error and 0.15 deg

@@ -2,7 +2,12 @@
 
 1. Hamming matching of ORB descriptors, query -> candidate, with Lowe's ratio test and a mutual
    (cross) check.
-2. PnP-RANSAC between the query's 3D points (back-projected from its dense depth) and the
+2. A yaw-consistency gate: a revisit by an upright sensor shifts the matches' azimuths by about one
+   angle (its yaw, spread by the translation's parallax), look-alikes scatter them. The largest
+   cluster of azimuth shifts (:func:`yaw_consistent`) must hold ``min_yaw_support`` matches, else
+   the candidate is rejected before RANSAC (the 4-DoF assumption of Scan Context, ISC and IRIS,
+   here only a gate: RANSAC still samples and scores every match, and the pose stays 6-DoF).
+3. PnP-RANSAC between the query's 3D points (back-projected from its dense depth) and the
    candidate's keypoints **as unit bearing vectors**, never as pinhole pixels: a panorama sees
    behind the sensor, where a pinhole model folds the rays onto their antipodes. Each RANSAC sample
    of three matches (skipped if one bearing is more than ``max_sample_angle`` from their mean) is
@@ -11,7 +16,7 @@
    a garden drive's 157 candidates, one thread); every solution
    is scored on all matches by the angle between the measured bearing ``b`` and the predicted one
    ``(R X + t) / |R X + t|``.
-3. The best hypothesis is refined by Gauss-Newton on the inliers' tangent-plane bearing residuals
+4. The best hypothesis is refined by Gauss-Newton on the inliers' tangent-plane bearing residuals
    ``r = B_b^T (R X + t) / |R X + t|`` (``B_b`` an orthonormal basis of the plane normal to ``b``),
    and the inlier set recomputed. The covariance of the relative pose is
    ``sigma^2 (J^T J)^{-1}`` with ``sigma^2`` the residual variance, in GTSAM's tangent order
@@ -42,6 +47,10 @@ class VerifyConfig:
     max_hamming: int = 64            # of 256 bits
     inlier_angle: float = 0.025      # 1.4 deg: 5.5 pixels of a 1380-wide panorama, under 3 of the
                                      # ORB image (downsample 2); fused keyframes are this loose
+    yaw_window: float = np.deg2rad(15.0)   # half-width of the azimuth-shift cluster (0: no gate)
+    min_yaw_support: int = 20        # matches the cluster needs: on the nine 0.73 m/s benchmark
+                                     # runs it rejects 68 % of the wrong candidates before RANSAC
+                                     # and 1 of 315 accepted loops (EVALUATION.md)
     max_sample_angle: float = np.deg2rad(75.0)
     iterations: int = 1536           # at most; a revisit's matches can be 90 % wrong (256 before)
     hopeless_after: int = 320        # give up after this many samples (0: never) if the best pose
@@ -196,6 +205,22 @@ def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig 
     if cfg.cross_check:               # argmin over a transposed copy: 2x faster than axis 0
         keep &= np.ascontiguousarray(D.T).argmin(1)[c] == rows
     return Matches(rows[keep].astype(np.int64), c[keep].astype(np.int64), d1[keep])
+
+
+def yaw_consistent(bearings_q: np.ndarray, bearings_c: np.ndarray, window: float) -> np.ndarray:
+    """Indices of the matches whose azimuth shift (candidate minus query, about the sensor's z)
+    lies within ``window`` of the shift shared by the most matches (circular; ties: the smaller
+    shift). A sorted sweep, O(m log m)."""
+    if len(bearings_q) == 0:
+        return np.zeros(0, np.int64)
+    shift = np.mod(np.arctan2(bearings_c[:, 1], bearings_c[:, 0])
+                   - np.arctan2(bearings_q[:, 1], bearings_q[:, 0]), 2 * np.pi)
+    s = np.sort(shift)
+    ring = np.concatenate([s - 2 * np.pi, s, s + 2 * np.pi])
+    support = np.searchsorted(ring, s + window, "right") - np.searchsorted(ring, s - window, "left")
+    centre = s[int(np.argmax(support))]
+    off = np.abs(np.mod(shift - centre + np.pi, 2 * np.pi) - np.pi)
+    return np.flatnonzero(off <= window)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -432,6 +457,10 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
     X = query.points[mt.query].astype(np.float64)
     b = candidate.bearings[mt.candidate].astype(np.float64)
+    if cfg.yaw_window > 0:
+        pool = yaw_consistent(query.bearings[mt.query], b, cfg.yaw_window)
+        if len(pool) < cfg.min_yaw_support:
+            return Verification(False, mt, reason=f"{len(pool)} matches agree on a yaw < {cfg.min_yaw_support}")
     T, inl = pnp_ransac_bearings(X, b, cfg)
     if T is None or len(inl) < 4:
         return Verification(False, mt, inl, reason="no PnP hypothesis")
