@@ -136,7 +136,7 @@ def main(argv=None) -> int:
                  **compare(kl["source"], kl["target"], None, baselines, thresholds)})
 
     cols = ["data", "pair", "gt_distance_m", "gt_rotation_deg", "matches", "inliers", "verified",
-            "registered", "pnp_error_m", "pnp_error_deg", "isc", "iris", "sc"]
+            "registered", "pnp_error_m", "pnp_error_deg", "isc", "iris", "sc", "reason"]
     print(f"densifier: {args.densifier}; thresholds: isc > {thresholds['isc']}, iris > "
           f"{thresholds['iris']}, sc > {thresholds['sc']}")
     print("| " + " | ".join(cols) + " |")
