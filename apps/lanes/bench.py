@@ -48,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_precision_argument(p)
     p.add_argument("--no-refine", action="store_true",
                    help="score the lanes as the model drew them, without apps/lanes/refine.py")
+    p.add_argument("--no-visibility", action="store_true",
+                   help="score every detected point, without apps/lanes/visible.py (default: points "
+                        "hidden from the sensor left out, as the labels leave them)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", default=None,
                    help="score a split of a lane dataset (superlidar dataset lanes) instead of "
@@ -148,7 +151,7 @@ def run_split(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        refine=not args.no_refine)
+                        refine=not args.no_refine, visibility=not args.no_visibility)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
@@ -193,7 +196,7 @@ def run(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        refine=not args.no_refine)
+                        refine=not args.no_refine, visibility=not args.no_visibility)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:

@@ -51,6 +51,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the lanes as the model drew them (default: moved onto the paint "
                         "ridge of the view, apps/lanes/refine.py)")
+    p.add_argument("--no-visibility", action="store_true",
+                   help="keep every detected point in the TuSimple output (default: the points where "
+                        "the view's depth shows something nearer than the road are left out, "
+                        "apps/lanes/visible.py)")
     add_precision_argument(p)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
@@ -82,7 +86,7 @@ class LanePipeline:
     """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
 
     def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool | None = None,
-                 conf: float | None = None, refine: bool = True):
+                 conf: float | None = None, refine: bool = True, visibility: bool = True):
         import torch
 
         from apps.lanes.model import load_checkpoint
@@ -102,7 +106,7 @@ class LanePipeline:
             trained = (ck.get("sources") or ["densified"])[-1]
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
         self.bf16 = bf16_or_auto(bf16)   # None: where the CPU multiplies bf16 natively
-        self.source, self.conf, self.refine = source, conf, refine
+        self.source, self.conf, self.refine, self.visibility = source, conf, refine, visibility
         self.densifier = None
         if source.startswith("densified"):
             from apps.lanes.data import load_densifier
@@ -125,7 +129,9 @@ class LanePipeline:
 
         With ``refine``, the lanes are then moved onto the paint ridge of ``paint`` (H, W) in
         [0, 1]: the compensated view L3 where there is one (the paint stands out more there:
-        ``apps/lanes/refine.py``), else the view the model saw."""
+        ``apps/lanes/refine.py``), else the view the model saw. With ``visibility``, each lane's
+        points get a ``visible`` mask: where the view's depth shows the road
+        (``apps/lanes/visible.py``; the TuSimple output leaves the hidden rows absent)."""
         import torch
 
         t = time.perf_counter()
@@ -138,6 +144,11 @@ class LanePipeline:
 
             img = x[0] if paint is None else np.clip(np.nan_to_num(paint), 0.0, 1.0)
             lanes = refine_lanes(np.asarray(img, np.float32), lanes)
+        if self.visibility:
+            from apps.lanes.model import DEPTH_SCALE
+            from apps.lanes.visible import mark_visible
+
+            lanes = mark_visible(lanes, np.asarray(x[1], np.float32) * DEPTH_SCALE, self.rig)
         return lanes, 1000 * (time.perf_counter() - t)
 
     def process(self, fused) -> FrameLanes:
@@ -330,7 +341,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
             vis = fr.depth if pipeline.densifier is not None else grey_dilation(fr.depth, size=(5, 5))
             gt = world.record(name, scan.stamp, vis)
         hs = gt["h_samples"] if gt is not None else list(H_SAMPLES)
-        lanes_ts = [l for l in (points_to_tusimple(d["points"], hs, W) for d in fr.lanes)
+        lanes_ts = [l for l in (points_to_tusimple(d["points"], hs, W, visible=d.get("visible")) for d in fr.lanes)
                     if any(v >= 0 for v in l)]
         preds.append({"lanes": lanes_ts, "h_samples": hs, "raw_file": name,
                       "run_time": round(fr.ms["lanes"], 3)})
@@ -392,7 +403,7 @@ def run(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        conf=args.conf, refine=not args.no_refine)
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility)
     out = Path(args.out)
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)

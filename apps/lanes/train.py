@@ -110,7 +110,8 @@ def score_lanes(detections: list[list[dict]], records: list[dict], img_w: int):
     from apps.lanes.tusimple import evaluate, points_to_tusimple
 
     preds = [{"raw_file": r["raw_file"], "h_samples": r["h_samples"],
-              "lanes": [l for l in (points_to_tusimple(d["points"], r["h_samples"], img_w) for d in det)
+              "lanes": [l for l in (points_to_tusimple(d["points"], r["h_samples"], img_w, visible=d.get("visible"))
+                                     for d in det)
                         if any(v >= 0 for v in l)]}
              for det, r in zip(detections, records)]
     return evaluate(preds, records, img_w)

@@ -68,14 +68,18 @@ def write_json_lines(path: str | os.PathLike, records: list[dict]) -> None:
     write_text(path, "".join(json.dumps(r, separators=(", ", ": ")) + "\n" for r in records))
 
 
-def points_to_tusimple(points: np.ndarray, h_samples, image_width: int, end_tol: float = 0.5) -> list[float]:
+def points_to_tusimple(points: np.ndarray, h_samples, image_width: int, end_tol: float = 0.5,
+                       visible: np.ndarray | None = None) -> list[float]:
     """x of a lane polyline ``points`` (K, 2) (x, y) at each h_sample row; -2 outside the lane's
     y range (widened by ``end_tol`` px at both ends, x held constant there) or outside the image
-    (pixel centres at integer x: the image spans [0, W - 1])."""
+    (pixel centres at integer x: the image spans [0, W - 1]). With ``visible`` (K,) bool, -2 also
+    on the rows whose nearest point (in y) is not visible (:mod:`apps.lanes.visible`)."""
     hs = np.asarray(h_samples, dtype=np.float64)
     out = np.full(len(hs), -2.0)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    pts = pts[np.isfinite(pts).all(1)]
+    finite = np.isfinite(pts).all(1)
+    vis = None if visible is None else np.asarray(visible, bool).reshape(-1)[finite]
+    pts = pts[finite]
     if len(pts) >= 2:
         order = np.argsort(pts[:, 1], kind="stable")
         y, idx = np.unique(pts[order, 1], return_index=True)
@@ -83,6 +87,11 @@ def points_to_tusimple(points: np.ndarray, h_samples, image_width: int, end_tol:
         if len(y) >= 2:
             inside = (hs >= y[0] - end_tol) & (hs <= y[-1] + end_tol)
             out[inside] = np.interp(hs[inside], y, x)
+            if vis is not None:
+                v = vis[order][idx]
+                j = np.clip(np.searchsorted(y, hs), 1, len(y) - 1)
+                nearest = np.where(np.abs(hs - y[j - 1]) <= np.abs(y[j] - hs), j - 1, j)
+                out[~v[nearest]] = -2.0
     out[(out < 0) | (out > image_width - 1)] = -2.0
     return [round(float(v), 1) if v >= 0 else -2 for v in out]
 
