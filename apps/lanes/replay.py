@@ -131,7 +131,8 @@ class LanePipeline:
         [0, 1]: the compensated view L3 where there is one (the paint stands out more there:
         ``apps/lanes/refine.py``), else the view the model saw. With ``visibility``, each lane's
         points get a ``visible`` mask: where the view's depth shows the road
-        (``apps/lanes/visible.py``; the TuSimple output leaves the hidden rows absent)."""
+        (``apps/lanes/visible.py``; the TuSimple output leaves the hidden rows absent), on
+        densified views only."""
         import torch
 
         t = time.perf_counter()
@@ -144,7 +145,7 @@ class LanePipeline:
 
             img = x[0] if paint is None else np.clip(np.nan_to_num(paint), 0.0, 1.0)
             lanes = refine_lanes(np.asarray(img, np.float32), lanes)
-        if self.visibility:
+        if self.visibility and self.densifier is not None:   # a sparse view has no road to fit
             from apps.lanes.model import DEPTH_SCALE
             from apps.lanes.visible import mark_visible
 
