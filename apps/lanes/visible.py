@@ -76,9 +76,9 @@ def mark_visible(lanes: list[dict], depth: np.ndarray, rig, view: str = "front",
     H, W = depth.shape
     r, c = np.meshgrid(np.arange(int(H * cfg.lower_share), H, cfg.stride),
                        np.arange(0, W, cfg.stride), indexing="ij")
-    rng = depth[r, c].reshape(-1)
-    P = rig.bearings(r.reshape(-1) + 0.5, c.reshape(-1) + 0.5, view) * rng[:, None]
-    P = P[rng > 0.5]
+    ranges = depth[r, c].reshape(-1)
+    P = rig.bearings(r.reshape(-1) + 0.5, c.reshape(-1) + 0.5, view) * ranges[:, None]
+    P = P[ranges > 0.5]
     plane = ground_plane(P, cfg)
     out = []
     for lane in lanes:
@@ -89,10 +89,10 @@ def mark_visible(lanes: list[dict], depth: np.ndarray, rig, view: str = "front",
             b = rig.bearings(pts[:, 1] + 0.5, pts[:, 0] + 0.5, view)
             nb = b @ n
             hits = nb * -d > 1e-9                       # the ray meets the plane in front
-            r = np.where(hits, -d / np.where(nb == 0, 1.0, nb), np.inf)
+            road = np.where(hits, -d / np.where(nb == 0, 1.0, nb), np.inf)   # range to the road
             y = np.clip(np.rint(pts[:, 1]).astype(np.int64), 0, H - 1)
             x = np.clip(np.rint(pts[:, 0]).astype(np.int64), 0, W - 1)
             near = np.max(np.stack([depth[y, np.clip(x + k, 0, W - 1)] for k in (-1, 0, 1)], -1), -1)
-            vis = ~hits | (near >= cfg.scale * r - cfg.slack)
+            vis = ~hits | (near >= cfg.scale * road - cfg.slack)
         out.append(dict(lane, visible=vis))
     return out
