@@ -88,6 +88,10 @@ def test_loops_cli_bad_input(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     code = main(["loops", str(tmp_path), "--method", "nope", "--out", str(tmp_path / "o")])
     assert code == 2
+    capsys.readouterr()
+    code = main(["loops", str(tmp_path / "missing_bag"), "--yaw-window", "-5", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err == ["superlidar: error: --yaw-window -5.0: expected 0 (off) to 180 degrees"]
 
 
 def test_loops_cli_multi_session(drive_bag):

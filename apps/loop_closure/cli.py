@@ -43,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
     parser.add_argument("--min-inliers", type=int, default=VerifyConfig().min_inliers,
                         help="PnP inliers to accept a loop")
+    parser.add_argument("--yaw-window", type=float, default=round(float(np.degrees(VerifyConfig().yaw_window)), 6),
+                        metavar="DEG",
+                        help="verify only candidates whose matches agree on one yaw within this many "
+                        "degrees (an upright sensor); 0 for a sensor carried tilted")
     parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
                         help="BoW candidates verified per query (best scores first, until one passes)")
     parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
@@ -79,6 +83,9 @@ def _read(bag, topic, max_sweeps):
 
 def run(args) -> int:
     from superlidar.errors import InputError
+
+    if not 0.0 <= args.yaw_window <= 180.0:
+        raise InputError(f"--yaw-window {args.yaw_window}: expected 0 (off) to 180 degrees")
     from superlidar.odometry import read_tum
 
     from .detect import DetectConfig
@@ -111,7 +118,7 @@ def run(args) -> int:
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
                         verify_k=args.verify_k, sequence=args.sequence)
     dcfg.check.max_translation = args.radius
-    vcfg = VerifyConfig(min_inliers=args.min_inliers)
+    vcfg = VerifyConfig(min_inliers=args.min_inliers, yaw_window=float(np.radians(args.yaw_window)))
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None
     results = [run_method(kfset, m, gts, vocab, dcfg, args.radius, baselines, progress=True,
                           queries=queries, verify_config=vcfg) for m in methods]
