@@ -149,6 +149,7 @@ class LanePipeline:
             from apps.lanes.model import DEPTH_SCALE
             from apps.lanes.visible import mark_visible
 
+            # the depth channel as the model saw it (clipped at DEPTH_SCALE, 40 m)
             lanes = mark_visible(lanes, np.asarray(x[1], np.float32) * DEPTH_SCALE, self.rig)
         return lanes, 1000 * (time.perf_counter() - t)
 
@@ -303,7 +304,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
-    from apps.lanes.tusimple import evaluate, points_to_tusimple
+    from apps.lanes.tusimple import detection_to_tusimple, evaluate
     from superlidar import viz
     from superlidar.io import read_scans
     from superlidar.project_cmd import fused_frames, prefetched
@@ -342,7 +343,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
             vis = fr.depth if pipeline.densifier is not None else grey_dilation(fr.depth, size=(5, 5))
             gt = world.record(name, scan.stamp, vis)
         hs = gt["h_samples"] if gt is not None else list(H_SAMPLES)
-        lanes_ts = [l for l in (points_to_tusimple(d["points"], hs, W, visible=d.get("visible")) for d in fr.lanes)
+        lanes_ts = [l for l in (detection_to_tusimple(d, hs, W) for d in fr.lanes)
                     if any(v >= 0 for v in l)]
         preds.append({"lanes": lanes_ts, "h_samples": hs, "raw_file": name,
                       "run_time": round(fr.ms["lanes"], 3)})

@@ -107,11 +107,10 @@ def raw_outputs(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = N
 
 def score_lanes(detections: list[list[dict]], records: list[dict], img_w: int):
     """TuSimple scores of decoded lanes against their label records."""
-    from apps.lanes.tusimple import evaluate, points_to_tusimple
+    from apps.lanes.tusimple import detection_to_tusimple, evaluate
 
     preds = [{"raw_file": r["raw_file"], "h_samples": r["h_samples"],
-              "lanes": [l for l in (points_to_tusimple(d["points"], r["h_samples"], img_w, visible=d.get("visible"))
-                                     for d in det)
+              "lanes": [l for l in (detection_to_tusimple(d, r["h_samples"], img_w) for d in det)
                         if any(v >= 0 for v in l)]}
              for det, r in zip(detections, records)]
     return evaluate(preds, records, img_w)

@@ -96,6 +96,12 @@ def points_to_tusimple(points: np.ndarray, h_samples, image_width: int, end_tol:
     return [round(float(v), 1) if v >= 0 else -2 for v in out]
 
 
+def detection_to_tusimple(lane: dict, h_samples, image_width: int) -> list[float]:
+    """:func:`points_to_tusimple` of one detected lane (a dict with ``points`` and, after
+    :mod:`apps.lanes.visible`, ``visible``)."""
+    return points_to_tusimple(lane["points"], h_samples, image_width, visible=lane.get("visible"))
+
+
 def tusimple_to_points(lane, h_samples) -> np.ndarray:
     """(K, 2) (x, y) points of one TuSimple lane (its valid entries)."""
     x = np.asarray(lane, dtype=np.float64)

@@ -458,9 +458,9 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
     X = query.points[mt.query].astype(np.float64)
     b = candidate.bearings[mt.candidate].astype(np.float64)
     if cfg.yaw_window > 0:
-        pool = yaw_consistent(query.bearings[mt.query], b, cfg.yaw_window)
-        if len(pool) < cfg.min_yaw_support:
-            return Verification(False, mt, reason=f"{len(pool)} matches agree on a yaw < {cfg.min_yaw_support}")
+        agreeing = len(yaw_consistent(query.bearings[mt.query], b, cfg.yaw_window))
+        if agreeing < cfg.min_yaw_support:
+            return Verification(False, mt, reason=f"{agreeing} matches agree on a yaw < {cfg.min_yaw_support}")
     T, inl = pnp_ransac_bearings(X, b, cfg)
     if T is None or len(inl) < 4:
         return Verification(False, mt, inl, reason="no PnP hypothesis")
