@@ -6,10 +6,10 @@ Data: panoramas of textured synthetic rooms (``apps.loop_closure.synthetic``), 1
 same size as a MID-360 keyframe; a database of ``--database`` keyframes. Times (median ms):
 ORB extraction, BoW (quantise + inverted-index query), verification of one true candidate
 (matching + PnP-RANSAC + refinement), and ISC / IRIS / Scan Context description plus a
-brute-force search over the database. The Hamming matrix alone is also timed on 40 random
-shapes of 800-1000 descriptors (``hamming_ms``: XOR + popcount, the bfloat16 product as is and
-padded to 128-row multiples, as the verification runs it), since the verification above repeats
-one shape, which a shape-keyed kernel cache flatters. Threads of OpenCV / BLAS are limited to ``--threads``
+brute-force search over the database. The matching's nearest neighbours alone (each query's
+two nearest candidates, each candidate's nearest query) are also timed on 40 random shapes of
+800-1000 descriptors (``match_ms``: the numpy Hamming matrix and its argmins, and the one-pass
+Numba kernel the verification runs), a new pair each time. Threads of OpenCV / BLAS are limited to ``--threads``
 (run it under ``taskset -c 0,1`` for a strict 2-core figure). Densification is not included
 (see ``superlidar bench densify``).
 """
@@ -24,25 +24,32 @@ import time
 from pathlib import Path
 
 
-def hamming_shapes(rng, n: int = 40) -> dict:
-    """Median ms of the Hamming matrix over ``n`` random shapes (a new pair each time)."""
+def matching_shapes(rng, n: int = 40) -> dict:
+    """Median ms of the matching's nearest neighbours over ``n`` random shapes (a new pair each
+    time): the numpy distance matrix with its argmins (the earlier way) and the one-pass kernel."""
     import numpy as np
-    from apps.loop_closure import verify as V
+    from apps.loop_closure.hamming import hamming_matrix, nearest_two
 
-    ways = {"popcount": lambda a, b, sa, sb: V._hamming_popcount(a, b),
-            "bf16_unpadded": lambda a, b, sa, sb: V._hamming_signs(sa, sb, rows=1),
-            "bf16_padded": lambda a, b, sa, sb: V._hamming_signs(sa, sb)}
+    def numpy_way(a, b):
+        D = hamming_matrix(a, b)
+        rows = np.arange(len(a))
+        best = D.argmin(1)
+        E = D.copy()
+        E[rows, best] = np.iinfo(D.dtype).max
+        return best, D[rows, best], E.min(1), np.ascontiguousarray(D.T).argmin(1)
+
+    ways = {"numpy_matrix": numpy_way, "one_pass": nearest_two}
     times = {k: [] for k in ways}
+    nearest_two(*(rng.integers(0, 256, (4, 32), dtype=np.uint8) for _ in range(2)))   # compiled
     for i in range(n):
         a, b = (rng.integers(0, 256, (int(rng.integers(800, 1001)), 32), dtype=np.uint8) for _ in range(2))
-        sa, sb = V.descriptor_signs(a), V.descriptor_signs(b)
         ref = None
         for k, fn in ways.items():
             t = time.perf_counter()
-            D = fn(a, b, sa, sb)
+            got = fn(a, b)
             times[k].append(1e3 * (time.perf_counter() - t))
-            assert ref is None or np.array_equal(D, ref), k
-            ref = D
+            assert ref is None or all(np.array_equal(x, y) for x, y in zip(got, ref)), k
+            ref = got
     return {k: float(np.median(v[5:])) for k, v in times.items()}
 
 
@@ -106,7 +113,7 @@ def main(argv=None) -> int:
     vcfg = VerifyConfig(guided=not args.no_guided)
     out["verify_ms"] = med(lambda: verify(feats[1], feats[0], vcfg), "verify_ms")
     out["ours_ms_per_query"] = out["orb_ms"] + out["bow_ms"] + out["verify_ms"]
-    out["hamming_ms"] = hamming_shapes(rng)
+    out["match_ms"] = matching_shapes(rng)
     xyz, inten = room.points(pose(0, 0, 0), stride=1)
     xyz, inten = xyz[::3], inten[::3]                     # ~110k points, a 5-sweep keyframe
     for m in (ISC(), Iris(), ScanContext()):

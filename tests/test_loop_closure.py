@@ -270,27 +270,25 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     """Against a plain loop over unpacked bits: a query keeps its nearest candidate when the
     nearest is <= 0.8 x the second nearest, <= 64 bits away, and that candidate's own nearest
     query is it."""
-    from apps.loop_closure.verify import VerifyConfig, hamming_matrix, match_descriptors
+    from apps.loop_closure.hamming import hamming_matrix, nearest_two, pair_distances
+    from apps.loop_closure.verify import VerifyConfig, match_descriptors
 
     rng = np.random.default_rng(5)
     cand = rng.integers(0, 256, (40, 32), dtype=np.uint8)
     query = cand[rng.permutation(40)[:25]].copy()
     flip = rng.random((25, 256)) < rng.uniform(0, 0.3, (25, 1))      # 0-30 % of the bits flipped
     query = np.packbits(np.unpackbits(query, axis=1) ^ flip, axis=1)
+    query[3] = query[2]                                               # a tie between two queries
     bits_q, bits_c = np.unpackbits(query, axis=1), np.unpackbits(cand, axis=1)
     D = np.array([[int((bq != bc).sum()) for bc in bits_c] for bq in bits_q])
     assert np.array_equal(hamming_matrix(query, cand), D)
-    from apps.loop_closure.verify import _hamming_popcount, _hamming_signs, descriptor_signs
-
-    assert np.array_equal(_hamming_popcount(query, cand), D)        # both ways, whichever is used
-    assert np.array_equal(_hamming_signs(descriptor_signs(query), descriptor_signs(cand)), D)
-    assert np.array_equal(_hamming_signs(descriptor_signs(query), descriptor_signs(cand), rows=1), D)
-    big_q, big_c = (rng.integers(0, 256, (n, 32), dtype=np.uint8) for n in (130, 257))   # > 1 pad block
-    assert np.array_equal(_hamming_signs(descriptor_signs(big_q), descriptor_signs(big_c)),
-                          _hamming_popcount(big_q, big_c))
     far = np.array([[int((bq != bc).sum()) for bc in np.unpackbits(~query, axis=1)] for bq in bits_q])
-    assert far.max() == 256 and np.array_equal(
-        _hamming_signs(descriptor_signs(query), descriptor_signs(~query)), far)
+    assert far.max() == 256 and np.array_equal(hamming_matrix(query, ~query), far)
+    assert np.array_equal(pair_distances(query, cand[:25]), np.diag(D[:, :25]))
+    nn = nearest_two(query, cand)
+    assert np.array_equal(nn.best, D.argmin(1)) and np.array_equal(nn.d1, D.min(1))
+    assert np.array_equal(nn.d2, np.sort(D, axis=1)[:, 1]) and np.array_equal(nn.col_best, D.argmin(0))
+    assert nearest_two(~query[:1], query[:1]).d1.tolist() == [256]          # the largest distance
     want = []
     for i in range(len(query)):
         order = np.argsort(D[i], kind="stable")
@@ -308,7 +306,7 @@ def test_guided_matching_recovers_look_alikes_the_ratio_test_drops():
     flipped). The ratio test must drop most of them; matching along the true pose keeps every
     true pair and no look-alike."""
     from apps.loop_closure.orb import Features
-    from apps.loop_closure.verify import VerifyConfig, guided_matches, hamming_matrix, match_descriptors
+    from apps.loop_closure.verify import VerifyConfig, guided_matches, match_descriptors
 
     rng = np.random.default_rng(7)
     n = 60
@@ -333,9 +331,8 @@ def test_guided_matching_recovers_look_alikes_the_ratio_test_drops():
     cand = Features(np.zeros((2 * n, 2), np.float32), desc_c, np.concatenate([b_true, b_alike]),
                     np.zeros((2 * n, 3)), np.ones(2 * n, np.float32), np.zeros(2 * n, np.int32))
     cfg = VerifyConfig()
-    D = hamming_matrix(desc_q, desc_c)
-    assert len(match_descriptors(desc_q, desc_c, cfg, D)) < n // 2
-    g = guided_matches(T, query, cand, D, cfg)
+    assert len(match_descriptors(desc_q, desc_c, cfg)) < n // 2
+    g = guided_matches(T, query, cand, cfg)
     assert np.array_equal(g.query, np.arange(n)) and np.array_equal(g.candidate, np.arange(n))
 
 
@@ -345,7 +342,7 @@ def test_guided_matching_equals_a_brute_force_window_search():
     ``max_hamming`` away, kept only when no other query whose window holds that candidate is
     nearer to it (ties: the lower query)."""
     from apps.loop_closure.orb import Features
-    from apps.loop_closure.verify import VerifyConfig, guided_matches, hamming_matrix
+    from apps.loop_closure.verify import VerifyConfig, guided_matches
 
     rng = np.random.default_rng(11)
     nq, nc = 120, 150
@@ -370,7 +367,8 @@ def test_guided_matching_equals_a_brute_force_window_search():
     cand = Features(np.zeros((nc, 2), np.float32), desc_c, bc, np.zeros((nc, 3)),
                     np.ones(nc, np.float32), np.zeros(nc, np.int32))
     cfg = VerifyConfig(max_hamming=110)
-    D = hamming_matrix(desc_q, desc_c).astype(int)
+    bits_q, bits_c = np.unpackbits(desc_q, axis=1), np.unpackbits(desc_c, axis=1)
+    D = np.array([[int((bq != bc).sum()) for bc in bits_c] for bq in bits_q])
     inside = [[j for j in range(nc) if float(u[i] @ bc[j]) >= np.cos(cfg.guided_window)] for i in range(nq)]
     want = []
     for i in range(nq):
@@ -380,7 +378,7 @@ def test_guided_matching_equals_a_brute_force_window_search():
         rivals = [k for k in range(nq) if j in inside[k]]
         if D[i, j] <= cfg.max_hamming and min(rivals, key=lambda k: (D[k, j], k)) == i:
             want.append((i, j))
-    got = guided_matches(T, query, cand, D.astype(np.uint16), cfg)
+    got = guided_matches(T, query, cand, cfg)
     assert list(zip(got.query.tolist(), got.candidate.tolist())) == want
     assert np.array_equal(got.distance, [D[i, j] for i, j in want])
     assert 10 < len(want) < sum(1 for w in inside if w)        # both outcomes are exercised

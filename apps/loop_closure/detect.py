@@ -112,8 +112,11 @@ def finish_cross_session(kfset, dets: list, cfg: "DetectConfig", lengths) -> Non
 
 def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfig | None = None,
                 progress: bool = False) -> DetectionRun:
+    from .hamming import warm_up
+
     cfg = cfg or DetectConfig()
     vcfg = vcfg or VerifyConfig()
+    warm_up()                                    # the matching kernel's compilation is no query's time
     kfs = kfset.keyframes
     lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)

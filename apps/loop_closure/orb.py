@@ -19,7 +19,6 @@ bearing in the sensor frame and its 3D point back-projected from the (dense) dep
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,13 +58,6 @@ class Features:
 
     def __len__(self) -> int:
         return len(self.desc)
-
-    @functools.cached_property
-    def signs(self):
-        """The descriptors' bits as +-1 (:func:`verify.descriptor_signs`), made once."""
-        from .verify import descriptor_signs
-
-        return descriptor_signs(self.desc)
 
     def subset(self, idx: np.ndarray) -> "Features":
         return Features(self.uv[idx], self.desc[idx], self.bearings[idx], self.points[idx],

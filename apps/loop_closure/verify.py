@@ -31,7 +31,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from .hamming import nearest_two, pair_distances
 from .icp import kabsch
 from .orb import Features
 
@@ -99,112 +101,21 @@ class Verification:
         return int(len(self.inliers))
 
 
-def descriptor_signs(desc: np.ndarray):
-    """(N, 256) bfloat16 tensor of +-1, one per bit of each 32-byte ORB descriptor."""
-    import torch
-
-    bits = np.unpackbits(np.ascontiguousarray(desc, dtype=np.uint8), axis=1)
-    return torch.from_numpy(bits.astype(np.float32) * 2.0 - 1.0).to(torch.bfloat16)
-
-
-def _hamming_popcount(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> np.ndarray:
-    """XOR + popcount on 64-bit words, ``block`` rows of ``desc_a`` at a time."""
-    from .vocabulary import as_words64
-
-    a, bT = as_words64(desc_a), np.ascontiguousarray(as_words64(desc_b).T)
-    D = np.empty((len(a), bT.shape[1]), np.uint16)
-    for s in range(0, len(a), block):
-        x = a[s:s + block]
-        acc = np.bitwise_count(x[:, 0:1] ^ bT[0]).astype(np.uint16)
-        for k in range(1, bT.shape[0]):
-            acc += np.bitwise_count(x[:, k:k + 1] ^ bT[k])
-        D[s:s + block] = acc
-    return D
-
-
-_ROWS = 128   # the product's row counts are padded to a multiple of this
-
-
-def _padded(signs, rows: int = _ROWS):
-    import torch
-
-    n = -(-signs.shape[0] // rows) * rows
-    return signs if n == signs.shape[0] else torch.nn.functional.pad(signs, (0, 0, 0, n - signs.shape[0]))
-
-
-def _hamming_signs(signs_a, signs_b, rows: int = _ROWS) -> np.ndarray:
-    """Hamming distances from the +-1 bit signs: ``d = (256 - a . b) / 2``. Exact: the products
-    are summed in float32 and every even integer of [-256, 256] is a bfloat16.
-
-    Both operands are padded with zero rows to a multiple of 128 and the result cropped: oneDNN
-    builds a kernel for each new shape, and every keyframe pair has its own (7.4-7.9 against
-    2.0 ms median over 40 shapes of 800-1000 rows, one thread: ``hamming_ms`` of
-    ``benchmarks/bench_loops.py``)."""
-    import torch
-
-    na, nb = signs_a.shape[0], signs_b.shape[0]
-    dot = torch.mm(_padded(signs_a, rows), _padded(signs_b, rows).T)[:na, :nb].to(torch.int16)
-    return torch.sub(256, dot).bitwise_right_shift_(1).numpy().view(np.uint16)
-
-
-_BF16_FASTER: bool | None = None
-
-
-def _bf16_is_faster() -> bool:
-    """Whether the bfloat16 matrix product beats the popcount here (it does where the CPU
-    multiplies bfloat16 natively, e.g. AMX: 1.4 against 5-8 ms for 950 x 930); timed once."""
-    global _BF16_FASTER
-    if _BF16_FASTER is None:
-        import time
-
-        rng = np.random.default_rng(0)
-        a, b = (rng.integers(0, 256, (512, 32), dtype=np.uint8) for _ in range(2))
-        sa, sb = descriptor_signs(a), descriptor_signs(b)
-        times = []
-        for fn in (lambda: _hamming_popcount(a, b), lambda: _hamming_signs(sa, sb)):
-            fn()
-            t = time.perf_counter()
-            for _ in range(3):
-                fn()
-            times.append(time.perf_counter() - t)
-        _BF16_FASTER = bool(times[1] < times[0])
-    return _BF16_FASTER
-
-
-def hamming_matrix(a: np.ndarray | Features, b: np.ndarray | Features) -> np.ndarray:
-    """(Na, Nb) uint16 Hamming distances of 32-byte ORB descriptors (arrays, or the
-    :class:`Features` that hold them).
-
-    Two exact ways, the faster one here (:func:`_bf16_is_faster`): XOR + popcount of 64-bit
-    words (where bfloat16 is emulated, e.g. an AVX2-only CPU), or one bfloat16 matrix product
-    of the bits as +-1 (a ``Features``' :attr:`~Features.signs` are made once and kept)."""
-    if _bf16_is_faster():
-        sa, sb = (x.signs if isinstance(x, Features) else descriptor_signs(x) for x in (a, b))
-        return _hamming_signs(sa, sb)
-    return _hamming_popcount(*(x.desc if isinstance(x, Features) else x for x in (a, b)))
-
-
-def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None,
-                      D: np.ndarray | None = None) -> Matches:
+def match_descriptors(desc_q: np.ndarray, desc_c: np.ndarray, cfg: VerifyConfig | None = None) -> Matches:
     """Hamming nearest neighbours query -> candidate with ratio test and cross (mutual) check.
 
-    One distance matrix (``D``, computed here when not given) serves both directions (the two
-    nearest per query, the nearest per candidate; ties go to the lower index): half the work of
-    two OpenCV ``batchDistance`` searches."""
+    One pass over the pairs (:func:`~apps.loop_closure.hamming.nearest_two`) gives both
+    directions: the two nearest per query, the nearest per candidate (ties: the lower index)."""
     cfg = cfg or VerifyConfig()
     if len(desc_q) < 2 or len(desc_c) < 2:
         return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-    D = hamming_matrix(desc_q, desc_c) if D is None else D
+    nn = nearest_two(desc_q, desc_c)
     rows = np.arange(len(desc_q))
-    c = D.argmin(1)
-    d1 = D[rows, c].astype(np.float32)
-    E = D.copy()                        # the second best: the row minimum without its argmin
-    E[rows, c] = np.iinfo(D.dtype).max  # (4x faster than np.partition, the same values)
-    dsec = E.min(1).astype(np.float32)
-    keep = (d1 <= cfg.ratio * dsec) & (d1 <= cfg.max_hamming)
-    if cfg.cross_check:               # argmin over a transposed copy: 2x faster than axis 0
-        keep &= np.ascontiguousarray(D.T).argmin(1)[c] == rows
-    return Matches(rows[keep].astype(np.int64), c[keep].astype(np.int64), d1[keep])
+    d1 = nn.d1.astype(np.float32)
+    keep = (d1 <= cfg.ratio * nn.d2.astype(np.float32)) & (d1 <= cfg.max_hamming)
+    if cfg.cross_check:
+        keep &= nn.col_best[nn.best] == rows
+    return Matches(rows[keep], nn.best[keep], d1[keep])
 
 
 def yaw_consistent(bearings_q: np.ndarray, bearings_c: np.ndarray, window: float) -> np.ndarray:
@@ -309,15 +220,13 @@ def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list
     return list(T)
 
 
-def guided_matches(T: np.ndarray, query: Features, candidate: Features, D: np.ndarray,
+def guided_matches(T: np.ndarray, query: Features, candidate: Features,
                    cfg: VerifyConfig | None = None) -> Matches:
     """Matches along a pose (ORB-SLAM's search by projection, on bearings): each query keypoint's
     3D point is carried into the candidate by ``T`` (``candidate_T_query``), and its match is the
-    nearest descriptor (Hamming ``D``, at most ``max_hamming``) among the candidate keypoints
+    nearest descriptor (Hamming, at most ``max_hamming``) among the candidate keypoints
     whose bearings lie within ``guided_window`` of it, kept when that choice is mutual. No ratio
     test: the window has already removed the look-alikes elsewhere in the panorama."""
-    from scipy.spatial import cKDTree
-
     cfg = cfg or VerifyConfig()
     p = query.points @ T[:3, :3].T + T[:3, 3]
     u = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
@@ -329,7 +238,7 @@ def guided_matches(T: np.ndarray, query: Features, candidate: Features, D: np.nd
     i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
     near = np.einsum("mi,mi->m", u[i], candidate.bearings[j]) >= cos_w
     i, j = i[near], j[near]
-    d = D[i, j]
+    d = pair_distances(query.desc[i], candidate.desc[j])
     if len(i) == 0:
         return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
     # each query's nearest descriptor in its window (ties: the lower candidate index) ...
@@ -451,8 +360,7 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
     cfg = cfg or VerifyConfig()
     if cfg.query_features and len(query) > cfg.query_features:   # features come sorted by response
         query = query.subset(np.arange(cfg.query_features))
-    D = hamming_matrix(query, candidate) if len(query) >= 2 and len(candidate) >= 2 else None
-    mt = match_descriptors(query.desc, candidate.desc, cfg, D)
+    mt = match_descriptors(query.desc, candidate.desc, cfg)
     if len(mt) < cfg.min_matches:
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
     X = query.points[mt.query].astype(np.float64)
@@ -471,7 +379,7 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
             return Verification(False, mt, inl, reason="refinement lost the inliers")
     if cfg.guided and len(inl) >= cfg.guided_min_seed:
         for _ in range(cfg.guided_rounds):
-            gm = guided_matches(T, query, candidate, D, cfg)
+            gm = guided_matches(T, query, candidate, cfg)
             Xg = query.points[gm.query].astype(np.float64)
             bg = candidate.bearings[gm.candidate].astype(np.float64)
             ig = np.flatnonzero(bearing_angles(T, Xg, bg) < cfg.inlier_angle)
