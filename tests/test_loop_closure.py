@@ -228,6 +228,25 @@ def test_bow_query_finds_the_revisit_outside_the_exclusion_window(extractor):
     assert all(c.index >= 4 for c in got)
 
 
+def test_database_scores_are_the_l1_scores_of_dense_vectors():
+    """The inverted index's score of a query against each keyframe equals DBoW's L1 score
+    sum_w min(q_w, k_w) worked out on dense vectors (words given in any order)."""
+    rng = np.random.default_rng(2)
+    V = 50
+    dense = np.zeros((7, V), np.float32)
+    db = BowDatabase(V)
+    for i in range(7):
+        words = rng.choice(V, int(rng.integers(0, 20)), replace=False)      # unsorted; one may be empty
+        dense[i, words] = rng.random(len(words)).astype(np.float32)
+        db.add(words, dense[i, words], stamp=float(i))
+    q = np.zeros(V, np.float32)
+    qw = rng.choice(V, 15, replace=False)
+    q[qw] = rng.random(15).astype(np.float32)
+    want = np.minimum(dense, q).sum(1)
+    assert np.allclose(db.scores(qw, q[qw]), want, rtol=1e-6, atol=0)
+    assert np.array_equal(db.scores(np.zeros(0, np.int64), np.zeros(0, np.float32)), np.zeros(7))
+
+
 def test_loop_metrics_by_hand():
     # 6 keyframes on a line; 4 and 5 revisit 0 and 1; stamps 10 s apart, exclusion 25 s
     pos = np.array([[0, 0, 0], [2, 0, 0], [10, 0, 0], [20, 0, 0], [0.5, 0, 0], [2.5, 1, 0]], float)

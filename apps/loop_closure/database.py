@@ -45,49 +45,50 @@ def sequence_scores(scores: np.ndarray, previous: np.ndarray, sessions: np.ndarr
 
 
 class BowDatabase:
-    """Inverted index over sparse tf-idf vectors; ``add`` then ``query``."""
+    """Inverted index over sparse tf-idf vectors; ``add`` then ``query``.
+
+    The posting lists are kept as flat arrays sorted by word (``_offsets[w]:_offsets[w + 1]``
+    holds word ``w``'s keyframes and weights, in insertion order), so that a query gathers the
+    lists of its own words in a few numpy steps rather than one Python step per word."""
 
     def __init__(self, vocab_size: int):
         self.vocab_size = int(vocab_size)
-        self._lists_kf: list[list[int]] = [[] for _ in range(self.vocab_size)]
-        self._lists_w: list[list[float]] = [[] for _ in range(self.vocab_size)]
+        self._offsets = np.zeros(self.vocab_size + 1, np.int64)
+        self._post_kf = np.zeros(0, np.int64)
+        self._post_w = np.zeros(0, np.float32)
         self._stamps: list[float] = []
         self._session: list[int] = []
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._last_scores: dict[int, np.ndarray] = {}     # session -> its last query's raw scores
 
     def __len__(self) -> int:
         return len(self._stamps)
 
     def add(self, words: np.ndarray, weights: np.ndarray, stamp: float, session: int = 0) -> int:
-        """Insert a keyframe's bag of words; returns its id."""
+        """Insert a keyframe's bag of words (distinct word ids, as ``Vocabulary.bow`` gives);
+        returns its id."""
         kf = len(self._stamps)
-        for w, v in zip(np.asarray(words).tolist(), np.asarray(weights).tolist()):
-            self._lists_kf[w].append(kf)
-            self._lists_w[w].append(v)
-            self._cache.pop(w, None)
+        words = np.asarray(words, np.int64)
+        order = np.argsort(words, kind="stable")
+        words, weights = words[order], np.asarray(weights, np.float32)[order]
+        at = self._offsets[words + 1]                    # each list's end: after the earlier keyframes
+        self._post_kf = np.insert(self._post_kf, at, kf)
+        self._post_w = np.insert(self._post_w, at, weights)
+        self._offsets[1:] += np.cumsum(np.bincount(words, minlength=self.vocab_size))
         self._stamps.append(float(stamp))
         self._session.append(int(session))
         return kf
 
-    def _list(self, w: int) -> tuple[np.ndarray, np.ndarray]:
-        got = self._cache.get(w)
-        if got is None:
-            got = (np.asarray(self._lists_kf[w], np.int64), np.asarray(self._lists_w[w], np.float32))
-            self._cache[w] = got
-        return got
-
     def scores(self, words: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """L1 score of the query against every keyframe, (len(self),) float64."""
-        kfs, vals = [], []
-        for w, v in zip(np.asarray(words).tolist(), np.asarray(weights).tolist()):
-            kf, kw = self._list(w)
-            if len(kf):
-                kfs.append(kf)
-                vals.append(np.minimum(kw, v))
-        if not kfs:
+        words = np.asarray(words, np.int64)
+        start, length = self._offsets[words], self._offsets[words + 1] - self._offsets[words]
+        total = int(length.sum())
+        if total == 0:
             return np.zeros(len(self))
-        return np.bincount(np.concatenate(kfs), np.concatenate(vals), minlength=len(self))
+        # the postings of the query's words, word after word: start of each list + rank within it
+        idx = np.arange(total) + np.repeat(start - np.cumsum(length) + length, length)
+        vals = np.minimum(self._post_w[idx], np.repeat(np.asarray(weights, np.float32), length))
+        return np.bincount(self._post_kf[idx], vals, minlength=len(self))
 
     def ranking_scores(self, words: np.ndarray, weights: np.ndarray, session: int = 0,
                        sequence: bool = True) -> np.ndarray:

@@ -112,7 +112,7 @@ def finish_cross_session(kfset, dets: list, cfg: "DetectConfig", lengths) -> Non
 
 def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfig | None = None,
                 progress: bool = False) -> DetectionRun:
-    from .hamming import warm_up
+    from .verify import warm_up
 
     cfg = cfg or DetectConfig()
     vcfg = vcfg or VerifyConfig()

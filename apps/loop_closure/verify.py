@@ -31,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from .hamming import nearest_two, pair_distances
@@ -262,6 +263,35 @@ def bearing_angles(T: np.ndarray, X: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cosang, -1.0, 1.0))
 
 
+@njit(cache=True, nogil=True)
+def _inlier_counts(T, X, b, cos_limit):
+    """Per pose of ``T`` (K,4,4): how many ``X`` (M,3) land within the angle whose cosine is
+    ``cos_limit`` of their bearings ``b`` (M,3); the test of :func:`bearing_angles`, compiled
+    (RANSAC scores every hypothesis on every match)."""
+    out = np.zeros(T.shape[0], np.int64)
+    for k in range(T.shape[0]):
+        R, t = T[k, :3, :3], T[k, :3, 3]
+        n = 0
+        for i in range(X.shape[0]):
+            p0 = R[0, 0] * X[i, 0] + R[0, 1] * X[i, 1] + R[0, 2] * X[i, 2] + t[0]
+            p1 = R[1, 0] * X[i, 0] + R[1, 1] * X[i, 1] + R[1, 2] * X[i, 2] + t[1]
+            p2 = R[2, 0] * X[i, 0] + R[2, 1] * X[i, 1] + R[2, 2] * X[i, 2] + t[2]
+            dot = p0 * b[i, 0] + p1 * b[i, 1] + p2 * b[i, 2]
+            if dot > cos_limit * max(np.sqrt(p0 * p0 + p1 * p1 + p2 * p2), 1e-12):
+                n += 1
+        out[k] = n
+    return out
+
+
+def warm_up() -> None:
+    """Compile (or load from Numba's cache) the matching and RANSAC kernels now, so that no
+    query's time includes it (about a second, once per process)."""
+    from .hamming import warm_up as warm_up_matching
+
+    warm_up_matching()
+    _inlier_counts(np.eye(4)[None], np.ones((2, 3)), np.ones((2, 3)) / np.sqrt(3), 0.5)
+
+
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
     """(M,2,3) orthonormal basis rows of the plane normal to each unit vector of ``b``."""
     a = np.where(np.abs(b[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
@@ -340,11 +370,10 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
         hyps, _ = p3p_batch(Xs[good], bs[good])
         if not len(hyps):
             continue
-        ang = bearing_angles(hyps, X, b)
-        counts = (ang < cfg.inlier_angle).sum(1)
+        counts = _inlier_counts(hyps, X, b, np.cos(cfg.inlier_angle))
         k = int(np.argmax(counts))
         if counts[k] > len(best_in):
-            best_T, best_in = hyps[k], np.flatnonzero(ang[k] < cfg.inlier_angle)
+            best_T, best_in = hyps[k], np.flatnonzero(bearing_angles(hyps[k], X, b) < cfg.inlier_angle)
             w = len(best_in) / m
             needed = min(cfg.iterations, int(np.ceil(np.log(1 - cfg.confidence)
                                                     / np.log(max(1 - w ** 3, 1e-12)))))
