@@ -35,7 +35,6 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 from .hamming import nearest_two, pair_distances
-from .icp import kabsch
 from .orb import Features
 
 
@@ -167,7 +166,7 @@ def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     With the distances ``s_i`` along the bearings and ``s2 = u s1``, ``s3 = v s1``, the law of
     cosines on the three sides gives a quartic in ``v`` (roots: eigenvalues of its companion
     matrix, one Newton step each); ``u`` follows linearly, then ``s1``, and the pose aligns the
-    points ``X_i`` to ``s_i b_i`` (Kabsch). Any directions on the sphere, no image plane."""
+    points ``X_i`` to ``s_i b_i`` (the two triangles' frames). Any directions on the sphere, no image plane."""
     B = len(X)
     ca = np.einsum("bi,bi->b", b[:, 1], b[:, 2])
     cb = np.einsum("bi,bi->b", b[:, 0], b[:, 2])
@@ -208,7 +207,27 @@ def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s1 = np.sqrt(b2[bi] / q[bi, ri])
     s = np.stack([s1, u[bi, ri] * s1, v[bi, ri] * s1], 1)       # (K, 3)
     P = b[bi] * s[:, :, None]
-    return kabsch(X[bi], P), bi
+    # the pose that carries the triangle X onto P exactly: their orthonormal frames (a triad;
+    # Kabsch's SVD gives the same for exact points, at twice the cost)
+    Fx, Fp = _triangle_frame(X[bi]), _triangle_frame(P)
+    R = Fp @ np.swapaxes(Fx, 1, 2)
+    T = np.zeros((len(bi), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = P.mean(1) - np.einsum("kij,kj->ki", R, X[bi].mean(1))
+    T[:, 3, 3] = 1.0
+    fine = np.isfinite(T).all((1, 2))
+    return T[fine], bi[fine]
+
+
+def _triangle_frame(P: np.ndarray) -> np.ndarray:
+    """(K,3,3) orthonormal frames (columns) of triangles ``P`` (K,3,3): along P1 - P0, then in
+    the triangle's plane, then its normal (NaN for a degenerate triangle)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e1 = P[:, 1] - P[:, 0]
+        e1 = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
+        e3 = np.cross(e1, P[:, 2] - P[:, 0])
+        e3 = e3 / np.linalg.norm(e3, axis=1, keepdims=True)
+    return np.stack([e1, np.cross(e3, e1), e3], 2)
 
 
 def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list[np.ndarray]:
@@ -359,7 +378,11 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
         if cfg.hopeless_after and done >= cfg.hopeless_after and len(best_in) < cfg.hopeless_inliers:
             break
         batch = min(64 if done == 0 else 256, needed - done)
-        S = np.argsort(rng.random((batch, m)), axis=1)[:, :3]     # 3 distinct matches per sample
+        # 3 distinct matches per sample: the ranks of the 3 smallest of m uniforms (as the first
+        # three of a full argsort, in O(m))
+        r = rng.random((batch, m))
+        S = np.argpartition(r, 2, axis=1)[:, :3]
+        S = np.take_along_axis(S, np.argsort(np.take_along_axis(r, S, 1), axis=1), 1)
         done += batch
         bs, Xs = b[S], X[S]                                        # (B,3,3)
         mean = bs.sum(1)
