@@ -72,6 +72,33 @@ def test_p3p_on_bearings_behind_the_sensor():
     assert np.allclose(bearing_angles(T, X, b), 0.0, atol=1e-7)
 
 
+def test_quartic_roots_are_the_roots_it_was_built_from():
+    """Ferrari's method on quartics multiplied out from known roots (real ones and complex
+    pairs, any leading coefficient): every root comes back, to 1e-7."""
+    from apps.loop_closure.verify import _quartic_roots
+
+    rng = np.random.default_rng(4)
+    re, im = np.empty(4), np.empty(4)
+    for trial in range(500):
+        kind = trial % 3                          # 4 real, 2 real + a pair, two pairs
+        if kind == 0:
+            roots = rng.uniform(-5, 5, 4).astype(complex)
+        elif kind == 1:
+            z = complex(rng.uniform(-5, 5), rng.uniform(0.2, 3))
+            roots = np.array([*rng.uniform(-5, 5, 2), z, z.conjugate()])
+        else:
+            z, w = (complex(rng.uniform(-5, 5), rng.uniform(0.2, 3)) for _ in range(2))
+            roots = np.array([z, z.conjugate(), w, w.conjugate()])
+        if kind == 0 and np.min(np.diff(np.sort(roots.real))) < 0.1:
+            continue                               # a near double root is ill-conditioned
+        lead = rng.choice([-1, 1]) * rng.uniform(0.1, 10)
+        c = (lead * np.poly(roots)).real[::-1]    # ascending coefficients
+        _quartic_roots(*c, re, im)
+        got = re + 1j * im
+        for r in roots:
+            assert np.min(np.abs(got - r)) < 1e-7 * (1 + abs(r)), (trial, roots, got)
+
+
 def test_batched_p3p_recovers_every_random_pose():
     """2,000 random rotations, translations and point triples, bearings anywhere on the sphere:
     among each sample's solutions one is the true pose, and every solution reprojects its three

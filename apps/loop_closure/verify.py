@@ -150,84 +150,165 @@ def _so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
 
 
-def _polymul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Products of batched polynomials, coefficients in ascending order: (B, m) x (B, n) -> (B, m+n-1)."""
-    out = np.zeros((p.shape[0], p.shape[1] + q.shape[1] - 1))
-    for i in range(p.shape[1]):
-        out[:, i:i + q.shape[1]] += p[:, i:i + 1] * q
-    return out
+@njit(cache=True, nogil=True)
+def _quartic_roots(c0, c1, c2, c3, c4, re, im):
+    """The four complex roots of c4 x^4 + ... + c0 (Ferrari), into re, im (4,)."""
+    a, b, c, d = c3 / c4, c2 / c4, c1 / c4, c0 / c4
+    p = b - 3.0 * a * a / 8.0
+    q = c - a * b / 2.0 + a * a * a / 8.0
+    r = d - a * c / 4.0 + a * a * b / 16.0 - 3.0 * a ** 4 / 256.0
+    shift = -a / 4.0
+    scale = 1.0 + abs(p) + np.sqrt(abs(r)) + abs(q) ** (2.0 / 3.0)
+    if abs(q) <= 1e-14 * scale ** 1.5:          # biquadratic: y^2 = (-p +- sqrt(p^2 - 4 r)) / 2
+        disc = p * p - 4.0 * r
+        for k in range(2):
+            sgn = 1.0 if k == 0 else -1.0
+            if disc >= 0:
+                zr, zi = (-p + sgn * np.sqrt(disc)) / 2.0, 0.0
+            else:
+                zr, zi = -p / 2.0, sgn * np.sqrt(-disc) / 2.0
+            w = np.sqrt(complex(zr, zi))
+            re[2 * k], im[2 * k] = w.real + shift, w.imag
+            re[2 * k + 1], im[2 * k + 1] = -w.real + shift, -w.imag
+        return
+    # the resolvent cubic 8 m^3 + 8 p m^2 + (2 p^2 - 8 r) m - q^2 has a root m > 0 (it is -q^2 < 0
+    # at 0): bisection on a bracket, then Newton
+    k2, k1, k0 = p, (p * p / 4.0 - r), -q * q / 8.0    # divided by 8
+    hi = 1.0 + max(abs(k2), max(abs(k1), abs(k0)))
+    lo = 0.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        f = ((mid + k2) * mid + k1) * mid + k0
+        if f > 0:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo <= 1e-15 * hi:
+            break
+    m = 0.5 * (lo + hi)
+    for _ in range(2):
+        f = ((m + k2) * m + k1) * m + k0
+        df = (3.0 * m + 2.0 * k2) * m + k1
+        if df != 0.0:
+            m2 = m - f / df
+            if m2 > 0:
+                m = m2
+    s = np.sqrt(2.0 * m)
+    for k in range(2):
+        sg = 1.0 if k == 0 else -1.0
+        # y^2 + sg s y + (p/2 + m - sg q / (2 s)) = 0
+        cc = p / 2.0 + m - sg * q / (2.0 * s)
+        disc = s * s - 4.0 * cc
+        if disc >= 0:
+            sq = np.sqrt(disc)
+            re[2 * k], im[2 * k] = (-sg * s + sq) / 2.0 + shift, 0.0
+            re[2 * k + 1], im[2 * k + 1] = (-sg * s - sq) / 2.0 + shift, 0.0
+        else:
+            sq = np.sqrt(-disc)
+            re[2 * k], im[2 * k] = -sg * s / 2.0 + shift, sq / 2.0
+            re[2 * k + 1], im[2 * k + 1] = -sg * s / 2.0 + shift, -sq / 2.0
+
+
+@njit(cache=True, nogil=True)
+def _frame(p0, p1, p2, F):
+    """Orthonormal frame (columns of F) of a triangle: along p1 - p0, in its plane, its normal
+    (scalar arithmetic: numba's small-array products go through BLAS calls)."""
+    e = p1 - p0
+    w = p2 - p0
+    ne = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    e0, e1, e2 = e[0] / ne, e[1] / ne, e[2] / ne
+    n0, n1, n2 = e1 * w[2] - e2 * w[1], e2 * w[0] - e0 * w[2], e0 * w[1] - e1 * w[0]
+    nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+    F[0, 0], F[1, 0], F[2, 0] = e0, e1, e2
+    F[0, 1], F[1, 1], F[2, 1] = n1 * e2 - n2 * e1, n2 * e0 - n0 * e2, n0 * e1 - n1 * e0
+    F[0, 2], F[1, 2], F[2, 2] = n0, n1, n2
+
+
+@njit(cache=True, nogil=True)
+def _p3p_kernel(X, b):
+    B = X.shape[0]
+    T = np.zeros((4 * B, 4, 4))
+    sample = np.zeros(4 * B, np.int64)
+    re, im = np.empty(4), np.empty(4)
+    Fp, Fx = np.empty((3, 3)), np.empty((3, 3))
+    n = 0
+    for k in range(B):
+        ca = b[k, 1, 0] * b[k, 2, 0] + b[k, 1, 1] * b[k, 2, 1] + b[k, 1, 2] * b[k, 2, 2]
+        cb = b[k, 0, 0] * b[k, 2, 0] + b[k, 0, 1] * b[k, 2, 1] + b[k, 0, 2] * b[k, 2, 2]
+        cg = b[k, 0, 0] * b[k, 1, 0] + b[k, 0, 1] * b[k, 1, 1] + b[k, 0, 2] * b[k, 1, 2]
+        a2 = np.sum((X[k, 1] - X[k, 2]) ** 2)
+        b2 = np.sum((X[k, 0] - X[k, 2]) ** 2)
+        c2 = np.sum((X[k, 0] - X[k, 1]) ** 2)
+        if not b2 > 1e-12:
+            continue
+        A, C = a2 / b2, c2 / b2                                  # sides relative to b
+        # u Dn(v) = N(v) and W(v) Dn^2 - 2 cos(gamma) N Dn + N^2 = 0, coefficients ascending
+        n0, n1, n2 = C - A - 1.0, -2.0 * cb * (C - A), 1.0 + C - A
+        d0, d1 = -2.0 * cg, 2.0 * ca
+        w0, w1, w2 = 1.0 - C, 2.0 * C * cb, -C
+        e0, e1, e2 = d0 * d0, 2.0 * d0 * d1, d1 * d1
+        q0 = n0 * n0 - 2 * cg * (n0 * d0) + w0 * e0
+        q1 = 2 * n0 * n1 - 2 * cg * (n0 * d1 + n1 * d0) + w0 * e1 + w1 * e0
+        q2 = 2 * n0 * n2 + n1 * n1 - 2 * cg * (n1 * d1 + n2 * d0) + w0 * e2 + w1 * e1 + w2 * e0
+        q3 = 2 * n1 * n2 - 2 * cg * (n2 * d1) + w1 * e2 + w2 * e1
+        q4 = n2 * n2 + w2 * e2
+        big = max(max(abs(q0), abs(q1)), max(max(abs(q2), abs(q3)), abs(q4)))
+        if not abs(q4) > 1e-12 * big:
+            continue
+        _quartic_roots(q0, q1, q2, q3, q4, re, im)
+        for r in range(4):
+            v = re[r]
+            if abs(im[r]) > 1e-6 * (1.0 + abs(v)):
+                continue
+            f = (((q4 * v + q3) * v + q2) * v + q1) * v + q0         # one Newton step
+            df = ((4.0 * q4 * v + 3.0 * q3) * v + 2.0 * q2) * v + q1
+            if abs(df) > 1e-12:
+                v -= f / df
+            dn = d0 + d1 * v
+            if not abs(dn) > 1e-12:
+                continue
+            u = (n0 + n1 * v + n2 * v * v) / dn
+            q = 1.0 + v * v - 2.0 * v * cb
+            if not (v > 0 and u > 0 and q > 1e-12):
+                continue
+            s1 = np.sqrt(b2 / q)
+            P0, P1, P2 = b[k, 0] * s1, b[k, 1] * (u * s1), b[k, 2] * (v * s1)
+            # the pose that carries the triangle X onto P exactly: their frames (a triad)
+            _frame(P0, P1, P2, Fp)
+            _frame(X[k, 0], X[k, 1], X[k, 2], Fx)
+            finite = True
+            for i in range(3):
+                for j in range(3):
+                    T[n, i, j] = Fp[i, 0] * Fx[j, 0] + Fp[i, 1] * Fx[j, 1] + Fp[i, 2] * Fx[j, 2]
+            for i in range(3):
+                mp = (P0[i] + P1[i] + P2[i]) / 3.0
+                rx = 0.0
+                for j in range(3):
+                    rx += T[n, i, j] * (X[k, 0, j] + X[k, 1, j] + X[k, 2, j]) / 3.0
+                T[n, i, 3] = mp - rx
+                for j in range(4):
+                    finite = finite and np.isfinite(T[n, i, j])
+            if not finite:
+                T[n] = 0.0
+                continue
+            T[n, 3, 3] = 1.0
+            sample[n] = k
+            n += 1
+    return T[:n], sample[:n]
 
 
 def p3p_batch(X: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """P3P for a batch of samples on unit bearings, Grunert's formulation (Haralick et al., IJCV
-    1994, Sec. 2), vectorised: ``X`` (B,3,3) points of the query frame, ``b`` (B,3,3) their unit
+    1994, Sec. 2), compiled: ``X`` (B,3,3) points of the query frame, ``b`` (B,3,3) their unit
     bearings in the candidate's. Returns (K,4,4) ``c_T_q`` and (K,) the sample of each.
 
     With the distances ``s_i`` along the bearings and ``s2 = u s1``, ``s3 = v s1``, the law of
-    cosines on the three sides gives a quartic in ``v`` (roots: eigenvalues of its companion
-    matrix, one Newton step each); ``u`` follows linearly, then ``s1``, and the pose aligns the
-    points ``X_i`` to ``s_i b_i`` (the two triangles' frames). Any directions on the sphere, no image plane."""
-    B = len(X)
-    ca = np.einsum("bi,bi->b", b[:, 1], b[:, 2])
-    cb = np.einsum("bi,bi->b", b[:, 0], b[:, 2])
-    cg = np.einsum("bi,bi->b", b[:, 0], b[:, 1])
-    a2 = ((X[:, 1] - X[:, 2]) ** 2).sum(1)
-    b2 = ((X[:, 0] - X[:, 2]) ** 2).sum(1)
-    c2 = ((X[:, 0] - X[:, 1]) ** 2).sum(1)
-    ok = b2 > 1e-12
-    b2s = np.where(ok, b2, 1.0)
-    A, C = a2 / b2s, c2 / b2s                                   # sides relative to b
-    one = np.ones(B)
-    Q = np.stack([one, -2 * cb, one], 1)                          # 1 + v^2 - 2 v cos(beta)
-    N = np.stack([-one, np.zeros(B), one], 1) + (C - A)[:, None] * Q   # u * Dn = N
-    Dn = np.stack([-2 * cg, 2 * ca], 1)
-    W = -C[:, None] * Q                                           # 1 - (c/b)^2 Q
-    W[:, 0] += 1
-    ND = np.pad(_polymul(N, Dn), ((0, 0), (0, 1)))
-    quart = _polymul(N, N) - 2 * cg[:, None] * ND + _polymul(W, _polymul(Dn, Dn))   # ascending
-    lead = quart[:, 4]
-    ok &= np.abs(lead) > 1e-12 * np.abs(quart).max(1)
-    lead = np.where(ok, lead, 1.0)
-    comp = np.zeros((B, 4, 4))
-    comp[:, 1:, :3] = np.eye(3)
-    comp[:, :, 3] = -quart[:, :4] / lead[:, None]
-    roots = np.linalg.eigvals(comp)                              # (B, 4)
-    real = np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots.real))
-    v = roots.real                                               # polished by one Newton step
-    f = sum(quart[:, k:k + 1] * v ** k for k in range(5))
-    df = sum(k * quart[:, k:k + 1] * v ** (k - 1) for k in range(1, 5))
-    v = v - np.where(np.abs(df) > 1e-12, f / np.where(df == 0, 1, df), 0.0)
-    dn = Dn[:, :1] + Dn[:, 1:] * v
-    u = (N[:, :1] + N[:, 1:2] * v + N[:, 2:] * v ** 2) / np.where(np.abs(dn) > 1e-12, dn, np.nan)
-    q = 1 + v ** 2 - 2 * v * cb[:, None]
-    good = ok[:, None] & real & (v > 0) & (u > 0) & (q > 1e-12)
-    bi, ri = np.nonzero(good)
-    if len(bi) == 0:
-        return np.zeros((0, 4, 4)), np.zeros(0, np.int64)
-    s1 = np.sqrt(b2[bi] / q[bi, ri])
-    s = np.stack([s1, u[bi, ri] * s1, v[bi, ri] * s1], 1)       # (K, 3)
-    P = b[bi] * s[:, :, None]
-    # the pose that carries the triangle X onto P exactly: their orthonormal frames (a triad;
-    # Kabsch's SVD gives the same for exact points, at twice the cost)
-    Fx, Fp = _triangle_frame(X[bi]), _triangle_frame(P)
-    R = Fp @ np.swapaxes(Fx, 1, 2)
-    T = np.zeros((len(bi), 4, 4))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = P.mean(1) - np.einsum("kij,kj->ki", R, X[bi].mean(1))
-    T[:, 3, 3] = 1.0
-    fine = np.isfinite(T).all((1, 2))
-    return T[fine], bi[fine]
-
-
-def _triangle_frame(P: np.ndarray) -> np.ndarray:
-    """(K,3,3) orthonormal frames (columns) of triangles ``P`` (K,3,3): along P1 - P0, then in
-    the triangle's plane, then its normal (NaN for a degenerate triangle)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        e1 = P[:, 1] - P[:, 0]
-        e1 = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
-        e3 = np.cross(e1, P[:, 2] - P[:, 0])
-        e3 = e3 / np.linalg.norm(e3, axis=1, keepdims=True)
-    return np.stack([e1, np.cross(e3, e1), e3], 2)
+    cosines on the three sides gives a quartic in ``v`` (its roots by Ferrari's method,
+    :func:`_quartic_roots`, one Newton step each); ``u`` follows linearly, then ``s1``, and the
+    pose carries the points ``X_i`` onto ``s_i b_i`` (the two triangles' orthonormal frames). Any
+    directions on the sphere, no image plane."""
+    return _p3p_kernel(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(b, np.float64))
 
 
 def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list[np.ndarray]:
@@ -309,6 +390,7 @@ def warm_up() -> None:
 
     warm_up_matching()
     _inlier_counts(np.eye(4)[None], np.ones((2, 3)), np.ones((2, 3)) / np.sqrt(3), 0.5)
+    p3p_batch(np.eye(3)[None], np.eye(3)[None])
 
 
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
