@@ -134,22 +134,6 @@ def yaw_consistent(bearings_q: np.ndarray, bearings_c: np.ndarray, window: float
     return np.flatnonzero(off <= window)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) cross-product matrices."""
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
-def _so3_exp(w: np.ndarray) -> np.ndarray:
-    th = np.linalg.norm(w)
-    K = _skew(w)
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
-
-
 @njit(cache=True, nogil=True)
 def _quartic_roots(c0, c1, c2, c3, c4, re, im):
     """The four complex roots of c4 x^4 + ... + c0 (Ferrari), into re, im (4,)."""
@@ -391,6 +375,7 @@ def warm_up() -> None:
     warm_up_matching()
     _inlier_counts(np.eye(4)[None], np.ones((2, 3)), np.ones((2, 3)) / np.sqrt(3), 0.5)
     p3p_batch(np.eye(3)[None], np.eye(3)[None])
+    refine_bearings(np.eye(4), np.eye(3) + 1.0, np.eye(3), 1)
 
 
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
@@ -402,39 +387,112 @@ def _tangent_basis(b: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2], 1)
 
 
+@njit(cache=True, nogil=True)
+def _gauss_newton_terms(T, X, B):
+    """Residuals ``r`` (M,2), ``J^T J`` (6,6) and ``J^T r`` (6,) of the tangent-plane bearing
+    residuals at ``T`` (see :func:`refine_bearings`), one pass over the points."""
+    M = X.shape[0]
+    r = np.empty((M, 2))
+    H = np.zeros((6, 6))
+    g = np.zeros(6)
+    J = np.empty(6)
+    u = np.empty(3)
+    v = np.empty(3)
+    for m in range(M):
+        for i in range(3):
+            u[i] = T[i, 0] * X[m, 0] + T[i, 1] * X[m, 1] + T[i, 2] * X[m, 2] + T[i, 3]
+        n = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        u /= n
+        for k in range(2):
+            rk = B[m, k, 0] * u[0] + B[m, k, 1] * u[1] + B[m, k, 2] * u[2]
+            r[m, k] = rk
+            for i in range(3):
+                v[i] = (B[m, k, i] - rk * u[i]) / n
+            for j in range(3):                     # G = v R, the translation part of J
+                J[3 + j] = v[0] * T[0, j] + v[1] * T[1, j] + v[2] * T[2, j]
+            J[0] = X[m, 1] * J[5] - X[m, 2] * J[4]  # X x G, the rotation part
+            J[1] = X[m, 2] * J[3] - X[m, 0] * J[5]
+            J[2] = X[m, 0] * J[4] - X[m, 1] * J[3]
+            for i in range(6):
+                g[i] += J[i] * rk
+                for j in range(6):
+                    H[i, j] += J[i] * J[j]
+    return r, H, g
+
+
+@njit(cache=True, nogil=True)
+def _solve6(H, g):
+    """``H x = g`` for a 6x6 ``H`` by Gaussian elimination with partial pivoting (as LAPACK's
+    gesv); ``ok`` False when a pivot vanishes."""
+    A = H.copy()
+    x = g.copy()
+    for c in range(6):
+        piv = c
+        for i in range(c + 1, 6):
+            if abs(A[i, c]) > abs(A[piv, c]):
+                piv = i
+        if not abs(A[piv, c]) > 0.0:
+            return x, False
+        if piv != c:
+            for j in range(6):
+                A[c, j], A[piv, j] = A[piv, j], A[c, j]
+            x[c], x[piv] = x[piv], x[c]
+        for i in range(c + 1, 6):
+            f = A[i, c] / A[c, c]
+            for j in range(c, 6):
+                A[i, j] -= f * A[c, j]
+            x[i] -= f * x[c]
+    for c in range(5, -1, -1):
+        for j in range(c + 1, 6):
+            x[c] -= A[c, j] * x[j]
+        x[c] /= A[c, c]
+    return x, True
+
+
+@njit(cache=True, nogil=True)
+def _exp_se3_right(T, dx):
+    """``T @ [exp([w]x), v; 0, 1]`` for ``dx = (w, v)`` (Rodrigues)."""
+    w0, w1, w2 = dx[0], dx[1], dx[2]
+    th = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    a, c = (1.0, 0.0) if th < 1e-12 else (np.sin(th) / th, (1 - np.cos(th)) / th ** 2)
+    D = np.eye(4)
+    D[:3, :3] += a * K + c * (K @ K)
+    D[0, 3], D[1, 3], D[2, 3] = dx[3], dx[4], dx[5]
+    return T @ D
+
+
+@njit(cache=True, nogil=True)
+def _refine_kernel(T, X, B, iterations):
+    T = T.copy()
+    reg = 1e-9 * np.eye(6)
+    it = 0
+    while True:
+        r, H, g = _gauss_newton_terms(T, X, B)
+        if it == iterations:
+            return T, r, H
+        dx, ok = _solve6(H + reg, g)
+        if not ok:
+            return T, r, H
+        dx = -dx
+        T = _exp_se3_right(T, dx)
+        if np.sqrt(np.sum(dx * dx)) < 1e-10:
+            iterations = it + 1
+        it += 1
+
+
 def refine_bearings(T: np.ndarray, X: np.ndarray, b: np.ndarray, iterations: int = 8
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gauss-Newton on tangent-plane bearing residuals; returns (T, residuals (M,2), J^T J (6,6)).
 
-    Right perturbation ``T exp(xi)``, ``xi = (omega, v)``: d(RX+t)/dxi = R [-[X]x, I].
+    ``r = B_b^T (R X + t) / |R X + t|``. Right perturbation ``T exp(xi)``, ``xi = (omega, v)``:
+    d(RX+t)/dxi = R [-[X]x, I], so with ``G = B (I - u u^T) / n R`` (the derivative by the
+    translation part) the rotation part is ``-G [X]x``, whose rows are ``X x g``
+    (:func:`_gauss_newton_terms`). At most ``iterations`` steps, one more after a step under
+    1e-10; compiled (:func:`_refine_kernel`).
     """
-    B = _tangent_basis(b)
-    T = T.copy()
-    for it in range(iterations + 1):
-        R, t = T[:3, :3], T[:3, 3]
-        p = X @ R.T + t
-        n = np.linalg.norm(p, axis=1)
-        u = p / n[:, None]
-        r = np.einsum("mki,mi->mk", B, u)
-        # G = B (I - u u^T) / n R: the residual's derivative by the translation part; by the
-        # rotation part it is -G [X]x, whose rows are X x g
-        G = ((B - r[:, :, None] * u[:, None, :]) / n[:, None, None]) @ R
-        J = np.concatenate([np.cross(X[:, None, :], G), G], axis=2).reshape(-1, 6)
-        H = J.T @ J
-        if it == iterations:
-            return T, r, H
-        g = J.T @ r.reshape(-1)
-        try:
-            dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
-        except np.linalg.LinAlgError:
-            return T, r, H
-        D = np.eye(4)
-        D[:3, :3] = _so3_exp(dx[:3])
-        D[:3, 3] = dx[3:]
-        T = T @ D
-        if np.linalg.norm(dx) < 1e-10:
-            iterations = it + 1
-    return T, r, H
+    return _refine_kernel(np.asarray(T, np.float64), np.ascontiguousarray(X, np.float64),
+                          np.ascontiguousarray(_tangent_basis(b)), int(iterations))
 
 
 def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None = None
