@@ -316,7 +316,8 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     """Against a plain loop over unpacked bits: a query keeps its nearest candidate when the
     nearest is <= 0.8 x the second nearest, <= 64 bits away, and that candidate's own nearest
     query is it."""
-    from apps.loop_closure.hamming import hamming_matrix, nearest_two, pair_distances
+    from apps.loop_closure.hamming import distance64, hamming_matrix, nearest_two
+    from apps.loop_closure.vocabulary import as_words64
     from apps.loop_closure.verify import VerifyConfig, match_descriptors
 
     rng = np.random.default_rng(5)
@@ -330,7 +331,7 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     assert np.array_equal(hamming_matrix(query, cand), D)
     far = np.array([[int((bq != bc).sum()) for bc in np.unpackbits(~query, axis=1)] for bq in bits_q])
     assert far.max() == 256 and np.array_equal(hamming_matrix(query, ~query), far)
-    assert np.array_equal(pair_distances(query, cand[:25]), np.diag(D[:, :25]))
+    assert distance64(as_words64(query), 7, as_words64(cand), 11) == D[7, 11]
     nn = nearest_two(query, cand)
     assert np.array_equal(nn.best, D.argmin(1)) and np.array_equal(nn.d1, D.min(1))
     assert np.array_equal(nn.d2, np.sort(D, axis=1)[:, 1]) and np.array_equal(nn.col_best, D.argmin(0))

@@ -33,6 +33,14 @@ def _popcount64(typingctx, x):
 
 
 @njit(cache=True, nogil=True)
+def distance64(a, i, b, j):
+    """Hamming distance of row ``i`` of ``a`` to row ``j`` of ``b`` ((N, 4) uint64 words;
+    callable from compiled code)."""
+    return np.int32(_popcount64(a[i, 0] ^ b[j, 0]) + _popcount64(a[i, 1] ^ b[j, 1])
+                    + _popcount64(a[i, 2] ^ b[j, 2]) + _popcount64(a[i, 3] ^ b[j, 3]))
+
+
+@njit(cache=True, nogil=True)
 def _nearest_two(a, b):
     na, nb = a.shape[0], b.shape[0]
     best = np.zeros(na, np.int64)
@@ -93,8 +101,3 @@ def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> n
             acc += np.bitwise_count(x[:, k:k + 1] ^ bT[k])
         D[s:s + block] = acc
     return D
-
-
-def pair_distances(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
-    """(M,) uint16 Hamming distances of row ``k`` of ``desc_a`` to row ``k`` of ``desc_b``."""
-    return np.bitwise_count(as_words64(desc_a) ^ as_words64(desc_b)).sum(1, dtype=np.uint16)

@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.spatial import cKDTree
 
-from .hamming import nearest_two, pair_distances
+from .hamming import distance64, nearest_two
 from .orb import Features
+from .vocabulary import as_words64
 
 
 @dataclass
@@ -305,38 +305,48 @@ def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list
     return list(T)
 
 
+@njit(cache=True, nogil=True)
+def _guided_kernel(u, bc, dq, dc, cos_w, max_hamming):
+    nq, nc = u.shape[0], bc.shape[0]
+    row_j = np.full(nq, -1, np.int64)
+    row_d = np.full(nq, 1 << 30, np.int32)
+    col_i = np.full(nc, -1, np.int64)
+    col_d = np.full(nc, 1 << 30, np.int32)
+    for i in range(nq):
+        for j in range(nc):
+            if u[i, 0] * bc[j, 0] + u[i, 1] * bc[j, 1] + u[i, 2] * bc[j, 2] >= cos_w:
+                d = distance64(dq, i, dc, j)
+                if d < row_d[i]:               # strict, in index order: ties keep the lower
+                    row_d[i], row_j[i] = d, j
+                if d < col_d[j]:
+                    col_d[j], col_i[j] = d, i
+    keep = np.zeros(nq, np.bool_)
+    for i in range(nq):
+        j = row_j[i]
+        keep[i] = j >= 0 and row_d[i] <= max_hamming and col_i[j] == i
+    idx = np.flatnonzero(keep)
+    return idx, row_j[idx], row_d[idx]
+
+
 def guided_matches(T: np.ndarray, query: Features, candidate: Features,
                    cfg: VerifyConfig | None = None) -> Matches:
     """Matches along a pose (ORB-SLAM's search by projection, on bearings): each query keypoint's
     3D point is carried into the candidate by ``T`` (``candidate_T_query``), and its match is the
-    nearest descriptor (Hamming, at most ``max_hamming``) among the candidate keypoints
-    whose bearings lie within ``guided_window`` of it, kept when that choice is mutual. No ratio
-    test: the window has already removed the look-alikes elsewhere in the panorama."""
+    nearest descriptor (Hamming, at most ``max_hamming``; ties: the lower candidate index) among
+    the candidate keypoints whose bearings lie within ``guided_window`` of it, kept when that
+    choice is mutual: no other query whose window holds that candidate is nearer to it (ties:
+    the lower query). No ratio test: the window has already removed the look-alikes elsewhere
+    in the panorama. Every query x candidate pair is tested, compiled (:func:`_guided_kernel`)."""
     cfg = cfg or VerifyConfig()
+    if len(query) == 0 or len(candidate) == 0:
+        return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
     p = query.points @ T[:3, :3].T + T[:3, 3]
     u = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
-    # the pairs within the window, found on the sphere by chord length (a k-d tree: the window
-    # holds a few keypoints of ~1000, so no dense query x candidate matrix), then the exact test
-    cos_w = np.cos(cfg.guided_window)
-    chord = np.sqrt(max(2.0 - 2.0 * cos_w, 0.0)) * (1 + 1e-6) + 1e-9
-    pairs = cKDTree(u).sparse_distance_matrix(cKDTree(candidate.bearings), chord, output_type="ndarray")
-    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-    near = np.einsum("mi,mi->m", u[i], candidate.bearings[j]) >= cos_w
-    i, j = i[near], j[near]
-    d = pair_distances(query.desc[i], candidate.desc[j])
-    if len(i) == 0:
-        return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-    # each query's nearest descriptor in its window (ties: the lower candidate index) ...
-    o = np.lexsort((j, d, i))
-    row_best = o[np.r_[True, i[o][1:] != i[o][:-1]]]
-    # ... and each candidate's nearest query among those whose window holds it (ties: lower query)
-    o = np.lexsort((i, d, j))
-    col_best = o[np.r_[True, j[o][1:] != j[o][:-1]]]
-    owner = np.full(len(candidate), -1, np.int64)
-    owner[j[col_best]] = i[col_best]
-    keep = row_best[(d[row_best] <= cfg.max_hamming) & (owner[j[row_best]] == i[row_best])]
-    keep = keep[np.argsort(i[keep])]
-    return Matches(i[keep], j[keep], d[keep].astype(np.float32))
+    i, j, d = _guided_kernel(np.ascontiguousarray(u, np.float64),
+                             np.ascontiguousarray(candidate.bearings, np.float64),
+                             as_words64(query.desc), as_words64(candidate.desc),
+                             float(np.cos(cfg.guided_window)), int(cfg.max_hamming))
+    return Matches(i, j, d.astype(np.float32))
 
 
 def bearing_angles(T: np.ndarray, X: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -376,6 +386,7 @@ def warm_up() -> None:
     _inlier_counts(np.eye(4)[None], np.ones((2, 3)), np.ones((2, 3)) / np.sqrt(3), 0.5)
     p3p_batch(np.eye(3)[None], np.eye(3)[None])
     refine_bearings(np.eye(4), np.eye(3) + 1.0, np.eye(3), 1)
+    _guided_kernel(np.eye(3), np.eye(3), np.zeros((3, 4), np.uint64), np.zeros((3, 4), np.uint64), 0.5, 64)
 
 
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
