@@ -99,6 +99,21 @@ def test_quartic_roots_are_the_roots_it_was_built_from():
             assert np.min(np.abs(got - r)) < 1e-7 * (1 + abs(r)), (trial, roots, got)
 
 
+def test_p3p_on_degenerate_samples_gives_no_pose_and_no_error():
+    """Coincident or collinear points and a repeated bearing have no pose: P3P returns none
+    (and raises nothing: its compiled divisions follow numpy's rules)."""
+    from apps.loop_closure.verify import p3p_batch
+
+    b = np.eye(3)
+    X = np.array([[[1.0, 0, 0], [1.0, 0, 0], [0, 0, 1.0]],          # two points coincide
+                  [[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0]],          # collinear
+                  [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]])
+    bb = np.stack([b, b, np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 0, 1.0]])])   # last: a bearing twice
+    T, sample = p3p_batch(X, bb)
+    assert len(T) == len(sample) and np.isfinite(T).all()
+    assert not np.isin(sample, [0, 1]).any()
+
+
 def test_batched_p3p_recovers_every_random_pose():
     """2,000 random rotations, translations and point triples, bearings anywhere on the sphere:
     among each sample's solutions one is the true pose, and every solution reprojects its three

@@ -32,7 +32,7 @@ def _popcount64(typingctx, x):
     return types.uint64(types.uint64), codegen
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def distance64(a, i, b, j):
     """Hamming distance of row ``i`` of ``a`` to row ``j`` of ``b`` ((N, 4) uint64 words;
     callable from compiled code)."""
@@ -40,7 +40,7 @@ def distance64(a, i, b, j):
                     + _popcount64(a[i, 2] ^ b[j, 2]) + _popcount64(a[i, 3] ^ b[j, 3]))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _nearest_two(a, b):
     na, nb = a.shape[0], b.shape[0]
     best = np.zeros(na, np.int64)

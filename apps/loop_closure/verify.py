@@ -134,7 +134,7 @@ def yaw_consistent(bearings_q: np.ndarray, bearings_c: np.ndarray, window: float
     return np.flatnonzero(off <= window)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _quartic_roots(c0, c1, c2, c3, c4, re, im):
     """The four complex roots of c4 x^4 + ... + c0 (Ferrari), into re, im (4,)."""
     a, b, c, d = c3 / c4, c2 / c4, c1 / c4, c0 / c4
@@ -193,7 +193,7 @@ def _quartic_roots(c0, c1, c2, c3, c4, re, im):
             re[2 * k + 1], im[2 * k + 1] = -sg * s / 2.0 + shift, -sq / 2.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _frame(p0, p1, p2, F):
     """Orthonormal frame (columns of F) of a triangle: along p1 - p0, in its plane, its normal
     (scalar arithmetic: numba's small-array products go through BLAS calls)."""
@@ -209,7 +209,7 @@ def _frame(p0, p1, p2, F):
     F[0, 2], F[1, 2], F[2, 2] = n0, n1, n2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _p3p_kernel(X, b):
     B = X.shape[0]
     T = np.zeros((4 * B, 4, 4))
@@ -305,7 +305,7 @@ def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list
     return list(T)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _guided_kernel(u, bc, dq, dc, cos_w, max_hamming):
     nq, nc = u.shape[0], bc.shape[0]
     row_j = np.full(nq, -1, np.int64)
@@ -357,7 +357,7 @@ def bearing_angles(T: np.ndarray, X: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cosang, -1.0, 1.0))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _inlier_counts(T, X, b, cos_limit):
     """Per pose of ``T`` (K,4,4): how many ``X`` (M,3) land within the angle whose cosine is
     ``cos_limit`` of their bearings ``b`` (M,3); the test of :func:`bearing_angles`, compiled
@@ -398,7 +398,7 @@ def _tangent_basis(b: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2], 1)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _gauss_newton_terms(T, X, B):
     """Residuals ``r`` (M,2), ``J^T J`` (6,6) and ``J^T r`` (6,) of the tangent-plane bearing
     residuals at ``T`` (see :func:`refine_bearings`), one pass over the points."""
@@ -431,7 +431,7 @@ def _gauss_newton_terms(T, X, B):
     return r, H, g
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _solve6(H, g):
     """``H x = g`` for a 6x6 ``H`` by Gaussian elimination with partial pivoting (as LAPACK's
     gesv); ``ok`` False when a pivot vanishes."""
@@ -460,7 +460,7 @@ def _solve6(H, g):
     return x, True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _exp_se3_right(T, dx):
     """``T @ [exp([w]x), v; 0, 1]`` for ``dx = (w, v)`` (Rodrigues)."""
     w0, w1, w2 = dx[0], dx[1], dx[2]
@@ -473,7 +473,7 @@ def _exp_se3_right(T, dx):
     return T @ D
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _refine_kernel(T, X, B, iterations):
     T = T.copy()
     reg = 1e-9 * np.eye(6)
