@@ -331,8 +331,7 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     """Against a plain loop over unpacked bits: a query keeps its nearest candidate when the
     nearest is <= 0.8 x the second nearest, <= 64 bits away, and that candidate's own nearest
     query is it."""
-    from apps.loop_closure.hamming import distance64, hamming_matrix, nearest_two
-    from apps.loop_closure.vocabulary import as_words64
+    from apps.loop_closure.hamming import as_words64, distance64, hamming_matrix, nearest_two
     from apps.loop_closure.verify import VerifyConfig, match_descriptors
 
     rng = np.random.default_rng(5)

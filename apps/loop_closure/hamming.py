@@ -19,7 +19,13 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-from .vocabulary import as_words64
+
+def as_words64(desc: np.ndarray) -> np.ndarray:
+    """(N, 32) uint8 descriptors viewed as (N, 4) uint64 words (for XOR + popcount)."""
+    d = np.ascontiguousarray(desc, dtype=np.uint8)
+    if d.ndim != 2 or d.shape[1] != 32:
+        raise ValueError(f"ORB descriptors must be (N, 32) uint8, got {d.shape}")
+    return d.view(np.uint64)
 
 
 @intrinsic

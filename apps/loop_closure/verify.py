@@ -33,9 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .hamming import distance64, nearest_two
+from .hamming import as_words64, distance64, nearest_two
 from .orb import Features
-from .vocabulary import as_words64
 
 
 @dataclass

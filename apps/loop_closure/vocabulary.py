@@ -21,6 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
+
+from .hamming import as_words64, distance64
 
 SHIPPED = Path(__file__).resolve().parents[2] / "weights" / "vocabulary_orb.npz"
 
@@ -28,14 +31,6 @@ SHIPPED = Path(__file__).resolve().parents[2] / "weights" / "vocabulary_orb.npz"
 def unpack(desc: np.ndarray) -> np.ndarray:
     """(N, 32) uint8 descriptors -> (N, 256) float32 bits."""
     return np.unpackbits(np.asarray(desc, dtype=np.uint8), axis=1).astype(np.float32)
-
-
-def as_words64(desc: np.ndarray) -> np.ndarray:
-    """(N, 32) uint8 descriptors viewed as (N, 4) uint64 words (for XOR + popcount)."""
-    d = np.ascontiguousarray(desc, dtype=np.uint8)
-    if d.ndim != 2 or d.shape[1] != 32:
-        raise ValueError(f"ORB descriptors must be (N, 32) uint8, got {d.shape}")
-    return d.view(np.uint64)
 
 
 @dataclass
@@ -65,27 +60,11 @@ class Vocabulary:
 
     def quantize(self, desc: np.ndarray) -> np.ndarray:
         """Word id of each descriptor, (N,) int64, by descending the tree to the child of least
-        Hamming distance at each level (XOR + popcount on 64-bit words; ties: the first child)."""
-        n = len(desc)
-        if n == 0:
+        Hamming distance at each level (XOR + popcount on 64-bit words; ties: the first child;
+        compiled, :func:`_descend`)."""
+        if len(desc) == 0:
             return np.zeros(0, np.int64)
-        q = as_words64(desc)
-        node = np.full(n, len(self.nodes), np.int64)     # the root
-        out = np.full(n, -1, np.int64)
-        active = np.arange(n)
-        while len(active):
-            ch = self.children[node[active]]             # (n_a, B)
-            valid = ch >= 0
-            chs = np.where(valid, ch, 0)
-            bits = np.bitwise_count(self._nodes64[chs] ^ q[active, None])   # (n_a, B, 4) uint8
-            ham = bits[..., 0].astype(np.int32) + bits[..., 1] + bits[..., 2] + bits[..., 3]
-            ham[~valid] = 257
-            best = chs[np.arange(len(active)), np.argmin(ham, axis=1)]
-            node[active] = best
-            leaf = self.word_of[best] >= 0
-            out[active[leaf]] = self.word_of[best[leaf]]
-            active = active[~leaf]
-        return out
+        return _descend(as_words64(desc), self._nodes64, self.children, self.word_of)
 
     def bow(self, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sparse L1-normalised tf-idf vector: (word ids (n,) int64 sorted, weights (n,) float32)."""
@@ -197,3 +176,28 @@ def train_vocabulary(descriptor_sets: list[np.ndarray], k: int = 10, depth: int 
                       "idf = log(N / n_w)"}
     meta.update(info or {})
     return Vocabulary(packed, ch, word_of, idf, meta)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _descend(q, nodes, children, word_of):
+    """The tree descent of :meth:`Vocabulary.quantize`, compiled: ``q`` (N,4) and ``nodes``
+    (M,4) uint64 words, ``children`` (M+1,B) (row M the root), ``word_of`` (M,)."""
+    out = np.full(q.shape[0], -1, np.int64)
+    root = children.shape[0] - 1
+    for i in range(q.shape[0]):
+        node = root
+        while True:
+            best, best_d = -1, 1 << 30
+            for c in range(children.shape[1]):
+                ch = children[node, c]
+                if ch >= 0:
+                    d = distance64(q, i, nodes, ch)
+                    if d < best_d:              # strict: ties keep the first child
+                        best, best_d = ch, d
+            if best < 0:
+                break
+            node = best
+            if word_of[node] >= 0:
+                out[i] = word_of[node]
+                break
+    return out
