@@ -74,7 +74,11 @@ def to_uint8(intensity: np.ndarray, valid: np.ndarray | None = None, clahe: bool
         return np.zeros(img.shape, np.uint8)
     lo, hi = np.percentile(img[valid], [1.0, 99.0])
     hi = max(hi, lo + 1e-6)
-    out = np.clip((img - lo) / (hi - lo), 0, 1) * 255.0
+    out = img.astype(np.float64)                 # ((img - lo) / (hi - lo)).clip(0, 1) * 255, in place
+    np.subtract(out, lo, out=out)
+    np.divide(out, hi - lo, out=out)
+    np.clip(out, 0, 1, out=out)
+    np.multiply(out, 255.0, out=out)
     out[~valid] = 0
     out = out.astype(np.uint8)
     if clahe:

@@ -11,11 +11,9 @@
    candidate's keypoints **as unit bearing vectors**, never as pinhole pixels: a panorama sees
    behind the sensor, where a pinhole model folds the rays onto their antipodes. Each RANSAC sample
    of three matches (skipped if one bearing is more than ``max_sample_angle`` from their mean) is
-   solved by P3P directly on the bearings, Grunert's quartic, vectorised over a batch of samples
-   (:func:`p3p_batch`; 6.5 against 10.5 ms of RANSAC per candidate for a loop of OpenCV P3P calls,
-   a garden drive's 157 candidates, one thread); every solution
-   is scored on all matches by the angle between the measured bearing ``b`` and the predicted one
-   ``(R X + t) / |R X + t|``.
+   solved by P3P directly on the bearings, Grunert's quartic solved by Ferrari's method
+   (:func:`p3p_batch`); every solution is scored on all matches by the angle between the
+   measured bearing ``b`` and the predicted one ``(R X + t) / |R X + t|``.
 4. The best hypothesis is refined by Gauss-Newton on the inliers' tangent-plane bearing residuals
    ``r = B_b^T (R X + t) / |R X + t|`` (``B_b`` an orthonormal basis of the plane normal to ``b``),
    and the inlier set recomputed. The covariance of the relative pose is
@@ -24,6 +22,13 @@
    ``BetweenFactorPose3``.
 
 The result, ``candidate_T_query``, maps query-frame points into the candidate's frame.
+
+The inner loops (the matching's nearest neighbours in :mod:`~apps.loop_closure.hamming`, P3P,
+RANSAC's scoring, the refinement, the guided matching) are compiled by Numba (``cache=True``:
+compiled once per machine, loaded in about a second per process; :func:`warm_up`), with
+numpy's rules for a division by zero. Each is checked against a plain implementation or known
+values in ``tests/test_loop_closure.py``; the whole chain finds the same loops as the numpy one
+it replaced (EVALUATION.md, loop closure, "Compiled matching and RANSAC").
 """
 
 from __future__ import annotations
