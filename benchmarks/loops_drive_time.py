@@ -6,9 +6,11 @@
 The keyframes are those ``superlidar bench loops --cache CACHE`` keeps beside its bags. Every
 query of the drive runs as in the benchmark (``detect_ours`` with the default settings: up to
 ``verify_k`` candidates verified until one passes); the time printed is per query without the
-ORB extraction (stored with the keyframes, measured when they were made, often under load; add
-``orb_ms`` of ``benchmarks/bench_loops.py``) and without the geometric check (ICP), which is
-printed apart. Unlike ``bench_loops.py``, which verifies one true candidate again and again,
+ORB extraction (stored with the keyframes, measured when they were made, often under load) and
+without the geometric check (ICP), which is printed apart. ORB is timed again beside each drive,
+in the same process (the median of 10 extractions from a 1380 x 240 synthetic room panorama, as
+``benchmarks/bench_loops.py`` does), and added for a whole query's time on the host as it is
+now (its speed changes by up to half within minutes on shared machines). Unlike ``bench_loops.py``, which verifies one true candidate again and again,
 this sees the real mix: most queries verify several wrong candidates.
 
 ``--against KEY=VALUE ...`` (fields of ``VerifyConfig``) also runs every drive with those values,
@@ -64,8 +66,25 @@ def main(argv=None) -> int:
                 return 2
             values[key] = ast.literal_eval(value)
         settings[" ".join(args.against)] = VerifyConfig(**values)
+    from apps.loop_closure.orb import OrbExtractor
+    from apps.loop_closure.synthetic import BoxRoom, pose
+
     voc = Vocabulary.load(None)
+    orb, room_pano = OrbExtractor(), BoxRoom(seed=3).render(pose(0.3, 0.2, 0, 30))
+
+    def orb_ms() -> float:
+        import time
+
+        orb.extract(*room_pano)
+        ts = []
+        for _ in range(10):
+            t = time.perf_counter()
+            orb.extract(*room_pano)
+            ts.append(1e3 * (time.perf_counter() - t))
+        return float(np.median(ts))
+
     every = {name: [] for name in settings}
+    orb_every = []
     for path in args.keyframes:
         with open(path, "rb") as f:
             kfs = pickle.load(f)
@@ -75,11 +94,16 @@ def main(argv=None) -> int:
             run = detect_ours(kfs, voc, DetectConfig(), vcfg)
             ms = np.array(run.ms_per_query) - np.array([k.timings.get("orb", 0.0) for k in kfs.keyframes])
             every[name] += ms.tolist()
+            o = orb_ms()
+            orb_every.append(o)
             print(f"{Path(path).name} [{name}]: {len(ms)} queries, {len(run.accepted())} loops, BoW + "
                   f"verification mean {ms.mean():.1f} median {np.median(ms):.1f} p90 "
-                  f"{np.percentile(ms, 90):.1f} ms; check mean {np.mean(run.ms_check):.1f} ms", flush=True)
+                  f"{np.percentile(ms, 90):.1f} ms; check mean {np.mean(run.ms_check):.1f} ms; ORB now "
+                  f"{o:.1f} ms, so a query {ms.mean() + o:.1f} ms on average", flush=True)
+    o = float(np.median(orb_every))
     for name, ms in every.items():
-        print(f"all {len(ms)} queries [{name}]: mean {np.mean(ms):.1f} median {np.median(ms):.1f} ms "
+        print(f"all {len(ms)} queries [{name}]: mean {np.mean(ms):.1f} median {np.median(ms):.1f} ms; "
+              f"with ORB ({o:.1f} ms, median over the drives) {np.mean(ms) + o:.1f} ms "
               f"(load {os.getloadavg()[0]:.2f})")
     return 0
 

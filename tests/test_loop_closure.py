@@ -79,6 +79,11 @@ def test_quartic_roots_are_the_roots_it_was_built_from():
 
     rng = np.random.default_rng(4)
     re, im = np.empty(4), np.empty(4)
+    for roots in ([1, -1, 2, -2], [1j, -1j, 2, -2], [1j, -1j, 2j, -2j], [1 + 1j, 1 - 1j, -1 + 1j, -1 - 1j]):
+        c = np.poly(np.array(roots, complex)).real[::-1]          # biquadratics: no cubic term
+        _quartic_roots(*c, re, im)
+        got = re + 1j * im
+        assert all(np.min(np.abs(got - r)) < 1e-9 for r in roots), (roots, got)
     for trial in range(500):
         kind = trial % 3                          # 4 real, 2 real + a pair, two pairs
         if kind == 0:

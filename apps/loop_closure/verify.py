@@ -155,9 +155,11 @@ def _quartic_roots(c0, c1, c2, c3, c4, re, im):
                 zr, zi = (-p + sgn * np.sqrt(disc)) / 2.0, 0.0
             else:
                 zr, zi = -p / 2.0, sgn * np.sqrt(-disc) / 2.0
-            w = np.sqrt(complex(zr, zi))
-            re[2 * k], im[2 * k] = w.real + shift, w.imag
-            re[2 * k + 1], im[2 * k + 1] = -w.real + shift, -w.imag
+            mod = np.sqrt(zr * zr + zi * zi)              # w = sqrt(z), the principal root
+            wr = np.sqrt(max((mod + zr) / 2.0, 0.0))
+            wi = np.sqrt(max((mod - zr) / 2.0, 0.0)) * (1.0 if zi >= 0 else -1.0)
+            re[2 * k], im[2 * k] = wr + shift, wi
+            re[2 * k + 1], im[2 * k + 1] = -wr + shift, -wi
         return
     # the resolvent cubic 8 m^3 + 8 p m^2 + (2 p^2 - 8 r) m - q^2 has a root m > 0 (it is -q^2 < 0
     # at 0): bisection on a bracket, then Newton
@@ -466,32 +468,45 @@ def _solve6(H, g):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _exp_se3_right(T, dx):
-    """``T @ [exp([w]x), v; 0, 1]`` for ``dx = (w, v)`` (Rodrigues)."""
+    """``T @ [exp([w]x), v; 0, 1]`` for ``dx = (w, v)`` (Rodrigues), in scalar arithmetic."""
     w0, w1, w2 = dx[0], dx[1], dx[2]
-    th = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
-    a, c = (1.0, 0.0) if th < 1e-12 else (np.sin(th) / th, (1 - np.cos(th)) / th ** 2)
-    D = np.eye(4)
-    D[:3, :3] += a * K + c * (K @ K)
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    th = np.sqrt(th2)
+    if th < 1e-12:
+        a, c = 1.0, 0.0
+    else:
+        a, c = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+    # exp([w]x) = I + a [w]x + c [w]x^2, with [w]x^2 = w w^T - |w|^2 I
+    D = np.empty((3, 4))
+    D[0, 0], D[0, 1], D[0, 2] = 1.0 + c * (w0 * w0 - th2), -a * w2 + c * w0 * w1, a * w1 + c * w0 * w2
+    D[1, 0], D[1, 1], D[1, 2] = a * w2 + c * w0 * w1, 1.0 + c * (w1 * w1 - th2), -a * w0 + c * w1 * w2
+    D[2, 0], D[2, 1], D[2, 2] = -a * w1 + c * w0 * w2, a * w0 + c * w1 * w2, 1.0 + c * (w2 * w2 - th2)
     D[0, 3], D[1, 3], D[2, 3] = dx[3], dx[4], dx[5]
-    return T @ D
+    out = np.zeros((4, 4))
+    out[3, 3] = 1.0
+    for i in range(3):
+        for j in range(4):
+            out[i, j] = T[i, 0] * D[0, j] + T[i, 1] * D[1, j] + T[i, 2] * D[2, j] + (T[i, 3] if j == 3 else 0.0)
+    return out
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _refine_kernel(T, X, B, iterations):
     T = T.copy()
-    reg = 1e-9 * np.eye(6)
     it = 0
     while True:
         r, H, g = _gauss_newton_terms(T, X, B)
         if it == iterations:
             return T, r, H
-        dx, ok = _solve6(H + reg, g)
+        Hr = H.copy()
+        for k in range(6):
+            Hr[k, k] += 1e-9
+        dx, ok = _solve6(Hr, g)
         if not ok:
             return T, r, H
         dx = -dx
         T = _exp_se3_right(T, dx)
-        if np.sqrt(np.sum(dx * dx)) < 1e-10:
+        if np.sqrt((dx * dx).sum()) < 1e-10:
             iterations = it + 1
         it += 1
 
