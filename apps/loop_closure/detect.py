@@ -116,7 +116,8 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
 
     cfg = cfg or DetectConfig()
     vcfg = vcfg or VerifyConfig()
-    warm_up()                                    # the matching kernel's compilation is no query's time
+    warm_up()                                    # the compiled kernels' loading is no query's time
+    vocab.quantize(np.zeros((1, 32), np.uint8))
     kfs = kfset.keyframes
     lengths = _lengths(kfset)
     db = BowDatabase(vocab.size)

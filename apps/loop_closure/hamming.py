@@ -55,11 +55,9 @@ def _nearest_two(a, b):
     col_d = np.full(nb, 1 << 30, np.int32)
     col_best = np.zeros(nb, np.int64)
     for i in range(na):
-        a0, a1, a2, a3 = a[i, 0], a[i, 1], a[i, 2], a[i, 3]
         bd, sd, bj = 1 << 30, 1 << 30, 0
         for j in range(nb):
-            d = np.int32(_popcount64(a0 ^ b[j, 0]) + _popcount64(a1 ^ b[j, 1])
-                         + _popcount64(a2 ^ b[j, 2]) + _popcount64(a3 ^ b[j, 3]))
+            d = distance64(a, i, b, j)
             if d < bd:                 # strict: ties keep the lower index
                 sd, bd, bj = bd, d, j
             elif d < sd:
@@ -88,11 +86,6 @@ def nearest_two(desc_a: np.ndarray, desc_b: np.ndarray) -> NearestTwo:
     if len(a) == 0 or len(b) == 0:
         raise ValueError("nearest_two needs at least one descriptor on each side")
     return NearestTwo(*_nearest_two(a, b))
-
-
-def warm_up() -> None:
-    """Compile (or load from Numba's cache) the kernel now, so that no query's time includes it."""
-    nearest_two(np.zeros((2, 32), np.uint8), np.zeros((2, 32), np.uint8))
 
 
 def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> np.ndarray:

@@ -386,9 +386,7 @@ def _inlier_counts(T, X, b, cos_limit):
 def warm_up() -> None:
     """Compile (or load from Numba's cache) the matching and RANSAC kernels now, so that no
     query's time includes it (about a second, once per process)."""
-    from .hamming import warm_up as warm_up_matching
-
-    warm_up_matching()
+    nearest_two(np.zeros((2, 32), np.uint8), np.zeros((2, 32), np.uint8))
     _inlier_counts(np.eye(4)[None], np.ones((2, 3)), np.ones((2, 3)) / np.sqrt(3), 0.5)
     p3p_batch(np.eye(3)[None], np.eye(3)[None])
     refine_bearings(np.eye(4), np.eye(3) + 1.0, np.eye(3), 1)
