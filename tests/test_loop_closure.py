@@ -483,3 +483,39 @@ def test_a_revisit_run_backwards_outranks_a_single_look_alike():
     ranked = sequence_scores(s_q, s_prev, np.zeros(6, int))
     assert np.argmax(ranked) == 3 and ranked[3] > ranked[1] + 0.5
     assert np.argmax(ranked) == 3
+
+
+def test_percentiles_are_numpys_bit_for_bit():
+    """The two-pass order statistics give np.percentile's values exactly (ties, tiny and large
+    images, a few valid pixels), and negative values fall back to numpy."""
+    from apps.loop_closure.orb import percentiles
+
+    rng = np.random.default_rng(7)
+    for trial in range(120):
+        n = int(rng.integers(2, 20000))
+        x = (rng.random(n) ** rng.uniform(0.3, 3)).astype(np.float32)
+        if trial % 3 == 0:
+            x = (np.round(x * 20) / 20).astype(np.float32)       # many ties
+        valid = rng.random(n) < rng.uniform(0.05, 1.0)
+        if valid.sum() < 1:
+            continue
+        q = (1.0, 99.0) if trial % 2 else (0.0, 37.5, 50.0, 100.0)
+        assert np.array_equal(percentiles(x, valid, q), np.percentile(x[valid], q)), trial
+    x = rng.normal(size=500).astype(np.float32)
+    assert np.array_equal(percentiles(x, x != 0), np.percentile(x[x != 0], [1.0, 99.0]))
+
+
+def test_contrast_stretch_maps_the_percentiles_to_0_and_255():
+    """to_uint8: values at or below the 1st percentile of the valid pixels give 0, at or above
+    the 99th give 255, between them floor(255 (v - lo) / (hi - lo)); invalid pixels give 0."""
+    from apps.loop_closure.orb import to_uint8
+
+    img = np.linspace(0.0, 1.0, 101, dtype=np.float32).reshape(1, 101)
+    valid = np.ones_like(img, bool)
+    valid[0, 50] = False
+    out = to_uint8(img, valid, clahe=False)
+    lo, hi = np.percentile(img[valid], [1.0, 99.0])
+    expect = np.floor(255 * np.clip((img.astype(np.float64) - lo) / (hi - lo), 0, 1)).astype(np.uint8)
+    expect[~valid] = 0
+    assert out[0, 0] == 0 and out[0, 100] == 255 and out[0, 50] == 0
+    assert np.array_equal(out, expect)

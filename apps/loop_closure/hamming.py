@@ -47,25 +47,41 @@ def distance64(a, i, b, j):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _nearest_two(a, b):
-    na, nb = a.shape[0], b.shape[0]
+def _nearest_two(a, bT):
+    """``a`` (Na, 4) uint64 words, ``bT`` (4, Nb) the other side's words transposed, so that the
+    inner loop over the candidates has no branch and runs in SIMD lanes (4 pairs per AVX2
+    instruction); the row's two smallest follow in two branch-free minimum passes."""
+    na, nb = a.shape[0], bT.shape[1]
     best = np.zeros(na, np.int64)
     d1 = np.empty(na, np.int32)
     d2 = np.empty(na, np.int32)
     col_d = np.full(nb, 1 << 30, np.int32)
-    col_best = np.zeros(nb, np.int64)
+    col_i = np.zeros(nb, np.int32)
+    row = np.empty(nb, np.int32)
+    b0, b1, b2, b3 = bT[0], bT[1], bT[2], bT[3]
+    big = np.int32(1 << 30)
     for i in range(na):
-        bd, sd, bj = 1 << 30, 1 << 30, 0
+        a0, a1, a2, a3 = a[i, 0], a[i, 1], a[i, 2], a[i, 3]
+        ii = np.int32(i)
+        bd = big
         for j in range(nb):
-            d = distance64(a, i, b, j)
-            if d < bd:                 # strict: ties keep the lower index
-                sd, bd, bj = bd, d, j
-            elif d < sd:
-                sd = d
-            if d < col_d[j]:
-                col_d[j], col_best[j] = d, i
+            d = np.int32(_popcount64(a0 ^ b0[j]) + _popcount64(a1 ^ b1[j])
+                         + _popcount64(a2 ^ b2[j]) + _popcount64(a3 ^ b3[j]))
+            row[j] = d
+            closer = d < col_d[j]          # strict: ties keep the lower query index
+            col_i[j] = ii if closer else col_i[j]
+            col_d[j] = d if closer else col_d[j]
+            bd = d if d < bd else bd
+        bj = 0
+        while row[bj] != bd:               # the lowest index at the minimum
+            bj += 1
+        row[bj] = big                      # the second smallest: the minimum of the others
+        sd = big
+        for j in range(nb):
+            v = row[j]
+            sd = v if v < sd else sd
         best[i], d1[i], d2[i] = bj, bd, sd
-    return best, d1, d2, col_best
+    return best, d1, d2, col_i.astype(np.int64)
 
 
 class NearestTwo(NamedTuple):
@@ -85,7 +101,7 @@ def nearest_two(desc_a: np.ndarray, desc_b: np.ndarray) -> NearestTwo:
     a, b = as_words64(desc_a), as_words64(desc_b)
     if len(a) == 0 or len(b) == 0:
         raise ValueError("nearest_two needs at least one descriptor on each side")
-    return NearestTwo(*_nearest_two(a, b))
+    return NearestTwo(*_nearest_two(a, np.ascontiguousarray(b.T)))
 
 
 def hamming_matrix(desc_a: np.ndarray, desc_b: np.ndarray, block: int = 64) -> np.ndarray:

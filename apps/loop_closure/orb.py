@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from superlidar.projection import PanoramicProjection
 
@@ -64,23 +65,98 @@ class Features:
                         self.response[idx], self.octave[idx])
 
 
+@njit(cache=True, nogil=True)
+def _order_statistics(img, valid, ranks):
+    """The values of ``ranks`` (0-based, ascending order) among ``img[valid]`` (flat float32,
+    non-negative) and their count, in two passes: a histogram of the floats' high 16 bits (for
+    non-negative floats the bit patterns sort as the values do), then only the bins that hold
+    the ranks are collected and sorted. Count -1: a negative value (not handled here)."""
+    bits = img.view(np.uint32)
+    hist = np.zeros(65536, np.int64)
+    n = 0
+    for i in range(bits.size):
+        if valid[i]:
+            b = bits[i]
+            if b >> 31:
+                return np.zeros(len(ranks), np.float32), -1
+            hist[b >> 16] += 1
+            n += 1
+    out = np.zeros(len(ranks), np.float32)
+    if n == 0:
+        return out, 0
+    cum = np.cumsum(hist)
+    binof = np.empty(len(ranks), np.int64)
+    for r in range(len(ranks)):
+        binof[r] = np.searchsorted(cum, min(ranks[r], n - 1), side="right")
+    bins = np.unique(binof)
+    slot = np.full(65536, -1, np.int64)
+    off = np.zeros(len(bins) + 1, np.int64)
+    for s in range(len(bins)):
+        slot[bins[s]] = s
+        off[s + 1] = off[s] + hist[bins[s]]
+    vals = np.empty(off[-1], np.uint32)
+    fill = off[:-1].copy()
+    for i in range(bits.size):
+        if valid[i]:
+            s = slot[bits[i] >> 16]
+            if s >= 0:
+                vals[fill[s]] = bits[i]
+                fill[s] += 1
+    for s in range(len(bins)):
+        vals[off[s]:off[s + 1]].sort()
+    fv = vals.view(np.float32)
+    for r in range(len(ranks)):
+        k = binof[r]
+        out[r] = fv[off[slot[k]] + min(ranks[r], n - 1) - (cum[k] - hist[k])]
+    return out, n
+
+
+def percentiles(img: np.ndarray, valid: np.ndarray, q=(1.0, 99.0)) -> np.ndarray:
+    """``np.percentile(img[valid], q)`` bit for bit (its default linear interpolation), without
+    copying and partitioning the pixels: 1.2 against 7.1 ms on a 1380 x 240 panorama (ad hoc,
+    2-core EPYC). Falls back to numpy for negative values."""
+    img = np.ascontiguousarray(img, np.float32).ravel()
+    valid = np.ascontiguousarray(valid, np.bool_).ravel()
+    qs = np.asarray(q, np.float64) / 100
+    n = int(np.count_nonzero(valid))
+    if n == 0:
+        raise ValueError("percentiles of no valid pixel")
+    vi = (n - 1) * qs                      # numpy's "linear" (Hyndman & Fan type 7) positions
+    prev = np.floor(vi)
+    ranks = np.concatenate([prev, prev + 1]).astype(np.int64)
+    vals, count = _order_statistics(img, valid, ranks)
+    if count < 0:
+        return np.percentile(img[valid], q)
+    a, b = vals[:len(qs)], vals[len(qs):]
+    t = vi - prev
+    diff = b - a                           # as numpy's _lerp: float32 difference, float64 result
+    return np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
+
+
+@njit(cache=True, nogil=True)
+def _stretch(img, valid, lo, hi):
+    """uint8 of ((img - lo) / (hi - lo)).clip(0, 1) * 255 in float64 where valid, else 0."""
+    out = np.zeros(img.shape, np.uint8)
+    span = hi - lo
+    for i in range(img.size):
+        if valid[i]:
+            v = (np.float64(img[i]) - lo) / span
+            v = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+            out[i] = np.uint8(v * 255.0)
+    return out
+
+
 def to_uint8(intensity: np.ndarray, valid: np.ndarray | None = None, clahe: bool = True) -> np.ndarray:
     """Contrast-stretch a [0,1] intensity image to uint8 (1st..99th percentile of valid pixels)."""
     import cv2
 
-    img = np.asarray(intensity, dtype=np.float32)
-    valid = img > 0 if valid is None else valid
-    if valid.sum() < 16:
+    img = np.ascontiguousarray(intensity, dtype=np.float32)
+    valid = img > 0 if valid is None else np.ascontiguousarray(valid, dtype=np.bool_)
+    if np.count_nonzero(valid) < 16:
         return np.zeros(img.shape, np.uint8)
-    lo, hi = np.percentile(img[valid], [1.0, 99.0])
+    lo, hi = percentiles(img, valid, (1.0, 99.0))
     hi = max(hi, lo + 1e-6)
-    out = img.astype(np.float64)                 # ((img - lo) / (hi - lo)).clip(0, 1) * 255, in place
-    np.subtract(out, lo, out=out)
-    np.divide(out, hi - lo, out=out)
-    np.clip(out, 0, 1, out=out)
-    np.multiply(out, 255.0, out=out)
-    out[~valid] = 0
-    out = out.astype(np.uint8)
+    out = _stretch(img.ravel(), valid.ravel(), float(lo), float(hi)).reshape(img.shape)
     if clahe:
         out = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(4, 16)).apply(out)
         out[~valid] = 0
