@@ -355,6 +355,10 @@ def test_descriptor_matching_is_the_mutual_ratio_tested_nearest_neighbour():
     assert np.array_equal(nn.best, D.argmin(1)) and np.array_equal(nn.d1, D.min(1))
     assert np.array_equal(nn.d2, np.sort(D, axis=1)[:, 1]) and np.array_equal(nn.col_best, D.argmin(0))
     assert nearest_two(~query[:1], query[:1]).d1.tolist() == [256]          # the largest distance
+    for n in (1, 2, 3, 5, 6, 7):                    # queries in blocks of four and the rest
+        part = nearest_two(query[:n], cand)
+        assert np.array_equal(part.best, D[:n].argmin(1)) and np.array_equal(part.col_best, D[:n].argmin(0))
+        assert np.array_equal(part.d2, np.sort(D[:n], axis=1)[:, 1])
     want = []
     for i in range(len(query)):
         order = np.argsort(D[i], kind="stable")

@@ -3,10 +3,11 @@
 The verification of a loop candidate needs, for every query descriptor, its nearest and second
 nearest candidate descriptor (Lowe's ratio test) and, for every candidate descriptor, its nearest
 query descriptor (the cross check). :func:`nearest_two` finds all three in one pass over the
-query x candidate pairs, compiled by Numba (XOR and the CPU's popcount on four 64-bit words per
-pair), without writing the distance matrix: a median 5.8 against 16.5 ms for the numpy matrix
-(:func:`hamming_matrix`) and its argmins over 40 random shapes of 800-1000 descriptors
-(``python benchmarks/bench_loops.py --threads 2``, ``match_ms``; the 2-core EPYC, 2026-12-17).
+query x candidate pairs, compiled by Numba (XOR and popcount on four 64-bit words per pair,
+the candidates' words transposed so that four pairs share an AVX2 instruction, four query rows
+at a time), without writing the distance matrix: 1.85 against 3.42 ms (median over 40 real
+keyframe pairs of ~1,000 descriptors) for the previous one-pair-at-a-time kernel, the same
+results (ad hoc, the 2-core EPYC, 2026-12-17, a build running beside it).
 :func:`hamming_matrix` stays as the plain numpy reference.
 """
 
@@ -46,41 +47,82 @@ def distance64(a, i, b, j):
                     + _popcount64(a[i, 2] ^ b[j, 2]) + _popcount64(a[i, 3] ^ b[j, 3]))
 
 
+@njit(inline="always")
+def _distance_words(x0, x1, x2, x3, b0, b1, b2, b3, j):
+    """Hamming distance of the words (x0..x3) to column ``j`` of the transposed words b0..b3."""
+    return np.int32(_popcount64(x0 ^ b0[j]) + _popcount64(x1 ^ b1[j])
+                    + _popcount64(x2 ^ b2[j]) + _popcount64(x3 ^ b3[j]))
+
+
+@njit(inline="always")
+def _two_smallest(row, big):
+    """(index of the first minimum, the minimum, the second smallest) of ``row`` (changes it)."""
+    bd = big
+    for j in range(row.size):
+        bd = row[j] if row[j] < bd else bd
+    bj = 0
+    while row[bj] != bd:               # the lowest index at the minimum
+        bj += 1
+    row[bj] = big                      # the second smallest: the minimum of the others
+    sd = big
+    for j in range(row.size):
+        sd = row[j] if row[j] < sd else sd
+    return bj, bd, sd
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _nearest_two(a, bT):
-    """``a`` (Na, 4) uint64 words, ``bT`` (4, Nb) the other side's words transposed, so that the
-    inner loop over the candidates has no branch and runs in SIMD lanes (4 pairs per AVX2
-    instruction); the row's two smallest follow in two branch-free minimum passes."""
+    """``a`` (Na, 4) uint64 words, ``bT`` (4, Nb) the other side's words transposed. Four query
+    rows at a time share each candidate's words and one update of its nearest query; the loop
+    over the candidates has no data-dependent branch, so it runs in SIMD lanes; each row's two
+    smallest follow in two minimum passes. Ties go to the lower index on both sides."""
     na, nb = a.shape[0], bT.shape[1]
     best = np.zeros(na, np.int64)
     d1 = np.empty(na, np.int32)
     d2 = np.empty(na, np.int32)
     col_d = np.full(nb, 1 << 30, np.int32)
     col_i = np.zeros(nb, np.int32)
-    row = np.empty(nb, np.int32)
+    rows = np.empty((4, nb), np.int32)
     b0, b1, b2, b3 = bT[0], bT[1], bT[2], bT[3]
     big = np.int32(1 << 30)
-    for i in range(na):
-        a0, a1, a2, a3 = a[i, 0], a[i, 1], a[i, 2], a[i, 3]
-        ii = np.int32(i)
-        bd = big
-        for j in range(nb):
-            d = np.int32(_popcount64(a0 ^ b0[j]) + _popcount64(a1 ^ b1[j])
-                         + _popcount64(a2 ^ b2[j]) + _popcount64(a3 ^ b3[j]))
-            row[j] = d
-            closer = d < col_d[j]          # strict: ties keep the lower query index
-            col_i[j] = ii if closer else col_i[j]
-            col_d[j] = d if closer else col_d[j]
-            bd = d if d < bd else bd
-        bj = 0
-        while row[bj] != bd:               # the lowest index at the minimum
-            bj += 1
-        row[bj] = big                      # the second smallest: the minimum of the others
-        sd = big
-        for j in range(nb):
-            v = row[j]
-            sd = v if v < sd else sd
-        best[i], d1[i], d2[i] = bj, bd, sd
+    i = 0
+    while i < na:
+        if i + 4 <= na:                # four rows
+            r0, r1, r2, r3 = rows[0], rows[1], rows[2], rows[3]
+            p0, p1, p2, p3 = a[i, 0], a[i, 1], a[i, 2], a[i, 3]
+            q0, q1, q2, q3 = a[i + 1, 0], a[i + 1, 1], a[i + 1, 2], a[i + 1, 3]
+            s0, s1, s2, s3 = a[i + 2, 0], a[i + 2, 1], a[i + 2, 2], a[i + 2, 3]
+            t0, t1, t2, t3 = a[i + 3, 0], a[i + 3, 1], a[i + 3, 2], a[i + 3, 3]
+            for j in range(nb):
+                e0 = _distance_words(p0, p1, p2, p3, b0, b1, b2, b3, j)
+                e1 = _distance_words(q0, q1, q2, q3, b0, b1, b2, b3, j)
+                e2 = _distance_words(s0, s1, s2, s3, b0, b1, b2, b3, j)
+                e3 = _distance_words(t0, t1, t2, t3, b0, b1, b2, b3, j)
+                r0[j], r1[j], r2[j], r3[j] = e0, e1, e2, e3
+                m, k = e0, np.int32(i)
+                if e1 < m:
+                    m, k = e1, np.int32(i + 1)
+                if e2 < m:
+                    m, k = e2, np.int32(i + 2)
+                if e3 < m:
+                    m, k = e3, np.int32(i + 3)
+                closer = m < col_d[j]  # strict: ties keep the lower query index
+                col_i[j] = k if closer else col_i[j]
+                col_d[j] = m if closer else col_d[j]
+            n = 4
+        else:                          # the last rows, one at a time
+            r0 = rows[0]
+            p0, p1, p2, p3 = a[i, 0], a[i, 1], a[i, 2], a[i, 3]
+            for j in range(nb):
+                e0 = _distance_words(p0, p1, p2, p3, b0, b1, b2, b3, j)
+                r0[j] = e0
+                closer = e0 < col_d[j]
+                col_i[j] = np.int32(i) if closer else col_i[j]
+                col_d[j] = e0 if closer else col_d[j]
+            n = 1
+        for r in range(n):
+            best[i + r], d1[i + r], d2[i + r] = _two_smallest(rows[r], big)
+        i += n
     return best, d1, d2, col_i.astype(np.int64)
 
 
