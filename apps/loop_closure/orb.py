@@ -177,6 +177,8 @@ class OrbExtractor:
                                    scaleFactor=c.scale_factor, nlevels=c.nlevels,
                                    edgeThreshold=c.edge_threshold, patchSize=c.patch_size,
                                    fastThreshold=c.fast_threshold)
+        to_uint8(np.linspace(0, 1, 64, dtype=np.float32).reshape(4, 16), clahe=False)   # compiled
+        # now (or loaded from Numba's cache), so that no keyframe's ORB time includes it
 
     def extract(self, intensity: np.ndarray, depth: np.ndarray) -> Features:
         """ORB features of a panorama (intensity [0,1], depth metres, both (H, W))."""

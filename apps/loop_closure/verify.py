@@ -391,6 +391,7 @@ def warm_up() -> None:
     p3p_batch(np.eye(3)[None], np.eye(3)[None])
     refine_bearings(np.eye(4), np.eye(3) + 1.0, np.eye(3), 1)
     _guided_kernel(np.eye(3), np.eye(3), np.zeros((3, 4), np.uint64), np.zeros((3, 4), np.uint64), 0.5, 64)
+    _three_smallest(np.random.default_rng(0), 1, 3)
 
 
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
@@ -523,6 +524,29 @@ def refine_bearings(T: np.ndarray, X: np.ndarray, b: np.ndarray, iterations: int
                           np.ascontiguousarray(_tangent_basis(b)), int(iterations))
 
 
+@njit(cache=True, nogil=True)
+def _three_smallest(rng, batch, m):
+    """(batch, 3) samples of 3 distinct indices of ``m``: per row, the positions of the 3
+    smallest of m uniforms from ``rng`` (a numpy Generator, advanced as ``rng.random((batch,
+    m))`` would be), in increasing value, as the first three of each row's argsort."""
+    out = np.empty((batch, 3), np.int64)
+    for bi in range(batch):
+        v0 = v1 = v2 = 2.0
+        i0 = i1 = i2 = 0
+        for j in range(m):
+            r = rng.random()
+            if r < v2:
+                if r < v1:
+                    if r < v0:
+                        v2, i2, v1, i1, v0, i0 = v1, i1, v0, i0, r, j
+                    else:
+                        v2, i2, v1, i1 = v1, i1, r, j
+                else:
+                    v2, i2 = r, j
+        out[bi, 0], out[bi, 1], out[bi, 2] = i0, i1, i2
+    return out
+
+
 def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None = None
                         ) -> tuple[np.ndarray | None, np.ndarray]:
     """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices).
@@ -546,11 +570,8 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
         if cfg.hopeless_after and done >= cfg.hopeless_after and len(best_in) < cfg.hopeless_inliers:
             break
         batch = min(64 if done == 0 else 256, needed - done)
-        # 3 distinct matches per sample: the ranks of the 3 smallest of m uniforms (as the first
-        # three of a full argsort, in O(m))
-        r = rng.random((batch, m))
-        S = np.argpartition(r, 2, axis=1)[:, :3]
-        S = np.take_along_axis(S, np.argsort(np.take_along_axis(r, S, 1), axis=1), 1)
+        # 3 distinct matches per sample: the ranks of the 3 smallest of m uniforms
+        S = _three_smallest(rng, batch, m)
         done += batch
         bs, Xs = b[S], X[S]                                        # (B,3,3)
         mean = bs.sum(1)
