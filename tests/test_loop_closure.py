@@ -523,3 +523,35 @@ def test_contrast_stretch_maps_the_percentiles_to_0_and_255():
     expect[~valid] = 0
     assert out[0, 0] == 0 and out[0, 100] == 255 and out[0, 50] == 0
     assert np.array_equal(out, expect)
+
+
+@pytest.mark.parametrize("window_deg", [3.0, 20.0])
+def test_guided_window_search_by_azimuth_misses_no_pair_at_the_seam_or_the_poles(window_deg):
+    """The azimuth-sorted scan of the guided matching finds the same pairs as testing every
+    pair, for bearings straddling the -pi/pi seam and near the poles (where it scans all)."""
+    from apps.loop_closure.hamming import as_words64
+    from apps.loop_closure.verify import _guided_kernel
+
+    rng = np.random.default_rng(3)
+
+    def bearings(n):
+        az = np.where(rng.random(n) < 0.5, rng.normal(np.pi, 0.05, n), rng.uniform(-np.pi, np.pi, n))
+        el = np.where(rng.random(n) < 0.2, rng.uniform(1.45, 1.5707, n), rng.uniform(-0.3, 1.0, n))
+        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
+
+    u, bc = bearings(300), bearings(400)
+    bc[:300] = u + rng.normal(size=(300, 3)) * np.deg2rad(window_deg) * 0.7   # near, in or out
+    bc /= np.linalg.norm(bc, axis=1, keepdims=True)
+    dq = rng.integers(0, 256, (300, 32), dtype=np.uint8)
+    dc = rng.integers(0, 256, (400, 32), dtype=np.uint8)
+    dc[:300] = dq ^ (rng.random((300, 32)) < 0.05) * rng.integers(0, 256, (300, 32), dtype=np.uint8)
+    cos_w = float(np.cos(np.deg2rad(window_deg)))
+    D = np.array([[int(np.unpackbits(a ^ b).sum()) for b in dc] for a in dq])
+    inside = (u @ bc.T) >= cos_w
+    Dm = np.where(inside, D, 1 << 30)
+    row_j = np.where(inside.any(1), Dm.argmin(1), -1)           # argmin: the lower index on ties
+    col_i = Dm.argmin(0)
+    want = [i for i in range(300) if row_j[i] >= 0 and D[i, row_j[i]] <= 64 and col_i[row_j[i]] == i]
+    idx, j, d = _guided_kernel(u, bc, as_words64(dq), as_words64(dc), cos_w, 64)
+    assert idx.tolist() == want and j.tolist() == row_j[want].tolist()
+    assert d.tolist() == D[want, row_j[want]].tolist() and len(want) > 20

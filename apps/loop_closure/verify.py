@@ -313,18 +313,47 @@ def p3p_bearings(X: np.ndarray, b: np.ndarray, max_angle: float = np.pi) -> list
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _guided_kernel(u, bc, dq, dc, cos_w, max_hamming):
+    """Each predicted bearing ``u[i]`` against the candidate bearings ``bc`` within the window
+    (dot >= ``cos_w``), scanning only the candidates whose azimuth can be that close: the
+    candidates sorted by azimuth once, and a bearing within angle w of ``u`` differs from it in
+    azimuth by at most asin(2 sin(w/2) / cos(elevation of u)) (the horizontal parts are at most
+    the chord 2 sin(w/2) apart); near the poles every candidate is scanned. The same pairs as
+    testing them all, the same choices (ties: the lower index, on both sides)."""
     nq, nc = u.shape[0], bc.shape[0]
     row_j = np.full(nq, -1, np.int64)
     row_d = np.full(nq, 1 << 30, np.int32)
     col_i = np.full(nc, -1, np.int64)
     col_d = np.full(nc, 1 << 30, np.int32)
+    az = np.arctan2(bc[:, 1], bc[:, 0])
+    order = np.argsort(az)
+    az_sorted = az[order]
+    chord = 2.0 * np.sin(0.5 * np.arccos(min(max(cos_w, -1.0), 1.0)))
     for i in range(nq):
-        for j in range(nc):
+        rho = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1])
+        if rho <= chord * 1.001 + 1e-9:
+            start, count = 0, nc                       # near a pole: every candidate
+        else:
+            half = np.arcsin(min(chord / rho, 1.0)) * 1.001 + 1e-9
+            a0 = np.arctan2(u[i, 1], u[i, 0]) - half
+            if a0 < -np.pi:
+                a0 += 2 * np.pi
+            start = np.searchsorted(az_sorted, a0)
+            stop_az = a0 + 2 * half                    # may pass +pi: wrap around below
+            count = 0
+            while count < nc:
+                k = start + count
+                a = az_sorted[k] if k < nc else az_sorted[k - nc] + 2 * np.pi
+                if a > stop_az:
+                    break
+                count += 1
+        for c in range(count):
+            k = start + c
+            j = order[k if k < nc else k - nc]
             if u[i, 0] * bc[j, 0] + u[i, 1] * bc[j, 1] + u[i, 2] * bc[j, 2] >= cos_w:
                 d = distance64(dq, i, dc, j)
-                if d < row_d[i]:               # strict, in index order: ties keep the lower
+                if d < row_d[i] or (d == row_d[i] and j < row_j[i]):   # ties: the lower index
                     row_d[i], row_j[i] = d, j
-                if d < col_d[j]:
+                if d < col_d[j]:               # queries in index order: ties keep the lower
                     col_d[j], col_i[j] = d, i
     keep = np.zeros(nq, np.bool_)
     for i in range(nq):
@@ -342,7 +371,7 @@ def guided_matches(T: np.ndarray, query: Features, candidate: Features,
     the candidate keypoints whose bearings lie within ``guided_window`` of it, kept when that
     choice is mutual: no other query whose window holds that candidate is nearer to it (ties:
     the lower query). No ratio test: the window has already removed the look-alikes elsewhere
-    in the panorama. Every query x candidate pair is tested, compiled (:func:`_guided_kernel`)."""
+    in the panorama. Compiled, scanning by azimuth (:func:`_guided_kernel`)."""
     cfg = cfg or VerifyConfig()
     if len(query) == 0 or len(candidate) == 0:
         return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
