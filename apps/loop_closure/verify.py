@@ -420,7 +420,7 @@ def warm_up() -> None:
     p3p_batch(np.eye(3)[None], np.eye(3)[None])
     refine_bearings(np.eye(4), np.eye(3) + 1.0, np.eye(3), 1)
     _guided_kernel(np.eye(3), np.eye(3), np.zeros((3, 4), np.uint64), np.zeros((3, 4), np.uint64), 0.5, 64)
-    _three_smallest(np.random.default_rng(0), 1, 3)
+    pnp_ransac_bearings(np.eye(4, 3) + 1.0, np.eye(4, 3), VerifyConfig(iterations=1))
 
 
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
@@ -576,6 +576,51 @@ def _three_smallest(rng, batch, m):
     return out
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ransac_batches(rng, X, b, done, needed, best_len, hopeless_after, hopeless_inliers,
+                    cos_sample, cos_inlier):
+    """RANSAC batches from sample ``done`` on, until ``needed`` samples, the hopeless stop, or a
+    hypothesis with more than ``best_len`` inliers (returned, with the samples done so far, for
+    the caller to take as the new best and to shorten ``needed``); an empty pose otherwise. 64
+    samples first (a clean set stops there), then 256 at a time."""
+    m = X.shape[0]
+    none = np.zeros((0, 4, 4))
+    Xs, bs = np.empty((256, 3, 3)), np.empty((256, 3, 3))
+    while done < needed:
+        if hopeless_after > 0 and done >= hopeless_after and best_len < hopeless_inliers:
+            return done, none
+        batch = min(64 if done == 0 else 256, needed - done)
+        S = _three_smallest(rng, batch, m)
+        done += batch
+        ng = 0
+        for k in range(batch):          # skip samples spread over the angle from their mean
+            m0 = b[S[k, 0], 0] + b[S[k, 1], 0] + b[S[k, 2], 0]
+            m1 = b[S[k, 0], 1] + b[S[k, 1], 1] + b[S[k, 2], 1]
+            m2 = b[S[k, 0], 2] + b[S[k, 1], 2] + b[S[k, 2], 2]
+            nrm = max(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2), 1e-12)
+            m0, m1, m2 = m0 / nrm, m1 / nrm, m2 / nrm
+            ok = True
+            for r in range(3):
+                s_ = S[k, r]
+                ok = ok and b[s_, 0] * m0 + b[s_, 1] * m1 + b[s_, 2] * m2 >= cos_sample
+            if ok:
+                for r in range(3):
+                    for c in range(3):
+                        Xs[ng, r, c] = X[S[k, r], c]
+                        bs[ng, r, c] = b[S[k, r], c]
+                ng += 1
+        if ng == 0:
+            continue
+        hyps, _ = _p3p_kernel(Xs[:ng], bs[:ng])
+        if hyps.shape[0] == 0:
+            continue
+        counts = _inlier_counts(hyps, X, b, cos_inlier)
+        k = np.argmax(counts)
+        if counts[k] > best_len:
+            return done, hyps[k:k + 1].copy()
+    return done, none
+
+
 def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None = None
                         ) -> tuple[np.ndarray | None, np.ndarray]:
     """RANSAC over P3P samples on bearings; returns (best 4x4 ``c_T_q`` or None, inlier indices).
@@ -584,41 +629,27 @@ def pnp_ransac_bearings(X: np.ndarray, b: np.ndarray, cfg: VerifyConfig | None =
     all matches; a sample whose bearings spread over ``max_sample_angle`` from their mean is
     skipped. Stops when the inlier ratio so far makes ``confidence`` of having drawn one clean
     sample, at most ``iterations`` samples, or after ``hopeless_after`` samples whose best pose
-    has fewer than ``hopeless_inliers`` inliers (a wrong candidate's random best is 3-5)."""
+    has fewer than ``hopeless_inliers`` inliers (a wrong candidate's random best is 3-5). The
+    batches run compiled (:func:`_ransac_batches`), handing back each new best pose."""
     cfg = cfg or VerifyConfig()
     m = len(X)
     if m < 4:
         return None, np.zeros(0, np.int64)
+    X = np.ascontiguousarray(X, np.float64)
+    b = np.ascontiguousarray(b, np.float64)
     rng = np.random.default_rng(cfg.seed)
     best_T, best_in = None, np.zeros(0, np.int64)
     needed, done = cfg.iterations, 0
-    cos_lim = np.cos(cfg.max_sample_angle)
-    while done < needed:
-        # 64 samples first (a clean set stops there), then up to 256 at a time (fewer, larger
-        # numpy steps); the samples drawn are the same whatever the batch sizes
-        if cfg.hopeless_after and done >= cfg.hopeless_after and len(best_in) < cfg.hopeless_inliers:
-            break
-        batch = min(64 if done == 0 else 256, needed - done)
-        # 3 distinct matches per sample: the ranks of the 3 smallest of m uniforms
-        S = _three_smallest(rng, batch, m)
-        done += batch
-        bs, Xs = b[S], X[S]                                        # (B,3,3)
-        mean = bs.sum(1)
-        mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
-        good = (np.einsum("bki,bi->bk", bs, mean) >= cos_lim).all(1)
-        if not good.any():
-            continue
-        hyps, _ = p3p_batch(Xs[good], bs[good])
-        if not len(hyps):
-            continue
-        counts = _inlier_counts(hyps, X, b, np.cos(cfg.inlier_angle))
-        k = int(np.argmax(counts))
-        if counts[k] > len(best_in):
-            best_T, best_in = hyps[k], np.flatnonzero(bearing_angles(hyps[k], X, b) < cfg.inlier_angle)
-            w = len(best_in) / m
-            needed = min(cfg.iterations, int(np.ceil(np.log(1 - cfg.confidence)
-                                                    / np.log(max(1 - w ** 3, 1e-12)))))
-    return best_T, best_in
+    while True:
+        done, T = _ransac_batches(rng, X, b, done, needed, len(best_in), cfg.hopeless_after,
+                                  cfg.hopeless_inliers, float(np.cos(cfg.max_sample_angle)),
+                                  float(np.cos(cfg.inlier_angle)))
+        if not len(T):
+            return best_T, best_in
+        best_T, best_in = T[0], np.flatnonzero(bearing_angles(T[0], X, b) < cfg.inlier_angle)
+        w = len(best_in) / m
+        needed = min(cfg.iterations, int(np.ceil(np.log(1 - cfg.confidence)
+                                                / np.log(max(1 - w ** 3, 1e-12)))))
 
 
 def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None) -> Verification:
