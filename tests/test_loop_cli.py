@@ -149,3 +149,22 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     cached_keyframes(bag, kcfg, ["ours"], {}, reuse=True)           # a subset: reused
     assert "keyframes reused" in capsys.readouterr().out
     assert not list(d.glob("*.tmp*"))                      # written under a temporary name, renamed
+
+
+def test_candidates_verified_in_parallel_give_the_same_loops(drive_bag):
+    """Verifying the candidates two or three at a time on threads, still taken in score order,
+    gives the same detections as one by one (the same pairs, inliers and poses)."""
+    from apps.loop_closure.detect import DetectConfig, detect_ours
+    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
+    from superlidar.io import read_scans
+
+    d, bag = drive_bag
+    ks = build_keyframes([list(read_scans(bag))], KeyframeConfig(distance=1.5, densifier="ip_basic"),
+                         methods=("ours",))
+    voc = Vocabulary.load(d / "voc.npz")
+    runs = [detect_ours(ks, voc, DetectConfig(exclusion_s=8.0, verify_k=4, verify_threads=t))
+            for t in (1, 2, 3)]
+    key = [[(x.query, x.match, x.accepted, x.score, None if x.cand_T_query is None
+             else x.cand_T_query.tolist()) for x in r.detections] for r in runs]
+    assert sum(x[2] for x in key[0]) >= 3                   # loops found, so the test has teeth
+    assert key[1] == key[0] and key[2] == key[0]

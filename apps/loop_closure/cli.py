@@ -49,6 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "degrees (an upright sensor); 0 for a sensor carried tilted")
     parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
                         help="BoW candidates verified per query (best scores first, until one passes)")
+    parser.add_argument("--verify-threads", type=int, default=DetectConfig().verify_threads,
+                        help="candidates verified at once, one per thread (the same loops; 1: one by one)")
     parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
                         help="rank the BoW candidates by the query's and its predecessor's scores "
                         "(apps.loop_closure.database.sequence_scores)")
@@ -116,7 +118,8 @@ def run(args) -> int:
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
-                        verify_k=args.verify_k, sequence=args.sequence)
+                        verify_k=args.verify_k, sequence=args.sequence,
+                        verify_threads=max(1, args.verify_threads))
     dcfg.check.max_translation = args.radius
     vcfg = VerifyConfig(min_inliers=args.min_inliers, yaw_window=float(np.radians(args.yaw_window)))
     queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None

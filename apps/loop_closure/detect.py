@@ -24,6 +24,7 @@ paper's, is timed apart (``ms_check``: per query, where the method's threshold w
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,8 @@ class DetectConfig:
                                      # (day-night, true places ranked 6th-9th: EVALUATION.md)
     verify_k: int = 10               # candidates verified at most (best BoW scores first); more than
                                      # top_k retrieves that many
+    verify_threads: int = 2          # candidates verified two at a time on two threads (the kernels
+                                     # release the GIL), still taken in score order: the same loops
     sequence: bool = True            # rank by database.sequence_scores (the query and its
                                      # predecessor): recall@1 of the lookup 74.9 -> 81.4 % (0.73 m/s)
                                      # and 65.8 -> 75.1 % (1.52); loops 315 -> 315 and 337 -> 342
@@ -127,45 +130,76 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         from tqdm import tqdm
 
         it = tqdm(it, desc="loops (ours)", unit="kf")
-    for q in it:
-        kf = kfs[q]
-        t0 = time.perf_counter()
-        words, weights = vocab.bow(kf.features.desc)
-        ranked = db.ranking_scores(words, weights, kf.session, cfg.sequence)
-        cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
-                         min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k), session=kf.session,
-                         other_sessions_only=cfg.cross_session_only, scores=ranked)
-        # other sessions are never excluded; same-session ones inside the window were skipped
-        best, t_check = None, 0.0
-        for c in cands[: cfg.verify_k]:          # in BoW score order; stop at the first success
-            v = verify(kf.features, kfs[c.index].features, vcfg)
-            T, why = v.candidate_T_query, v.reason
-            passed = bool(v.ok)
-            if passed and cfg.check.enabled:
-                t1 = time.perf_counter()
-                T, why = check_candidate(kfset, q, c.index, v.candidate_T_query, cfg.check, lengths,
-                                         pnp=True)
-                t_check += time.perf_counter() - t1
-                passed = T is not None
-            key = (passed, v.n_inliers)
-            if best is None or key > best[0]:
-                best = (key, c, v, T, why)
-            if passed:
-                break
-        db.add(words, weights, kf.stamp, session=kf.session)
-        times.append(1e3 * (time.perf_counter() - t0 - t_check) + kf.timings.get("orb", 0.0))
-        check_times.append(1e3 * t_check)
-        if best is None:
-            continue
-        (passed, _), c, v, T, why = best
-        uv = None
-        if v.ok:
-            mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
-            uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
-        dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
-                              v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
+    with _verifier_pool(cfg.verify_threads) as pool:
+        for q in it:
+            kf = kfs[q]
+            t0 = time.perf_counter()
+            words, weights = vocab.bow(kf.features.desc)
+            ranked = db.ranking_scores(words, weights, kf.session, cfg.sequence)
+            cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
+                             min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k), session=kf.session,
+                             other_sessions_only=cfg.cross_session_only, scores=ranked)
+            # other sessions are never excluded; same-session ones inside the window were skipped
+            best, t_check = None, 0.0
+            for c, v in _verified(pool, cfg.verify_threads, kf.features, [kfs[c.index].features for c in cands[: cfg.verify_k]],
+                                  cands[: cfg.verify_k], vcfg):   # in BoW score order; stop at the first success
+                T, why = v.candidate_T_query, v.reason
+                passed = bool(v.ok)
+                if passed and cfg.check.enabled:
+                    t1 = time.perf_counter()
+                    T, why = check_candidate(kfset, q, c.index, v.candidate_T_query, cfg.check, lengths,
+                                             pnp=True)
+                    t_check += time.perf_counter() - t1
+                    passed = T is not None
+                key = (passed, v.n_inliers)
+                if best is None or key > best[0]:
+                    best = (key, c, v, T, why)
+                if passed:
+                    break
+            db.add(words, weights, kf.stamp, session=kf.session)
+            times.append(1e3 * (time.perf_counter() - t0 - t_check) + kf.timings.get("orb", 0.0))
+            check_times.append(1e3 * t_check)
+            if best is None:
+                continue
+            (passed, _), c, v, T, why = best
+            uv = None
+            if v.ok:
+                mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
+                uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
+            dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
+                                  v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun("ours", dets, times, check_times)
+
+
+@contextmanager
+def _verifier_pool(threads: int):
+    """A pool of ``threads - 1`` workers beside this thread (None for one thread)."""
+    if threads <= 1:
+        yield None
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads - 1, thread_name_prefix="verify") as pool:
+        yield pool
+
+
+def _verified(pool, group, query, candidates, cands, vcfg):
+    """(candidate, Verification) in ``cands`` order. With a ``pool``, the candidates are verified
+    ``group`` at once (this thread takes the first of each group): a caller that stops at
+    the first success gets the same answers as one by one, sooner when several are needed (the
+    rest of the group's work is then wasted, on the other core)."""
+    if pool is None:
+        for c, f in zip(cands, candidates):
+            yield c, verify(query, f, vcfg)
+        return
+    n = group
+    for s in range(0, len(cands), n):
+        futures = [pool.submit(verify, query, f, vcfg) for f in candidates[s + 1:s + n]]
+        first = verify(query, candidates[s], vcfg)
+        group = [first] + [fu.result() for fu in futures]
+        for c, v in zip(cands[s:s + n], group):
+            yield c, v
 
 
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,
