@@ -198,7 +198,7 @@ class OrbExtractor:
         kps, desc = self._orb.detectAndCompute(padded, None)
         if desc is None or not kps:
             return _empty()
-        pt = np.array([k.pt for k in kps], dtype=np.float64)
+        pt = cv2.KeyPoint_convert(kps).astype(np.float64)      # the float32 positions
         resp = np.array([k.response for k in kps], dtype=np.float32)
         octv = np.array([k.octave for k in kps], dtype=np.int32)
         u = pt[:, 0] - p
