@@ -4,7 +4,9 @@
   ``top_k`` candidates, ranked (``sequence``) by the query's and its predecessor's scores:
   :func:`~apps.loop_closure.database.sequence_scores`), then :func:`verify.verify` on the best ``verify_k`` of them in score
   order until one passes it and the geometric check; that one (else the one with most PnP
-  inliers) is the query's answer. Its score (for the PR sweep) is the inlier count.
+  inliers) is the query's answer. Its score (for the PR sweep) is the inlier count. The
+  candidates are verified ``verify_threads`` (2) at a time, on threads, and still taken in score
+  order: the same answers as one by one.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
   exclusion window (other sessions are always allowed); the best one is the answer, a loop when its
   similarity passes the method's threshold and the geometric check.
