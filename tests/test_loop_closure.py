@@ -507,6 +507,9 @@ def test_percentiles_are_numpys_bit_for_bit():
         assert np.array_equal(percentiles(x, valid, q), np.percentile(x[valid], q)), trial
     x = rng.normal(size=500).astype(np.float32)
     assert np.array_equal(percentiles(x, x != 0), np.percentile(x[x != 0], [1.0, 99.0]))
+    x = np.abs(x)
+    x[7] = np.nan                                   # a NaN among non-negative values: numpy's NaN
+    assert np.isnan(percentiles(x, x != 0)).all() and np.isnan(np.percentile(x[x != 0], [1.0, 99.0])).all()
 
 
 def test_contrast_stretch_maps_the_percentiles_to_0_and_255():

@@ -70,14 +70,14 @@ def _order_statistics(img, valid, ranks):
     """The values of ``ranks`` (0-based, ascending order) among ``img[valid]`` (flat float32,
     non-negative) and their count, in two passes: a histogram of the floats' high 16 bits (for
     non-negative floats the bit patterns sort as the values do), then only the bins that hold
-    the ranks are collected and sorted. Count -1: a negative value (not handled here)."""
+    the ranks are collected and sorted. Count -1: a negative or NaN value (not handled here)."""
     bits = img.view(np.uint32)
     hist = np.zeros(65536, np.int64)
     n = 0
     for i in range(bits.size):
         if valid[i]:
             b = bits[i]
-            if b >> 31:
+            if b >> 31 or b > 0x7F800000:      # negative, -0.0 or NaN
                 return np.zeros(len(ranks), np.float32), -1
             hist[b >> 16] += 1
             n += 1
@@ -114,7 +114,7 @@ def _order_statistics(img, valid, ranks):
 def percentiles(img: np.ndarray, valid: np.ndarray, q=(1.0, 99.0)) -> np.ndarray:
     """``np.percentile(img[valid], q)`` bit for bit (its default linear interpolation), without
     copying and partitioning the pixels: 1.2 against 7.1 ms on a 1380 x 240 panorama (ad hoc,
-    2-core EPYC). Falls back to numpy for negative values."""
+    2-core EPYC). Falls back to numpy for negative or NaN values."""
     img = np.ascontiguousarray(img, np.float32).ravel()
     valid = np.ascontiguousarray(valid, np.bool_).ravel()
     qs = np.asarray(q, np.float64) / 100
