@@ -143,8 +143,10 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                              other_sessions_only=cfg.cross_session_only, scores=ranked)
             # other sessions are never excluded; same-session ones inside the window were skipped
             best, t_check = None, 0.0
-            for c, v in _verified(pool, cfg.verify_threads, kf.features, [kfs[c.index].features for c in cands[: cfg.verify_k]],
-                                  cands[: cfg.verify_k], vcfg):   # in BoW score order; stop at the first success
+            cands = cands[: cfg.verify_k]
+            verified = _verified(pool, cfg.verify_threads, kf.features,
+                                 [kfs[c.index].features for c in cands], vcfg)
+            for c, v in zip(cands, verified):    # in BoW score order; stop at the first success
                 T, why = v.candidate_T_query, v.reason
                 passed = bool(v.ok)
                 if passed and cfg.check.enabled:
@@ -186,22 +188,22 @@ def _verifier_pool(threads: int):
         yield pool
 
 
-def _verified(pool, group, query, candidates, cands, vcfg):
-    """(candidate, Verification) in ``cands`` order. With a ``pool``, the candidates are verified
-    ``group`` at once (this thread takes the first of each group): a caller that stops at
-    the first success gets the same answers as one by one, sooner when several are needed (the
-    rest of the group's work is then wasted, on the other core)."""
+def _verified(pool, group, query, candidates, vcfg):
+    """The :func:`verify` of ``query`` against each of ``candidates``, in their order. With a
+    ``pool``, ``group`` of them are verified at once (this thread takes the first of each
+    group): a caller that stops at the first success gets the same answers as one by one,
+    sooner when several are needed (the rest of the group's work is then wasted, on the other
+    core, but done within the query's time)."""
     if pool is None:
-        for c, f in zip(cands, candidates):
-            yield c, verify(query, f, vcfg)
+        for f in candidates:
+            yield verify(query, f, vcfg)
         return
-    n = group
-    for s in range(0, len(cands), n):
-        futures = [pool.submit(verify, query, f, vcfg) for f in candidates[s + 1:s + n]]
+    for s in range(0, len(candidates), group):
+        futures = [pool.submit(verify, query, f, vcfg) for f in candidates[s + 1:s + group]]
         first = verify(query, candidates[s], vcfg)
-        group = [first] + [fu.result() for fu in futures]
-        for c, v in zip(cands[s:s + n], group):
-            yield c, v
+        rest = [fu.result() for fu in futures]     # the whole group, before the caller goes on
+        yield first
+        yield from rest
 
 
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,

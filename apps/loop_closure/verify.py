@@ -416,11 +416,9 @@ def warm_up() -> None:
     """Compile (or load from Numba's cache) the matching and RANSAC kernels now, so that no
     query's time includes it (about a second, once per process)."""
     nearest_two(np.zeros((2, 32), np.uint8), np.zeros((2, 32), np.uint8))
-    _inlier_counts(np.eye(4)[None], np.ones((2, 3)), np.ones((2, 3)) / np.sqrt(3), 0.5)
-    p3p_batch(np.eye(3)[None], np.eye(3)[None])
     refine_bearings(np.eye(4), np.eye(3) + 1.0, np.eye(3), 1)
     _guided_kernel(np.eye(3), np.eye(3), np.zeros((3, 4), np.uint64), np.zeros((3, 4), np.uint64), 0.5, 64)
-    pnp_ransac_bearings(np.eye(4, 3) + 1.0, np.eye(4, 3), VerifyConfig(iterations=1))
+    pnp_ransac_bearings(np.eye(4, 3) + 1.0, np.eye(4, 3), VerifyConfig(iterations=1))  # with P3P
 
 
 def _tangent_basis(b: np.ndarray) -> np.ndarray:
