@@ -19,7 +19,7 @@ from apps.loop_closure.orb import OrbExtractor
 from apps.loop_closure.pose_graph import PoseGraphConfig, optimize_trajectory
 from apps.loop_closure.scan_context import ScanContext
 from apps.loop_closure.synthetic import BoxRoom, pose
-from apps.loop_closure.verify import bearing_angles, p3p_bearings, verify, yaw_consistent
+from apps.loop_closure.verify import bearing_angles, p3p_bearings, verify, verify_at_pose, yaw_consistent
 from apps.loop_closure.vocabulary import Vocabulary, train_vocabulary
 
 
@@ -142,6 +142,53 @@ def test_batched_p3p_recovers_every_random_pose():
     assert 1 <= len(sample) / n <= 4
     for k, i in enumerate(sample):
         assert bearing_angles(T[k], X[i], b[i]).max() < 1e-5
+
+
+def _perturbed(T, dt, dyaw_deg):
+    """``T`` moved by ``dt`` (m, along x) and turned by ``dyaw_deg`` about z (in its own frame)."""
+    return T @ pose(dt, 0.0, 0.0, yaw_deg=dyaw_deg)
+
+
+def test_verify_at_a_predicted_pose_recovers_the_true_one(room, extractor):
+    """A loop's continuation: a prediction 15 cm and 1 deg off is corrected to the true relative
+    pose by matching along it (no RANSAC); a prediction of another place finds nothing."""
+    cand_pose = pose(0.5, 0.3, 0.0, yaw_deg=10)
+    query_pose = pose(1.3, -0.4, 0.05, yaw_deg=115)
+    fc = extractor.extract(*room.render(cand_pose))
+    fq = extractor.extract(*room.render(query_pose, noise=0.01))
+    truth = np.linalg.inv(cand_pose) @ query_pose
+    v = verify_at_pose(fq, fc, _perturbed(truth, 0.15, 1.0))
+    assert v.ok, v.reason
+    dt, dr = _pose_error(v.candidate_T_query, truth)
+    assert dt < 0.05 and dr < 1.0, (dt, dr)
+    assert v.n_inliers >= 25 and v.covariance is not None
+    wrong = verify_at_pose(fq, fc, _perturbed(truth, 0.0, 90.0))     # a quarter turn off
+    assert not wrong.ok
+
+
+def test_a_loop_predicts_its_next_keyframe_by_odometry():
+    """``continuation``: with exact odometry and the previous loop's exact pose, the predicted
+    pose is the true relative pose of the next query to the nearest candidate; no prediction
+    without a loop at the previous keyframe, or when the near places are inside the window."""
+    from apps.loop_closure.detect import DetectConfig, continuation
+
+    # out along x (keyframes 0-9, 1 m apart), back 1 m beside the path, facing -x (10-19)
+    out = [pose(float(i), 0.0, 0.0) for i in range(10)]
+    back = [pose(float(9 - i), 1.0, 0.0, yaw_deg=180) for i in range(10)]
+    poses = np.stack(out + back)
+    stamps = np.arange(20) * 10.0
+    sessions = np.zeros(20, int)
+    cfg = DetectConfig(exclusion_s=30.0)
+    q_prev, c_prev = 14, 5                       # keyframe 14 is at x = 5: it saw keyframe 5
+    last = (q_prev, c_prev, np.linalg.inv(poses[c_prev]) @ poses[q_prev])
+    k, T = continuation(poses, stamps, sessions, last, 15, cfg)
+    assert k == 4                                # keyframe 15 is at x = 4, beside keyframe 4
+    np.testing.assert_allclose(T, np.linalg.inv(poses[4]) @ poses[15], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], [0.0, 1.0, 0.0], atol=1e-12)
+    assert continuation(poses, stamps, sessions, last, 16, cfg) is None     # no loop at 15
+    assert continuation(poses, stamps, sessions, None, 15, cfg) is None
+    far = DetectConfig(exclusion_s=200.0)       # every earlier keyframe inside the window
+    assert continuation(poses, stamps, sessions, last, 15, far) is None
 
 
 def test_verify_rejects_a_different_place(extractor):

@@ -6,7 +6,9 @@
   order until one passes it and the geometric check; that one (else the one with most PnP
   inliers) is the query's answer. Its score (for the PR sweep) is the inlier count. The
   candidates are verified ``verify_threads`` (2) at a time, on threads, and still taken in score
-  order: the same answers as one by one.
+  order: the same answers as one by one. After a loop, the next keyframe first tries the
+  place that loop predicts (``continuation``: :func:`continuation`, :func:`verify.verify_at_pose`)
+  and goes to its BoW candidates only when that fails.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
   exclusion window (other sessions are always allowed); the best one is the answer, a loop when its
   similarity passes the method's threshold and the geometric check.
@@ -32,8 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .check import CheckConfig, check_candidate, cross_session_consistent, path_length
-from .database import BowDatabase
-from .verify import VerifyConfig, verify
+from .database import BowDatabase, Candidate
+from .verify import VerifyConfig, verify, verify_at_pose
 
 
 @dataclass
@@ -55,6 +57,8 @@ class DetectConfig:
         "iris": 0.62,                # LiDAR-Iris: Hamming distance < 0.38 (the code has none)
     })
     cross_session_only: bool = False  # multi-session: query only the other sessions' keyframes
+    continuation: bool = True        # after a loop, first verify the place it predicts for the next
+                                     # keyframe (:func:`continuation`), then the BoW candidates
     check: CheckConfig = field(default_factory=CheckConfig)
     check_all: bool = True           # descriptors: check every query's best candidate (PR sweep)
 
@@ -132,21 +136,19 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         from tqdm import tqdm
 
         it = tqdm(it, desc="loops (ours)", unit="kf")
+    poses, stamps, sessions = kfset.poses(), kfset.stamps(), kfset.sessions()
+    last = None                                  # (query, match, match_T_query) of the last loop
     with _verifier_pool(cfg.verify_threads) as pool:
         for q in it:
             kf = kfs[q]
             t0 = time.perf_counter()
             words, weights = vocab.bow(kf.features.desc)
             ranked = db.ranking_scores(words, weights, kf.session, cfg.sequence)
-            cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
-                             min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k), session=kf.session,
-                             other_sessions_only=cfg.cross_session_only, scores=ranked)
-            # other sessions are never excluded; same-session ones inside the window were skipped
             best, t_check = None, 0.0
-            cands = cands[: cfg.verify_k]
-            verified = _verified(pool, cfg.verify_threads, kf.features,
-                                 [kfs[c.index].features for c in cands], vcfg)
-            for c, v in zip(cands, verified):    # in BoW score order; stop at the first success
+
+            def consider(c, v):
+                """Check a verified candidate; keep the best so far; True when it is a loop."""
+                nonlocal best, t_check
                 T, why = v.candidate_T_query, v.reason
                 passed = bool(v.ok)
                 if passed and cfg.check.enabled:
@@ -158,8 +160,27 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                 key = (passed, v.n_inliers)
                 if best is None or key > best[0]:
                     best = (key, c, v, T, why)
-                if passed:
-                    break
+                return passed
+
+            predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
+            found = False
+            if predicted is not None:
+                k, T_pred = predicted
+                v = verify_at_pose(kf.features, kfs[k].features, T_pred, vcfg)
+                v.reason = f"continues the loop {last[0]}-{last[1]}" + (f"; {v.reason}" if v.reason else "")
+                found = consider(Candidate(k, float(ranked[k])), v)
+            if not found:
+                cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
+                                 min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k),
+                                 session=kf.session, other_sessions_only=cfg.cross_session_only,
+                                 scores=ranked)
+                # other sessions are never excluded; same-session ones inside the window were skipped
+                cands = cands[: cfg.verify_k]
+                verified = _verified(pool, cfg.verify_threads, kf.features,
+                                     [kfs[c.index].features for c in cands], vcfg)
+                for c, v in zip(cands, verified):    # in BoW score order; stop at the first success
+                    if consider(c, v):
+                        break
             db.add(words, weights, kf.stamp, session=kf.session)
             times.append(1e3 * (time.perf_counter() - t0 - t_check) + kf.timings.get("orb", 0.0))
             check_times.append(1e3 * t_check)
@@ -170,10 +191,38 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             if v.ok:
                 mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
                 uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
+            last = (q, c.index, T) if passed else last
             dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
                                   v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun("ours", dets, times, check_times)
+
+
+def continuation(poses, stamps, sessions, last, q: int, cfg: DetectConfig):
+    """The place that the loop of the previous keyframe predicts for keyframe ``q``, as
+    (candidate keyframe, predicted ``candidate_T_query``), or None.
+
+    ``last`` = (q', c', ``c'_T_q'``), the last accepted loop; it predicts only when q' = q - 1 (the
+    same session). A revisit is a sequence of places (the idea of SeqSLAM and of ORB-SLAM's
+    covisibility search after a loop): the odometry carries the loop's pose one keyframe on,
+    ``c_T_q = odo_c^-1 odo_c' c'_T_q' odo_q'^-1 odo_q``, for each of c' - 2 ... c' + 2 of c''s
+    session that ``q`` may match (the exclusion window, ``cross_session_only``), and the nearest
+    of them is the candidate. The prediction is only a hypothesis: :func:`verify.verify_at_pose`
+    must find ``min_inliers`` along it and the geometric check must pass, as for any candidate."""
+    if last is None or last[0] != q - 1 or sessions[last[0]] != sessions[q] or last[2] is None:
+        return None
+    q_prev, c_prev, T_prev = last
+    allowed = set(_allowed(stamps, sessions, q, cfg.exclusion_s, cfg.cross_session_only).tolist())
+    step = np.linalg.inv(poses[q_prev]) @ poses[q]
+    best = None
+    for k in range(c_prev - 2, c_prev + 3):
+        if k not in allowed or sessions[k] != sessions[c_prev]:
+            continue
+        T = np.linalg.inv(poses[k]) @ poses[c_prev] @ T_prev @ step
+        d = float(np.linalg.norm(T[:3, 3]))
+        if best is None or d < best[0]:
+            best = (d, k, T)
+    return None if best is None else (best[1], best[2])
 
 
 @contextmanager

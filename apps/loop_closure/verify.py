@@ -677,16 +677,51 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
         if len(inl) < 4:
             return Verification(False, mt, inl, reason="refinement lost the inliers")
     if cfg.guided and len(inl) >= cfg.guided_min_seed:
-        for _ in range(cfg.guided_rounds):
-            gm = guided_matches(T, query, candidate, cfg)
-            Xg = query.points[gm.query].astype(np.float64)
-            bg = candidate.bearings[gm.candidate].astype(np.float64)
-            ig = np.flatnonzero(bearing_angles(T, Xg, bg) < cfg.inlier_angle)
-            if len(ig) < len(inl):
-                break
-            T, _, _ = refine_bearings(T, Xg[ig], bg[ig], cfg.refine_iterations)
-            mt, X, b = gm, Xg, bg
-            inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+        T, mt, X, b, inl = _guided_rounds(T, query, candidate, mt, X, b, inl, cfg)
+    return _finish(T, mt, X, b, inl, cfg)
+
+
+def verify_at_pose(query: Features, candidate: Features, T: np.ndarray,
+                   cfg: VerifyConfig | None = None) -> Verification:
+    """Verify ``candidate`` at a predicted ``candidate_T_query`` ``T``, without RANSAC: match along
+    it (:func:`guided_matches`), refine on the inliers, then as :func:`verify` after RANSAC (the
+    guided rounds, the same ``min_inliers`` and inlier ratio). Used for a loop's continuation:
+    the previous keyframe's accepted loop and the odometry predict this one's pose
+    (:func:`apps.loop_closure.detect.continuation`)."""
+    cfg = cfg or VerifyConfig()
+    T = np.asarray(T, np.float64)
+    mt = guided_matches(T, query, candidate, cfg)
+    X = query.points[mt.query].astype(np.float64)
+    b = candidate.bearings[mt.candidate].astype(np.float64)
+    inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+    if len(inl) < max(cfg.guided_min_seed, 4):
+        return Verification(False, mt, inl, reason=f"{len(inl)} matches along the predicted pose")
+    T, _, _ = refine_bearings(T, X[inl], b[inl], cfg.refine_iterations)
+    inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+    T, mt, X, b, inl = _guided_rounds(T, query, candidate, mt, X, b, inl, cfg)
+    return _finish(T, mt, X, b, inl, cfg)
+
+
+def _guided_rounds(T, query, candidate, mt, X, b, inl, cfg):
+    """``guided_rounds`` of matching along ``T`` and refining on the inliers, kept while the
+    inliers do not fall; returns (T, matches, X, b, inliers)."""
+    for _ in range(cfg.guided_rounds):
+        gm = guided_matches(T, query, candidate, cfg)
+        Xg = query.points[gm.query].astype(np.float64)
+        bg = candidate.bearings[gm.candidate].astype(np.float64)
+        ig = np.flatnonzero(bearing_angles(T, Xg, bg) < cfg.inlier_angle)
+        if len(ig) < len(inl):
+            break
+        T, _, _ = refine_bearings(T, Xg[ig], bg[ig], cfg.refine_iterations)
+        mt, X, b = gm, Xg, bg
+        inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+    return T, mt, X, b, inl
+
+
+def _finish(T, mt, X, b, inl, cfg) -> Verification:
+    """The final refinement, the covariance of the pose and the acceptance test."""
+    if len(inl) < 4:
+        return Verification(False, mt, inl, reason=f"{len(inl)} inliers of {len(mt)} matches")
     T, r, H = refine_bearings(T, X[inl], b[inl], cfg.refine_iterations)
     dof = max(2 * len(inl) - 6, 1)
     sigma2 = max(float((r ** 2).sum()) / dof, cfg.min_sigma_angle ** 2)
