@@ -63,3 +63,39 @@ def test_gate_always_holds_between_sessions():
     T0 = T_true @ _pose(4, [1.3, -0.4, 0])
     T, why = check_candidate(ks, 1, 0, T0, CheckConfig(), path_length(ks.poses()), pnp=True)
     assert T is None and "PnP and ICP disagree" in why
+
+
+def test_the_odometry_bound_skips_only_candidates_the_check_would_reject():
+    """``odometry_allows`` is the triangle inequality of test 2: every loop that passes
+    ``odometry_consistent`` and ``max_translation`` is allowed, and the bound is tight (a place
+    just beyond it fails, one just inside passes)."""
+    from scipy.spatial.transform import Rotation
+
+    from apps.loop_closure.check import odometry_allows, odometry_consistent
+
+    cfg = CheckConfig()
+    rng = np.random.default_rng(5)
+    n_pass = 0
+    for _ in range(300):
+        L = float(rng.uniform(0, 80))
+        lim = cfg.drift_t0 + cfg.drift_rate * L
+        O = np.eye(4)
+        O[:3, :3] = Rotation.from_rotvec(rng.normal(0, 1.0, 3)).as_matrix()
+        d = rng.normal(size=3)
+        O[:3, 3] = d / np.linalg.norm(d) * rng.uniform(0, cfg.max_translation + lim)
+        E = np.eye(4)
+        E[:3, :3] = Rotation.from_rotvec(np.radians(rng.uniform(0, 4)) * rng.normal(size=3) / 1.8).as_matrix()
+        E[:3, 3] = rng.normal(size=3) / np.sqrt(3) * rng.uniform(0, lim)
+        T = O @ E                                # a loop pose that the odometry says is possible
+        odo_c = _pose(rng.uniform(-180, 180), rng.normal(0, 10, 3))
+        odo_q = odo_c @ O
+        passes = (odometry_consistent(odo_c, odo_q, T, L, cfg)[0]
+                  and np.linalg.norm(T[:3, 3]) <= cfg.max_translation)
+        if passes:
+            n_pass += 1
+            assert odometry_allows(odo_c, odo_q, L, cfg)
+    assert n_pass >= 30, n_pass                  # enough loops near the bound were drawn
+    # tight: along x, 3 m + 1 m + 5 % of 20 m = 5 m
+    odo_c = _pose(30.0, [2.0, -1.0, 0.0])
+    assert odometry_allows(odo_c, odo_c @ _pose(0.0, [4.99, 0.0, 0.0]), 20.0, cfg)
+    assert not odometry_allows(odo_c, odo_c @ _pose(0.0, [5.01, 0.0, 0.0]), 20.0, cfg)

@@ -92,6 +92,16 @@ def odometry_consistent(odo_c, odo_q, cand_T_query, length: float, cfg: CheckCon
     return ok, f"odometry disagrees by {et:.2f} m / {er:.1f} deg (allowed {lim_t:.2f} m / {lim_r:.1f} deg)"
 
 
+def odometry_allows(odo_c, odo_q, length: float, cfg: CheckConfig) -> bool:
+    """Whether any loop pose between keyframes at odometry poses ``odo_c`` and ``odo_q`` of one
+    session (``length`` m of path apart) could pass test 2 and ``max_translation``: the loop
+    ``T = O E`` (``O = odo_c^-1 odo_q``, ``E`` the drift) has ``|t_O| <= |t_T| + |t_E|``, so
+    none can when ``|t_O| > max_translation + drift_t0 + drift_rate * length``. A candidate that
+    fails this needs no verification: skipping it changes no accepted loop."""
+    t = (np.linalg.inv(odo_c) @ odo_q)[:3, 3]
+    return float(np.linalg.norm(t)) <= cfg.max_translation + cfg.drift_t0 + cfg.drift_rate * length
+
+
 def check_candidate(kfset, q: int, c: int, T0: np.ndarray, cfg: CheckConfig, lengths: np.ndarray,
                     pnp: bool = False) -> tuple[np.ndarray | None, str]:
     """Tests 1 and (same session) 2 for one candidate; (refined cand_T_query or None, reason).

@@ -8,7 +8,9 @@
   candidates are verified ``verify_threads`` (2) at a time, on threads, and still taken in score
   order: the same answers as one by one. After a loop, the next keyframe first tries the
   place that loop predicts (``continuation``: :func:`continuation`, :func:`verify.verify_at_pose`)
-  and goes to its BoW candidates only when that fails.
+  and goes to its BoW candidates only when that fails. Candidates of the query's own session that
+  the geometric check could never accept (too far apart by odometry:
+  :func:`~apps.loop_closure.check.odometry_allows`) are not verified.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
   exclusion window (other sessions are always allowed); the best one is the answer, a loop when its
   similarity passes the method's threshold and the geometric check.
@@ -33,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .check import CheckConfig, check_candidate, cross_session_consistent, path_length
+from .check import CheckConfig, check_candidate, cross_session_consistent, odometry_allows, path_length
 from .database import BowDatabase, Candidate
 from .verify import VerifyConfig, verify, verify_at_pose
 
@@ -176,6 +178,10 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                                  scores=ranked)
                 # other sessions are never excluded; same-session ones inside the window were skipped
                 cands = cands[: cfg.verify_k]
+                if cfg.check.enabled:            # those the check could never accept: not verified
+                    cands = [c for c in cands if kfs[c.index].session != kf.session
+                             or odometry_allows(kfs[c.index].odom_pose, kf.odom_pose,
+                                                abs(lengths[q] - lengths[c.index]), cfg.check)]
                 verified = _verified(pool, cfg.verify_threads, kf.features,
                                      [kfs[c.index].features for c in cands], vcfg)
                 for c, v in zip(cands, verified):    # in BoW score order; stop at the first success
