@@ -49,6 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
                         help="ours: rank the bag-of-words candidates by the query's and its predecessor's "
                         "scores (apps.loop_closure.database.sequence_scores)")
+    parser.add_argument("--continuation", action=argparse.BooleanOptionalAction,
+                        default=DetectConfig().continuation,
+                        help="ours: after a loop, first verify the place it predicts for the next keyframe "
+                        "(apps.loop_closure.detect.continuation)")
     parser.add_argument("--reuse-keyframes", action="store_true",
                         help="keep each drive's keyframes (ORB features, descriptors, clouds) in --cache "
                         "and reuse them when the bag, the densifier weights and the keyframe and ORB "
@@ -234,13 +238,14 @@ def run(args) -> int:
                         k.index = i
                     g = [gts["day"], gts["night"]]
                     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=True,
-                                        sequence=args.sequence)
+                                        sequence=args.sequence, continuation=args.continuation)
                     queries = ks.sessions() == 1
                 else:
                     ks, g = kf[cond], [gts[cond]]
                     for i, k in enumerate(ks.keyframes):
                         k.index, k.session = i, 0
-                    dcfg = DetectConfig(exclusion_s=args.exclusion, sequence=args.sequence)
+                    dcfg = DetectConfig(exclusion_s=args.exclusion, sequence=args.sequence,
+                                        continuation=args.continuation)
                     queries = None
                 dcfg.check.max_translation = args.radius   # one definition of a revisit
                 results = []

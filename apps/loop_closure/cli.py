@@ -54,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
                         help="rank the BoW candidates by the query's and its predecessor's scores "
                         "(apps.loop_closure.database.sequence_scores)")
+    parser.add_argument("--continuation", action=argparse.BooleanOptionalAction,
+                        default=DetectConfig().continuation,
+                        help="after a loop, first verify the place it and the odometry predict for the "
+                        "next keyframe (apps.loop_closure.detect.continuation), then the BoW candidates")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")
     parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
@@ -119,6 +123,7 @@ def run(args) -> int:
           f"densifier: {kfset.densifier}")
     dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
                         verify_k=args.verify_k, sequence=args.sequence,
+                        continuation=args.continuation,
                         verify_threads=max(1, args.verify_threads))
     dcfg.check.max_translation = args.radius
     vcfg = VerifyConfig(min_inliers=args.min_inliers, yaw_window=float(np.radians(args.yaw_window)))
