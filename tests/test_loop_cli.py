@@ -128,7 +128,8 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     beside the bag; the second loads the same ones; other keyframe settings get their own file."""
     from apps.loop_closure.bench import cached_keyframes, keyframe_cache_path
     from apps.loop_closure.isc import ISC
-    from apps.loop_closure.keyframes import KeyframeConfig
+    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
+    from superlidar.io import read_scans
 
     d, bag = drive_bag
     kcfg = KeyframeConfig(distance=1.5, densifier="ip_basic")
@@ -144,8 +145,16 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     assert keyframe_cache_path(bag, KeyframeConfig(distance=2.0, densifier="ip_basic"), ["ours"]) != path
     assert keyframe_cache_path(bag, kcfg, ["ours", "isc"]) == path    # one file, its descriptors grow
     with_isc = cached_keyframes(bag, kcfg, ["ours", "isc"], {"isc": ISC()}, reuse=True)
-    assert "reused" not in capsys.readouterr().out and set(with_isc.methods) == {"ours", "isc"}
-    assert "isc" in with_isc.keyframes[0].descriptors and with_isc.keyframes[0].features is not None
+    assert "adding isc" in capsys.readouterr().out and set(with_isc.methods) == {"ours", "isc"}
+    # the kept keyframes, their descriptors added from the kept odometry: those of a full build
+    full = build_keyframes([list(read_scans(bag))], kcfg, methods=("ours", "isc"),
+                           baselines={"isc": ISC()}, odometry_poses=built.odometry, progress=False)
+    assert len(full.keyframes) == len(with_isc.keyframes)
+    for a, b, c in zip(with_isc.keyframes, full.keyframes, built.keyframes):
+        assert np.array_equal(a.descriptors["isc"], b.descriptors["isc"])
+        assert np.array_equal(a.features.desc, c.features.desc)
+    cached_keyframes(bag, kcfg, ["ours", "isc"], {"isc": ISC()}, reuse=True)
+    assert "keyframes reused" in capsys.readouterr().out
     cached_keyframes(bag, kcfg, ["ours"], {}, reuse=True)           # a subset: reused
     assert "keyframes reused" in capsys.readouterr().out
     assert not list(d.glob("*.tmp*"))                      # written under a temporary name, renamed
@@ -168,3 +177,34 @@ def test_candidates_verified_in_parallel_give_the_same_loops(drive_bag):
              else x.cand_T_query.tolist()) for x in r.detections] for r in runs]
     assert sum(x[2] for x in key[0]) >= 3                   # loops found, so the test has teeth
     assert key[1] == key[0] and key[2] == key[0]
+
+
+def test_a_loop_continues_along_the_revisit(drive_bag):
+    """With ``continuation`` the second lap's keyframes after its first loop try the place that
+    loop predicts: for ours and for ISC the mechanism engages, every loop it adds is a true
+    revisit (under 3 m by the drive's ground truth), and no true loop is lost."""
+    from apps.loop_closure.detect import DetectConfig, detect_descriptor, detect_ours
+    from apps.loop_closure.experiment import gt_at_keyframes
+    from apps.loop_closure.isc import ISC
+    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
+    from superlidar.io import read_scans
+    from superlidar.odometry import read_tum
+
+    d, bag = drive_bag
+    ks = build_keyframes([list(read_scans(bag))], KeyframeConfig(distance=1.5, densifier="ip_basic"),
+                         methods=("ours", "isc"), baselines={"isc": ISC()}, progress=False)
+    pos = gt_at_keyframes(ks, [read_tum(d / "room.gt.tum")])[:, :3, 3]
+    voc = Vocabulary.load(d / "voc.npz")
+
+    def true_loops(run):
+        return {(x.query, x.match) for x in run.accepted()
+                if np.linalg.norm(pos[x.query] - pos[x.match]) < 3.0}
+
+    for detect in (lambda c: detect_ours(ks, voc, c), lambda c: detect_descriptor(ks, ISC(), c)):
+        on = detect(DetectConfig(exclusion_s=8.0, verify_k=4))
+        off = detect(DetectConfig(exclusion_s=8.0, verify_k=4, continuation=False))
+        added = [x for x in on.accepted() if "continues the loop" in x.info]
+        assert len(added) >= 3, [x.info for x in on.accepted()]
+        assert all(np.linalg.norm(pos[x.query] - pos[x.match]) < 3.0 for x in added)
+        assert len(true_loops(on)) >= len(true_loops(off))
+        assert len(on.accepted()) == len(true_loops(on))          # no false loop

@@ -153,24 +153,38 @@ def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
     import pickle
 
     from superlidar.io import read_scans
-    from superlidar.io.atomic import atomic_path
 
-    from .keyframes import build_keyframes
+    from .keyframes import add_descriptors, build_keyframes
 
     path = keyframe_cache_path(bag, kcfg, methods) if reuse else None
     if path is not None and path.is_file():
         with open(path, "rb") as f:
             ks = pickle.load(f)
-        if set(methods) <= set(getattr(ks, "methods", ())):
+        have = set(getattr(ks, "methods", ()))
+        if set(methods) <= have:
             print(f"keyframes reused from {path}")
             return ks
-        methods = sorted(set(methods) | set(getattr(ks, "methods", ())))   # made again, for all
+        missing = set(methods) - have
+        if "ours" not in missing:                # only descriptors: from the kept odometry
+            print(f"keyframes reused from {path}; adding {', '.join(sorted(missing))}")
+            ks = add_descriptors(ks, [list(read_scans(bag))], {m: baselines[m] for m in missing}, kcfg)
+            _save(ks, path)
+            return ks
+        methods = sorted(set(methods) | have)    # made again, for all
     ks = build_keyframes([list(read_scans(bag))], kcfg, methods=tuple(methods), baselines=baselines)
     if path is not None:
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                pickle.dump(ks, f, protocol=pickle.HIGHEST_PROTOCOL)
+        _save(ks, path)
     return ks
+
+
+def _save(ks, path: Path) -> None:
+    import pickle
+
+    from superlidar.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            pickle.dump(ks, f, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def _methods(text):

@@ -13,7 +13,8 @@
   :func:`~apps.loop_closure.check.odometry_allows`) are not verified.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
   exclusion window (other sessions are always allowed); the best one is the answer, a loop when its
-  similarity passes the method's threshold and the geometric check.
+  similarity passes the method's threshold and the geometric check; with ``continuation``, each
+  first tries the place the previous keyframe's loop predicts, as ours does.
 
 The geometric check (:mod:`apps.loop_closure.check`) is the same for every method: ICP of the
 fused clouds from the method's relative pose (PnP for ours, the descriptor's yaw for the others,
@@ -148,7 +149,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             ranked = db.ranking_scores(words, weights, kf.session, cfg.sequence)
             best, t_check = None, 0.0
 
-            def consider(c, v):
+            def consider(c, v, note=""):
                 """Check a verified candidate; keep the best so far; True when it is a loop."""
                 nonlocal best, t_check
                 T, why = v.candidate_T_query, v.reason
@@ -161,7 +162,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                     passed = T is not None
                 key = (passed, v.n_inliers)
                 if best is None or key > best[0]:
-                    best = (key, c, v, T, why)
+                    best = (key, c, v, T, note + why)
                 return passed
 
             predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
@@ -169,8 +170,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             if predicted is not None:
                 k, T_pred = predicted
                 v = verify_at_pose(kf.features, kfs[k].features, T_pred, vcfg)
-                v.reason = f"continues the loop {last[0]}-{last[1]}" + (f"; {v.reason}" if v.reason else "")
-                found = consider(Candidate(k, float(ranked[k])), v)
+                found = consider(Candidate(k, float(ranked[k])), v, f"continues the loop {last[0]}-{last[1]}; ")
             if not found:
                 cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
                                  min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k),
@@ -263,7 +263,10 @@ def _verified(pool, group, query, candidates, vcfg):
 
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,
                       progress: bool = False) -> DetectionRun:
-    """Brute-force descriptor search (ISC / IRIS / SC), then the geometric check."""
+    """Brute-force descriptor search (ISC / IRIS / SC), then the geometric check. With
+    ``cfg.continuation``, as for ours, a query first tries the place that the previous keyframe's
+    loop predicts (:func:`continuation`): a loop when the descriptors' similarity passes the
+    method's threshold and the check, run from the predicted pose, passes."""
     from .icp import yaw_pose
 
     cfg = cfg or DetectConfig()
@@ -276,6 +279,8 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             "sc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
             "iris": 2 * np.pi / getattr(getattr(method, "config", None), "cols", 360)}[name]
     dets, times, check_times = [], [], []
+    poses = kfset.poses()
+    last = None                                  # (query, match, match_T_query) of the last loop
     it = range(len(kfs))
     if progress:
         from tqdm import tqdm
@@ -283,15 +288,30 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
         it = tqdm(it, desc=f"loops ({name})", unit="kf")
     for q in it:
         t0 = time.perf_counter()
-        prev = _allowed(stamps, sessions, q, cfg.exclusion_s, cfg.cross_session_only)
         dq = kfs[q].descriptors[name]
+        describe_ms = kfs[q].timings.get(f"describe_{name}", 0.0)
+        predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
+        if predicted is not None:                # as ours: the place the last loop predicts first
+            k, T_pred = predicted
+            s, _ = method.similarity(dq, kfs[k].descriptors[name])
+            if s > thr:
+                t1 = time.perf_counter()
+                T, info = check_candidate(kfset, q, k, T_pred, cfg.check, lengths)
+                if T is not None:
+                    times.append(1e3 * (t1 - t0) + describe_ms)
+                    check_times.append(1e3 * (time.perf_counter() - t1))
+                    dets.append(Detection(q, k, float(s), True, T, None, None,
+                                          f"continues the loop {last[0]}-{last[1]}; {info}"))
+                    last = (q, k, T)
+                    continue
+        prev = _allowed(stamps, sessions, q, cfg.exclusion_s, cfg.cross_session_only)
         best = (-np.inf, -1, 0)
         for j in prev:
             s, shift = method.similarity(dq, kfs[j].descriptors[name])
             if s > best[0]:
                 best = (s, int(j), shift)
         if best[1] < 0:
-            times.append(1e3 * (time.perf_counter() - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
+            times.append(1e3 * (time.perf_counter() - t0) + describe_ms)
             check_times.append(0.0)
             continue
         s, j, shift = best
@@ -304,9 +324,11 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
         elif not cfg.check.enabled:
             T = None                  # no 6-DoF pose without registration
         # the check counts only where the method's threshold would run it
-        times.append(1e3 * (t1 - t0) + kfs[q].timings.get(f"describe_{name}", 0.0))
+        times.append(1e3 * (t1 - t0) + describe_ms)
         check_times.append(1e3 * (time.perf_counter() - t1) if over else 0.0)
         dets.append(Detection(q, j, float(s), over and checked, T if checked else None, None, None,
                               info, checked=checked))
+        if over and checked and T is not None:
+            last = (q, j, T)
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun(name, dets, times, check_times)

@@ -180,16 +180,42 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
                 kf.timings["orb"] = 1e3 * (t3 - t2)
                 st = max(1, cfg.thumbnail_stride)
                 kf.thumbnail = to_uint8(inten, clahe=False)[::st, ::st].copy()
-            xyz = fused.xyz[::cfg.cloud_stride]
-            ints = fused.intensity[::cfg.cloud_stride]
             if cfg.icp_voxel > 0:        # the geometric check registers every method's loops
                 from .icp import voxel_downsample
 
                 kf.cloud = voxel_downsample(fused.xyz, cfg.icp_voxel).astype(np.float32)
-            for name, m in baselines.items():
-                if name in methods:
-                    t4 = time.perf_counter()
-                    kf.descriptors[name] = m.describe(xyz, ints)
-                    kf.timings[f"describe_{name}"] = 1e3 * (time.perf_counter() - t4)
+            _describe(kf, fused, cfg, {n: m for n, m in baselines.items() if n in methods})
             kfs.append(kf)
     return KeyframeSet(kfs, what, odo_all, stamps_all, tuple(sorted(methods)))
+
+
+def _describe(kf, fused, cfg: KeyframeConfig, baselines: dict) -> None:
+    """Each of ``baselines``' descriptors of the keyframe's fused cloud, timed."""
+    xyz = fused.xyz[::cfg.cloud_stride]
+    ints = fused.intensity[::cfg.cloud_stride]
+    for name, m in baselines.items():
+        t0 = time.perf_counter()
+        kf.descriptors[name] = m.describe(xyz, ints)
+        kf.timings[f"describe_{name}"] = 1e3 * (time.perf_counter() - t0)
+
+
+def add_descriptors(kfset: KeyframeSet, sessions_scans, baselines: dict,
+                    config: KeyframeConfig | None = None, progress: bool = True) -> KeyframeSet:
+    """Add ``baselines``' descriptors to keyframes made without them, from the same sweeps
+    (``sessions_scans``, as given to :func:`build_keyframes`) fused with the kept odometry: no
+    odometry, densification or ORB again. Returns ``kfset`` with its ``methods`` extended."""
+    from superlidar.accumulate import fuse_with_poses
+
+    cfg = config or KeyframeConfig()
+    cleaned = [[s for s in (s.cleaned() for s in scans) if len(s)] for scans in sessions_scans]
+    it = kfset.keyframes
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="descriptors", unit="kf")
+    for kf in it:
+        scans, poses = cleaned[kf.session], kfset.odometry[kf.session]
+        window = slice(kf.sweep - cfg.sweeps + 1, kf.sweep + 1)
+        _describe(kf, fuse_with_poses(scans[window], poses[window]), cfg, baselines)
+    kfset.methods = tuple(sorted(set(kfset.methods) | set(baselines)))
+    return kfset
