@@ -99,3 +99,35 @@ def test_the_odometry_bound_skips_only_candidates_the_check_would_reject():
     odo_c = _pose(30.0, [2.0, -1.0, 0.0])
     assert odometry_allows(odo_c, odo_c @ _pose(0.0, [4.99, 0.0, 0.0]), 20.0, cfg)
     assert not odometry_allows(odo_c, odo_c @ _pose(0.0, [5.01, 0.0, 0.0]), 20.0, cfg)
+
+
+def test_a_chain_of_continuations_gives_its_first_loop_no_support_between_sessions():
+    """Between sessions a loop needs another loop that implies the same alignment. Continuations
+    are predicted from their chain, so they agree with it by construction: a wrong first loop
+    and its continuations must not vouch for each other, while a right chain keeps its loops."""
+    from apps.loop_closure.detect import DetectConfig, Detection, finish_cross_session
+
+    W = _pose(30.0, [5.0, -2.0, 0.0])             # session 1's odometry frame in session 0's
+    world = [_pose(0.0, [float(i), 0.0, 0.0]) for i in range(20)]
+    kfs = [Keyframe(i, 0, i, float(i), world[i]) for i in range(20)]
+    kfs += [Keyframe(20 + i, 1, i, 100.0 + i, np.linalg.inv(W) @ world[i]) for i in range(20)]
+    ks = KeyframeSet(kfs, "test", [[k.odom_pose for k in kfs[:20]], [k.odom_pose for k in kfs[20:]]],
+                     [np.arange(20.0), 100.0 + np.arange(20.0)])
+    lengths = np.r_[path_length(ks.poses()[:20]), path_length(ks.poses()[20:])]
+
+    def loop(q, c, seed=None, wrong=0.0):
+        T = np.linalg.inv(kfs[c].odom_pose) @ W @ kfs[q].odom_pose     # the true relative pose
+        T = T @ _pose(0.0, [0.0, wrong, 0.0])
+        return Detection(q, c, 50.0, True, T, seed=seed)
+
+    dets = [loop(22, 2), loop(23, 3, seed=22), loop(24, 4, seed=22),    # a right chain
+            loop(26, 6),                                                # right, found by retrieval
+            loop(31, 11, wrong=2.5), loop(32, 12, seed=31, wrong=2.5),  # a wrong chain (2.5 m off)
+            loop(33, 13, seed=31, wrong=2.5)]
+    finish_cross_session(ks, dets, DetectConfig(), lengths)
+    assert [d.accepted for d in dets] == [True, True, True, True, False, False, False]
+    assert "first loop of its chain" in dets[5].info
+    # without the seeds the wrong chain's three loops would support one another
+    again = [Detection(d.query, d.match, d.score, True, d.cand_T_query) for d in dets]
+    finish_cross_session(ks, again, DetectConfig(), lengths)
+    assert all(d.accepted for d in again)

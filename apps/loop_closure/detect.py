@@ -6,15 +6,17 @@
   order until one passes it and the geometric check; that one (else the one with most PnP
   inliers) is the query's answer. Its score (for the PR sweep) is the inlier count. The
   candidates are verified ``verify_threads`` (2) at a time, on threads, and still taken in score
-  order: the same answers as one by one. After a loop, the next keyframe first tries the
-  place that loop predicts (``continuation``: :func:`continuation`, :func:`verify.verify_at_pose`)
-  and goes to its BoW candidates only when that fails. Candidates of the query's own session that
+  order: the same answers as one by one. After a loop, the next keyframe also tries the place
+  that loop predicts (``continuation``: :func:`continuation`, :func:`verify.verify_at_pose`):
+  within a session before its BoW candidates (the odometry test of the check is absolute),
+  between sessions only where they fail, and such a chain of loops between sessions stands or
+  falls with its first loop (:func:`finish_cross_session`), which retrieval found. Candidates of the query's own session that
   the geometric check could never accept (too far apart by odometry:
   :func:`~apps.loop_closure.check.odometry_allows`) are not verified.
 * ``isc`` / ``iris`` / ``sc``: brute-force similarity against every earlier keyframe outside the
   exclusion window (other sessions are always allowed); the best one is the answer, a loop when its
   similarity passes the method's threshold and the geometric check; with ``continuation``, each
-  first tries the place the previous keyframe's loop predicts, as ours does.
+  also tries the place the previous keyframe's loop predicts, as ours does.
 
 The geometric check (:mod:`apps.loop_closure.check`) is the same for every method: ICP of the
 fused clouds from the method's relative pose (PnP for ours, the descriptor's yaw for the others,
@@ -60,8 +62,9 @@ class DetectConfig:
         "iris": 0.62,                # LiDAR-Iris: Hamming distance < 0.38 (the code has none)
     })
     cross_session_only: bool = False  # multi-session: query only the other sessions' keyframes
-    continuation: bool = True        # after a loop, first verify the place it predicts for the next
-                                     # keyframe (:func:`continuation`), then the BoW candidates
+    continuation: bool = True        # after a loop, verify the place it predicts for the next keyframe
+                                     # (:func:`continuation`): within a session before the BoW
+                                     # candidates, between sessions where they fail
     check: CheckConfig = field(default_factory=CheckConfig)
     check_all: bool = True           # descriptors: check every query's best candidate (PR sweep)
 
@@ -77,6 +80,8 @@ class Detection:
     matches: tuple | None = None     # (query uv (n,2), candidate uv (n,2)) of PnP inliers
     info: str = ""
     checked: bool = True             # passed the geometric check (accepted implies checked)
+    seed: int | None = None          # a loop's continuation: the query of its chain's first loop,
+                                     # the one that retrieval found (None: found by retrieval)
 
 
 @dataclass
@@ -109,17 +114,26 @@ def _lengths(kfset) -> np.ndarray:
 
 
 def finish_cross_session(kfset, dets: list, cfg: "DetectConfig", lengths) -> None:
-    """Test 2 of the check for loops between sessions: each needs support from another loop."""
-    cand = [d for d in dets if d.checked and d.cand_T_query is not None
-            and kfset.keyframes[d.query].session != kfset.keyframes[d.match].session]
-    if not cand or not cfg.check.enabled:
+    """Test 2 of the check for loops between sessions: each loop that retrieval found needs the
+    support of another such loop; a continuation (predicted by its chain, so consistent with it
+    by construction: no independent support) keeps the verdict of its chain's first loop."""
+    kfs = kfset.keyframes
+    cross = [d for d in dets if d.checked and d.cand_T_query is not None
+             and kfs[d.query].session != kfs[d.match].session]
+    if not cross or not cfg.check.enabled:
         return
-    ok = cross_session_consistent(kfset, [(d.match, d.query, d.cand_T_query) for d in cand],
+    found = [d for d in cross if d.seed is None]
+    ok = cross_session_consistent(kfset, [(d.match, d.query, d.cand_T_query) for d in found],
                                   cfg.check, lengths)
-    for d, good in zip(cand, ok):
+    for d, good in zip(found, ok):
         if not good:
             d.checked = d.accepted = False
             d.info += "; no consistent loop between the sessions"
+    kept = {d.query for d in found if d.checked}
+    for d in cross:
+        if d.seed is not None and d.seed not in kept:
+            d.checked = d.accepted = False
+            d.info += "; the first loop of its chain has no support between the sessions"
 
 
 def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfig | None = None,
@@ -141,6 +155,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
         it = tqdm(it, desc="loops (ours)", unit="kf")
     poses, stamps, sessions = kfset.poses(), kfset.stamps(), kfset.sessions()
     last = None                                  # (query, match, match_T_query) of the last loop
+    seed_of = {}                                 # query of a continuation -> its chain's first loop
     with _verifier_pool(cfg.verify_threads) as pool:
         for q in it:
             kf = kfs[q]
@@ -166,11 +181,18 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                 return passed
 
             predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
-            found = False
-            if predicted is not None:
+
+            def continued():
+                """Verify the predicted place; True when it is a loop."""
                 k, T_pred = predicted
                 v = verify_at_pose(kf.features, kfs[k].features, T_pred, vcfg)
-                found = consider(Candidate(k, float(ranked[k])), v, f"continues the loop {last[0]}-{last[1]}; ")
+                return consider(Candidate(k, float(ranked[k])), v,
+                                f"continues the loop {last[0]}-{last[1]}; ")
+
+            # within a session the odometry test is absolute: the prediction first (cheaper);
+            # between sessions retrieval first, so that its loops support each other independently
+            between = predicted is not None and sessions[predicted[0]] != kf.session
+            found = predicted is not None and not between and continued()
             if not found:
                 cands = db.query(words, weights, kf.stamp, exclusion_s=cfg.exclusion_s,
                                  min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k),
@@ -186,7 +208,10 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                                      [kfs[c.index].features for c in cands], vcfg)
                 for c, v in zip(cands, verified):    # in BoW score order; stop at the first success
                     if consider(c, v):
+                        found = True
                         break
+            if not found and between:
+                continued()
             db.add(words, weights, kf.stamp, session=kf.session)
             times.append(1e3 * (time.perf_counter() - t0 - t_check) + kf.timings.get("orb", 0.0))
             check_times.append(1e3 * t_check)
@@ -197,9 +222,14 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             if v.ok:
                 mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
                 uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
-            last = (q, c.index, T) if passed else last
+            seed = (seed_of.get(last[0], last[0]) if passed and why.startswith("continues") else None)
+            if passed:
+                last = (q, c.index, T)
+                if seed is not None:
+                    seed_of[q] = seed
             dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
-                                  v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed))
+                                  v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed,
+                                  seed=seed))
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun("ours", dets, times, check_times)
 
@@ -264,9 +294,10 @@ def _verified(pool, group, query, candidates, vcfg):
 def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=None,
                       progress: bool = False) -> DetectionRun:
     """Brute-force descriptor search (ISC / IRIS / SC), then the geometric check. With
-    ``cfg.continuation``, as for ours, a query first tries the place that the previous keyframe's
-    loop predicts (:func:`continuation`): a loop when the descriptors' similarity passes the
-    method's threshold and the check, run from the predicted pose, passes."""
+    ``cfg.continuation``, as for ours, a query also tries the place that the previous keyframe's
+    loop predicts (:func:`continuation`; within a session first, between sessions where the
+    search fails): a loop when the descriptors' similarity passes the method's threshold and the
+    check, run from the predicted pose, passes."""
     from .icp import yaw_pose
 
     cfg = cfg or DetectConfig()
@@ -286,49 +317,63 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"loops ({name})", unit="kf")
+    seed_of = {}                                 # query of a continuation -> its chain's first loop
     for q in it:
         t0 = time.perf_counter()
         dq = kfs[q].descriptors[name]
         describe_ms = kfs[q].timings.get(f"describe_{name}", 0.0)
         predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
-        if predicted is not None:                # as ours: the place the last loop predicts first
+
+        def continued():
+            """As ours: the predicted place, a loop when its similarity passes the threshold and
+            the check passes from the predicted pose; the Detection, or None."""
             k, T_pred = predicted
             s, _ = method.similarity(dq, kfs[k].descriptors[name])
-            if s > thr:
-                t1 = time.perf_counter()
-                T, info = check_candidate(kfset, q, k, T_pred, cfg.check, lengths)
-                if T is not None:
-                    times.append(1e3 * (t1 - t0) + describe_ms)
-                    check_times.append(1e3 * (time.perf_counter() - t1))
-                    dets.append(Detection(q, k, float(s), True, T, None, None,
-                                          f"continues the loop {last[0]}-{last[1]}; {info}"))
-                    last = (q, k, T)
-                    continue
-        prev = _allowed(stamps, sessions, q, cfg.exclusion_s, cfg.cross_session_only)
-        best = (-np.inf, -1, 0)
-        for j in prev:
-            s, shift = method.similarity(dq, kfs[j].descriptors[name])
-            if s > best[0]:
-                best = (s, int(j), shift)
-        if best[1] < 0:
-            times.append(1e3 * (time.perf_counter() - t0) + describe_ms)
-            check_times.append(0.0)
-            continue
-        s, j, shift = best
-        over = bool(s > thr)
-        T, info, checked = yaw_pose(-shift * step), "", True
+            if s <= thr:
+                return None
+            T, info = check_candidate(kfset, q, k, T_pred, cfg.check, lengths)
+            if T is None:
+                return None
+            return Detection(q, k, float(s), True, T, None, None,
+                             f"continues the loop {last[0]}-{last[1]}; {info}",
+                             seed=seed_of.get(last[0], last[0]))
+
+        between = predicted is not None and sessions[predicted[0]] != sessions[q]
+        det = None
         t1 = time.perf_counter()
-        if cfg.check.enabled and (over or cfg.check_all):
-            T, info = check_candidate(kfset, q, j, T, cfg.check, lengths)
-            checked = T is not None
-        elif not cfg.check.enabled:
-            T = None                  # no 6-DoF pose without registration
-        # the check counts only where the method's threshold would run it
+        if predicted is not None and not between:       # within a session: the prediction first
+            det = continued()
+        if det is None:
+            prev = _allowed(stamps, sessions, q, cfg.exclusion_s, cfg.cross_session_only)
+            best = (-np.inf, -1, 0)
+            for j in prev:
+                s, shift = method.similarity(dq, kfs[j].descriptors[name])
+                if s > best[0]:
+                    best = (s, int(j), shift)
+            t1 = time.perf_counter()
+            if best[1] >= 0:
+                s, j, shift = best
+                over = bool(s > thr)
+                T, info, checked = yaw_pose(-shift * step), "", True
+                if cfg.check.enabled and (over or cfg.check_all):
+                    T, info = check_candidate(kfset, q, j, T, cfg.check, lengths)
+                    checked = T is not None
+                elif not cfg.check.enabled:
+                    T = None                  # no 6-DoF pose without registration
+                det = Detection(q, j, float(s), over and checked, T if checked else None, None, None,
+                                info, checked=checked)
+            if between and (det is None or not det.accepted):
+                det = continued() or det              # between sessions: where retrieval fails
+        # the check counts only where the method's threshold would run it (or the prediction's)
         times.append(1e3 * (t1 - t0) + describe_ms)
-        check_times.append(1e3 * (time.perf_counter() - t1) if over else 0.0)
-        dets.append(Detection(q, j, float(s), over and checked, T if checked else None, None, None,
-                              info, checked=checked))
-        if over and checked and T is not None:
-            last = (q, j, T)
+        counted = det is not None and (det.accepted or det.seed is not None or det.score > thr)
+        check_times.append(1e3 * (time.perf_counter() - t1) if counted else 0.0)
+        if det is None:
+            continue
+        dets.append(det)
+        if det.accepted and det.cand_T_query is not None:
+            last = (q, det.match, det.cand_T_query)
+            if det.seed is not None:
+                seed_of[q] = det.seed
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun(name, dets, times, check_times)
