@@ -60,10 +60,10 @@ class VerifyConfig:
     max_sample_angle: float = np.deg2rad(75.0)
     iterations: int = 1536           # at most; a revisit's matches can be 90 % wrong (256 before)
     hopeless_after: int = 320        # give up after this many samples (0: never) if the best pose
-    hopeless_inliers: int = 7        # has fewer inliers: half the samples of 7 than of 5 (and 222 of
-                                     # 474 PnP passes that ICP rejects spared), the same loops in the
-                                     # 18 benchmark runs, whose revisits after the first of each run
-                                     # mostly continue a loop without RANSAC (EVALUATION.md)
+    hopeless_inliers: int = 5        # has fewer inliers: a third less time, the same loops found
+                                     # (7 halves the samples again but loses 1-3 loops without the
+                                     # continuation, and saves nothing once the odometry bound
+                                     # skips the far candidates: EVALUATION.md)
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
     min_inliers: int = 25            # Shan et al.: N_p = 15; a panorama yields more: every loop
