@@ -61,6 +61,7 @@ def test_loops_cli_single_session(drive_bag, capsys):
     accepted = [ln.split(",") for ln in lines[1:] if ln.split(",")[5] == "1"]
     assert len(accepted) == ours["detected"]
     assert all(float(a[6]) < 3.0 for a in accepted)
+    assert sum(a[7] == "1" for a in accepted) == ours["continued"] >= 1   # loops that continued one
     # written TUM holds one pose per keyframe
     assert len((out / "odometry.tum").read_text().splitlines()) == s["keyframes"]
 

@@ -273,7 +273,8 @@ def run(args) -> int:
                     results.append(res)
                     curves[f"{m} ({cond})"] = res.pr_curve
                     row["pr_curve"] = np.round(res.pr_curve, 4).tolist()   # [score, P, R] rows
-                    print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} TP {row['tp']} "
+                    print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} "
+                          f"({row['continued']} continued) TP {row['tp']} "
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
                           f"(+ check {row['ms_check_per_query']:.1f}) "

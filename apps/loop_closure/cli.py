@@ -148,12 +148,12 @@ def _write(args, kfset, results, gts):
     for r in results:
         rows.append(r.row)
         write_tum(out / f"optimized_{r.method}.tum", st, r.optimized)
-        lines = ["query,match,query_stamp,match_stamp,score,accepted,gt_distance_m"]
+        lines = ["query,match,query_stamp,match_stamp,score,accepted,gt_distance_m,continued"]
         for d in r.run.detections:
             dist = (float(np.linalg.norm(r.gt[d.query, :3, 3] - r.gt[d.match, :3, 3]))
                     if r.gt is not None else float("nan"))
             lines.append(f"{d.query},{d.match},{st[d.query]:.6f},{st[d.match]:.6f},{d.score:.4f},"
-                         f"{int(d.accepted)},{dist:.3f}")
+                         f"{int(d.accepted)},{dist:.3f},{int(d.seed is not None)}")
         write_text(out / f"loops_{r.method}.csv", "\n".join(lines) + "\n")
     if gts is not None:
         write_tum(out / "ground_truth.tum", st, results[0].gt)

@@ -121,7 +121,8 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
            "ms_check_per_query": ms_check,
            "ate_odometry": None, "ate_optimized": None, "keyframes": len(kfset.keyframes),
            "geometric_check": bool(cfg.check.enabled),
-           "continuation": bool(cfg.continuation) if method == "ours" else None,
+           "continuation": bool(cfg.continuation),
+           "continued": int(sum(d.accepted and d.seed is not None for d in dets)),   # of detected
            "loops_in_graph": len(loops), "radius_m": radius, "exclusion_s": cfg.exclusion_s,
            "densifier": kfset.densifier if method == "ours" else "n/a"}
     curve = np.zeros((0, 3))
