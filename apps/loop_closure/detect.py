@@ -154,8 +154,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
 
         it = tqdm(it, desc="loops (ours)", unit="kf")
     poses, stamps, sessions = kfset.poses(), kfset.stamps(), kfset.sessions()
-    last = None                                  # (query, match, match_T_query) of the last loop
-    seed_of = {}                                 # query of a continuation -> its chain's first loop
+    last = None                                  # the last loop: (query, match, match_T_query, seed)
     with _verifier_pool(cfg.verify_threads) as pool:
         for q in it:
             kf = kfs[q]
@@ -164,8 +163,9 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             ranked = db.ranking_scores(words, weights, kf.session, cfg.sequence)
             best, t_check = None, 0.0
 
-            def consider(c, v, note=""):
-                """Check a verified candidate; keep the best so far; True when it is a loop."""
+            def consider(c, v, seed=None):
+                """Check a verified candidate (``seed``: a continuation's); keep the best so far;
+                True when it is a loop."""
                 nonlocal best, t_check
                 T, why = v.candidate_T_query, v.reason
                 passed = bool(v.ok)
@@ -177,7 +177,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                     passed = T is not None
                 key = (passed, v.n_inliers)
                 if best is None or key > best[0]:
-                    best = (key, c, v, T, note + why)
+                    best = (key, c, v, T, why if seed is None else _continues(last) + why, seed)
                 return passed
 
             predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
@@ -186,8 +186,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                 """Verify the predicted place; True when it is a loop."""
                 k, T_pred = predicted
                 v = verify_at_pose(kf.features, kfs[k].features, T_pred, vcfg)
-                return consider(Candidate(k, float(ranked[k])), v,
-                                f"continues the loop {last[0]}-{last[1]}; ")
+                return consider(Candidate(k, float(ranked[k])), v, seed=last[3])
 
             # within a session the odometry test is absolute: the prediction first (cheaper);
             # between sessions retrieval first, so that its loops support each other independently
@@ -217,16 +216,14 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             check_times.append(1e3 * t_check)
             if best is None:
                 continue
-            (passed, _), c, v, T, why = best
+            (passed, _), c, v, T, why, seed = best
             uv = None
             if v.ok:
                 mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
                 uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
-            seed = (seed_of.get(last[0], last[0]) if passed and why.startswith("continues") else None)
+            seed = seed if passed else None
             if passed:
-                last = (q, c.index, T)
-                if seed is not None:
-                    seed_of[q] = seed
+                last = (q, c.index, T, q if seed is None else seed)
             dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
                                   v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed,
                                   seed=seed))
@@ -238,7 +235,7 @@ def continuation(poses, stamps, sessions, last, q: int, cfg: DetectConfig):
     """The place that the loop of the previous keyframe predicts for keyframe ``q``, as
     (candidate keyframe, predicted ``candidate_T_query``), or None.
 
-    ``last`` = (q', c', ``c'_T_q'``), the last accepted loop; it predicts only when q' = q - 1 (the
+    ``last`` = (q', c', ``c'_T_q'``, ...), the last accepted loop; it predicts only when q' = q - 1 (the
     same session). A revisit is a sequence of places (the idea of SeqSLAM and of ORB-SLAM's
     covisibility search after a loop): the odometry carries the loop's pose one keyframe on,
     ``c_T_q = odo_c^-1 odo_c' c'_T_q' odo_q'^-1 odo_q``, for each of c' - 2 ... c' + 2 of c''s
@@ -247,7 +244,7 @@ def continuation(poses, stamps, sessions, last, q: int, cfg: DetectConfig):
     must find ``min_inliers`` along it and the geometric check must pass, as for any candidate."""
     if last is None or last[0] != q - 1 or sessions[last[0]] != sessions[q] or last[2] is None:
         return None
-    q_prev, c_prev, T_prev = last
+    q_prev, c_prev, T_prev = last[:3]
     allowed = set(_allowed(stamps, sessions, q, cfg.exclusion_s, cfg.cross_session_only).tolist())
     step = np.linalg.inv(poses[q_prev]) @ poses[q]
     best = None
@@ -259,6 +256,11 @@ def continuation(poses, stamps, sessions, last, q: int, cfg: DetectConfig):
         if best is None or d < best[0]:
             best = (d, k, T)
     return None if best is None else (best[1], best[2])
+
+
+def _continues(last) -> str:
+    """The start of a continued loop's ``info``."""
+    return f"continues the loop {last[0]}-{last[1]}; "
 
 
 @contextmanager
@@ -311,13 +313,12 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             "iris": 2 * np.pi / getattr(getattr(method, "config", None), "cols", 360)}[name]
     dets, times, check_times = [], [], []
     poses = kfset.poses()
-    last = None                                  # (query, match, match_T_query) of the last loop
+    last = None                                  # the last loop: (query, match, match_T_query, seed)
     it = range(len(kfs))
     if progress:
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"loops ({name})", unit="kf")
-    seed_of = {}                                 # query of a continuation -> its chain's first loop
     for q in it:
         t0 = time.perf_counter()
         dq = kfs[q].descriptors[name]
@@ -334,9 +335,8 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             T, info = check_candidate(kfset, q, k, T_pred, cfg.check, lengths)
             if T is None:
                 return None
-            return Detection(q, k, float(s), True, T, None, None,
-                             f"continues the loop {last[0]}-{last[1]}; {info}",
-                             seed=seed_of.get(last[0], last[0]))
+            return Detection(q, k, float(s), True, T, None, None, _continues(last) + info,
+                             seed=last[3])
 
         between = predicted is not None and sessions[predicted[0]] != sessions[q]
         det = None
@@ -366,14 +366,12 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
                 det = continued() or det              # between sessions: where retrieval fails
         # the check counts only where the method's threshold would run it (or the prediction's)
         times.append(1e3 * (t1 - t0) + describe_ms)
-        counted = det is not None and (det.accepted or det.seed is not None or det.score > thr)
+        counted = det is not None and det.score > thr    # a continued loop passed it too
         check_times.append(1e3 * (time.perf_counter() - t1) if counted else 0.0)
         if det is None:
             continue
         dets.append(det)
         if det.accepted and det.cand_T_query is not None:
-            last = (q, det.match, det.cand_T_query)
-            if det.seed is not None:
-                seed_of[q] = det.seed
+            last = (q, det.match, det.cand_T_query, q if det.seed is None else det.seed)
     finish_cross_session(kfset, dets, cfg, lengths)
     return DetectionRun(name, dets, times, check_times)

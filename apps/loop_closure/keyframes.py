@@ -146,8 +146,7 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
     baselines = baselines or {}
     kfs, odo_all, stamps_all = [], [], []
     for si, scans in enumerate(sessions_scans):
-        scans = [s.cleaned() for s in scans]
-        scans = [s for s in scans if len(s)]
+        scans = _usable(scans)
         if len(scans) < cfg.sweeps:
             raise InputError(f"session {si}: {len(scans)} usable sweeps, need at least {cfg.sweeps}")
         poses = (odometry_poses[si] if odometry_poses is not None
@@ -189,6 +188,12 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
     return KeyframeSet(kfs, what, odo_all, stamps_all, tuple(sorted(methods)))
 
 
+def _usable(scans) -> list:
+    """The sweeps keyframes are made of: cleaned, the empty ones dropped (a keyframe's ``sweep``
+    indexes this list)."""
+    return [s for s in (s.cleaned() for s in scans) if len(s)]
+
+
 def _describe(kf, fused, cfg: KeyframeConfig, baselines: dict) -> None:
     """Each of ``baselines``' descriptors of the keyframe's fused cloud, timed."""
     xyz = fused.xyz[::cfg.cloud_stride]
@@ -207,7 +212,7 @@ def add_descriptors(kfset: KeyframeSet, sessions_scans, baselines: dict,
     from superlidar.accumulate import fuse_with_poses
 
     cfg = config or KeyframeConfig()
-    cleaned = [[s for s in (s.cleaned() for s in scans) if len(s)] for scans in sessions_scans]
+    cleaned = [_usable(scans) for scans in sessions_scans]
     it = kfset.keyframes
     if progress:
         from tqdm import tqdm

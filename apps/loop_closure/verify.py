@@ -693,10 +693,7 @@ def verify_at_pose(query: Features, candidate: Features, T: np.ndarray,
     (:func:`apps.loop_closure.detect.continuation`)."""
     cfg = cfg or VerifyConfig()
     T = np.asarray(T, np.float64)
-    mt = guided_matches(T, query, candidate, cfg)
-    X = query.points[mt.query].astype(np.float64)
-    b = candidate.bearings[mt.candidate].astype(np.float64)
-    inl = np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+    mt, X, b, inl = _matched_along(T, query, candidate, cfg)
     if len(inl) < max(cfg.guided_min_seed, 4):
         return Verification(False, mt, inl, reason=f"{len(inl)} matches along the predicted pose")
     T, _, _ = refine_bearings(T, X[inl], b[inl], cfg.refine_iterations)
@@ -705,14 +702,20 @@ def verify_at_pose(query: Features, candidate: Features, T: np.ndarray,
     return _finish(T, mt, X, b, inl, cfg)
 
 
+def _matched_along(T, query, candidate, cfg):
+    """:func:`guided_matches` along ``T``, their query points and candidate bearings, and the
+    inliers at ``T``."""
+    mt = guided_matches(T, query, candidate, cfg)
+    X = query.points[mt.query].astype(np.float64)
+    b = candidate.bearings[mt.candidate].astype(np.float64)
+    return mt, X, b, np.flatnonzero(bearing_angles(T, X, b) < cfg.inlier_angle)
+
+
 def _guided_rounds(T, query, candidate, mt, X, b, inl, cfg):
     """``guided_rounds`` of matching along ``T`` and refining on the inliers, kept while the
     inliers do not fall; returns (T, matches, X, b, inliers)."""
     for _ in range(cfg.guided_rounds):
-        gm = guided_matches(T, query, candidate, cfg)
-        Xg = query.points[gm.query].astype(np.float64)
-        bg = candidate.bearings[gm.candidate].astype(np.float64)
-        ig = np.flatnonzero(bearing_angles(T, Xg, bg) < cfg.inlier_angle)
+        gm, Xg, bg, ig = _matched_along(T, query, candidate, cfg)
         if len(ig) < len(inl):
             break
         T, _, _ = refine_bearings(T, Xg[ig], bg[ig], cfg.refine_iterations)
