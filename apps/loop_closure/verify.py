@@ -61,7 +61,7 @@ class VerifyConfig:
     iterations: int = 1536           # at most; a revisit's matches can be 90 % wrong (256 before)
     hopeless_after: int = 320        # give up after this many samples (0: never) if the best pose
     hopeless_inliers: int = 5        # has fewer inliers: a third less time, the same loops found
-                                     # (7 halves the samples again but loses 1-3 loops without the
+                                     # (7 halves the samples again but loses 1-2 loops a run without the
                                      # continuation, and saves nothing once the odometry bound
                                      # skips the far candidates: EVALUATION.md)
     confidence: float = 0.999
