@@ -38,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
+    p.add_argument("--conf", type=float, default=None,
+                   help="the lane model's confidence threshold (default: the one stored with its weights)")
     p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
                    help="the lane model's input (default: what it was fine-tuned on)")
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
@@ -151,7 +153,7 @@ def run_split(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        refine=not args.no_refine, visibility=not args.no_visibility)
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
@@ -196,7 +198,7 @@ def run(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        refine=not args.no_refine, visibility=not args.no_visibility)
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:

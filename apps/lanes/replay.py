@@ -91,6 +91,8 @@ class LanePipeline:
 
         from apps.lanes.model import load_checkpoint
 
+        if conf is not None and not 0.0 < conf < 1.0:
+            raise InputError(f"--conf must be between 0 and 1 (a lane's softmax score), got {conf}")
         path = Path(weights) if weights else WEIGHTS
         if not path.is_file():
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
