@@ -121,7 +121,11 @@ def _report(out: Path, timings: dict, merged: bool) -> str:
                   "| accuracy | FDR | FNR | frames | replay Hz |", "|---|---|---|---|---|",
                   f"| {lanes.get('accuracy', float('nan')):.3f} | {lanes.get('fdr', float('nan')):.3f} | "
                   f"{lanes.get('fnr', float('nan')):.3f} | {lanes.get('frames', '')} | "
-                  f"{lanes.get('replay_hz', float('nan')):.1f} |", ""]
+                  f"{lanes.get('replay_hz', float('nan')):.1f} |", "",
+                  "One curved two-lane street at night, among the hardest roads for the shipped lane "
+                  "model; its scores over many streets (the lane test split, and fresh drives by day, "
+                  "at night, curved and multi-lane): EVALUATION.md, Lanes, or `superlidar bench "
+                  "lanes`.", ""]
     loops = _read_json(out / "loops" / "summary.json")
     if loops and isinstance(loops, dict) and loops.get("runs"):
         lines += ["## Loop closure", "", "| method | revisits | detected | TP | FP | precision | "
