@@ -90,6 +90,17 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
             assert torch.equal(started["state_dict"][k], v), k
 
 
+def test_train_without_a_terminal_prints_one_line_per_val_check(tmp_path, capsys):
+    make_dataset(tmp_path / "ds")
+    assert main(["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "run"),
+                 "--backbone", "resnet18", "--batch", "2", "--pretrain-share", "0",
+                 "--finetune-source", "reflectance", "--val-every", "1", "--threads", "1",
+                 "--topk-anchors", "200", "--precision", "fp32", "--steps", "2"]) == 0
+    checks = [l for l in capsys.readouterr().out.splitlines() if l.startswith("step ")]
+    assert [l.split()[1] for l in checks] == ["1", "2"]          # steps 1 and 2, one line each
+    assert all("F1" in l and "loss" in l for l in checks)
+
+
 def test_bad_input_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "train", "lanes", "--data",
                         str(tmp_path / "nothing"), "--out", str(tmp_path / "r")],

@@ -315,6 +315,10 @@ def run(args) -> int:
                         s = score_lanes(predict(core, vin, bf16=bf16), vrec, core.cfg.img_w)
                         log.append({"step": step, "stage": name, "val_accuracy": s.accuracy,
                                     "val_fdr": s.fdr, "val_fnr": s.fnr, "val_f1": s.f1})
+                        if bar.disable and progress:  # no terminal (a log file): one line per check
+                            print(f"step {step} ({name}, {stage_elapsed / 60:.1f} min): loss "
+                                  f"{parts['loss']:.3f}, val accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} "
+                                  f"FNR {s.fnr:.4f} F1 {s.f1:.4f}", flush=True)
                         if _combined(s) > best_score:
                             best_score = _combined(s)
                             save("best.pt", val=s.as_dict())
