@@ -17,8 +17,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -34,35 +32,27 @@ def main(argv=None) -> int:
     import torch
 
     from apps.lanes import data as D
-    from apps.lanes.model import DEPTH_SCALE
-    from apps.lanes.refine import RefineConfig, refine_lanes
+    from apps.lanes.bench import split_paints
+    from apps.lanes.refine import RefineConfig
     from apps.lanes.replay import LanePipeline
-    from apps.lanes.train import raw_outputs, score_lanes
-    from apps.lanes.visible import mark_visible
+    from apps.lanes.train import score_lanes
     from superlidar.precision import use_bf16
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, None, None, bf16=use_bf16(args.precision))
-    model = pipe.model
     inputs, _, recs = D.load_split(args.data, args.split, pipe.source, pipe.densifier)
-    paints = [np.clip(np.nan_to_num(np.asarray(x[0], np.float32)), 0.0, 1.0) for x in
-              D.load_split(args.data, args.split, "densified", pipe.densifier)[0]]
+    paints = split_paints(pipe, args.data, args.split, len(inputs))
     t = time.perf_counter()
-    outs = raw_outputs(model, inputs, batch=1, bf16=pipe.bf16)
+    outs = [pipe.network(x) for x in inputs]
     print(f"{len(inputs)} views of the {args.split} split, network {time.perf_counter() - t:.0f} s "
           f"({pipe.path.name}, {pipe.source})", flush=True)
 
-    cfg, base = model.cfg, RefineConfig()
+    cfg, base, shipped_conf = pipe.model.cfg, RefineConfig(), pipe.conf
 
-    def score(conf=None, nms=None, refine: RefineConfig | None = base, visibility=True):
-        dets = []
-        for o, x, paint in zip(outs, inputs, paints):
-            lanes = model.decode(o, conf_threshold=conf, nms_thres=nms)[0]
-            if refine is not None:
-                lanes = refine_lanes(paint, lanes, refine)
-            if visibility:
-                lanes = mark_visible(lanes, np.asarray(x[1], np.float32) * DEPTH_SCALE, pipe.rig)
-            dets.append(lanes)
+    def score(conf=shipped_conf, nms=None, refine_cfg=base, visibility=True):
+        pipe.conf, pipe.refine, pipe.visibility = conf, refine_cfg is not None, visibility
+        dets = [pipe.after_network(o, x, paint, nms, refine_cfg)
+                for o, x, paint in zip(outs, inputs, paints)]
         return score_lanes(dets, recs, cfg.img_w)
 
     rows = [(f"as shipped: confidence {cfg.conf_threshold}, NMS {cfg.nms_thres:g} px at 640, "
@@ -70,9 +60,9 @@ def main(argv=None) -> int:
     rows += [(f"confidence {c}", dict(conf=c)) for c in (0.2, 0.25, 0.35, 0.4, 0.5)
              if abs(c - cfg.conf_threshold) > 1e-9]
     rows += [(f"NMS {n} px", dict(nms=n)) for n in (30, 60, 80)]
-    rows += [(f"ridge rows needed {f:.0%}", dict(refine=replace(base, min_fraction=f))) for f in (0.2, 0.3, 0.5)]
-    rows += [("ridge fit of degree 1", dict(refine=replace(base, degree=1))),
-             ("no refinement", dict(refine=None)), ("no visibility step", dict(visibility=False))]
+    rows += [(f"ridge rows needed {f:.0%}", dict(refine_cfg=replace(base, min_fraction=f))) for f in (0.2, 0.3, 0.5)]
+    rows += [("ridge fit of degree 1", dict(refine_cfg=replace(base, degree=1))),
+             ("no refinement", dict(refine_cfg=None)), ("no visibility step", dict(visibility=False))]
     print(f"{'variant':<72} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'F1':>7}")
     for name, kw in rows:
         s = score(**kw)

@@ -140,6 +140,17 @@ def write_split_figures(out: Path, split: str, inputs, dets, recs, samples, n: i
     return written
 
 
+def split_paints(pipe, root, split: str, n: int) -> list:
+    """Per view of a dataset split, the image the refinement looks for paint in: the
+    compensated view L3 where the model sees L2, as the replay has it (None: the model's own
+    input)."""
+    from apps.lanes import data as D
+
+    if pipe.refine and pipe.source == "densified-l2":
+        return [x[0] for x in D.load_split(root, split, "densified", pipe.densifier)[0]]
+    return [None] * n
+
+
 def run_split(args) -> int:
     """TuSimple scores of the lane model on a dataset split, per condition / road / lane count;
     ``fps`` is the lane model's at batch 1 on these views."""
@@ -157,9 +168,7 @@ def run_split(args) -> int:
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
-    paints = [None] * len(inputs)       # the refinement's image: L3, as the replay has it
-    if pipe.refine and source == "densified-l2":
-        paints = [x[0] for x in D.load_split(args.data, args.split, "densified", pipe.densifier)[0]]
+    paints = split_paints(pipe, args.data, args.split, len(inputs))
     by_id = {s["id"]: s for s in man["samples"]}
     samples = [by_id[r["raw_file"]] for r in recs]
     dets, times = [], []

@@ -135,25 +135,37 @@ class LanePipeline:
         points get a ``visible`` mask: where the view's depth shows the road
         (``apps/lanes/visible.py``; the TuSimple output leaves the hidden rows absent), on
         densified views only."""
+        t = time.perf_counter()
+        lanes = self.after_network(self.network(x), x, paint)
+        return lanes, 1000 * (time.perf_counter() - t)
+
+    def network(self, x: np.ndarray) -> dict:
+        """The lane model's raw outputs for one encoded (2, H, W) input (batch of one)."""
         import torch
 
-        t = time.perf_counter()
         xt = torch.from_numpy(np.asarray(x, np.float32))[None].contiguous(memory_format=torch.channels_last)
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            out = self.model(xt)
-        lanes = self.model.decode(out, conf_threshold=self.conf)[0]
+            return self.model(xt)
+
+    def after_network(self, out: dict, x: np.ndarray, paint: np.ndarray | None = None,
+                      nms: float | None = None, refine_cfg=None) -> list:
+        """The lanes of :meth:`network`'s outputs for input ``x``: decoded (``self.conf``,
+        ``nms`` px at 640 wide, None: the model's), refined and marked visible as
+        :meth:`detect_encoded` says (``refine_cfg``: a :class:`apps.lanes.refine.RefineConfig`,
+        None: its defaults)."""
+        lanes = self.model.decode(out, conf_threshold=self.conf, nms_thres=nms)[0]
         if self.refine:
             from apps.lanes.refine import refine_lanes
 
             img = x[0] if paint is None else np.clip(np.nan_to_num(paint), 0.0, 1.0)
-            lanes = refine_lanes(np.asarray(img, np.float32), lanes)
+            lanes = refine_lanes(np.asarray(img, np.float32), lanes, refine_cfg)
         if self.visibility and self.densifier is not None:   # a sparse view has no road to fit
             from apps.lanes.model import DEPTH_SCALE
             from apps.lanes.visible import mark_visible
 
             # the depth channel as the model saw it (clipped at DEPTH_SCALE, 40 m)
             lanes = mark_visible(lanes, np.asarray(x[1], np.float32) * DEPTH_SCALE, self.rig)
-        return lanes, 1000 * (time.perf_counter() - t)
+        return lanes
 
     def process(self, fused) -> FrameLanes:
         ms = {}
