@@ -117,3 +117,30 @@ def test_tiny_model_overfits_a_few_images():
     assert before.accuracy < 0.3 and before.fnr > 0.7
     assert parts["loss"] < first / 10
     assert after.accuracy > 0.9 and after.fdr < 0.2 and after.fnr < 0.2
+
+
+def test_weight_average_is_the_exponential_moving_average():
+    from apps.lanes.train import WeightAverage
+
+    net = torch.nn.Sequential(torch.nn.Linear(2, 1), torch.nn.BatchNorm1d(1))
+    with torch.no_grad():
+        net[0].weight.fill_(1.0)
+    avg = WeightAverage(net, decay=0.75)
+    for w in (3.0, -1.0):                       # two "steps" that set the weight
+        with torch.no_grad():
+            net[0].weight.fill_(w)
+        net[1].num_batches_tracked += 5
+        avg.update(net)
+    # by hand: a1 = 0.75 * 1 + 0.25 * 3 = 1.5; a2 = 0.75 * 1.5 + 0.25 * (-1) = 0.875
+    assert torch.allclose(avg.model[0].weight, torch.full((1, 2), 0.875))
+    assert int(avg.model[1].num_batches_tracked) == 10          # integer buffers are copied
+    assert net[0].weight.requires_grad and not avg.model[0].weight.requires_grad
+
+
+def test_learning_rate_warm_up_then_cosine():
+    from apps.lanes.train import learning_rate
+
+    assert learning_rate(1e-3, 0.0, 0, 4) == pytest.approx(2.5e-4)       # first of 4 warm-up steps
+    assert learning_rate(1e-3, 0.0, 3, 4) == pytest.approx(1e-3)
+    assert learning_rate(1e-3, 0.5, 10, 4) == pytest.approx(5e-4)        # cosine half way
+    assert learning_rate(1e-3, 0.5, 0, 0) == pytest.approx(5e-4)         # no warm-up

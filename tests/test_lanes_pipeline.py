@@ -88,6 +88,23 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     for k, v in best["state_dict"].items():
         if "running_" not in k and "num_batches" not in k:
             assert torch.equal(started["state_dict"][k], v), k
+    # --ema (with a warm-up) at lr 0: the averaged weights are the initial ones, and the averaged
+    # batch-norm statistics 0.9 * the initial + 0.1 * those after the one step; best.pt holds them
+    ema_run = tmp_path / "ema"
+    assert main(base[:5] + [str(ema_run)] + base[6:] + [
+        "--init", str(run / "best.pt"), "--pretrain-share", "0", "--steps", "1", "--lr", "0",
+        "--ema", "0.9", "--warmup", "3"]) == 0
+    raw = torch.load(ema_run / "last.pt", weights_only=False)
+    avg = torch.load(ema_run / "best.pt", weights_only=False)["state_dict"]
+    assert raw["ema_state_dict"].keys() == avg.keys()
+    n_stats = 0
+    for k, v in best["state_dict"].items():
+        if "running_" in k:
+            assert torch.allclose(avg[k], 0.9 * v + 0.1 * raw["state_dict"][k], atol=1e-6), k
+            n_stats += not torch.allclose(v, raw["state_dict"][k])
+        elif "num_batches" not in k:
+            assert torch.equal(avg[k], v), k
+    assert n_stats > 0                          # the statistics did move, so the check bites
 
 
 def test_train_without_a_terminal_prints_one_line_per_val_check(tmp_path, capsys):

@@ -4,8 +4,9 @@ Stage 1 ("pretrain") learns on the dataset's accumulated dense views (``--pretra
 default ``dense``), the analogue of the paper's TuSimple pretraining; stage 2 ("finetune") on what
 the deployed system sees: the 5-sweep fused views densified by the shipped densifier
 (``--finetune-source densified``), the paper's "fine-tuned on our dataset". Adam, cosine learning
-rate over each stage's share of ``--steps`` (or, without it, of ``--minutes``), LaneATT
-augmentation (affine + flip). The anchors
+rate over each stage's share of ``--steps`` (or, without it, of ``--minutes``) after an optional
+linear warm-up (``--warmup``), LaneATT augmentation (affine + flip); with ``--ema`` the weights
+validated and kept are an exponential moving average of the trained ones. The anchors
 kept (``--topk-anchors``) are the ones most often matched by the training lanes. Every
 ``--val-every`` steps the model is scored on the val split with the TuSimple metric; at the end the
 confidence threshold is tuned on val. Writes ``RUN/last.pt`` (resumable with ``--resume``),
@@ -44,6 +45,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="views densifier weights for the densified source (default: shipped)")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (LaneATT's)")
+    p.add_argument("--warmup", type=int, default=0, metavar="STEPS",
+                   help="raise the learning rate linearly over the first STEPS steps of each stage "
+                        "(a fresh Adam's first updates are about --lr for every weight)")
+    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                   help="validate and keep an exponential moving average of the weights and "
+                        "batch-norm statistics (e.g. 0.998; 0 = off): best.pt holds the average")
     p.add_argument("--topk-anchors", type=int, default=1000)
     p.add_argument("--steps", type=int, default=None, help="stop after this many steps in all")
     p.add_argument("--val-every", type=int, default=150, help="steps between val scores")
@@ -78,6 +85,40 @@ def train_step(model, optimizer, inputs, targets, bf16: bool | None = None, core
     optimizer.step()
     parts["loss"] = float(loss.detach())
     return parts
+
+
+class WeightAverage:
+    """Exponential moving average (Polyak averaging) of a model: after each step every
+    floating-point parameter and buffer ``a <- decay * a + (1 - decay) * w``; integer buffers
+    (counters, anchor indices) are copied. ``model`` is a copy to validate and save."""
+
+    def __init__(self, model, decay: float):
+        import copy
+
+        if not 0.0 < decay < 1.0:
+            raise InputError(f"--ema must be in (0, 1), got {decay}")
+        self.decay = decay
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    def update(self, model) -> None:
+        import torch
+
+        with torch.no_grad():
+            pairs = zip(self.model.state_dict().values(), model.state_dict().values(), strict=True)
+            for avg, w in pairs:
+                if avg.is_floating_point():
+                    avg.lerp_(w.detach(), 1.0 - self.decay)
+                else:
+                    avg.copy_(w)
+
+
+def learning_rate(base: float, frac: float, stage_step: int, warmup: int) -> float:
+    """Cosine from ``base`` to 0 over the stage (``frac`` of it done), times a linear warm-up
+    over its first ``warmup`` steps (``stage_step`` steps done before this one)."""
+    lr = base * 0.5 * (1 + math.cos(math.pi * frac))
+    return lr * min(1.0, (stage_step + 1) / warmup) if warmup > 0 else lr
 
 
 def predict(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = None, conf_threshold=None):
@@ -182,6 +223,10 @@ def run(args) -> int:
         raise InputError("--minutes must be > 0")
     if not 0 <= args.pretrain_share < 1:
         raise InputError("--pretrain-share must be in [0, 1)")
+    if args.warmup < 0:
+        raise InputError("--warmup must be >= 0")
+    if args.ema and not 0 < args.ema < 1:
+        raise InputError(f"--ema must be in (0, 1), got {args.ema}")
     world, rank = _ddp()
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed + rank)
@@ -236,6 +281,10 @@ def run(args) -> int:
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(core)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    ema = WeightAverage(core, args.ema) if args.ema and rank == 0 else None
+    if ema is not None and state is not None and "ema_state_dict" in state:
+        ema.model.load_state_dict(state["ema_state_dict"])
+    scored = ema.model if ema is not None else core     # what is validated and kept as best.pt
     log, stage_i, stage_elapsed, stage_step, step, best_score = [], 0, 0.0, 0, 0, -1.0
     if state is not None:
         opt.load_state_dict(state["optimizer"])
@@ -259,8 +308,10 @@ def run(args) -> int:
             val_cache[source] = (inputs, recs)
         return val_cache[source]
 
-    def save(name, **extra):
-        save_checkpoint(out / name, core, optimizer=opt.state_dict(), stage=stage_i,
+    def save(name, model=None, **extra):
+        if ema is not None and model is None:
+            extra["ema_state_dict"] = ema.model.state_dict()
+        save_checkpoint(out / name, core if model is None else model, optimizer=opt.state_dict(), stage=stage_i,
                         stage_elapsed=stage_elapsed, stage_step=stage_step, step=step, log=log, best_score=best_score,
                         stage_names=[s[0] for s in stages], sources=[s[1] for s in stages],
                         projection=man.get("projection"), data=str(args.data), init=init, **extra)
@@ -295,8 +346,10 @@ def run(args) -> int:
                 frac = (stage_step / max_steps if max_steps else
                         min(1.0, (time.perf_counter() - t_stage0) / budget))
                 for grp in opt.param_groups:
-                    grp["lr"] = args.lr * 0.5 * (1 + math.cos(math.pi * frac))
+                    grp["lr"] = learning_rate(args.lr, frac, stage_step, args.warmup)
                 parts = train_step(model, opt, x, y, bf16=bf16, core=core)
+                if ema is not None:
+                    ema.update(core)
                 step += 1
                 stage_step += 1
                 stage_elapsed = time.perf_counter() - t_stage0
@@ -312,7 +365,7 @@ def run(args) -> int:
                     bar.set_postfix(stage=name, loss=f"{parts['loss']:.3f}", pos=f"{parts['positives']:.0f}")
                     if (step % args.val_every == 0 or over) and stage_i == len(stages) - 1:
                         vin, vrec = val_data(stages[-1][1])
-                        s = score_lanes(predict(core, vin, bf16=bf16), vrec, core.cfg.img_w)
+                        s = score_lanes(predict(scored, vin, bf16=bf16), vrec, core.cfg.img_w)
                         log.append({"step": step, "stage": name, "val_accuracy": s.accuracy,
                                     "val_fdr": s.fdr, "val_fnr": s.fnr, "val_f1": s.f1})
                         if bar.disable and progress:  # no terminal (a log file): one line per check
@@ -321,7 +374,7 @@ def run(args) -> int:
                                   f"FNR {s.fnr:.4f} F1 {s.f1:.4f}", flush=True)
                         if _combined(s) > best_score:
                             best_score = _combined(s)
-                            save("best.pt", val=s.as_dict())
+                            save("best.pt", model=scored, val=s.as_dict(), ema=args.ema)
                     if step % args.val_every == 0 or over:
                         save("last.pt")
                         _plot(log, out / "curve.png")
@@ -342,7 +395,7 @@ def run(args) -> int:
     if rank == 0:
         best_path = out / "best.pt"
         if not best_path.exists():
-            save("best.pt")
+            save("best.pt", model=scored, ema=args.ema)
         best, ck = load_checkpoint(best_path)
         vin, vrec = val_data(stages[-1][1])
         conf, s = tune_confidence(best, vin, vrec, bf16=bf16)
