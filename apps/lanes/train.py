@@ -432,7 +432,7 @@ def ship_weights(src, dst, notes: str = "", half: bool = True) -> None:
         raise InputError(f"{src} is not a lane-model checkpoint")
     log = ck.get("log", [])
     keep = {k: ck[k] for k in ("arch", "config", "state_dict", "projection", "sources", "stage_names",
-                               "step", "val", "val_tuned", "data", "init") if k in ck}
+                               "step", "val", "val_tuned", "data", "init", "ema") if k in ck}
     if half:
         keep["state_dict"] = {k: (v.half() if v.is_floating_point() else v)
                               for k, v in keep["state_dict"].items()}
@@ -447,6 +447,8 @@ def ship_weights(src, dst, notes: str = "", half: bool = True) -> None:
              f"- trained: {ck.get('step', '?')} steps, stages {ck.get('stage_names')} on sources "
              f"{ck.get('sources')}, dataset `{ck.get('data')}`"
              + (f", started from `{ck['init']}` (`--init`)" if ck.get("init") else ""),
+             *([f"- weights: the exponential moving average of the trained ones (`--ema {ck['ema']}`)"]
+               if ck.get("ema") else []),
              f"- training time: {training_seconds(log) / 60:.1f} min of optimisation steps "
              f"(val scoring included, data loading not)",
              f"- val (TuSimple metric, 480 px): accuracy {v.get('accuracy', float('nan')):.4f}, "
