@@ -118,6 +118,16 @@ def test_train_without_a_terminal_prints_one_line_per_val_check(tmp_path, capsys
     assert all("F1" in l and "loss" in l for l in checks)
 
 
+def test_bad_training_options_exit_2_and_write_nothing(tmp_path, capsys):
+    make_dataset(tmp_path / "ds")
+    base = ["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "run")]
+    for bad in (["--ema", "1.5"], ["--ema", "-0.1"], ["--warmup", "-1"]):
+        assert main(base + bad) == 2, bad
+        err = capsys.readouterr().err
+        assert bad[0] in err and err.strip().count("\n") == 0
+    assert not (tmp_path / "run").exists()
+
+
 def test_bad_input_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "train", "lanes", "--data",
                         str(tmp_path / "nothing"), "--out", str(tmp_path / "r")],

@@ -50,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(a fresh Adam's first updates are about --lr for every weight)")
     p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
                    help="validate and keep an exponential moving average of the weights and "
-                        "batch-norm statistics (e.g. 0.998; 0 = off): best.pt holds the average")
+                        "batch-norm statistics (0 = off): best.pt holds the average; the shipped "
+                        "weights' last fine-tune used 0.998 with --warmup 100")
     p.add_argument("--topk-anchors", type=int, default=1000)
     p.add_argument("--steps", type=int, default=None, help="stop after this many steps in all")
     p.add_argument("--val-every", type=int, default=150, help="steps between val scores")
@@ -96,7 +97,7 @@ class WeightAverage:
         import copy
 
         if not 0.0 < decay < 1.0:
-            raise InputError(f"--ema must be in (0, 1), got {decay}")
+            raise ValueError(f"decay must be in (0, 1), got {decay}")
         self.decay = decay
         self.model = copy.deepcopy(model).eval()
         for p in self.model.parameters():
