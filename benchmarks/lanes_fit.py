@@ -48,9 +48,11 @@ def main(argv=None) -> int:
 
     from apps.lanes import data as D
     from apps.lanes.model import load_checkpoint, match_anchors
+    from torch.optim.swa_utils import update_bn
+
+    from apps.lanes.replay import WEIGHTS
     from apps.lanes.train import predict, score_lanes
     from superlidar.errors import InputError
-    from apps.lanes.replay import WEIGHTS
 
     torch.set_num_threads(max(1, args.threads))
     weights = Path(args.weights) if args.weights else WEIGHTS
@@ -70,10 +72,10 @@ def main(argv=None) -> int:
                 f"F1 {s.f1:.3f}")
 
     print("\n1. fit (the same number of evenly spaced views of each split)")
-    val_idx = evenly(len(split_data["val"][0]), args.views)
-    for split in ("train", "val"):
-        idx = evenly(len(split_data[split][0]), args.views)
-        print(f"   {split:5s} {len(idx)} views: {score(model, split, idx)}", flush=True)
+    idx = {split: evenly(len(split_data[split][0]), args.views) for split in split_data}
+    stored = {split: score(model, split, idx[split]) for split in split_data}
+    for split in split_data:
+        print(f"   {split:5s} {len(idx[split])} views: {stored[split]}", flush=True)
 
     print("\n2. anchor coverage (lanes with at least one positive anchor)")
     t_pos, t_neg = cfg.t_pos * cfg.px_scale, cfg.t_neg * cfg.px_scale
@@ -99,26 +101,19 @@ def main(argv=None) -> int:
               f"median {np.median(per_lane):.0f} positive anchors a lane", flush=True)
 
     print(f"\n3. batch-norm statistics re-estimated over {args.bn_views} train views")
-    print(f"   stored statistics, val: {score(model, 'val', val_idx)}")
+    print(f"   stored statistics, val: {stored['val']}")
     tin, tlanes, _ = split_data["train"]
-    pick = np.random.default_rng(0).permutation(len(tin))[:args.bn_views]
+    pick = np.random.default_rng(0).permutation(len(tin))[:args.bn_views].tolist()
     for augment in (False, True):
         m = copy.deepcopy(model)
-        bns = [b for b in m.modules() if isinstance(b, torch.nn.modules.batchnorm._BatchNorm)]
-        for b in bns:
-            b.reset_running_stats()
-            b.momentum = None                   # a cumulative average over all batches
-        m.eval()
-        for b in bns:
-            b.train()
         ds = D.LaneDataset(tin, tlanes, augment_data=augment, seed=7)
+        loader = torch.utils.data.DataLoader(torch.utils.data.Subset(ds, pick), batch_size=8)
         t0 = time.perf_counter()
         with torch.no_grad():
-            for i in range(0, len(pick), 8):
-                m(torch.stack([ds[j][0] for j in pick[i:i + 8]]))
+            update_bn(loader, m)                # a cumulative average over all the batches
         how = "with" if augment else "without"
         print(f"   re-estimated {how} augmentation ({time.perf_counter() - t0:.0f} s), val: "
-              f"{score(m, 'val', val_idx)}", flush=True)
+              f"{score(m, 'val', idx['val'])}", flush=True)
     return 0
 
 
