@@ -56,17 +56,21 @@ def main(argv=None) -> int:
         return score_lanes(dets, recs, cfg.img_w)
 
     rows = [(f"as shipped: confidence {cfg.conf_threshold}, NMS {cfg.nms_thres:g} px at 640, "
-             f"window {base.half} px, {base.min_fraction:.0%} ridge rows", {})]
+             f"window {base.half} px, contrast {base.min_contrast:g}, {base.min_fraction:.0%} ridge rows, "
+             f"offset degree {base.degree}", {})]
     rows += [(f"confidence {c}", dict(conf=c)) for c in (0.2, 0.25, 0.35, 0.4, 0.5)
              if abs(c - cfg.conf_threshold) > 1e-9]
     rows += [(f"NMS {n} px", dict(nms=n)) for n in (30, 60, 80)]
-    rows += [(f"ridge rows needed {f:.0%}", dict(refine_cfg=replace(base, min_fraction=f))) for f in (0.2, 0.3, 0.5)]
-    rows += [("ridge fit of degree 1", dict(refine_cfg=replace(base, degree=1))),
-             ("no refinement", dict(refine_cfg=None)), ("no visibility step", dict(visibility=False))]
-    print(f"{'variant':<72} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'F1':>7}")
+    rows += [(f"refinement window {h} px", dict(refine_cfg=replace(base, half=h))) for h in (8, 16, 32)]
+    rows += [(f"ridge contrast {c:g}", dict(refine_cfg=replace(base, min_contrast=c))) for c in (0.02, 0.05)]
+    rows += [(f"ridge rows needed {f:.0%}", dict(refine_cfg=replace(base, min_fraction=f))) for f in (0.3, 0.5)]
+    rows += [(f"offset fit of degree {d}", dict(refine_cfg=replace(base, degree=d))) for d in (0, 2)
+             if d != base.degree]
+    rows += [("no refinement", dict(refine_cfg=None)), ("no visibility step", dict(visibility=False))]
+    print(f"{'variant':<96} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'F1':>7}")
     for name, kw in rows:
         s = score(**kw)
-        print(f"{name:<72} {100 * s.accuracy:8.2f}% {100 * s.fdr:6.2f}% {100 * s.fnr:6.2f}% "
+        print(f"{name:<96} {100 * s.accuracy:8.2f}% {100 * s.fdr:6.2f}% {100 * s.fnr:6.2f}% "
               f"{s.f1:7.4f}", flush=True)
     return 0
 

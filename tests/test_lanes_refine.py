@@ -54,3 +54,31 @@ def test_every_lane_of_a_frame_keeps_its_other_fields():
     assert out[0]["score"] == 0.9 and out[0]["xs"] is lanes[0]["xs"]
     assert np.abs(out[0]["points"][:, 0] - 150.0).max() < 0.5
     assert refine_lanes(img, []) == []
+
+
+def test_the_edge_of_a_kerb_does_not_pull_a_lane_off_the_paint():
+    """A lane drawn between a bright kerb (a wide surface) and the paint 14 px away goes to the
+    paint: the kerb's edge is as bright as the kerb beside it, so it is no ridge (the far edge
+    line of the demo's street, where the model's lane lay between the two)."""
+    img = _road(lambda y: 200.0)
+    img[:, :180] = 0.45                                                   # the kerb, 20+ px wide
+    ys = np.arange(100, 240, 4.0)
+    drawn = np.stack([186.0 + 0 * ys, ys], 1)
+    out = refine_lane(img, drawn)
+    assert np.abs(out[:, 0] - 200.0).max() < 0.5
+    # where only the kerb is in reach, the lane stays as drawn rather than moving onto its edge
+    img[:, 190:] = 0.1
+    assert np.array_equal(refine_lane(img, drawn), drawn)
+
+
+def test_a_shifted_and_turned_lane_keeps_its_shape_on_the_paint():
+    """The fitted correction is a shift and a turn of the drawn lane (degree 1): a drawn curve
+    4 px off and turned by 0.05 px a row lands on the painted curve, and a thin bright post
+    15 px away on a fifth of the rows (an outlier of the ridge points) does not bend it."""
+    paint = lambda y: 200.0 + 0.3 * (y - 120) + 3e-4 * (y - 120) ** 2
+    img = _road(paint)
+    img[200:240, 225:227] = 0.6                                           # a post on 40 rows
+    ys = np.arange(40, 240, 2.0)
+    drawn = np.stack([paint(ys) + 4.0 + 0.05 * (ys - 120), ys], 1)
+    out = refine_lane(img, drawn)
+    assert np.abs(out[:, 0] - paint(ys)).max() < 0.5
