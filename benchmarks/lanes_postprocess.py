@@ -55,12 +55,12 @@ def main(argv=None) -> int:
                 for o, x, paint in zip(outs, inputs, paints)]
         return score_lanes(dets, recs, cfg.img_w)
 
-    rows = [(f"as shipped: confidence {cfg.conf_threshold}, NMS {cfg.nms_thres:g} px at 640, "
+    rows = [(f"as shipped: confidence {cfg.conf_threshold}, NMS {pipe.nms:g} px at 640, "
              f"window {base.half} px, contrast {base.min_contrast:g}, {base.min_fraction:.0%} ridge rows, "
              f"offset degree {base.degree}", {})]
     rows += [(f"confidence {c}", dict(conf=c)) for c in (0.2, 0.25, 0.35, 0.4, 0.5)
              if abs(c - cfg.conf_threshold) > 1e-9]
-    rows += [(f"NMS {n} px", dict(nms=n)) for n in (30, 60, 80)]
+    rows += [(f"NMS {n} px", dict(nms=n)) for n in (45, 50, 60, 70)]
     rows += [(f"refinement window {h} px", dict(refine_cfg=replace(base, half=h))) for h in (8, 16, 32)]
     rows += [(f"ridge contrast {c:g}", dict(refine_cfg=replace(base, min_contrast=c))) for c in (0.02, 0.05)]
     rows += [(f"ridge rows needed {f:.0%}", dict(refine_cfg=replace(base, min_fraction=f))) for f in (0.3, 0.5)]

@@ -142,6 +142,9 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "bench", "lanes", "--data",
                         str(tmp_path / "nothing"), "--conf", "1.5"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--conf" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "superlidar.cli", "bench", "lanes", "--data",
+                        str(tmp_path / "nothing"), "--nms", "0"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--nms" in r.stderr
 
 
 def test_replay_a_simulated_street_bag(tmp_path):

@@ -17,6 +17,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
+from apps.lanes.replay import add_nms_argument
 from superlidar.errors import InputError
 from superlidar.precision import add_precision_argument, use_bf16
 
@@ -40,6 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
     p.add_argument("--conf", type=float, default=None,
                    help="the lane model's confidence threshold (default: the one stored with its weights)")
+    add_nms_argument(p)
     p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
                    help="the lane model's input (default: what it was fine-tuned on)")
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
@@ -164,7 +166,8 @@ def run_split(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility)
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
+                        nms=args.nms)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
@@ -207,7 +210,8 @@ def run(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility)
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
+                        nms=args.nms)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:

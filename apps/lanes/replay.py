@@ -46,6 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
+    add_nms_argument(p)
     p.add_argument("--previews", type=int, default=0,
                    help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
     p.add_argument("--no-refine", action="store_true",
@@ -59,6 +60,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
                    help="read, register and fuse the sweeps in the main thread, one frame at a time")
+
+
+PIPELINE_NMS = 55.0
+"""The NMS threshold of the replay and the benchmark (lane distance in px at 640 wide; the
+trainer's validation keeps the model's own, ``LaneATTConfig.nms_thres``). After the refinement
+has moved lanes onto the paint, two detections of one line agree more closely, and a wider
+suppression pays: on the validation split F1 0.803 at 45 px, 0.818 at 55, 0.816 at 60 (the
+train split: 0.830 / 0.839 / 0.835; EVALUATION.md, Lanes)."""
+
+
+def add_nms_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--nms", type=float, default=PIPELINE_NMS,
+                   help="non-maximum suppression threshold: mean lane distance in px at 640 wide")
 
 
 # -- the per-frame pipeline ------------------------------------------------------------------
@@ -86,13 +100,16 @@ class LanePipeline:
     """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
 
     def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool | None = None,
-                 conf: float | None = None, refine: bool = True, visibility: bool = True):
+                 conf: float | None = None, refine: bool = True, visibility: bool = True,
+                 nms: float = PIPELINE_NMS):
         import torch
 
         from apps.lanes.model import load_checkpoint
 
         if conf is not None and not 0.0 < conf < 1.0:
             raise InputError(f"--conf must be between 0 and 1 (a lane's softmax score), got {conf}")
+        if not nms > 0:
+            raise InputError(f"--nms must be a positive distance in pixels, got {nms}")
         path = Path(weights) if weights else WEIGHTS
         if not path.is_file():
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
@@ -109,6 +126,7 @@ class LanePipeline:
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
         self.bf16 = bf16_or_auto(bf16)   # None: where the CPU multiplies bf16 natively
         self.source, self.conf, self.refine, self.visibility = source, conf, refine, visibility
+        self.nms = float(nms)
         self.densifier = None
         if source.startswith("densified"):
             from apps.lanes.data import load_densifier
@@ -150,10 +168,11 @@ class LanePipeline:
     def after_network(self, out: dict, x: np.ndarray, paint: np.ndarray | None = None,
                       nms: float | None = None, refine_cfg=None) -> list:
         """The lanes of :meth:`network`'s outputs for input ``x``: decoded (``self.conf``,
-        ``nms`` px at 640 wide, None: the model's), refined and marked visible as
+        ``nms`` px at 640 wide, None: ``self.nms``), refined and marked visible as
         :meth:`detect_encoded` says (``refine_cfg``: a :class:`apps.lanes.refine.RefineConfig`,
         None: its defaults)."""
-        lanes = self.model.decode(out, conf_threshold=self.conf, nms_thres=nms)[0]
+        lanes = self.model.decode(out, conf_threshold=self.conf,
+                                  nms_thres=self.nms if nms is None else nms)[0]
         if self.refine:
             from apps.lanes.refine import refine_lanes
 
@@ -419,7 +438,8 @@ def run(args) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility)
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
+                        nms=args.nms)
     out = Path(args.out)
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
