@@ -395,8 +395,10 @@ def main() -> int:  # `python -m densifier.train` (what torchrun launches)
 
     from superlidar.errors import InputError as _IE
 
+    from superlidar.cli import HelpFormatter
+
     p = argparse.ArgumentParser(prog="python -m densifier.train", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=HelpFormatter)
     add_arguments(p)
     try:
         return run(p.parse_args())

@@ -63,6 +63,17 @@ def _find_command(argv: list[str]) -> tuple[str, list[str]]:
     raise InputError(f"unknown command '{argv[0]}'; run 'superlidar --help' for the list")
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` with each option's default appended once: not where the help text already
+    names it, and not for flags (False) or options without one (None)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text.lower() or action.default in (None, False, argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not sys.stderr.isatty():
@@ -77,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         module = importlib.import_module(module_name)
         parser = argparse.ArgumentParser(
             prog=f"superlidar {name}", description=(module.__doc__ or help_).strip().split("\n\n")[0],
-            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+            formatter_class=HelpFormatter)
         module.add_arguments(parser)
         args = parser.parse_args(rest)
         code = module.run(args)

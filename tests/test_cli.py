@@ -15,7 +15,11 @@ def test_every_command_has_help(name, capsys):
     assert exc.value.code == 0
     text = capsys.readouterr().out
     assert text.startswith(f"usage: superlidar {name}")
-    assert "default" in text or name == "demo"
+    assert "default" in text or name in ("demo", "info")     # these have no option with a default
+    # a default is named once per option: never "(default: None)" nor twice for one option
+    assert "(default: None)" not in text and "(default: False)" not in text
+    for block in text.split("\n  -")[1:]:
+        assert block.count("(default:") <= 1, block
 
 
 def test_top_level_help_lists_every_command(capsys):
