@@ -186,18 +186,11 @@ class LanePipeline:
             lanes = mark_visible(lanes, np.asarray(x[1], np.float32) * DEPTH_SCALE, self.rig)
         return lanes
 
-    def project(self, fused):
-        """The fused cloud's front view (the sparse input of the densifier)."""
-        return self.rig.project_view(fused.xyz, fused.intensity, "front")
-
-    def process(self, fused, proj=None) -> FrameLanes:
-        """Lanes of one fused cloud; ``proj``: its :meth:`project` made already (the replay makes
-        it on the prefetch thread, beside the networks of the frame before)."""
+    def process(self, fused) -> FrameLanes:
         ms = {}
-        if proj is None:
-            t = time.perf_counter()
-            proj = self.project(fused)
-            ms["project"] = 1000 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        proj = self.rig.project_view(fused.xyz, fused.intensity, "front")
+        ms["project"] = 1000 * (time.perf_counter() - t)
         inten, depth, paint = proj.intensity, proj.depth, None
         if self.densifier is not None:
             t = time.perf_counter()
@@ -340,8 +333,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
                prefetch: bool = True) -> ReplayResult:
     """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
     write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
-    read, registered, fused and projected to the front view on a second thread while the networks
-    run (the same frames)."""
+    read, registered and fused on a second thread while the networks run (the same frames)."""
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
@@ -365,19 +357,16 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
     stream = fused_frames(scans, frames, "odometry")
-    if prefetch:   # the front view is projected on that thread too
-        stream = prefetched((i, scan, fused, T, pipeline.project(fused) if k % stride == 0 else None)
-                            for k, (i, scan, fused, T) in enumerate(stream))
-    else:
-        stream = ((i, scan, fused, T, None) for i, scan, fused, T in stream)
-    for k, (i, scan, fused, T, proj) in enumerate(stream):
+    if prefetch:
+        stream = prefetched(stream)
+    for k, (i, scan, fused, T) in enumerate(stream):
         poses.append(T)
         if k % stride:
             t_prev = time.perf_counter()
             continue
         ms = {"waiting for the next fused sweep" if prefetch else "read+odometry+fuse":
               1000 * (time.perf_counter() - t_prev)}
-        fr = pipeline.process(fused, proj)
+        fr = pipeline.process(fused)
         ms.update(fr.ms)
         name = f"frame_{i:06d}"
         gt = None
