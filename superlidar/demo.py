@@ -77,7 +77,7 @@ def run(args) -> int:
     loop_s = 45.0 if args.quick else args.loop_seconds
     timings = {}
 
-    street = out / "street"
+    street = out / f"street_{street_s:g}s"   # by its length: a quick run's bag is not the full one's
     if not street.exists():
         timings["simulate street"] = _stage("simulate a night street drive", [
             "simulate", "--scene", STREET, "--kind", "car", "--night", "--seed", "7",
@@ -102,7 +102,7 @@ def run(args) -> int:
 
     rrd = out / "demo.rrd"
     merged = _merge_recordings([out / "densify.rrd", out / "lanes.rrd", out / "loops.rrd"], rrd)
-    report = _report(out, timings, merged)
+    report = _report(out, street, timings, merged)
     write_text(out / "report.md", report)
     print("\n" + report)
     print(f"report:    {out / 'report.md'}")
@@ -111,9 +111,9 @@ def run(args) -> int:
     return 0
 
 
-def _report(out: Path, timings: dict, merged: bool) -> str:
+def _report(out: Path, street: Path, timings: dict, merged: bool) -> str:
     lines = ["# SuperLiDAR demo", "",
-             f"Simulated drives: `{out / 'street'}` (night street, {STREET}) and the garden loop "
+             f"Simulated drives: `{street}` (night street, {STREET}) and the garden loop "
              "bag in this folder; both are real ROS2 MCAP bags (Livox CustomMsg + IMU).", ""]
     lanes = _read_json(out / "lanes" / "metrics.json")
     if lanes:
