@@ -14,7 +14,6 @@ L3 against the true reflectance. Rows per condition (day, night).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -31,38 +30,38 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     import evaluation.metrics as M
+    from apps.lanes.data import read_manifest
     from densifier.baselines import ip_basic
+    from superlidar.errors import InputError
 
     root = Path(args.data)
     try:
-        man = json.loads((root / "manifest.json").read_text())
-    except (OSError, ValueError) as exc:
-        print(f"views_on_lane_drives: error: cannot read {root / 'manifest.json'}: {exc}", file=sys.stderr)
-        return 2
-    samples = [s for s in man.get("samples", []) if s.get("split") == args.split]
-    if not samples:
-        print(f"views_on_lane_drives: error: no samples in split {args.split!r}", file=sys.stderr)
-        return 2
-    scores: dict = {}
-    for s in samples:
-        try:
-            z = np.load(root / s["path"])
-            gt, valid = z["dense_intensity"], z["dense_depth"] > 0
-            sparse, depth = z["fused_5_intensity"], z["fused_5_depth"]
-            l2, l3, refl = z["densified_raw_intensity"], z["densified_intensity"], z["reflectance"]
-        except (OSError, KeyError, ValueError) as exc:
-            print(f"views_on_lane_drives: error: {s['path']}: {exc}", file=sys.stderr)
-            return 2
-        if not valid.any():
-            continue
-        filled = ip_basic(sparse, depth, wrap=False, mode="fast")[0]
-        for group in ("all", s.get("condition", "?")):
-            g = scores.setdefault(group, {"sparse": [], "ip_fast": [], "ours": [], "ours_l3_refl": []})
-            g["sparse"].append(M.score(np.asarray(sparse, np.float32), gt, valid))
-            g["ip_fast"].append(M.score(np.asarray(filled, np.float32), gt, valid))
-            g["ours"].append(M.score(np.asarray(l2, np.float32), gt, valid))
+        samples = [s for s in read_manifest(root).get("samples", []) if s.get("split") == args.split]
+        if not samples:
+            raise InputError(f"no samples in split {args.split!r}")
+        scores: dict = {}
+        for s in samples:
+            try:
+                z = np.load(root / s["path"])
+                gt, valid = z["dense_intensity"], z["dense_depth"] > 0
+                sparse, depth = z["fused_5_intensity"], z["fused_5_depth"]
+                l2, l3, refl = z["densified_raw_intensity"], z["densified_intensity"], z["reflectance"]
+            except (OSError, KeyError, ValueError) as exc:
+                raise InputError(f"{s['path']}: {exc}") from None
+            if not valid.any():
+                continue
+            filled = ip_basic(sparse, depth, wrap=False, mode="fast")[0]
+            view = {"sparse": M.score(np.asarray(sparse, np.float32), gt, valid),
+                    "ip_fast": M.score(np.asarray(filled, np.float32), gt, valid),
+                    "ours": M.score(np.asarray(l2, np.float32), gt, valid)}
             if (refl > 0).any():
-                g["ours_l3_refl"].append(M.score(np.asarray(l3, np.float32), refl, refl > 0))
+                view["ours_l3_refl"] = M.score(np.asarray(l3, np.float32), refl, refl > 0)
+            for group in ("all", s.get("condition", "?")):   # each view scored once, in both rows
+                for key, sc in view.items():
+                    scores.setdefault(group, {}).setdefault(key, []).append(sc)
+    except InputError as exc:
+        print(f"views_on_lane_drives: error: {exc}", file=sys.stderr)
+        return 2
     speeds = [float(s["speed"]) for s in samples if "speed" in s]
     print(f"{args.split} split of {root}: {len(samples)} front views, "
           f"{min(speeds):.2f}-{max(speeds):.2f} m/s" if speeds else "")
@@ -72,8 +71,6 @@ def main(argv=None) -> int:
     out = {"data": str(root), "split": args.split, "rows": []}
     for group, g in scores.items():
         for key, vals in g.items():
-            if not vals:
-                continue
             m = M.mean_scores(vals)["masked"]
             print(f"{group:<6} {names[key]:<34} {m['psnr']:7.2f} {m['ssim']:6.3f} {m['rmse']:7.4f} "
                   f"{m['mae']:7.4f} {len(vals):5d}")

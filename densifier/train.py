@@ -393,9 +393,8 @@ def run(args) -> int:
 def main() -> int:  # `python -m densifier.train` (what torchrun launches)
     import sys
 
-    from superlidar.errors import InputError as _IE
-
     from superlidar.cli import HelpFormatter
+    from superlidar.errors import InputError as _IE
 
     p = argparse.ArgumentParser(prog="python -m densifier.train", description=__doc__.split("\n\n")[0],
                                 formatter_class=HelpFormatter)

@@ -32,7 +32,7 @@ def _dataset(root: Path) -> None:
                  fused_5_intensity=sparse, fused_5_depth=depth, densified_raw_intensity=l2,
                  densified_intensity=l2, reflectance=np.full((H, W), 0.5, np.float32))
         samples.append({"id": f"v{k}", "split": "test", "path": path, "condition": cond, "speed": 2.0})
-    (root / "manifest.json").write_text(json.dumps({"samples": samples}))
+    (root / "manifest.json").write_text(json.dumps({"format": "superlidar-dataset/1", "samples": samples}))
 
 
 def test_masked_psnr_of_the_stored_views_per_condition(tmp_path):
