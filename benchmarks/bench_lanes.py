@@ -1,4 +1,6 @@
-"""Speed of the lane model on this CPU: ResNet-34 and ResNet-18 at 240x480, fp32 and bf16 autocast.
+"""Speed of the lane model on this CPU: ResNet-34 and ResNet-18 at 240x480, fp32, bf16 autocast and
+the int8 backbone (``apps/lanes/quantize.py``; calibrated here on 8 synthetic lane images: the
+observers' ranges set the scales, not the speed).
 
 BatchNorm folded into the convolutions (as the replay runs it). Batch 1, like LaneATT's speed script (warm-up, then timed iterations), network + decoding + NMS
 (with the confidence threshold at 0 so NMS sees every anchor: the worst case) and with the
@@ -21,13 +23,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def time_model(backbone: str, bf16: bool, iters: int, warmup: int, x, conf) -> dict:
+def time_model(backbone: str, precision: str, iters: int, warmup: int, x, conf) -> dict:
     import torch
 
-    from apps.lanes.model import build_model
+    from apps.lanes.model import build_model, encode_input
+    from apps.lanes.quantize import calibrate, quantize_model
+    from apps.lanes.synthetic import draw_lane_image
 
     torch.manual_seed(0)
     m = build_model(backbone).fuse_for_inference().to(memory_format=torch.channels_last)
+    if precision == "int8":
+        rng = np.random.default_rng(1)
+        views = [encode_input(*draw_lane_image(rng, 240, 480)[:2]) for _ in range(8)]
+        quantize_model(m, calibrate(m, views))
+    bf16 = precision == "bf16"
     xs = x.contiguous(memory_format=torch.channels_last)
 
     def once(decode=True):
@@ -51,7 +60,7 @@ def time_model(backbone: str, bf16: bool, iters: int, warmup: int, x, conf) -> d
         once(decode=False)
         net.append(time.perf_counter() - t0)
     med = float(np.median(t))
-    return {"backbone": backbone, "precision": "bf16" if bf16 else "fp32",
+    return {"backbone": backbone, "precision": precision,
             "conf_threshold": conf, "median_ms": round(1000 * med, 2),
             "network_ms": round(1000 * float(np.median(net)), 2), "fps": round(1.0 / med, 2),
             "cpu_ms_per_frame": round(1000 * cpu, 2)}
@@ -79,8 +88,8 @@ def main(argv=None) -> int:
     x = torch.from_numpy(encode_input(inten, depth))[None]
     rows = []
     for backbone in ("resnet34", "resnet18"):
-        for bf16 in (False, True):
-            r = time_model(backbone, bf16, args.iters, args.warmup, x, conf=0.0)
+        for precision in ("fp32", "int8", "bf16"):
+            r = time_model(backbone, precision, args.iters, args.warmup, x, conf=0.0)
             rows.append(r)
             print(f"{r['backbone']:<9} {r['precision']}: {r['median_ms']:7.1f} ms/frame "
                   f"(network {r['network_ms']:.1f} ms, CPU {r['cpu_ms_per_frame']:.0f} ms) = {r['fps']:.1f} FPS "

@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", required=True, help="lane dataset (superlidar dataset lanes)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")
-    p.add_argument("--precision", default="fp32", choices=("auto", "bf16", "fp32"))
+    p.add_argument("--precision", default="fp32", choices=("auto", "bf16", "fp32", "int8"))
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
 
@@ -36,10 +36,9 @@ def main(argv=None) -> int:
     from apps.lanes.refine import RefineConfig
     from apps.lanes.replay import LanePipeline
     from apps.lanes.train import score_lanes
-    from superlidar.precision import use_bf16
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, None, None, bf16=use_bf16(args.precision))
+    pipe = LanePipeline(args.weights, None, None, precision=args.precision)
     inputs, _, recs = D.load_split(args.data, args.split, pipe.source, pipe.densifier)
     paints = split_paints(pipe, args.data, args.split, len(inputs))
     t = time.perf_counter()

@@ -8,6 +8,9 @@ AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python benchmarks
 --threads 2 --iters 10``).
 ``superlidar densify``, ``lanes``, ``bench lanes`` and ``train densifier|lanes`` take
 ``--precision auto|bf16|fp32`` (:func:`add_precision_argument`); everything else runs ``auto``.
+The lane commands also take ``int8``: the lane model's backbone quantized with a calibration
+shipped beside its weights (``apps/lanes/quantize.py``), which their ``auto`` picks on a CPU
+without native bf16.
 """
 
 from __future__ import annotations
@@ -17,8 +20,15 @@ from superlidar.errors import InputError
 PRECISIONS = ("auto", "bf16", "fp32")
 
 
-def add_precision_argument(parser) -> None:
-    """The ``--precision`` option of a command that runs a network."""
+def add_precision_argument(parser, int8: bool = False) -> None:
+    """The ``--precision`` option of a command that runs a network (``int8``: the lane
+    commands, whose model has an int8 backbone)."""
+    if int8:
+        parser.add_argument("--precision", choices=PRECISIONS + ("int8",), default="auto",
+                            help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, "
+                                 "AVX512-BF16), else the int8 backbone where the weights have a "
+                                 "calibration beside them (<weights stem>.int8.pt), else fp32")
+        return
     parser.add_argument("--precision", choices=PRECISIONS, default="auto",
                         help="auto: bf16 autocast where the device multiplies bf16 natively (AMX, "
                              "AVX512-BF16, a recent GPU), else fp32 (emulated bf16 is several times "

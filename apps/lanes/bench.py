@@ -19,7 +19,7 @@ from pathlib import Path
 
 from apps.lanes.replay import add_nms_argument
 from superlidar.errors import InputError
-from superlidar.precision import add_precision_argument, use_bf16
+from superlidar.precision import add_precision_argument
 
 SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
     "day": (1, "day"),
@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figures", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
-    add_precision_argument(p)
+    add_precision_argument(p, int8=True)
     p.add_argument("--no-refine", action="store_true",
                    help="score the lanes as the model drew them, without apps/lanes/refine.py")
     p.add_argument("--no-visibility", action="store_true",
@@ -165,7 +165,7 @@ def run_split(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
+    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
                         nms=args.nms)
     model, source, path = pipe.model, pipe.source, pipe.path
@@ -209,7 +209,7 @@ def run(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
+    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
                         nms=args.nms)
     runs = []

@@ -166,14 +166,25 @@ class LaneATT(nn.Module):
         local = local.reshape(B, C, self.n_anchors, self.fmap_h) * self.cut_valid.to(f.dtype)
         local = local.permute(0, 2, 1, 3).reshape(B, self.n_anchors, C * self.fmap_h)
         att = torch.softmax(self.attention(local), dim=-1)             # (B, N, N-1)
-        glob = torch.bmm(_insert_zero_diagonal(att), local)
         with torch.autocast(x.device.type, enabled=False):   # heads in fp32: x offsets in pixels
-            feat = torch.cat([glob, local], dim=-1).float()
-            logits = self.cls_layer(feat)
-            reg = self.reg_layer(feat)
+            heads = self._heads(_insert_zero_diagonal(att).float(), local.float())
+        logits, reg = heads[..., :2], heads[..., 2:]
         start = self.anchor_start + reg[..., 0]
         return {"logits": logits.float(), "start": start.float(), "length": reg[..., 1].float(),
                 "xs": (self.anchor_xs + reg[..., 2:]).float()}
+
+    def _heads(self, att: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+        """Classification and regression outputs (B, N, 2 + 2 + S) of the anchors' features.
+
+        LaneATT feeds ``[att @ local, local]`` to the linear heads. They are linear, so they
+        commute with the attention's weighted sum: ``W_g (att @ local) = att @ (local W_g^T)``,
+        and the (N x N) product runs on the heads' 76 outputs instead of the C * Hf = 512
+        features (a sixth of the work; the same numbers up to rounding)."""
+        w = torch.cat([self.cls_layer.weight, self.reg_layer.weight])   # (76, 2 * feat)
+        b = torch.cat([self.cls_layer.bias, self.reg_layer.bias])
+        feat = local.shape[-1]
+        w_glob, w_local = w[:, :feat], w[:, feat:]
+        return torch.bmm(att, local @ w_glob.T) + torch.nn.functional.linear(local, w_local, b)
 
     # -- decoding --------------------------------------------------------------------------
     @torch.no_grad()

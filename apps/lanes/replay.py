@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import add_precision_argument, bf16_or_auto, use_bf16
+from superlidar.precision import PRECISIONS, add_precision_argument, bf16_supported
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
 LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
@@ -56,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep every detected point in the TuSimple output (default: the points where "
                         "the view's depth shows something nearer than the road are left out, "
                         "apps/lanes/visible.py)")
-    add_precision_argument(p)
+    add_precision_argument(p, int8=True)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
                    help="read, register and fuse the sweeps in the main thread, one frame at a time")
@@ -99,7 +99,7 @@ class FrameLanes:
 class LanePipeline:
     """Front view of a fused scan -> (densifier) -> lane model -> lanes."""
 
-    def __init__(self, weights=None, densifier=None, source: str | None = None, bf16: bool | None = None,
+    def __init__(self, weights=None, densifier=None, source: str | None = None, precision: str = "auto",
                  conf: float | None = None, refine: bool = True, visibility: bool = True,
                  nms: float = PIPELINE_NMS):
         import torch
@@ -117,6 +117,7 @@ class LanePipeline:
         self.path = path
         self.model, ck = load_checkpoint(path)
         self.model.fuse_for_inference().to(memory_format=torch.channels_last)
+        self.precision = self._set_precision(precision)
         self.rig = rig_from_projection(ck.get("projection"))
         if (self.rig.height, self.rig.width) != (self.model.cfg.img_h, self.model.cfg.img_w):
             raise InputError(f"{path}: model input {self.model.cfg.img_h}x{self.model.cfg.img_w} "
@@ -124,7 +125,6 @@ class LanePipeline:
         if source is None:  # what the model was fine-tuned on, where the replay can make it
             trained = (ck.get("sources") or ["densified"])[-1]
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
-        self.bf16 = bf16_or_auto(bf16)   # None: where the CPU multiplies bf16 natively
         self.source, self.conf, self.refine, self.visibility = source, conf, refine, visibility
         self.nms = float(nms)
         self.densifier = None
@@ -133,6 +133,30 @@ class LanePipeline:
 
             self.densifier = densifier if densifier is not None and not isinstance(densifier, (str, Path)) \
                 else load_densifier(densifier)
+
+    def _set_precision(self, precision: str) -> str:
+        """``precision`` (auto, bf16, fp32, int8) resolved, the backbone quantized for int8."""
+        from apps.lanes.quantize import calibration_path, load_calibration, quantize_model
+
+        if precision not in PRECISIONS + ("int8",):
+            raise InputError(f"precision {precision!r}: choose {', '.join(PRECISIONS + ('int8',))}")
+        if precision == "auto" and bf16_supported("cpu"):
+            return "bf16"
+        if precision in ("auto", "int8"):
+            observers = load_calibration(self.path)
+            if observers is not None:
+                quantize_model(self.model, observers)
+                return "int8"
+            if precision == "int8":
+                raise InputError(f"no int8 calibration for {self.path.name} (looked for "
+                                 f"{calibration_path(self.path)}); make one with `superlidar "
+                                 f"quantize lanes --data DIR --weights {self.path}`")
+            return "fp32"
+        return precision
+
+    @property
+    def bf16(self) -> bool:
+        return self.precision == "bf16"
 
     def detect(self, intensity: np.ndarray, depth: np.ndarray, paint: np.ndarray | None = None
                ) -> tuple[list, float]:
@@ -437,7 +461,7 @@ def run(args) -> int:
     from superlidar.io.atomic import atomic_path, write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, bf16=use_bf16(args.precision),
+    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
                         nms=args.nms)
     out = Path(args.out)
@@ -453,7 +477,7 @@ def run(args) -> int:
         summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
                    "replay_hz": round(res.hz, 3), "lane_model_fps": round(res.lane_fps, 2),
                    "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
-                   "source": pipe.source, "bf16": pipe.bf16}
+                   "source": pipe.source, "precision": pipe.precision}
         write_json(tmp / "replay.json", summary)
         if res.scores is not None:
             write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,
