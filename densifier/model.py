@@ -93,14 +93,21 @@ class Conv(nn.Module):
         super().__init__()
         self.p = dilation * (k // 2)
         self.circular = circular
-        # W padded outside the convolution in both cases: oneDNN's bf16 channels-last kernels
-        # were ~10x slower with the padding inside (measured on 4 x 240 x 480 views)
+        # W padded outside the convolution under bf16 autocast: oneDNN's bf16 channels-last
+        # kernels were ~10x slower with the padding inside (measured on 4 x 240 x 480 views)
         self.conv = nn.Conv2d(cin, cout, k, dilation=dilation, padding=(self.p, 0))
 
     def forward(self, x):
         if not self.p:
             return self.conv(x)
-        return self.conv(wrap_w(x, self.p) if self.circular else F.pad(x, (self.p, self.p, 0, 0)))
+        if self.circular:
+            return self.conv(wrap_w(x, self.p))
+        if torch.is_autocast_enabled(x.device.type):
+            return self.conv(F.pad(x, (self.p, self.p, 0, 0)))
+        # fp32: zeros padded inside the convolution, no padded copy of the input: the views
+        # model 140 -> 112 ms a 240 x 480 view on 2 threads of an AVX2 EPYC (alternated, 3 x 10
+        # forwards; the same outputs to 1e-6), where the copies' fill and copy were 13 % of the time
+        return F.conv2d(x, self.conv.weight, self.conv.bias, 1, (self.p, self.p), self.conv.dilation)
 
 
 def conv_chain(convs, x):

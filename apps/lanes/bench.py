@@ -7,7 +7,9 @@ Four scenarios, each a fresh simulated street drive built from ``--seed`` (stree
 real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
 view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
 The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
-1), ``replay_hz`` the whole bag-to-lanes loop. With ``--data DIR`` the model is scored on a split
+1, with the refinement and the visibility step after it), ``replay_hz`` the whole bag-to-lanes
+loop (the first N sweeps read before the first frame included), ``steady_hz`` the same after the
+first frame, the rate of a long drive. With ``--data DIR`` the model is scored on a split
 of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count.
 """
 
@@ -87,7 +89,7 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
                    previews=10 if fig_dir else 0, preview_dir=fig_dir)
     sc = r.scores
     return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
-            "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "frames": r.frames,
+            "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "steady_hz": r.steady_hz, "frames": r.frames,
             "street_seed": s, "condition": SCENARIOS[name][1],
             "median_ms": {k: round(v, 2) for k, v in r.ms.items()}}
 
@@ -222,10 +224,12 @@ def run(args) -> int:
         for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
             runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
                                      args.mount_height, args.mount_pitch, rec, args.figures))
-    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} frames")
+    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
+          f"{'after 1st':>9} frames")
     for r in runs:
         print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
-              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['frames']:>6}")
+              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
+              f"{r['frames']:>6}")
     if args.json:
         write_json(args.json, {"seed": args.seed, "runs": runs})
     return 0

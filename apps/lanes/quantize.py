@@ -1,11 +1,12 @@
 """An int8 backbone for the lane model on CPUs without native bfloat16 (``--precision int8``;
 the lane commands' ``auto`` there).
 
-The ResNet backbone and its 1x1 reduction are about 85 % of the lane model's time (ResNet-34,
-240 x 480, 2 threads of an AVX2 AMD EPYC: 99 of 110 ms in fp32; the anchor pooling and
-the heads stay in fp32). Post-training static quantization (PyTorch FX graph mode, the oneDNN
-engine: per-channel symmetric int8 weights, activations from histogram observers) runs the
-backbone in about 51 ms there, with the same TuSimple scores within noise (EVALUATION.md, Lanes).
+The ResNet backbone is about 90 % of the lane model's time (ResNet-34, 240 x 480, 2 threads of
+an AVX2 AMD EPYC: 99 of 110 ms in fp32). Post-training static quantization (PyTorch FX graph
+mode, the oneDNN engine: per-channel symmetric int8 weights, activations from histogram
+observers, each convolution fused with its ReLU) of the ResNet body but its stem makes the lane
+model about 1.7 times as fast there, with the same TuSimple scores within noise (EVALUATION.md,
+Lanes); the stem, the 1x1 reduction, the anchor pooling, the attention and the heads stay fp32.
 
 The activation ranges come from real front views: ``superlidar quantize lanes --data DIR`` runs
 the fp32 backbone on views of the lane dataset's train split and saves the observers' state
@@ -27,6 +28,12 @@ import numpy as np
 from superlidar.errors import InputError
 
 ENGINE = "onednn"
+FLOAT_MODULES = ("body.0", "reduce")
+"""Kept in fp32: the stem (the 7x7 convolution on the image: painted lines at night are a few
+hundredths of intensity above the asphalt, a handful of 8-bit steps of the input's range) and the
+1x1 reduction whose features the anchors pool. With both in int8 the night replay missed 4 more
+of its 78 lanes than fp32, with both in fp32 none (`superlidar bench lanes --duration 3
+--scenarios night multi-lane`, EVALUATION.md Lanes); their time is about 3 % of the backbone's."""
 
 
 def calibration_path(weights: str | Path) -> Path:
@@ -74,7 +81,7 @@ def _float_backbone(model):
 
 
 def _prepared(model):
-    """The fp32 backbone with observers (BatchNorm must already be folded)."""
+    """The fp32 backbone with observers but on :data:`FLOAT_MODULES` (BatchNorm already folded)."""
     import torch
     from torch.ao.quantization import get_default_qconfig_mapping
     from torch.ao.quantization.quantize_fx import prepare_fx
@@ -82,7 +89,10 @@ def _prepared(model):
     torch.backends.quantized.engine = ENGINE
     example = torch.zeros(1, model.cfg.in_channels, model.cfg.img_h, model.cfg.img_w)
     with _quiet():
-        return prepare_fx(_float_backbone(model), get_default_qconfig_mapping(ENGINE), (example,))
+        mapping = get_default_qconfig_mapping(ENGINE)
+        for name in FLOAT_MODULES:
+            mapping.set_module_name(name, None)
+        return prepare_fx(_float_backbone(model), mapping, (example,))
 
 
 def _is_observer_key(key: str) -> bool:
@@ -104,9 +114,9 @@ def calibrate(model, inputs) -> dict:
 
 
 def quantize_model(model, observers: dict):
-    """``model`` (BatchNorm folded, eval) with its backbone and 1x1 reduction in int8, with the
-    activation ranges in ``observers`` (:func:`calibrate`); the anchor pooling, attention and
-    heads stay in fp32. Returns ``model``.
+    """``model`` (BatchNorm folded, eval) with its ResNet body in int8 (but for the stem, see
+    :data:`FLOAT_MODULES`), with the activation ranges in ``observers`` (:func:`calibrate`); the
+    1x1 reduction, anchor pooling, attention and heads stay in fp32. Returns ``model``.
 
     The attention's linear layer quantized dynamically as well was 1-3 ms faster a frame but
     missed one more lane of the 78 on the night replay (`superlidar bench lanes --duration 3

@@ -340,10 +340,18 @@ class ReplayResult:
     seconds: float
     ms: dict
     scores: object = None
+    first_frame_s: float = 0.0      # from the start to the first frame's lanes (N sweeps read)
 
     @property
     def hz(self) -> float:
+        """Frames a second over the whole replay, the start (the first N sweeps) included."""
         return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def steady_hz(self) -> float:
+        """Frames a second after the first: the rate a long drive runs at."""
+        rest = self.seconds - self.first_frame_s
+        return (self.frames - 1) / rest if self.frames > 1 and rest > 0 else 0.0
 
     @property
     def lane_fps(self) -> float:
@@ -376,7 +384,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     W = pipeline.model.cfg.img_w
     preds, gts, world_lanes, poses = [], [], [], []
     ms_all: dict = {}
-    n = 0
+    n, first_frame_s = 0, 0.0
     t_start = time.perf_counter()
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
@@ -438,13 +446,15 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
             ms_all.setdefault(key, []).append(v)
         n += 1
         t_prev = time.perf_counter()
+        if n == 1:
+            first_frame_s = t_prev - t_start
         if max_frames is not None and n >= max_frames:
             break
     seconds = time.perf_counter() - t_start
     if n == 0:
         raise InputError(f"{bag}: fewer than {frames} sweeps, no frame to detect lanes on")
     res = ReplayResult(preds, gts, world_lanes, n, seconds,
-                       {k: float(np.median(v)) for k, v in ms_all.items()})
+                       {k: float(np.median(v)) for k, v in ms_all.items()}, first_frame_s=first_frame_s)
     if labels is not None:
         if not gts:
             raise InputError(f"{labels}: no label matches a replayed frame (raw_file frame_NNNNNN)")
@@ -475,7 +485,8 @@ def run(args) -> int:
         if res.labels:
             write_json_lines(tmp / "labels.json", res.labels)
         summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
-                   "replay_hz": round(res.hz, 3), "lane_model_fps": round(res.lane_fps, 2),
+                   "replay_hz": round(res.hz, 3), "steady_hz": round(res.steady_hz, 3),
+                   "first_frame_s": round(res.first_frame_s, 3), "lane_model_fps": round(res.lane_fps, 2),
                    "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
                    "source": pipe.source, "precision": pipe.precision}
         write_json(tmp / "replay.json", summary)
@@ -483,7 +494,8 @@ def run(args) -> int:
             write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,
                                               "replay_hz": round(res.hz, 3),
                                               "lane_model_fps": round(res.lane_fps, 2)})
-    msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz (lane model {res.lane_fps:.0f} FPS) -> {out}")
+    msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz ({res.steady_hz:.1f} Hz after the first; "
+           f"lane model {res.lane_fps:.0f} FPS) -> {out}")
     if res.scores is not None:
         s = res.scores
         msg += f"; accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} FNR {s.fnr:.4f}"
