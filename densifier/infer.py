@@ -101,7 +101,19 @@ class Densifier:
         self.mode = ckpt.get("mode", "pano")
         self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
         self.device = torch.device(device)
-        self.bf16 = use_bf16(precision, self.device.type)
+        if precision == "int8":   # the U-Net's inner blocks, calibrated beside the weights
+            from densifier.int8 import calibration_path, load_calibration, quantize_densifier
+
+            observers = load_calibration(path) if path is not None and self.device.type == "cpu" else None
+            if observers is None:
+                raise InputError(f"no int8 calibration for {Path(str(path)).name} on {self.device.type} "
+                                 f"(looked for {calibration_path(str(path))}); make one with "
+                                 f"`superlidar quantize densifier --data DIR --weights {path}`")
+            quantize_densifier(self.model, observers)
+            self.bf16 = False
+        else:
+            self.bf16 = use_bf16(precision, self.device.type)
+        self.precision = "int8" if precision == "int8" else ("bf16" if self.bf16 else "fp32")
         self.model.to(self.device)
         if self.device.type == "cpu":
             self.model.to(memory_format=torch.channels_last)

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from apps.lanes.model import build_model, encode_input, load_checkpoint, save_checkpoint
-from apps.lanes.quantize import (calibrate, calibration_path, load_calibration, quantize_model,
-                                 sha256)
+from apps.lanes.quantize import calibrate, calibration_path, load_calibration, quantize_model
+from densifier.int8 import sha256
 from apps.lanes.synthetic import draw_lane_image
 from superlidar.cli import main
 from superlidar.errors import InputError

@@ -173,13 +173,18 @@ def view_pair(z, source: str, densifier=None, stored: bool = False) -> tuple[np.
     raise InputError(f"unknown image source '{source}'; choose one of {', '.join(SOURCES)}")
 
 
-def load_densifier(path: str | None = None):
-    """The views densifier (shipped weights when ``path`` is None)."""
+def load_densifier(path: str | None = None, int8: bool = False):
+    """The views densifier (shipped weights when ``path`` is None); with ``int8``, its inner
+    blocks in int8 where a calibration lies beside the weights (``densifier/int8.py``)."""
     try:
         from densifier import Densifier
+        from densifier.infer import SHIPPED
+        from densifier.int8 import load_calibration
     except ImportError as exc:
         raise InputError(f"the densifier is not available ({exc})") from None
-    return Densifier.load(path, mode="views") if path is None else Densifier.load(path)
+    weights = SHIPPED["views"] if path is None else Path(path)
+    precision = "int8" if int8 and weights.is_file() and load_calibration(weights) is not None else "auto"
+    return Densifier.load(weights, precision=precision)
 
 
 def stored_densified_ok(manifest: dict, densifier=None) -> bool:

@@ -18,40 +18,22 @@ from the fp32 weights and that state at load time (weights are quantized from th
 from __future__ import annotations
 
 import argparse
-import contextlib
-import hashlib
-import warnings
 from pathlib import Path
 
 import numpy as np
 
+from densifier.int8 import calibration_path, convert, load_calibration, observer_state, prepare, \
+    save_calibration
 from superlidar.errors import InputError
 
-ENGINE = "onednn"
+__all__ = ["calibrate", "quantize_model", "calibration_path", "load_calibration"]
+
 FLOAT_MODULES = ("body.0", "reduce")
 """Kept in fp32: the stem (the 7x7 convolution on the image: painted lines at night are a few
 hundredths of intensity above the asphalt, a handful of 8-bit steps of the input's range) and the
 1x1 reduction whose features the anchors pool. With both in int8 the night replay missed 4 more
 of its 78 lanes than fp32, with both in fp32 none (`superlidar bench lanes --duration 3
---scenarios night multi-lane`, EVALUATION.md Lanes); their time is about 3 % of the backbone's."""
-
-
-def calibration_path(weights: str | Path) -> Path:
-    """Where the int8 calibration of ``weights`` lives: ``<stem>.int8.pt`` beside it."""
-    weights = Path(weights)
-    return weights.with_name(weights.stem + ".int8.pt")
-
-
-def sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-@contextlib.contextmanager
-def _quiet():
-    """torch.ao's FX quantization warns of its move to torchao on every call."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        yield
+--scenarios night multi-lane`, EVALUATION.md Lanes)."""
 
 
 def _float_backbone(model):
@@ -83,20 +65,9 @@ def _float_backbone(model):
 def _prepared(model):
     """The fp32 backbone with observers but on :data:`FLOAT_MODULES` (BatchNorm already folded)."""
     import torch
-    from torch.ao.quantization import get_default_qconfig_mapping
-    from torch.ao.quantization.quantize_fx import prepare_fx
 
-    torch.backends.quantized.engine = ENGINE
     example = torch.zeros(1, model.cfg.in_channels, model.cfg.img_h, model.cfg.img_w)
-    with _quiet():
-        mapping = get_default_qconfig_mapping(ENGINE)
-        for name in FLOAT_MODULES:
-            mapping.set_module_name(name, None)
-        return prepare_fx(_float_backbone(model), mapping, (example,))
-
-
-def _is_observer_key(key: str) -> bool:
-    return key.startswith("activation_post_process")
+    return prepare(_float_backbone(model), example, FLOAT_MODULES)
 
 
 def calibrate(model, inputs) -> dict:
@@ -107,10 +78,7 @@ def calibrate(model, inputs) -> dict:
     with torch.no_grad():
         for x in inputs:
             prepared(torch.from_numpy(np.asarray(x, np.float32))[None])
-    state = {k: v.clone() for k, v in prepared.state_dict().items() if _is_observer_key(k)}
-    if not state:
-        raise RuntimeError("the prepared backbone has no activation observers")
-    return state
+    return observer_state(prepared)
 
 
 def quantize_model(model, observers: dict):
@@ -122,33 +90,10 @@ def quantize_model(model, observers: dict):
     missed one more lane of the 78 on the night replay (`superlidar bench lanes --duration 3
     --scenarios night`, EVALUATION.md Lanes): not kept."""
     import torch
-    from torch.ao.quantization.quantize_fx import convert_fx
 
-    prepared = _prepared(model)
-    own = {k for k in prepared.state_dict() if _is_observer_key(k)}
-    if own != set(observers):
-        raise InputError("the int8 calibration does not fit this lane model or this PyTorch "
-                         f"({len(own)} observers here, {len(observers)} in the file); make it again "
-                         "with `superlidar quantize lanes`")
-    prepared.load_state_dict(observers, strict=False)
-    with _quiet():
-        model.backbone = convert_fx(prepared)
-        model.conv1 = torch.nn.Identity()
+    model.backbone = convert(_prepared(model), observers)
+    model.conv1 = torch.nn.Identity()
     return model
-
-
-def load_calibration(weights: str | Path) -> dict | None:
-    """The observer state saved for ``weights`` (None when there is none, or it was measured on
-    other weights)."""
-    import torch
-
-    path = calibration_path(weights)
-    if not path.is_file():
-        return None
-    data = torch.load(path, map_location="cpu", weights_only=True)
-    if data.get("weights_sha256") != sha256(weights):
-        return None
-    return data["observers"]
 
 
 # ------------------------------------------------------------------------------------------ #
@@ -172,7 +117,6 @@ def run(args) -> int:
     from apps.lanes import data as D
     from apps.lanes.model import load_checkpoint
     from apps.lanes.replay import WEIGHTS
-    from superlidar.io.atomic import atomic_path
 
     if args.views < 1:
         raise InputError(f"--views must be at least 1, got {args.views}")
@@ -188,11 +132,7 @@ def run(args) -> int:
     pick = np.sort(np.random.default_rng(args.seed).choice(len(inputs), min(args.views, len(inputs)),
                                                            replace=False))
     observers = calibrate(model, [inputs[i] for i in pick])
-    out = Path(args.out) if args.out else calibration_path(weights)
-    payload = {"weights_sha256": sha256(weights), "engine": ENGINE, "torch": str(torch.__version__),
-               "source": source, "views": [recs[i]["raw_file"] for i in pick], "seed": args.seed,
-               "observers": observers}
-    with atomic_path(out, suffix=".pt") as tmp:
-        torch.save(payload, tmp)
+    out = save_calibration(weights, observers, args.out, source=source, seed=args.seed,
+                           views=[recs[i]["raw_file"] for i in pick])
     print(f"int8 calibration of {weights.name} on {len(pick)} {source} train views -> {out}")
     return 0

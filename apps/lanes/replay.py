@@ -132,10 +132,11 @@ class LanePipeline:
             from apps.lanes.data import load_densifier
 
             self.densifier = densifier if densifier is not None and not isinstance(densifier, (str, Path)) \
-                else load_densifier(densifier)
+                else load_densifier(densifier, int8=self.precision == "int8")
 
     def _set_precision(self, precision: str) -> str:
-        """``precision`` (auto, bf16, fp32, int8) resolved, the backbone quantized for int8."""
+        """``precision`` (auto, bf16, fp32, int8) resolved, the backbone quantized for int8 (and
+        then the views densifier's inner blocks too, where they have a calibration)."""
         from apps.lanes.quantize import calibration_path, load_calibration, quantize_model
 
         if precision not in PRECISIONS + ("int8",):
@@ -488,7 +489,8 @@ def run(args) -> int:
                    "replay_hz": round(res.hz, 3), "steady_hz": round(res.steady_hz, 3),
                    "first_frame_s": round(res.first_frame_s, 3), "lane_model_fps": round(res.lane_fps, 2),
                    "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
-                   "source": pipe.source, "precision": pipe.precision}
+                   "source": pipe.source, "precision": pipe.precision,
+                   "densifier_precision": getattr(pipe.densifier, "precision", None)}
         write_json(tmp / "replay.json", summary)
         if res.scores is not None:
             write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,

@@ -1,0 +1,233 @@
+"""int8 inference on CPUs without native bfloat16: post-training static quantization, calibrated
+once and shipped beside the weights.
+
+PyTorch FX graph mode with the oneDNN engine: per-channel symmetric int8 weights, activation
+ranges from histogram observers, each convolution fused with its ReLU. A calibration is the
+observers' state after the float network has seen real inputs; it is saved as
+``<weights stem>.int8.pt`` next to the weights with their sha256, so it never outlives them, and
+the int8 network is rebuilt from the float weights and that state at load time.
+
+Two users: the lane model's ResNet body (``apps/lanes/quantize.py``) and, here, the views
+densifier's U-Net blocks below full resolution (:func:`quantize_densifier`): the blocks at the
+input and output resolution, the AFM, the heads and the DCM stay fp32.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.errors import InputError
+
+ENGINE = "onednn"
+
+
+def calibration_path(weights: str | Path) -> Path:
+    """Where the int8 calibration of ``weights`` lives: ``<stem>.int8.pt`` beside it."""
+    weights = Path(weights)
+    return weights.with_name(weights.stem + ".int8.pt")
+
+
+def sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@contextlib.contextmanager
+def quiet():
+    """torch.ao's FX quantization warns of its move to torchao on every call."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def prepare(module, example, float_modules=()):
+    """``module`` (eval, traceable) with observers, on the oneDNN engine; ``float_modules``
+    (qualified names) stay fp32."""
+    import torch
+    from torch.ao.quantization import get_default_qconfig_mapping
+    from torch.ao.quantization.quantize_fx import prepare_fx
+
+    torch.backends.quantized.engine = ENGINE
+    with quiet():   # it also warns that int8 without VNNI may saturate: measured, see the users
+        mapping = get_default_qconfig_mapping(ENGINE)
+        for name in float_modules:
+            mapping.set_module_name(name, None)
+        return prepare_fx(module, mapping, (example,))
+
+
+def observer_state(prepared) -> dict:
+    """The observers' part of a prepared module's state (what a calibration saves)."""
+    return {k: v.clone() for k, v in prepared.state_dict().items() if ".activation_post_process" in "." + k}
+
+
+def convert(prepared, observers: dict):
+    """The int8 module of ``prepared`` with the observers' state ``observers``."""
+    from torch.ao.quantization.quantize_fx import convert_fx
+
+    own = set(observer_state(prepared))
+    if own != set(observers):
+        raise InputError("the int8 calibration does not fit this network or this PyTorch "
+                         f"({len(own)} observer entries here, {len(observers)} in the file); make "
+                         "it again with `superlidar quantize`")
+    prepared.load_state_dict(observers, strict=False)
+    with quiet():
+        return convert_fx(prepared)
+
+
+def save_calibration(weights: str | Path, observers: dict, out: str | Path | None = None, **meta) -> Path:
+    """Write ``observers`` for ``weights`` (atomically) to ``out`` (default
+    :func:`calibration_path`); ``meta`` (JSON-like) is stored beside them."""
+    import torch
+
+    from superlidar.io.atomic import atomic_path
+
+    out = Path(out) if out else calibration_path(weights)
+    payload = {"weights_sha256": sha256(weights), "engine": ENGINE, "torch": str(torch.__version__),
+               **meta, "observers": observers}
+    with atomic_path(out, suffix=".pt") as tmp:
+        torch.save(payload, tmp)
+    return out
+
+
+def load_calibration(weights: str | Path) -> dict | None:
+    """The observer state saved for ``weights`` (None when there is none, or it was measured on
+    other weights)."""
+    import torch
+
+    path = calibration_path(weights)
+    if not path.is_file():
+        return None
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    if data.get("weights_sha256") != sha256(weights):
+        return None
+    return data["observers"]
+
+
+# ------------------------------------------------------------------------------------------ #
+# the views densifier
+
+
+def _double_conv_graph(block):
+    """A :class:`densifier.model.DoubleConv` of a non-wrapping model as a plain traceable
+    ``conv, ReLU, conv, ReLU`` (zero padding inside the convolutions, the same weights)."""
+    import torch.nn as nn
+
+    def plain(c):
+        conv = nn.Conv2d(c.conv.in_channels, c.conv.out_channels, c.conv.kernel_size,
+                         padding=(c.p, c.p), dilation=c.conv.dilation)
+        conv.weight.data.copy_(c.conv.weight.data)
+        conv.bias.data.copy_(c.conv.bias.data)
+        return conv
+
+    return nn.Sequential(plain(block.c1), nn.ReLU(), plain(block.c2), nn.ReLU()).eval()
+
+
+def densifier_blocks(model) -> list[tuple[str, int]]:
+    """The blocks :func:`quantize_densifier` runs in int8: encoder and decoder levels 1-3 (the
+    decoder list runs from the deepest level up), not the full-resolution pair."""
+    return [("enc", i) for i in (1, 2, 3)] + [("dec", i) for i in (0, 1, 2)]
+
+
+def _prepared_blocks(model) -> dict:
+    import torch
+
+    if model.circular:
+        raise InputError("int8 is for the views densifier (the panorama's convolutions wrap in azimuth)")
+    out = {}
+    for kind, i in densifier_blocks(model):
+        block = getattr(model, kind)[i]
+        example = torch.zeros(1, block.c1.conv.in_channels, 32, 32)
+        out[f"{kind}.{i}"] = prepare(_double_conv_graph(block), example)
+    return out
+
+
+def calibrate_densifier(densifier, views) -> dict:
+    """Observer state of ``densifier``'s (:class:`densifier.infer.Densifier`, fp32) int8 blocks run
+    on ``views``, each a sparse (intensity [0, 1], depth m) pair."""
+    model = densifier.model
+    prepared = _prepared_blocks(model)
+    saved = {name: getattr(model, name.split(".")[0])[int(name.split(".")[1])] for name in prepared}
+    try:
+        for name, p in prepared.items():
+            getattr(model, name.split(".")[0])[int(name.split(".")[1])] = p
+        for inten, depth in views:
+            densifier.densify(inten, depth)
+    finally:
+        for name, block in saved.items():
+            getattr(model, name.split(".")[0])[int(name.split(".")[1])] = block
+    return {f"{name}.{k}": v for name, p in prepared.items() for k, v in observer_state(p).items()}
+
+
+def quantize_densifier(model, observers: dict):
+    """``model`` (a non-wrapping :class:`densifier.model.SuperDensifier`) with the blocks of
+    :func:`densifier_blocks` in int8, from the observers' state ``observers``. Returns ``model``."""
+    for name, p in _prepared_blocks(model).items():
+        own = {k[len(name) + 1:]: v for k, v in observers.items() if k.startswith(name + ".")}
+        kind, i = name.split(".")
+        getattr(model, kind)[int(i)] = convert(p, own)
+    return model
+
+
+def train_views(root: str | Path, n: int, seed: int) -> tuple[list, list]:
+    """``n`` sparse 5-sweep (intensity, depth) views of a dataset's train split (seeded: the lane
+    dataset's front views, or the densifier dataset's views), and their ids."""
+    import json
+
+    root = Path(root)
+    try:
+        samples = json.loads((root / "manifest.json").read_text()).get("samples", [])
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{root}: cannot read manifest.json ({exc.__class__.__name__})") from None
+    train = [s for s in samples if s.get("split") == "train" and s.get("view", "front") != "pano"]
+    if not train:
+        raise InputError(f"{root}: no train views in the manifest")
+    pick = np.sort(np.random.default_rng(seed).choice(len(train), min(n, len(train)), replace=False))
+    views = []
+    for i in pick:
+        try:
+            z = np.load(root / train[i]["path"])
+            key = "fused_5" if "fused_5_intensity" in z else "sparse_5"
+            views.append((z[f"{key}_intensity"], z[f"{key}_depth"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputError(f"{train[i]['path']}: {exc}") from None
+    return views, [train[i]["id"] for i in pick]
+
+
+# ------------------------------------------------------------------------------------------ #
+# `superlidar quantize densifier`
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True,
+                   help="a dataset with sparse 5-sweep views in its train split (superlidar "
+                        "dataset lanes, or dataset build)")
+    p.add_argument("--weights", default=None, help="views densifier (default: the shipped one)")
+    p.add_argument("--out", default=None,
+                   help="calibration file (default: <weights stem>.int8.pt beside the weights, "
+                        "where --precision int8 looks for it)")
+    p.add_argument("--views", type=int, default=32, help="train views the observers see")
+    p.add_argument("--seed", type=int, default=0, help="which train views (a seeded sample)")
+    p.add_argument("--threads", type=int, default=2)
+
+
+def run(args) -> int:
+    import torch
+
+    from densifier.infer import SHIPPED, Densifier
+
+    if args.views < 1:
+        raise InputError(f"--views must be at least 1, got {args.views}")
+    weights = Path(args.weights) if args.weights else SHIPPED["views"]
+    torch.set_num_threads(max(1, args.threads))
+    densifier = Densifier.load(weights, precision="fp32")
+    views, ids = train_views(args.data, args.views, args.seed)
+    observers = calibrate_densifier(densifier, views)
+    out = save_calibration(weights, observers, args.out, views=ids, seed=args.seed,
+                           blocks=[f"{k}.{i}" for k, i in densifier_blocks(densifier.model)])
+    print(f"int8 calibration of {weights.name} on {len(views)} train views -> {out}")
+    return 0

@@ -1,0 +1,62 @@
+"""The views densifier's inner U-Net blocks in int8: close to fp32, rebuilt from a saved
+calibration by `Densifier.load(precision="int8")`, refused for the wrapping panorama."""
+
+import numpy as np
+import pytest
+import torch
+
+from densifier.infer import SHIPPED, Densifier
+from densifier.int8 import calibration_path, densifier_blocks, load_calibration, sha256
+from superlidar.cli import main
+from superlidar.errors import InputError
+
+from test_densifier_infer import _ckpt, _sparse
+from test_lanes_pipeline import H, W, make_dataset
+
+
+def test_the_shipped_views_calibration_belongs_to_the_shipped_weights():
+    saved = torch.load(calibration_path(SHIPPED["views"]), weights_only=True)
+    assert saved["weights_sha256"] == sha256(SHIPPED["views"])   # recalibrate when they change
+    assert load_calibration(SHIPPED["views"]) is not None
+
+
+def test_int8_views_densifier_agrees_with_fp32_on_shipped_weights():
+    fp = Densifier.load(None, mode="views", precision="fp32")
+    q = Densifier.load(None, mode="views", precision="int8")
+    assert q.precision == "int8" and fp.precision == "fp32"
+    for kind, i in densifier_blocks(q.model):                  # the inner blocks are int8 ...
+        assert any(".quantized." in type(m).__module__ for m in getattr(q.model, kind)[i].modules())
+    assert type(q.model.enc[0]) is type(fp.model.enc[0])        # ... the full-resolution ones not
+    I, D = _sparse((96, 192), seed=3)
+    a, b = fp.densify(I, D), q.densify(I, D)
+    assert np.abs(a.raw_intensity - b.raw_intensity).mean() < 0.01
+    assert np.abs(a.depth - b.depth).mean() < 0.05 * a.depth.mean()
+
+
+def test_quantize_densifier_command_and_load(tmp_path, capsys):
+    make_dataset(tmp_path / "ds")
+    weights = tmp_path / "views.pt"
+    _ckpt(weights, width=4, mode="views")
+    with pytest.raises(InputError, match="no int8 calibration"):
+        Densifier.load(weights, precision="int8")
+    assert main(["quantize", "densifier", "--data", str(tmp_path / "ds"), "--weights", str(weights),
+                 "--views", "3", "--threads", "1"]) == 0
+    assert "3 train views" in capsys.readouterr().out
+    q = Densifier.load(weights, precision="int8")
+    fp = Densifier.load(weights, precision="fp32")
+    I, D = _sparse((H, W), seed=4)
+    a, b = fp.densify(I, D), q.densify(I, D)
+    assert a.intensity.shape == b.intensity.shape == (H, W) and np.isfinite(b.depth).all()
+    assert np.abs(a.raw_intensity - b.raw_intensity).mean() < 0.02
+    # other weights in the same place: the calibration no longer counts
+    _ckpt(weights, width=4, mode="views", afm=False)
+    assert load_calibration(weights) is None
+    assert main(["quantize", "densifier", "--data", str(tmp_path / "ds"), "--views", "0"]) == 2
+
+
+def test_the_panorama_is_not_quantized(tmp_path):
+    from densifier.int8 import calibrate_densifier
+
+    _ckpt(tmp_path / "pano.pt", width=4, mode="pano")
+    with pytest.raises(InputError, match="views densifier"):
+        calibrate_densifier(Densifier.load(tmp_path / "pano.pt", precision="fp32"), [_sparse((32, 64))])
