@@ -9,8 +9,9 @@ AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python benchmarks
 ``superlidar densify``, ``lanes``, ``bench lanes`` and ``train densifier|lanes`` take
 ``--precision auto|bf16|fp32`` (:func:`add_precision_argument`); everything else runs ``auto``.
 The lane commands also take ``int8``: the lane model's backbone quantized with a calibration
-shipped beside its weights (``apps/lanes/quantize.py``), which their ``auto`` picks on a CPU
-without native bf16.
+shipped beside its weights (``apps/lanes/quantize.py``), and the views densifier's inner blocks
+where they have one (``densifier/int8.py``), which their ``auto`` picks on a CPU without native
+bf16.
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ def add_precision_argument(parser, int8: bool = False) -> None:
     if int8:
         parser.add_argument("--precision", choices=PRECISIONS + ("int8",), default="auto",
                             help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, "
-                                 "AVX512-BF16), else the int8 backbone where the weights have a "
-                                 "calibration beside them (<weights stem>.int8.pt), else fp32")
+                                 "AVX512-BF16), else int8 where the lane weights have a calibration "
+                                 "beside them (<weights stem>.int8.pt; the views densifier's inner "
+                                 "blocks too, where calibrated), else fp32")
         return
     parser.add_argument("--precision", choices=PRECISIONS, default="auto",
                         help="auto: bf16 autocast where the device multiplies bf16 natively (AMX, "
