@@ -104,6 +104,9 @@ class Densifier:
         if precision == "int8":   # the U-Net's inner blocks, calibrated beside the weights
             from densifier.int8 import calibration_path, load_calibration, quantize_densifier
 
+            if getattr(self.model, "circular", True):
+                raise InputError("--precision int8 is for the views densifier (the panorama's "
+                                 "convolutions wrap in azimuth)")
             observers = load_calibration(path) if path is not None and self.device.type == "cpu" else None
             if observers is None:
                 raise InputError(f"no int8 calibration for {Path(str(path)).name} on {self.device.type} "
@@ -192,7 +195,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
-    add_precision_argument(p)
+    add_precision_argument(p, int8_help="auto: bf16 autocast where the device multiplies bf16 "
+                           "natively, else fp32; int8: the views densifier's inner blocks in int8, "
+                           "from the calibration beside the weights (superlidar quantize densifier)")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
     p.add_argument("--rrd", default=None, help="write a Rerun recording here")
 

@@ -94,9 +94,11 @@ def save_calibration(weights: str | Path, observers: dict, out: str | Path | Non
     return out
 
 
-def load_calibration(weights: str | Path) -> dict | None:
+def load_calibration(weights: str | Path, say_stale: bool = False) -> dict | None:
     """The observer state saved for ``weights`` (None when there is none, or it was measured on
-    other weights)."""
+    other weights; ``say_stale``: then say so on stderr, with the command that makes a new one)."""
+    import sys
+
     import torch
 
     path = calibration_path(weights)
@@ -104,6 +106,9 @@ def load_calibration(weights: str | Path) -> dict | None:
         return None
     data = torch.load(path, map_location="cpu", weights_only=True)
     if data.get("weights_sha256") != sha256(weights):
+        if say_stale:
+            print(f"superlidar: note: {path.name} was made for other weights than {Path(weights).name}; "
+                  f"running without int8 (remake it: superlidar quantize --help)", file=sys.stderr)
         return None
     return data["observers"]
 

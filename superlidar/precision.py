@@ -21,9 +21,13 @@ from superlidar.errors import InputError
 PRECISIONS = ("auto", "bf16", "fp32")
 
 
-def add_precision_argument(parser, int8: bool = False) -> None:
+def add_precision_argument(parser, int8: bool = False, int8_help: str | None = None) -> None:
     """The ``--precision`` option of a command that runs a network (``int8``: the lane
-    commands, whose model has an int8 backbone)."""
+    commands, whose model has an int8 backbone; ``int8_help``: another command that offers int8
+    only on request, with this help)."""
+    if int8_help:
+        parser.add_argument("--precision", choices=PRECISIONS + ("int8",), default="auto", help=int8_help)
+        return
     if int8:
         parser.add_argument("--precision", choices=PRECISIONS + ("int8",), default="auto",
                             help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, "

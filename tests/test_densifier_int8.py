@@ -60,3 +60,23 @@ def test_the_panorama_is_not_quantized(tmp_path):
     _ckpt(tmp_path / "pano.pt", width=4, mode="pano")
     with pytest.raises(InputError, match="views densifier"):
         calibrate_densifier(Densifier.load(tmp_path / "pano.pt", precision="fp32"), [_sparse((32, 64))])
+    with pytest.raises(InputError, match="views densifier"):
+        Densifier.load(tmp_path / "pano.pt", precision="int8")
+
+
+def test_a_stale_lane_calibration_is_named_once_and_auto_runs_fp32(tmp_path, capsys):
+    import shutil
+
+    from apps.lanes.model import build_model, save_checkpoint
+    from apps.lanes.replay import LanePipeline
+    from superlidar.precision import bf16_supported
+
+    if bf16_supported("cpu"):
+        pytest.skip("auto is bf16 on this CPU")
+    weights = tmp_path / "tiny.pt"
+    save_checkpoint(weights, build_model("resnet18", img_h=H, img_w=W), sources=["sparse"],
+                    projection={"views": {"width": W, "height": H}})
+    shutil.copy(calibration_path(SHIPPED["views"]), calibration_path(weights))  # someone else's
+    assert LanePipeline(weights, source="sparse").precision == "fp32"
+    err = capsys.readouterr().err
+    assert err.count("was made for other weights") == 1 and "tiny.pt" in err

@@ -183,7 +183,8 @@ def load_densifier(path: str | None = None, int8: bool = False):
     except ImportError as exc:
         raise InputError(f"the densifier is not available ({exc})") from None
     weights = SHIPPED["views"] if path is None else Path(path)
-    precision = "int8" if int8 and weights.is_file() and load_calibration(weights) is not None else "auto"
+    precision = "int8" if int8 and weights.is_file() and load_calibration(weights, say_stale=True) \
+        is not None else "auto"
     return Densifier.load(weights, precision=precision)
 
 

@@ -144,7 +144,7 @@ class LanePipeline:
         if precision == "auto" and bf16_supported("cpu"):
             return "bf16"
         if precision in ("auto", "int8"):
-            observers = load_calibration(self.path)
+            observers = load_calibration(self.path, say_stale=precision == "auto")
             if observers is not None:
                 quantize_model(self.model, observers)
                 return "int8"
