@@ -454,7 +454,9 @@ def ship_weights(src, dst, notes: str = "", half: bool = True) -> None:
              f"(val scoring included, data loading not)",
              f"- val (TuSimple metric, 480 px): accuracy {v.get('accuracy', float('nan')):.4f}, "
              f"FDR {v.get('fdr', float('nan')):.4f}, FNR {v.get('fnr', float('nan')):.4f}",
-             "- use: `superlidar lanes BAG --out DIR` (default weights), `superlidar bench lanes`"]
+             "- use: `superlidar lanes BAG --out DIR` (default weights), `superlidar bench lanes`",
+             f"- int8 (CPUs without native bf16): `superlidar quantize lanes --data DATA --weights "
+             f"{dst}` writes the calibration the lane commands need for it (until then they run fp32)"]
     if notes:
         lines += ["", notes]
     write_text(Path(dst).with_suffix(".md"), "\n".join(lines) + "\n")
