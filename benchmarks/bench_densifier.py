@@ -1,6 +1,9 @@
 """Median forward time of the densifier (U-Net + AFM + DCM) on one 1380x240 panorama and on the
 four 240x480 views (on CPU one at a time, as densifier.Densifier runs them: a bf16 batch of 4
-was ~10x slower per image here; on GPU as one batch), fp32 and bf16 autocast, on N CPU threads (and the GPU if any).
+was ~10x slower per image here; on GPU as one batch), fp32 and bf16 autocast, on N CPU threads (and the GPU if any);
+and, for a views model (it does not wrap in azimuth), int8 on the CPU (``densifier/int8.py``: with
+the calibration beside ``--weights`` where there is one, else calibrated on 4 random inputs, which
+sets the scales, not the speed).
 
     python benchmarks/bench_densifier.py [--threads 2] [--width 16] [--reps 15] [--weights P]
                                          [--json FILE]
@@ -54,6 +57,20 @@ def time_model(model, b, h, w, device, bf16, reps, warmup):
     return {"median_ms": float(np.median(ts)), "min_ms": float(ts.min()), "max_ms": float(ts.max())}
 
 
+def int8_copy(model, weights, h, w):
+    """A copy of the views ``model`` with its inner blocks in int8 (``densifier/int8.py``)."""
+    import copy
+
+    from densifier.int8 import calibrate_densifier, load_calibration, quantize_densifier
+
+    q = copy.deepcopy(model).cpu()
+    observers = load_calibration(weights) if weights else None
+    if observers is None:
+        I, D = _inputs(4, h, w, torch.device("cpu"))
+        observers = calibrate_densifier(q, [(I[j, 0].numpy(), D[j, 0].numpy()) for j in range(4)])
+    return quantize_densifier(q, observers).to(memory_format=torch.channels_last)
+
+
 def main(argv=None) -> int:
     from densifier.infer import build_from_checkpoint, load_checkpoint
     from densifier.model import SuperDensifier, count_parameters
@@ -84,8 +101,10 @@ def main(argv=None) -> int:
             m = model.to(dev)
             if dev.type == "cpu":
                 m = m.to(memory_format=torch.channels_last)
-            for prec in ("fp32", "bf16"):
-                r = time_model(m, b, h, w, dev, prec == "bf16", args.reps, args.warmup)
+            precisions = ("fp32", "bf16") + (("int8",) if dev.type == "cpu" and not m.circular else ())
+            for prec in precisions:
+                run_m = int8_copy(m, args.weights, h, w) if prec == "int8" else m
+                r = time_model(run_m, b, h, w, dev, prec == "bf16", args.reps, args.warmup)
                 name = torch.cuda.get_device_name(0) if dev.type == "cuda" else f"cpu x{args.threads}"
                 row = {"input": f"{b}x{h}x{w}", "view": view, "device": name, "precision": prec,
                        "params": count_parameters(m), **r}

@@ -151,17 +151,20 @@ def _prepared_blocks(model) -> dict:
     return out
 
 
-def calibrate_densifier(densifier, views) -> dict:
-    """Observer state of ``densifier``'s (:class:`densifier.infer.Densifier`, fp32) int8 blocks run
-    on ``views``, each a sparse (intensity [0, 1], depth m) pair."""
-    model = densifier.model
+def calibrate_densifier(model, views) -> dict:
+    """Observer state of the int8 blocks of ``model`` (a fp32 :class:`densifier.model.SuperDensifier`)
+    run on ``views``, each a sparse (intensity [0, 1], depth m) pair of (H, W) arrays."""
+    import torch
+
     prepared = _prepared_blocks(model)
     saved = {name: getattr(model, name.split(".")[0])[int(name.split(".")[1])] for name in prepared}
     try:
         for name, p in prepared.items():
             getattr(model, name.split(".")[0])[int(name.split(".")[1])] = p
-        for inten, depth in views:
-            densifier.densify(inten, depth)
+        with torch.inference_mode():
+            for inten, depth in views:
+                model(torch.from_numpy(np.asarray(inten, np.float32))[None, None],
+                      torch.from_numpy(np.asarray(depth, np.float32))[None, None])
     finally:
         for name, block in saved.items():
             getattr(model, name.split(".")[0])[int(name.split(".")[1])] = block
@@ -231,7 +234,7 @@ def run(args) -> int:
     torch.set_num_threads(max(1, args.threads))
     densifier = Densifier.load(weights, precision="fp32")
     views, ids = train_views(args.data, args.views, args.seed)
-    observers = calibrate_densifier(densifier, views)
+    observers = calibrate_densifier(densifier.model, views)
     out = save_calibration(weights, observers, args.out, views=ids, seed=args.seed,
                            blocks=[f"{k}.{i}" for k, i in densifier_blocks(densifier.model)])
     print(f"int8 calibration of {weights.name} on {len(views)} train views -> {out}")

@@ -59,7 +59,7 @@ def test_the_panorama_is_not_quantized(tmp_path):
 
     _ckpt(tmp_path / "pano.pt", width=4, mode="pano")
     with pytest.raises(InputError, match="views densifier"):
-        calibrate_densifier(Densifier.load(tmp_path / "pano.pt", precision="fp32"), [_sparse((32, 64))])
+        calibrate_densifier(Densifier.load(tmp_path / "pano.pt", precision="fp32").model, [_sparse((32, 64))])
     with pytest.raises(InputError, match="views densifier"):
         Densifier.load(tmp_path / "pano.pt", precision="int8")
 
