@@ -132,10 +132,21 @@ def _double_conv_graph(block):
     return nn.Sequential(plain(block.c1), nn.ReLU(), plain(block.c2), nn.ReLU()).eval()
 
 
-def densifier_blocks(model) -> list[tuple[str, int]]:
-    """The blocks :func:`quantize_densifier` runs in int8: encoder and decoder levels 1-3 (the
-    decoder list runs from the deepest level up), not the full-resolution pair."""
-    return [("enc", i) for i in (1, 2, 3)] + [("dec", i) for i in (0, 1, 2)]
+INT8_BLOCKS = ("enc.1", "enc.2", "enc.3", "dec.0", "dec.1", "dec.2")
+"""The U-Net blocks :func:`quantize_densifier` runs in int8: encoder and decoder levels 1-3 (the
+decoder list runs from the deepest level up), not the full-resolution pair at the input and
+output (with them in int8 too, L2 29.41 against 29.43 dB and three times the L3 difference:
+``weights/densifier.md``)."""
+
+
+def _block(model, name: str):
+    kind, i = name.split(".")
+    return getattr(model, kind)[int(i)]
+
+
+def _set_block(model, name: str, module) -> None:
+    kind, i = name.split(".")
+    getattr(model, kind)[int(i)] = module
 
 
 def _prepared_blocks(model) -> dict:
@@ -144,10 +155,10 @@ def _prepared_blocks(model) -> dict:
     if model.circular:
         raise InputError("int8 is for the views densifier (the panorama's convolutions wrap in azimuth)")
     out = {}
-    for kind, i in densifier_blocks(model):
-        block = getattr(model, kind)[i]
+    for name in INT8_BLOCKS:
+        block = _block(model, name)
         example = torch.zeros(1, block.c1.conv.in_channels, 32, 32)
-        out[f"{kind}.{i}"] = prepare(_double_conv_graph(block), example)
+        out[name] = prepare(_double_conv_graph(block), example)
     return out
 
 
@@ -157,27 +168,26 @@ def calibrate_densifier(model, views) -> dict:
     import torch
 
     prepared = _prepared_blocks(model)
-    saved = {name: getattr(model, name.split(".")[0])[int(name.split(".")[1])] for name in prepared}
+    float_blocks = {name: _block(model, name) for name in prepared}
     try:
-        for name, p in prepared.items():
-            getattr(model, name.split(".")[0])[int(name.split(".")[1])] = p
+        for name, observed in prepared.items():
+            _set_block(model, name, observed)
         with torch.inference_mode():
             for inten, depth in views:
                 model(torch.from_numpy(np.asarray(inten, np.float32))[None, None],
                       torch.from_numpy(np.asarray(depth, np.float32))[None, None])
     finally:
-        for name, block in saved.items():
-            getattr(model, name.split(".")[0])[int(name.split(".")[1])] = block
+        for name, block in float_blocks.items():
+            _set_block(model, name, block)
     return {f"{name}.{k}": v for name, p in prepared.items() for k, v in observer_state(p).items()}
 
 
 def quantize_densifier(model, observers: dict):
     """``model`` (a non-wrapping :class:`densifier.model.SuperDensifier`) with the blocks of
-    :func:`densifier_blocks` in int8, from the observers' state ``observers``. Returns ``model``."""
-    for name, p in _prepared_blocks(model).items():
+    :data:`INT8_BLOCKS` in int8, from the observers' state ``observers``. Returns ``model``."""
+    for name, observed in _prepared_blocks(model).items():
         own = {k[len(name) + 1:]: v for k, v in observers.items() if k.startswith(name + ".")}
-        kind, i = name.split(".")
-        getattr(model, kind)[int(i)] = convert(p, own)
+        _set_block(model, name, convert(observed, own))
     return model
 
 
@@ -236,6 +246,6 @@ def run(args) -> int:
     views, ids = train_views(args.data, args.views, args.seed)
     observers = calibrate_densifier(densifier.model, views)
     out = save_calibration(weights, observers, args.out, views=ids, seed=args.seed,
-                           blocks=[f"{k}.{i}" for k, i in densifier_blocks(densifier.model)])
+                           blocks=list(INT8_BLOCKS))
     print(f"int8 calibration of {weights.name} on {len(views)} train views -> {out}")
     return 0

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from densifier.infer import SHIPPED, Densifier
-from densifier.int8 import calibration_path, densifier_blocks, load_calibration, sha256
+from densifier.int8 import INT8_BLOCKS, calibration_path, load_calibration, sha256
 from superlidar.cli import main
 from superlidar.errors import InputError
 
@@ -24,8 +24,9 @@ def test_int8_views_densifier_agrees_with_fp32_on_shipped_weights():
     fp = Densifier.load(None, mode="views", precision="fp32")
     q = Densifier.load(None, mode="views", precision="int8")
     assert q.precision == "int8" and fp.precision == "fp32"
-    for kind, i in densifier_blocks(q.model):                  # the inner blocks are int8 ...
-        assert any(".quantized." in type(m).__module__ for m in getattr(q.model, kind)[i].modules())
+    for name in INT8_BLOCKS:                                   # the inner blocks are int8 ...
+        kind, i = name.split(".")
+        assert any(".quantized." in type(m).__module__ for m in getattr(q.model, kind)[int(i)].modules())
     assert type(q.model.enc[0]) is type(fp.model.enc[0])        # ... the full-resolution ones not
     I, D = _sparse((96, 192), seed=3)
     a, b = fp.densify(I, D), q.densify(I, D)
