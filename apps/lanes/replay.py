@@ -497,7 +497,7 @@ def run(args) -> int:
                                               "replay_hz": round(res.hz, 3),
                                               "lane_model_fps": round(res.lane_fps, 2)})
     msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz ({res.steady_hz:.1f} Hz after the first; "
-           f"lane model {res.lane_fps:.0f} FPS) -> {out}")
+           f"lane model {res.lane_fps:.0f} FPS in {pipe.precision}) -> {out}")
     if res.scores is not None:
         s = res.scores
         msg += f"; accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} FNR {s.fnr:.4f}"
