@@ -21,11 +21,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv=None) -> int:
+    from superlidar.precision import PRECISIONS_INT8
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, help="lane dataset (superlidar dataset lanes)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")
-    p.add_argument("--precision", default="fp32", choices=("auto", "bf16", "fp32", "int8"))
+    p.add_argument("--precision", default="fp32", choices=PRECISIONS_INT8)
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
 

@@ -195,7 +195,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
-    add_precision_argument(p, int8_help="auto: bf16 autocast where the device multiplies bf16 "
+    add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
                            "natively, else fp32; int8: the views densifier's inner blocks in int8, "
                            "from the calibration beside the weights (superlidar quantize densifier)")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")

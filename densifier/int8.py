@@ -194,14 +194,11 @@ def quantize_densifier(model, observers: dict):
 def train_views(root: str | Path, n: int, seed: int) -> tuple[list, list]:
     """``n`` sparse 5-sweep (intensity, depth) views of a dataset's train split (seeded: the lane
     dataset's front views, or the densifier dataset's views), and their ids."""
-    import json
+    from densifier.data import read_manifest
 
     root = Path(root)
-    try:
-        samples = json.loads((root / "manifest.json").read_text()).get("samples", [])
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{root}: cannot read manifest.json ({exc.__class__.__name__})") from None
-    train = [s for s in samples if s.get("split") == "train" and s.get("view", "front") != "pano"]
+    train = [s for s in read_manifest(root)["samples"]
+             if s.get("split") == "train" and s.get("view", "front") != "pano"]
     if not train:
         raise InputError(f"{root}: no train views in the manifest")
     pick = np.sort(np.random.default_rng(seed).choice(len(train), min(n, len(train)), replace=False))
@@ -220,28 +217,42 @@ def train_views(root: str | Path, n: int, seed: int) -> tuple[list, list]:
 # `superlidar quantize densifier`
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True,
-                   help="a dataset with sparse 5-sweep views in its train split (superlidar "
-                        "dataset lanes, or dataset build)")
-    p.add_argument("--weights", default=None, help="views densifier (default: the shipped one)")
+def add_calibration_arguments(p: argparse.ArgumentParser, data_help: str, weights_help: str,
+                              views: int) -> None:
+    """The options of ``superlidar quantize lanes|densifier`` (``views``: the default count)."""
+    p.add_argument("--data", required=True, help=data_help)
+    p.add_argument("--weights", default=None, help=weights_help)
     p.add_argument("--out", default=None,
                    help="calibration file (default: <weights stem>.int8.pt beside the weights, "
-                        "where --precision int8 looks for it)")
-    p.add_argument("--views", type=int, default=32, help="train views the observers see")
+                        "where --precision int8 and auto look for it)")
+    p.add_argument("--views", type=int, default=views, help="train views the observers see")
     p.add_argument("--seed", type=int, default=0, help="which train views (a seeded sample)")
     p.add_argument("--threads", type=int, default=2)
 
 
-def run(args) -> int:
+def calibration_setup(args, default_weights: Path) -> Path:
+    """Check the calibration options, set the threads; the weights' path."""
     import torch
-
-    from densifier.infer import SHIPPED, Densifier
 
     if args.views < 1:
         raise InputError(f"--views must be at least 1, got {args.views}")
-    weights = Path(args.weights) if args.weights else SHIPPED["views"]
+    weights = Path(args.weights) if args.weights else default_weights
+    if not weights.is_file():
+        raise InputError(f"no weights at {weights}")
     torch.set_num_threads(max(1, args.threads))
+    return weights
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_calibration_arguments(p, "a dataset with sparse 5-sweep views in its train split "
+                                 "(superlidar dataset lanes, or dataset build)",
+                              "views densifier (default: the shipped one)", views=32)
+
+
+def run(args) -> int:
+    from densifier.infer import SHIPPED, Densifier
+
+    weights = calibration_setup(args, SHIPPED["views"])
     densifier = Densifier.load(weights, precision="fp32")
     views, ids = train_views(args.data, args.views, args.seed)
     observers = calibrate_densifier(densifier.model, views)

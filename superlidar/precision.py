@@ -19,21 +19,14 @@ from __future__ import annotations
 from superlidar.errors import InputError
 
 PRECISIONS = ("auto", "bf16", "fp32")
+PRECISIONS_INT8 = PRECISIONS + ("int8",)
 
 
-def add_precision_argument(parser, int8: bool = False, int8_help: str | None = None) -> None:
-    """The ``--precision`` option of a command that runs a network (``int8``: the lane
-    commands, whose model has an int8 backbone; ``int8_help``: another command that offers int8
-    only on request, with this help)."""
+def add_precision_argument(parser, int8_help: str | None = None) -> None:
+    """The ``--precision`` option of a command that runs a network; ``int8_help``: the command
+    also offers int8 (:data:`PRECISIONS_INT8`), described by this help."""
     if int8_help:
-        parser.add_argument("--precision", choices=PRECISIONS + ("int8",), default="auto", help=int8_help)
-        return
-    if int8:
-        parser.add_argument("--precision", choices=PRECISIONS + ("int8",), default="auto",
-                            help="auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, "
-                                 "AVX512-BF16), else int8 where the lane weights have a calibration "
-                                 "beside them (<weights stem>.int8.pt; the views densifier's inner "
-                                 "blocks too, where calibrated), else fp32")
+        parser.add_argument("--precision", choices=PRECISIONS_INT8, default="auto", help=int8_help)
         return
     parser.add_argument("--precision", choices=PRECISIONS, default="auto",
                         help="auto: bf16 autocast where the device multiplies bf16 natively (AMX, "

@@ -19,7 +19,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from apps.lanes.replay import add_nms_argument
+from apps.lanes.replay import LANE_PRECISION_HELP, add_nms_argument
 from superlidar.errors import InputError
 from superlidar.precision import add_precision_argument
 
@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--figures", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
-    add_precision_argument(p, int8=True)
+    add_precision_argument(p, LANE_PRECISION_HELP)
     p.add_argument("--no-refine", action="store_true",
                    help="score the lanes as the model drew them, without apps/lanes/refine.py")
     p.add_argument("--no-visibility", action="store_true",

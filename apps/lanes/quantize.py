@@ -18,13 +18,11 @@ from the fp32 weights and that state at load time (weights are quantized from th
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
-from densifier.int8 import calibration_path, convert, load_calibration, observer_state, prepare, \
-    save_calibration
-from superlidar.errors import InputError
+from densifier.int8 import add_calibration_arguments, calibration_path, calibration_setup, convert, \
+    load_calibration, observer_state, prepare, save_calibration
 
 __all__ = ["calibrate", "quantize_model", "calibration_path", "load_calibration"]
 
@@ -101,29 +99,16 @@ def quantize_model(model, observers: dict):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="lane dataset (superlidar dataset lanes)")
-    p.add_argument("--weights", default=None, help="lane weights (default: the shipped ones)")
-    p.add_argument("--out", default=None,
-                   help="calibration file (default: <weights stem>.int8.pt beside the weights, "
-                        "where the lane commands look for it)")
-    p.add_argument("--views", type=int, default=128, help="train views the observers see")
-    p.add_argument("--seed", type=int, default=0, help="which train views (a seeded sample)")
-    p.add_argument("--threads", type=int, default=2)
+    add_calibration_arguments(p, "lane dataset (superlidar dataset lanes)",
+                              "lane weights (default: the shipped ones)", views=128)
 
 
 def run(args) -> int:
-    import torch
-
     from apps.lanes import data as D
     from apps.lanes.model import load_checkpoint
     from apps.lanes.replay import WEIGHTS
 
-    if args.views < 1:
-        raise InputError(f"--views must be at least 1, got {args.views}")
-    weights = Path(args.weights) if args.weights else WEIGHTS
-    if not weights.is_file():
-        raise InputError(f"no lane weights at {weights}")
-    torch.set_num_threads(max(1, args.threads))
+    weights = calibration_setup(args, WEIGHTS)
     model, ck = load_checkpoint(weights)
     model.fuse_for_inference()
     source = (ck.get("sources") or ["densified-l2"])[-1]

@@ -24,9 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import PRECISIONS, add_precision_argument, bf16_supported
+from superlidar.precision import PRECISIONS_INT8, add_precision_argument, bf16_supported
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
+LANE_PRECISION_HELP = ("auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, AVX512-BF16), "
+                       "else int8 where the lane weights have a calibration beside them (<weights "
+                       "stem>.int8.pt; the views densifier's inner blocks too, where calibrated), "
+                       "else fp32")
 LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
 
 
@@ -56,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep every detected point in the TuSimple output (default: the points where "
                         "the view's depth shows something nearer than the road are left out, "
                         "apps/lanes/visible.py)")
-    add_precision_argument(p, int8=True)
+    add_precision_argument(p, LANE_PRECISION_HELP)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
                    help="read, register and fuse the sweeps in the main thread, one frame at a time")
@@ -139,8 +143,8 @@ class LanePipeline:
         then the views densifier's inner blocks too, where they have a calibration)."""
         from apps.lanes.quantize import calibration_path, load_calibration, quantize_model
 
-        if precision not in PRECISIONS + ("int8",):
-            raise InputError(f"precision {precision!r}: choose {', '.join(PRECISIONS + ('int8',))}")
+        if precision not in PRECISIONS_INT8:
+            raise InputError(f"precision {precision!r}: choose {', '.join(PRECISIONS_INT8)}")
         if precision == "auto" and bf16_supported("cpu"):
             return "bf16"
         if precision in ("auto", "int8"):
