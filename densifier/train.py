@@ -61,6 +61,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    p.add_argument("--init", default=None, metavar="WEIGHTS",
+                   help="start from these densifier weights (same arch and width; a fresh optimiser "
+                        "and schedule). Tensors that --prefill or --passthrough widen keep the old "
+                        "values in their leading slice: the new input channels start at zero")
     add_precision_argument(p)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, default=None, help="torch threads per process")
@@ -152,6 +156,49 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
 
     with atomic_path(path, suffix=".pt") as tmp:
         torch.save(ckpt, tmp)
+
+
+WIDENING_KWARGS = ("prefill", "passthrough")
+"""The constructor arguments ``--init`` may change: they widen a tensor or two, nothing else."""
+
+
+def init_from(model, path, arch: str, kwargs: dict) -> None:
+    """Load the weights of the densifier checkpoint ``path`` into ``model`` (``--init``), which
+    was built as ``arch`` with ``kwargs``: the same as the checkpoint's but for
+    :data:`WIDENING_KWARGS`.
+
+    Equal shapes are copied. A tensor that the new model has larger (the first convolution's
+    input channels with ``--prefill``, the head's gate outputs with ``--passthrough``) keeps the
+    old values in its leading slice; the extra input channels of a convolution start at zero, so
+    the new inputs begin silent and the network starts where the old one ended; extra outputs keep
+    their fresh initialisation. Anything else that does not fit is an InputError."""
+    import torch
+
+    from densifier.infer import load_checkpoint
+
+    ckpt = load_checkpoint(path)
+    differ = sorted(k for k in set(kwargs) | set(ckpt["kwargs"])
+                    if k not in WIDENING_KWARGS and kwargs.get(k) != ckpt["kwargs"].get(k))
+    if ckpt["arch"] != arch or differ:
+        raise InputError(f"--init: {path} is another network ({ckpt['arch']} against {arch}"
+                         + (f"; {', '.join(differ)} differ" if differ else "") + ")")
+    old, new = ckpt["state_dict"], model.state_dict()
+    missing = sorted(set(new) - set(old))
+    unused = sorted(set(old) - set(new))
+    if unused or missing:
+        raise InputError(f"--init: {path} does not fit this network (unused: {', '.join(unused[:3]) or '-'}; "
+                         f"missing: {', '.join(missing[:3]) or '-'})")
+    with torch.no_grad():
+        for k, t in new.items():
+            o = old[k]
+            if o.shape == t.shape:
+                t.copy_(o)
+                continue
+            if o.dim() != t.dim() or any(a > b for a, b in zip(o.shape, t.shape)):
+                raise InputError(f"--init: {path}: {k} is {tuple(o.shape)}, this network's {tuple(t.shape)}")
+            if t.dim() == 4 and t.shape[1] > o.shape[1]:   # new input channels: silent at first
+                t[:, o.shape[1]:] = 0
+            t[tuple(slice(0, n) for n in o.shape)] = o
 
 
 def validate(model, data, n: int, device, precision_ctx, args) -> dict:
@@ -264,6 +311,9 @@ def run(args) -> int:
         model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     start, history, best_val, wall_before = 0, [], float("inf"), 0.0
+    init_path = (resume_ckpt or {}).get("train", {}).get("init") if resume_ckpt else args.init
+    if args.init and resume_ckpt is None:
+        init_from(model, args.init, arch, kwargs)
     if resume_ckpt is not None:
         model.load_state_dict(resume_ckpt["state_dict"])
         opt.load_state_dict(resume_ckpt["optimizer"])
@@ -296,7 +346,7 @@ def run(args) -> int:
                 "data": str(Path(args.data).resolve()), "augment": aug is not None,
                 "augment_off": sorted(off), "sweeps": args.sweeps, "lr": args.lr,
                 "w_depth": args.w_depth, "w_comp": args.w_comp, "w_empty": args.w_empty,
-                "minutes": args.minutes}
+                "minutes": args.minutes, "init": init_path}
         ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,
                 "kwargs": kwargs, "mode": args.mode,
                 "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},

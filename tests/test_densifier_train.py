@@ -175,3 +175,42 @@ def test_cli_bad_dataset_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().startswith("superlidar: error:") and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "run").exists()
+
+
+def test_init_widens_the_network_and_starts_where_the_old_one_ended(tiny, tmp_path):
+    """``--init`` from a plain model into one with ``--prefill`` (the first convolution gains
+    input channels, started at zero) gives the old model's outputs exactly; with
+    ``--passthrough`` as well, the old outputs where the input has no return (the gate is 0
+    there); the run records where it started; a network of another width is one InputError."""
+    from densifier.infer import build_from_checkpoint, load_checkpoint
+    from densifier.train import init_from
+    from superlidar.errors import InputError
+
+    old_run = tmp_path / "old"
+    assert _run_training(_train_cmd(tiny, old_run, "--steps", "2", "--ckpt-every", "2")[3:]) == 0
+    ckpt = load_checkpoint(old_run / "last.pt")
+    old = build_from_checkpoint(ckpt)
+    b = collate([DensifierData(tiny, "train", "pano", 5).get(0)])
+    with torch.no_grad():
+        ref = old(b["intensity"], b["depth"])
+        kw = {**ckpt["kwargs"], "prefill": [3, 5]}
+        wide = SuperDensifier(**kw)
+        init_from(wide, old_run / "last.pt", "ours", kw)
+        out = wide.eval()(b["intensity"], b["depth"])
+        for k in ("intensity", "depth", "compensated"):
+            assert torch.allclose(out[k], ref[k], atol=1e-5), k
+        kw = {**ckpt["kwargs"], "prefill": [3], "passthrough": True}
+        gated = SuperDensifier(**kw)
+        init_from(gated, old_run / "last.pt", "ours", kw)
+        out = gated.eval()(b["intensity"], b["depth"])
+        empty = b["depth"] == 0
+        assert empty.any() and (~empty).any()
+        assert torch.allclose(out["intensity"][empty], ref["intensity"][empty], atol=1e-5)
+        assert not torch.allclose(out["intensity"][~empty], ref["intensity"][~empty], atol=1e-3)
+    kw = {**ckpt["kwargs"], "width": 8}
+    with pytest.raises(InputError, match="--init: .* width differ"):
+        init_from(SuperDensifier(**kw), old_run / "last.pt", "ours", kw)
+    new_run = tmp_path / "new"
+    assert _run_training(_train_cmd(tiny, new_run, "--steps", "1", "--prefill", "3",
+                                    "--init", str(old_run / "last.pt"))[3:]) == 0
+    assert _state(new_run / "last.pt")["train"]["init"] == str(old_run / "last.pt")
