@@ -172,6 +172,9 @@ def test_replay_a_simulated_street_bag(tmp_path):
     assert all(len(l["lanes"]) >= 2 for l in labels)
     m = json.loads((out / "metrics.json").read_text())
     assert set(m) >= {"accuracy", "fdr", "fnr"}
+    summary = json.loads((out / "replay.json").read_text())
+    assert summary["frames"] == 3 and summary["warm_up_s"] > 0   # the networks ran before the stream
+    assert summary["seconds"] >= summary["first_frame_s"] > 0
     assert (tmp_path / "lanes.rrd").stat().st_size > 10_000
     assert len((out / "lanes_world.json").read_text().splitlines()) == 3
     # without the prefetching thread: the same frames, lanes and 3D lanes

@@ -8,7 +8,8 @@ real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5
 view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
 The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
 1, with the refinement and the visibility step after it), ``replay_hz`` the whole bag-to-lanes
-loop (the first N sweeps read before the first frame included), ``steady_hz`` the same after the
+loop (the first N sweeps read before the first frame included; the networks loaded and warmed up
+before it, ``LanePipeline.warm_up``), ``steady_hz`` the same after the
 first frame, the rate of a long drive. With ``--data DIR`` the model is scored on a split
 of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count.
 """

@@ -163,6 +163,21 @@ class LanePipeline:
     def bf16(self) -> bool:
         return self.precision == "bf16"
 
+    def warm_up(self) -> float:
+        """Run the densifier and the lane model once on an empty view, so that the first frame
+        of a stream does not pay for their first call (oneDNN builds its kernels for each new
+        shape then: the first densified frame of a replay took 0.3-0.6 s more than the next).
+        Returns the seconds it took."""
+        t = time.perf_counter()
+        H, W = self.model.cfg.img_h, self.model.cfg.img_w
+        inten, depth = np.zeros((H, W), np.float32), np.zeros((H, W), np.float32)
+        if self.densifier is not None:
+            self.densifier.densify(inten, depth)
+        from apps.lanes.model import encode_input
+
+        self.network(encode_input(inten, depth))
+        return time.perf_counter() - t
+
     def detect(self, intensity: np.ndarray, depth: np.ndarray, paint: np.ndarray | None = None
                ) -> tuple[list, float]:
         """Lanes of one view (intensity [0, 1], depth m) and the lane-model time in ms (the
@@ -346,6 +361,7 @@ class ReplayResult:
     ms: dict
     scores: object = None
     first_frame_s: float = 0.0      # from the start to the first frame's lanes (N sweeps read)
+    warm_up_s: float = 0.0          # before the start: the networks' first call (LanePipeline.warm_up)
 
     @property
     def hz(self) -> float:
@@ -390,6 +406,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     preds, gts, world_lanes, poses = [], [], [], []
     ms_all: dict = {}
     n, first_frame_s = 0, 0.0
+    warm_up_s = pipeline.warm_up()   # like the model loading, before the stream starts
     t_start = time.perf_counter()
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
@@ -459,7 +476,8 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     if n == 0:
         raise InputError(f"{bag}: fewer than {frames} sweeps, no frame to detect lanes on")
     res = ReplayResult(preds, gts, world_lanes, n, seconds,
-                       {k: float(np.median(v)) for k, v in ms_all.items()}, first_frame_s=first_frame_s)
+                       {k: float(np.median(v)) for k, v in ms_all.items()}, first_frame_s=first_frame_s,
+                       warm_up_s=warm_up_s)
     if labels is not None:
         if not gts:
             raise InputError(f"{labels}: no label matches a replayed frame (raw_file frame_NNNNNN)")
@@ -491,7 +509,8 @@ def run(args) -> int:
             write_json_lines(tmp / "labels.json", res.labels)
         summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
                    "replay_hz": round(res.hz, 3), "steady_hz": round(res.steady_hz, 3),
-                   "first_frame_s": round(res.first_frame_s, 3), "lane_model_fps": round(res.lane_fps, 2),
+                   "first_frame_s": round(res.first_frame_s, 3), "warm_up_s": round(res.warm_up_s, 3),
+                   "lane_model_fps": round(res.lane_fps, 2),
                    "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
                    "source": pipe.source, "precision": pipe.precision,
                    "densifier_precision": getattr(pipe.densifier, "precision", None)}
