@@ -166,7 +166,9 @@ class LanePipeline:
     def warm_up(self) -> float:
         """Run the densifier and the lane model once on an empty view, so that the first frame
         of a stream does not pay for their first call (oneDNN builds its kernels for each new
-        shape then: the first densified frame of a replay took 0.3-0.6 s more than the next).
+        shape then: on 2 threads of an AVX2 EPYC, in a fresh process, the first views densification
+        took 139-146 ms against 100-118 for the next ones, and the first lane network call 6-8 ms
+        more: ``python benchmarks/lanes_first_call.py``)
         Returns the seconds it took."""
         t = time.perf_counter()
         H, W = self.model.cfg.img_h, self.model.cfg.img_w
