@@ -167,9 +167,8 @@ class LanePipeline:
         """Run the densifier and the lane model once on an empty view, so that the first frame
         of a stream does not pay for their first call (oneDNN builds its kernels for each new
         shape then: on 2 threads of an AVX2 EPYC, in a fresh process, the first views densification
-        took 139-146 ms against 100-118 for the next ones, and the first lane network call 6-8 ms
-        more: ``python benchmarks/lanes_first_call.py``)
-        Returns the seconds it took."""
+        took 16-38 ms more than the next ones, the first lane network call 0-14 ms more;
+        ``python benchmarks/lanes_first_call.py``). Returns the seconds it took."""
         t = time.perf_counter()
         H, W = self.model.cfg.img_h, self.model.cfg.img_w
         inten, depth = np.zeros((H, W), np.float32), np.zeros((H, W), np.float32)
