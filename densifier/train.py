@@ -60,7 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="weight of an L2 -> 0 loss where the ground truth has no return (sky, beyond "
                         "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from RUN/last.pt with that run's seed, batch, learning rate, "
+                        "augmentation and losses (--steps may change the schedule's length)")
     p.add_argument("--init", default=None, metavar="WEIGHTS",
                    help="start from these densifier weights (same arch and width; a fresh optimiser "
                         "and schedule). Tensors that --prefill or --passthrough widen keep the old "
@@ -156,6 +158,25 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
 
     with atomic_path(path, suffix=".pt") as tmp:
         torch.save(ckpt, tmp)
+
+
+RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty")
+"""The training options ``--resume`` takes from the run's checkpoint, whatever the command line
+says (with the mode and the augmentation): what the steps after it draw and how they learn."""
+
+
+def resume_settings(args, ckpt: dict) -> None:
+    """Set ``args`` to the settings of the run that saved ``ckpt`` (:data:`RESUMED_SETTINGS`,
+    ``--mode``, the augmentation), so that ``--resume`` continues that run exactly; ``--steps``
+    may still change the length of its schedule."""
+    info = ckpt.get("train", {})
+    for key in RESUMED_SETTINGS:
+        if key in info:
+            setattr(args, key, type(getattr(args, key))(info[key]))
+    args.mode = ckpt.get("mode", args.mode)
+    if "augment" in info:
+        args.no_augment = not info["augment"]
+        args.augment_off = ",".join(info.get("augment_off", []))
 
 
 WIDENING_KWARGS = ("prefill", "passthrough")
@@ -270,6 +291,12 @@ def run(args) -> int:
 
     out_dir = Path(args.out)
     last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
+    resume_ckpt = None
+    if args.resume:
+        if not last_path.is_file():
+            raise InputError(f"--resume: {last_path} does not exist")
+        resume_ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
+        resume_settings(args, resume_ckpt)
     off = {s.strip() for s in args.augment_off.split(",") if s.strip()}
     bad = off - {"sample", "motion", "nonlinear", "noise", "flip_roll"}
     if bad:
@@ -282,11 +309,7 @@ def run(args) -> int:
     if len(val) == 0:
         val = DensifierData(args.data, "train", args.mode, args.sweeps, augment=None)
 
-    resume_ckpt = None
-    if args.resume:
-        if not last_path.is_file():
-            raise InputError(f"--resume: {last_path} does not exist")
-        resume_ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
+    if resume_ckpt is not None:
         kwargs, arch = resume_ckpt["kwargs"], resume_ckpt["arch"]
     else:
         arch = args.arch

@@ -133,15 +133,18 @@ def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
 
 def test_stop_at_keeps_the_schedule_and_resumes_exactly(tiny, tmp_path):
     """``--stop-at 5`` of an 8-step schedule saves step 5 (not a checkpoint multiple) with the
-    8-step learning rate; resuming it to step 8 gives the uninterrupted run's weights."""
+    8-step learning rate; resuming it to step 8 gives the uninterrupted run's weights, with the
+    run's own settings whatever the resuming command line says."""
     full, part = tmp_path / "full", tmp_path / "part"
     assert _run_training(_train_cmd(tiny, full, "--steps", "8", "--ckpt-every", "3")[3:]) == 0
     assert _run_training(_train_cmd(tiny, part, "--steps", "8", "--stop-at", "5", "--ckpt-every", "3")[3:]) == 0
     half = _state(part / "last.pt")
     assert half["step"] == 5 and half["train"]["steps"] == 8
-    assert _run_training(_train_cmd(tiny, part, "--steps", "8", "--ckpt-every", "3", "--resume")[3:]) == 0
+    # the run's own seed and learning rate, not the command line's
+    assert _run_training(_train_cmd(tiny, part, "--steps", "8", "--ckpt-every", "3", "--resume",
+                                    "--lr", "0.5", "--seed", "9")[3:]) == 0
     a, b = _state(full / "last.pt"), _state(part / "last.pt")
-    assert a["step"] == b["step"] == 8
+    assert a["step"] == b["step"] == 8 and b["train"]["lr"] == 1e-3 and b["train"]["seed"] == 0
     for k in a["state_dict"]:
         assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
 
