@@ -110,6 +110,16 @@ class Conv(nn.Module):
         return F.conv2d(x, self.conv.weight, self.conv.bias, 1, (self.p, self.p), self.conv.dilation)
 
 
+def relu_(x: torch.Tensor) -> torch.Tensor:
+    """ReLU in place, on a fresh convolution or sum output that nothing else reads (their
+    backward passes do not need it): no new full-size tensor per ReLU, which on CPU is a fresh
+    allocation and its page faults. fp32 panorama 329 -> 311 ms median on 2 threads of an AVX2
+    EPYC, the same outputs bit for bit (12 forwards of each on the shipped weights, alternated,
+    the order swapped every pair; ad hoc, 2026-12-18); the views, whose tensors are smaller, the
+    same within noise."""
+    return torch.relu_(x)
+
+
 def conv_chain(convs, x):
     """``convs`` (:class:`Conv`) in a row with a ReLU between each two (none after the last).
 
@@ -124,7 +134,7 @@ def conv_chain(convs, x):
     else:
         run = list(convs)
     for i, f in enumerate(run):
-        x = f(x) if i == 0 else f(F.relu(x))
+        x = f(x) if i == 0 else f(relu_(x))
     return x
 
 
@@ -137,7 +147,7 @@ class DoubleConv(nn.Module):
         self.c2 = Conv(cout, cout, 3, circular=circular)
 
     def forward(self, x):
-        return F.relu(conv_chain((self.c1, self.c2), x))
+        return relu_(conv_chain((self.c1, self.c2), x))
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -169,13 +179,13 @@ class AdaptiveFusion(nn.Module):
         m = self.margin
         with torch.autocast(device_type=x.device.type, enabled=False):  # no bf16 deform kernel
             xp = wrap_w(x.float(), m)
-            y = self.deform(F.relu(self.reduce(xp)), self.offset(xp))
+            y = self.deform(relu_(self.reduce(xp)), self.offset(xp))
         return y[..., m:y.shape[-1] - m] if m else y
 
     def forward(self, x):
-        outs = [F.relu(c(x)) for c in self.dilated]
-        outs.append(F.relu(self._deformable(x)).to(outs[0].dtype))
-        return F.relu(x + self.fuse(torch.cat(outs, 1)))
+        outs = [relu_(c(x)) for c in self.dilated]
+        outs.append(relu_(self._deformable(x)).to(outs[0].dtype))
+        return relu_(x + self.fuse(torch.cat(outs, 1)))
 
 
 # --------------------------------------------------------------------------------------------- #
