@@ -101,12 +101,9 @@ class Densifier:
         self.mode = ckpt.get("mode", "pano")
         self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
         self.device = torch.device(device)
-        if precision == "int8":   # the U-Net's inner blocks, calibrated beside the weights
+        if precision == "int8":   # U-Net blocks, calibrated beside the weights
             from densifier.int8 import calibration_path, load_calibration, quantize_densifier
 
-            if getattr(self.model, "circular", True):
-                raise InputError("--precision int8 is for the views densifier (the panorama's "
-                                 "convolutions wrap in azimuth)")
             observers = load_calibration(path) if path is not None and self.device.type == "cpu" else None
             if observers is None:
                 raise InputError(f"no int8 calibration for {Path(str(path)).name} on {self.device.type} "
@@ -196,7 +193,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
     add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
-                           "natively, else fp32; int8: the views densifier's inner blocks in int8, "
+                           "natively, else fp32; int8: the densifier's U-Net blocks in int8, "
                            "from the calibration beside the weights (superlidar quantize densifier)")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
     p.add_argument("--rrd", default=None, help="write a Rerun recording here")
@@ -275,6 +272,6 @@ def run(args) -> int:
             raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to densify")
     ms = 1000 * float(np.median(t_net))
     print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each; network median "
-          f"{ms:.0f} ms/frame, {'bf16' if dens.bf16 else 'fp32'}) to {out}"
+          f"{ms:.0f} ms/frame, {dens.precision}) to {out}"
           + (f"; recording {args.rrd}" if args.rrd else ""))
     return 0

@@ -7,9 +7,10 @@ observers' state after the float network has seen real inputs; it is saved as
 ``<weights stem>.int8.pt`` next to the weights with their sha256, so it never outlives them, and
 the int8 network is rebuilt from the float weights and that state at load time.
 
-Two users: the lane model's ResNet body (``apps/lanes/quantize.py``) and, here, the views
-densifier's U-Net blocks below full resolution (:func:`quantize_densifier`): the blocks at the
-input and output resolution, the AFM, the heads and the DCM stay fp32.
+Two users: the lane model's ResNet body (``apps/lanes/quantize.py``) and, here, the densifier's
+U-Net blocks (:func:`quantize_densifier`; views and panorama, whose blocks wrap W in fp32 before
+their int8 convolutions): by default those below full resolution, or all eight; the transposed
+convolutions, the AFM, the heads and the DCM stay fp32.
 """
 
 from __future__ import annotations
@@ -118,13 +119,14 @@ def load_calibration(weights: str | Path, say_stale: bool = False) -> dict | Non
 
 
 def _double_conv_graph(block):
-    """A :class:`densifier.model.DoubleConv` of a non-wrapping model as a plain traceable
-    ``conv, ReLU, conv, ReLU`` (zero padding inside the convolutions, the same weights)."""
+    """A :class:`densifier.model.DoubleConv` as a plain traceable ``conv, ReLU, conv, ReLU`` with
+    the same weights: zero padding inside the convolutions, or, for a wrapping (panorama) block,
+    the rows' padding only (W is wrapped before the graph: :func:`wrap_then`)."""
     import torch.nn as nn
 
     def plain(c):
         conv = nn.Conv2d(c.conv.in_channels, c.conv.out_channels, c.conv.kernel_size,
-                         padding=(c.p, c.p), dilation=c.conv.dilation)
+                         padding=(c.p, 0 if c.circular else c.p), dilation=c.conv.dilation)
         conv.weight.data.copy_(c.conv.weight.data)
         conv.bias.data.copy_(c.conv.bias.data)
         return conv
@@ -132,11 +134,32 @@ def _double_conv_graph(block):
     return nn.Sequential(plain(block.c1), nn.ReLU(), plain(block.c2), nn.ReLU()).eval()
 
 
+def wrap_then(p: int, body):
+    """A module that wraps W by ``p`` columns in fp32 (the panorama's azimuth, as
+    :func:`densifier.model.conv_chain` does) and then runs ``body``, a block's int8 graph."""
+    import torch.nn as nn
+
+    from densifier.model import wrap_w
+
+    class WrapThen(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.p, self.body = p, body
+
+        def forward(self, x):
+            return self.body(wrap_w(x, self.p))
+
+    return WrapThen()
+
+
 INT8_BLOCKS = ("enc.1", "enc.2", "enc.3", "dec.0", "dec.1", "dec.2")
-"""The U-Net blocks :func:`quantize_densifier` runs in int8: encoder and decoder levels 1-3 (the
-decoder list runs from the deepest level up), not the full-resolution pair at the input and
-output (with them in int8 too, L2 29.41 against 29.43 dB and three times the L3 difference:
-``weights/densifier.md``)."""
+"""The U-Net blocks :func:`calibrate_densifier` runs in int8 by default: encoder and decoder
+levels 1-3 (the decoder list runs from the deepest level up), not the full-resolution pair at
+the input and output (with them in int8 too, the views' L2 29.41 against 29.43 dB and three
+times the L3 difference: ``weights/densifier.md``). A calibration names its blocks: its
+observers' keys start with them."""
+
+ALL_BLOCKS = ("enc.0",) + INT8_BLOCKS + ("dec.3",)
 
 
 def _block(model, name: str):
@@ -149,29 +172,42 @@ def _set_block(model, name: str, module) -> None:
     getattr(model, kind)[int(i)] = module
 
 
-def _prepared_blocks(model) -> dict:
+def _installed(model, name: str, graph):
+    """``graph`` (a block's prepared or int8 graph) as the module that replaces block ``name``."""
+    block = _block(model, name)
+    return wrap_then(block.c1.p + block.c2.p, graph) if block.c1.circular else graph
+
+
+def _prepared_blocks(model, blocks) -> dict:
     import torch
 
-    if model.circular:
-        raise InputError("int8 is for the views densifier (the panorama's convolutions wrap in azimuth)")
+    unknown = sorted(set(blocks) - set(ALL_BLOCKS))
+    if unknown:
+        raise InputError(f"no U-Net block {', '.join(unknown)}: choose from {' '.join(ALL_BLOCKS)}")
     out = {}
-    for name in INT8_BLOCKS:
+    for name in blocks:
         block = _block(model, name)
         example = torch.zeros(1, block.c1.conv.in_channels, 32, 32)
         out[name] = prepare(_double_conv_graph(block), example)
     return out
 
 
-def calibrate_densifier(model, views) -> dict:
-    """Observer state of the int8 blocks of ``model`` (a fp32 :class:`densifier.model.SuperDensifier`)
-    run on ``views``, each a sparse (intensity [0, 1], depth m) pair of (H, W) arrays."""
+def calibration_blocks(observers: dict) -> list[str]:
+    """The U-Net blocks a calibration quantizes (the first two parts of its keys)."""
+    return [b for b in ALL_BLOCKS if any(k.startswith(b + ".") for k in observers)]
+
+
+def calibrate_densifier(model, views, blocks=INT8_BLOCKS) -> dict:
+    """Observer state of the int8 ``blocks`` of ``model`` (a fp32 :class:`densifier.model.SuperDensifier`,
+    views or panorama) run on ``views``, each a sparse (intensity [0, 1], depth m) pair of (H, W)
+    arrays."""
     import torch
 
-    prepared = _prepared_blocks(model)
+    prepared = _prepared_blocks(model, blocks)
     float_blocks = {name: _block(model, name) for name in prepared}
     try:
         for name, observed in prepared.items():
-            _set_block(model, name, observed)
+            _set_block(model, name, _installed(model, name, observed))
         with torch.inference_mode():
             for inten, depth in views:
                 model(torch.from_numpy(np.asarray(inten, np.float32))[None, None],
@@ -183,24 +219,26 @@ def calibrate_densifier(model, views) -> dict:
 
 
 def quantize_densifier(model, observers: dict):
-    """``model`` (a non-wrapping :class:`densifier.model.SuperDensifier`) with the blocks of
-    :data:`INT8_BLOCKS` in int8, from the observers' state ``observers``. Returns ``model``."""
-    for name, observed in _prepared_blocks(model).items():
+    """``model`` (a :class:`densifier.model.SuperDensifier`) with the blocks the observers' state
+    ``observers`` covers (:func:`calibration_blocks`) in int8. Returns ``model``."""
+    blocks = calibration_blocks(observers)
+    for name, observed in _prepared_blocks(model, blocks).items():
         own = {k[len(name) + 1:]: v for k, v in observers.items() if k.startswith(name + ".")}
-        _set_block(model, name, convert(observed, own))
+        _set_block(model, name, _installed(model, name, convert(observed, own)))
     return model
 
 
-def train_views(root: str | Path, n: int, seed: int) -> tuple[list, list]:
-    """``n`` sparse 5-sweep (intensity, depth) views of a dataset's train split (seeded: the lane
-    dataset's front views, or the densifier dataset's views), and their ids."""
+def train_views(root: str | Path, n: int, seed: int, mode: str = "views") -> tuple[list, list]:
+    """``n`` sparse 5-sweep (intensity, depth) images of a dataset's train split (seeded): for
+    ``mode`` "views" the lane dataset's front views or the densifier dataset's views, for "pano"
+    the densifier dataset's panoramas; and their ids."""
     from densifier.data import read_manifest
 
     root = Path(root)
     train = [s for s in read_manifest(root)["samples"]
-             if s.get("split") == "train" and s.get("view", "front") != "pano"]
+             if s.get("split") == "train" and (s.get("view", "front") == "pano") == (mode == "pano")]
     if not train:
-        raise InputError(f"{root}: no train views in the manifest")
+        raise InputError(f"{root}: no train {'panoramas' if mode == 'pano' else 'views'} in the manifest")
     pick = np.sort(np.random.default_rng(seed).choice(len(train), min(n, len(train)), replace=False))
     views = []
     for i in pick:
@@ -244,19 +282,27 @@ def calibration_setup(args, default_weights: Path) -> Path:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_calibration_arguments(p, "a dataset with sparse 5-sweep views in its train split "
-                                 "(superlidar dataset lanes, or dataset build)",
-                              "views densifier (default: the shipped one)", views=32)
+    add_calibration_arguments(p, "a dataset with sparse 5-sweep images in its train split "
+                                 "(superlidar dataset lanes or dataset build for views, "
+                                 "dataset build for the panorama)",
+                              "densifier weights (default: the shipped one of --mode)", views=32)
+    p.add_argument("--mode", choices=("views", "pano"), default="views",
+                   help="which shipped densifier (and which train images) when --weights is not given")
+    p.add_argument("--blocks", nargs="+", default=None, metavar="BLOCK",
+                   help=f"U-Net blocks in int8 (default: {' '.join(INT8_BLOCKS)}, the levels below "
+                        f"full resolution; all: {' '.join(ALL_BLOCKS)})")
 
 
 def run(args) -> int:
     from densifier.infer import SHIPPED, Densifier
 
-    weights = calibration_setup(args, SHIPPED["views"])
+    weights = calibration_setup(args, SHIPPED[args.mode])
     densifier = Densifier.load(weights, precision="fp32")
-    views, ids = train_views(args.data, args.views, args.seed)
-    observers = calibrate_densifier(densifier.model, views)
+    blocks = tuple(args.blocks or INT8_BLOCKS)
+    views, ids = train_views(args.data, args.views, args.seed, densifier.mode)
+    observers = calibrate_densifier(densifier.model, views, blocks)
     out = save_calibration(weights, observers, args.out, views=ids, seed=args.seed,
-                           blocks=list(INT8_BLOCKS))
-    print(f"int8 calibration of {weights.name} on {len(views)} train views -> {out}")
+                           blocks=list(blocks))
+    kind = "panoramas" if densifier.mode == "pano" else "views"
+    print(f"int8 calibration of {weights.name} ({' '.join(blocks)}) on {len(views)} train {kind} -> {out}")
     return 0

@@ -1,5 +1,5 @@
-"""The views densifier's inner U-Net blocks in int8: close to fp32, rebuilt from a saved
-calibration by `Densifier.load(precision="int8")`, refused for the wrapping panorama."""
+"""The densifier's U-Net blocks in int8: close to fp32, rebuilt from a saved calibration by
+`Densifier.load(precision="int8")`, and for the panorama still wrapping in azimuth."""
 
 import numpy as np
 import pytest
@@ -55,14 +55,43 @@ def test_quantize_densifier_command_and_load(tmp_path, capsys):
     assert main(["quantize", "densifier", "--data", str(tmp_path / "ds"), "--views", "0"]) == 2
 
 
-def test_the_panorama_is_not_quantized(tmp_path):
-    from densifier.int8 import calibrate_densifier
+def test_the_panorama_quantizes_and_still_wraps(tmp_path):
+    """All eight blocks of a panorama model in int8: close to fp32, and, on a width the network's
+    four halvings divide, rolling the input in azimuth by 16 columns rolls the output by 16."""
+    from densifier.int8 import ALL_BLOCKS, calibrate_densifier, calibration_blocks, save_calibration
 
+    weights = tmp_path / "pano.pt"
+    _ckpt(weights, width=4, mode="pano")
+    fp = Densifier.load(weights, precision="fp32")
+    I, D = _sparse((32, 64), seed=5)
+    observers = calibrate_densifier(fp.model, [(I, D), _sparse((32, 64), seed=6)], ALL_BLOCKS)
+    assert calibration_blocks(observers) == list(ALL_BLOCKS)
+    save_calibration(weights, observers, blocks=list(ALL_BLOCKS))
+    q = Densifier.load(weights, precision="int8")
+    assert q.precision == "int8"
+    for name in ALL_BLOCKS:
+        kind, i = name.split(".")
+        assert any(".quantized." in type(m).__module__ for m in getattr(q.model, kind)[int(i)].modules())
+    a, b = fp.densify(I, D), q.densify(I, D)
+    assert np.abs(a.raw_intensity - b.raw_intensity).mean() < 0.02
+    rolled = q.densify(np.roll(I, 16, -1), np.roll(D, 16, -1))
+    np.testing.assert_allclose(rolled.raw_intensity, np.roll(b.raw_intensity, 16, -1), atol=1e-4)
+    np.testing.assert_allclose(rolled.depth, np.roll(b.depth, 16, -1), rtol=1e-4, atol=1e-3)
+    # a zero-padding int8 graph would not wrap: the seam columns would differ
+    assert np.abs(b.raw_intensity[:, :2] - a.raw_intensity[:, :2]).mean() < 0.05
+
+
+def test_quantize_densifier_refuses_unknown_blocks(tmp_path):
+    make_dataset(tmp_path / "ds")
+    weights = tmp_path / "views.pt"
+    _ckpt(weights, width=4, mode="views")
+    assert main(["quantize", "densifier", "--data", str(tmp_path / "ds"), "--weights", str(weights),
+                 "--blocks", "enc.7"]) == 2
+    assert not calibration_path(weights).exists()
+    # the lane dataset has no panoramas
     _ckpt(tmp_path / "pano.pt", width=4, mode="pano")
-    with pytest.raises(InputError, match="views densifier"):
-        calibrate_densifier(Densifier.load(tmp_path / "pano.pt", precision="fp32").model, [_sparse((32, 64))])
-    with pytest.raises(InputError, match="views densifier"):
-        Densifier.load(tmp_path / "pano.pt", precision="int8")
+    assert main(["quantize", "densifier", "--data", str(tmp_path / "ds"), "--weights",
+                 str(tmp_path / "pano.pt")]) == 2
 
 
 def test_a_stale_lane_calibration_is_named_once_and_auto_runs_fp32(tmp_path, capsys):
