@@ -42,7 +42,8 @@ def run(args) -> int:
             picked += [s for s in by_speed if speed_of(s) == v][: args.limit]
         by_speed = picked
     notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
+                             args.int8)
     from superlidar.viz import recording
 
     with recording(args.rrd, "superlidar-bench-motion") as rec:

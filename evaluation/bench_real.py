@@ -79,7 +79,8 @@ def run(args) -> int:
     keys = R.parse_methods(args.methods)
     cpu = R.set_threads(args.threads)
     notes: list[str] = []
-    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
+                             args.int8)
     files = [Path(args.real) / f for f in args.files][: args.limit or None]
     per: dict[str, dict[str, list]] = {m.key: {"psnr": [], "rmse": [], "mae": [], "drmse": [], "ms": []}
                                        for m in methods}

@@ -70,6 +70,9 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
     p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
     p.add_argument("--bf16", action="store_true",
                    help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
+    p.add_argument("--int8", action="store_true",
+                   help="run our rows' U-Net blocks in int8 (CPU), from the calibration beside "
+                        "their weights (superlidar quantize densifier)")
     p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
     p.add_argument("--rrd", type=Path, default=None,
@@ -274,7 +277,8 @@ def prepare_static(args):
     data = open_dataset(args)
     samples = data.select(args.split, "static", args.mode, args.limit)
     notes: list[str] = []
-    methods = make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16)
+    methods = make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
+                           args.int8)
     return data, samples, methods, notes
 
 
@@ -290,9 +294,10 @@ def checkpoint_summary(ck: dict) -> str:
 
 
 def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_label: str,
-                 notes: list[str], bf16: bool = False) -> list[Method]:
+                 notes: list[str], bf16: bool = False, int8: bool = False) -> list[Method]:
     """The methods asked for that can run; a learned one without its checkpoint is skipped with a
-    note."""
+    note. ``int8``: our rows' U-Net blocks in int8 where a calibration lies beside their weights
+    (``densifier/int8.py``; a note says which ran in fp32 for want of one)."""
     from densifier.baselines import ip_basic
 
     wrap = mode == "pano"
@@ -316,8 +321,29 @@ def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_lab
                 notes.append(f"{name}: checkpoint {path.name} was trained for mode {ck.get('mode')!r}")
             notes.append(f"{name}: {path.name}, {checkpoint_summary(ck)}")
             dev = device_name(device, cpu_label) + (", bf16" if bf16 else "")
+            if int8 and key.startswith("ours") and _to_int8(model, path, device, notes, name):
+                dev = device_name(device, cpu_label) + ", int8"
             out.append(Method(key, name, torch_runner(model, device, bf16), dev, ck.get("arch"), path))
     return out
+
+
+def _to_int8(model, path: Path, device: str, notes: list[str], name: str) -> bool:
+    """Quantize ``model``'s U-Net blocks in place from the calibration beside ``path``; False
+    (with a note) where there is none and it stays fp32."""
+    import torch
+
+    from densifier.int8 import calibration_blocks, calibration_path, load_calibration, quantize_densifier
+
+    if str(device) != "cpu":
+        raise InputError("--int8 runs on the CPU (--device cpu)")
+    observers = load_calibration(path)
+    if observers is None:
+        notes.append(f"{name}: fp32, no int8 calibration for {path.name} (looked for "
+                     f"{calibration_path(path).name})")
+        return False
+    quantize_densifier(model, observers).to(memory_format=torch.channels_last)
+    notes.append(f"{name}: int8 blocks {' '.join(calibration_blocks(observers))}")
+    return True
 
 
 def timed(method: Method, inten: np.ndarray, depth: np.ndarray) -> tuple[dict, float]:

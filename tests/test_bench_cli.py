@@ -152,6 +152,43 @@ def test_make_figures_and_bf16(tiny, tmp_path, capsys):
     assert row["device"] == "cpu (1 thread), bf16" and row["n"] == 1
 
 
+def test_bench_densify_int8_rows(tiny, tmp_path, capsys):
+    """--int8 runs our row's U-Net blocks in int8 from the calibration beside its weights (its
+    scores near the fp32 row's); without a calibration the row runs fp32 and a note says so."""
+    import shutil
+
+    from densifier.int8 import ALL_BLOCKS, calibrate_densifier, save_calibration
+    from densifier.infer import Densifier
+    from test_densifier_infer import _ckpt
+
+    root, weights = tiny
+    mine = tmp_path / "w"
+    shutil.copytree(weights, mine)
+    _ckpt(mine / "densifier_pano.pt", width=4, mode="pano")
+    rows = {}
+    for tag in ("fp32", "int8-missing", "int8"):
+        if tag == "int8":
+            z = np.load(root / "samples" / "p2.npz")                        # the train panorama
+            model = Densifier.load(mine / "densifier_pano.pt", precision="fp32").model
+            save_calibration(mine / "densifier_pano.pt", calibrate_densifier(
+                model, [(z["sparse_5_intensity"], z["sparse_5_depth"])], ALL_BLOCKS))
+        js = tmp_path / f"{tag}.json"
+        code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(mine),
+                             "--methods", "ours"] + ([] if tag == "fp32" else ["--int8"]) +
+                            ["--json", str(js)], capsys)
+        assert code == 0, err
+        res = json.loads(js.read_text())
+        rows[tag] = next(r for r in res["rows"] if r["target"] == "dense_intensity" and r["protocol"] == "masked")
+        rows[tag]["notes"] = res["notes"]
+    assert rows["fp32"]["device"] == "cpu (1 thread)" == rows["int8-missing"]["device"]
+    assert any("no int8 calibration" in n for n in rows["int8-missing"]["notes"])
+    assert rows["int8-missing"]["psnr"] == pytest.approx(rows["fp32"]["psnr"], abs=1e-4)
+    assert rows["int8"]["device"] == "cpu (1 thread), int8"
+    assert any("int8 blocks enc.0" in n for n in rows["int8"]["notes"])
+    assert rows["int8"]["psnr"] != rows["fp32"]["psnr"]
+    assert rows["int8"]["psnr"] == pytest.approx(rows["fp32"]["psnr"], abs=1.0)
+
+
 def test_bench_frames(tiny, tmp_path, capsys):
     root, weights = tiny
     js = tmp_path / "f.json"
