@@ -101,6 +101,7 @@ class Densifier:
         self.mode = ckpt.get("mode", "pano")
         self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
         self.device = torch.device(device)
+        precision = self._auto_int8(precision, path)
         if precision == "int8":   # U-Net blocks, calibrated beside the weights
             from densifier.int8 import calibration_path, load_calibration, quantize_densifier
 
@@ -117,6 +118,17 @@ class Densifier:
         self.model.to(self.device)
         if self.device.type == "cpu":
             self.model.to(memory_format=torch.channels_last)
+
+    def _auto_int8(self, precision: str, path) -> str:
+        """``auto`` on a CPU without native bf16 where a calibration of these weights lies beside
+        them: int8 (the U-Net blocks it names, ``densifier/int8.py``); anything else as given."""
+        from superlidar.precision import bf16_supported
+
+        if precision != "auto" or self.device.type != "cpu" or path is None or bf16_supported("cpu"):
+            return precision
+        from densifier.int8 import load_calibration
+
+        return "int8" if load_calibration(path, say_stale=True) is not None else precision
 
     @classmethod
     def load(cls, path: str | Path | None = None, mode: str = "pano", device: str = "cpu",
@@ -193,7 +205,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
     add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
-                           "natively, else fp32; int8: the densifier's U-Net blocks in int8, "
+                           "natively, else int8 where the weights have a calibration beside them, "
+                           "else fp32; int8: the densifier's U-Net blocks in int8, "
                            "from the calibration beside the weights (superlidar quantize densifier)")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
     p.add_argument("--rrd", default=None, help="write a Rerun recording here")

@@ -175,16 +175,18 @@ def view_pair(z, source: str, densifier=None, stored: bool = False) -> tuple[np.
 
 def load_densifier(path: str | None = None, int8: bool = False):
     """The views densifier (shipped weights when ``path`` is None); with ``int8``, its inner
-    blocks in int8 where a calibration lies beside the weights (``densifier/int8.py``)."""
+    blocks in int8 where a calibration lies beside the weights (``densifier/int8.py``), else in
+    floating point (bf16 where native, else fp32: the datasets and the training see float views)."""
     try:
         from densifier import Densifier
         from densifier.infer import SHIPPED
         from densifier.int8 import load_calibration
+        from superlidar.precision import use_bf16
     except ImportError as exc:
         raise InputError(f"the densifier is not available ({exc})") from None
     weights = SHIPPED["views"] if path is None else Path(path)
     precision = "int8" if int8 and weights.is_file() and load_calibration(weights, say_stale=True) \
-        is not None else "auto"
+        is not None else ("bf16" if use_bf16("auto") else "fp32")
     return Densifier.load(weights, precision=precision)
 
 
