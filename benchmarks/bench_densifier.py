@@ -1,9 +1,9 @@
 """Median forward time of the densifier (U-Net + AFM + DCM) on one 1380x240 panorama and on the
 four 240x480 views (on CPU one at a time, as densifier.Densifier runs them: a bf16 batch of 4
 was ~10x slower per image here; on GPU as one batch), fp32 and bf16 autocast, on N CPU threads (and the GPU if any);
-and, for a views model (it does not wrap in azimuth), int8 on the CPU (``densifier/int8.py``: with
-the calibration beside ``--weights`` where there is one, else calibrated on 4 random inputs, which
-sets the scales, not the speed).
+and int8 on the CPU (``densifier/int8.py``: the blocks of the calibration beside ``--weights``
+where there is one, else the default inner blocks calibrated on 4 random inputs, which sets the
+scales, not the speed).
 
     python benchmarks/bench_densifier.py [--threads 2] [--width 16] [--reps 15] [--weights P]
                                          [--json FILE]
@@ -58,7 +58,7 @@ def time_model(model, b, h, w, device, bf16, reps, warmup):
 
 
 def int8_copy(model, weights, h, w):
-    """A copy of the views ``model`` with its inner blocks in int8 (``densifier/int8.py``)."""
+    """A copy of ``model`` with its U-Net blocks in int8 (``densifier/int8.py``)."""
     import copy
 
     from densifier.int8 import calibrate_densifier, load_calibration, quantize_densifier
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
             m = model.to(dev)
             if dev.type == "cpu":
                 m = m.to(memory_format=torch.channels_last)
-            precisions = ("fp32", "bf16") + (("int8",) if dev.type == "cpu" and not m.circular else ())
+            precisions = ("fp32", "bf16") + (("int8",) if dev.type == "cpu" else ())
             for prec in precisions:
                 run_m = int8_copy(m, args.weights, h, w) if prec == "int8" else m
                 r = time_model(run_m, b, h, w, dev, prec == "bf16", args.reps, args.warmup)

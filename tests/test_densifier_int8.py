@@ -110,3 +110,23 @@ def test_a_stale_lane_calibration_is_named_once_and_auto_runs_fp32(tmp_path, cap
     assert LanePipeline(weights, source="sparse").precision == "fp32"
     err = capsys.readouterr().err
     assert err.count("was made for other weights") == 1 and "tiny.pt" in err
+
+
+def test_auto_is_int8_where_bf16_is_emulated_and_a_calibration_lies_beside(tmp_path):
+    """`auto` picks int8 on a CPU without native bf16 where the weights have a calibration (as
+    the shipped panorama and views weights do), fp32 where not; the lane datasets and training
+    keep float views whatever lies beside the weights."""
+    from apps.lanes.data import load_densifier
+    from densifier.int8 import calibrate_densifier, save_calibration
+    from superlidar.precision import bf16_supported
+
+    if bf16_supported("cpu"):
+        pytest.skip("auto is bf16 on this CPU")
+    weights = tmp_path / "pano.pt"
+    _ckpt(weights, width=4, mode="pano")
+    assert Densifier.load(weights).precision == "fp32"
+    save_calibration(weights, calibrate_densifier(Densifier.load(weights).model, [_sparse((32, 64))]))
+    assert Densifier.load(weights).precision == "int8"
+    assert Densifier.load(weights, precision="fp32").precision == "fp32"
+    assert Densifier.load(None, mode="pano").precision == "int8"        # the shipped calibration
+    assert load_densifier(None).precision == "fp32" and load_densifier(None, int8=True).precision == "int8"
