@@ -102,7 +102,7 @@ class Densifier:
         self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
         self.device = torch.device(device)
         precision = self._auto_int8(precision, path)
-        if precision == "int8":   # U-Net blocks, calibrated beside the weights
+        if precision == "int8":   # the blocks calibrated beside the weights
             from densifier.int8 import calibration_path, load_calibration, quantize_densifier
 
             observers = load_calibration(path) if path is not None and self.device.type == "cpu" else None
@@ -121,7 +121,7 @@ class Densifier:
 
     def _auto_int8(self, precision: str, path) -> str:
         """``auto`` on a CPU without native bf16 where a calibration of these weights lies beside
-        them: int8 (the U-Net blocks it names, ``densifier/int8.py``); anything else as given."""
+        them: int8 (the blocks it names, ``densifier/int8.py``); anything else as given."""
         from superlidar.precision import bf16_supported
 
         if precision != "auto" or self.device.type != "cpu" or path is None or bf16_supported("cpu"):
@@ -206,7 +206,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
     add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
                            "natively, else int8 where the weights have a calibration beside them, "
-                           "else fp32; int8: the densifier's U-Net blocks in int8, "
+                           "else fp32; int8: the densifier's calibrated blocks in int8, "
                            "from the calibration beside the weights (superlidar quantize densifier)")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
     p.add_argument("--rrd", default=None, help="write a Rerun recording here")

@@ -8,9 +8,10 @@ observers' state after the float network has seen real inputs; it is saved as
 the int8 network is rebuilt from the float weights and that state at load time.
 
 Two users: the lane model's ResNet body (``apps/lanes/quantize.py``) and, here, the densifier's
-U-Net blocks (:func:`quantize_densifier`; views and panorama, whose blocks wrap W in fp32 before
-their int8 convolutions): by default those below full resolution, or all eight; the transposed
-convolutions, the AFM, the heads and the DCM stay fp32.
+U-Net blocks and the DCM's CNN (:func:`quantize_densifier`; views and panorama, whose blocks
+wrap W in fp32 before their int8 convolutions): by default the U-Net blocks below full
+resolution, or any of :data:`ALL_BLOCKS`; the transposed convolutions, the AFM, the heads, the
+normals and Eq. 9-10 stay fp32.
 """
 
 from __future__ import annotations
@@ -118,10 +119,11 @@ def load_calibration(weights: str | Path, say_stale: bool = False) -> dict | Non
 # the views densifier
 
 
-def _double_conv_graph(block):
-    """A :class:`densifier.model.DoubleConv` as a plain traceable ``conv, ReLU, conv, ReLU`` with
-    the same weights: zero padding inside the convolutions, or, for a wrapping (panorama) block,
-    the rows' padding only (W is wrapped before the graph: :func:`wrap_then`)."""
+def _chain_graph(convs, final_relu: bool):
+    """:class:`densifier.model.Conv` s in a row with a ReLU between each two (and after the last
+    with ``final_relu``), as a plain traceable ``nn.Sequential`` with the same weights: zero
+    padding inside the convolutions, or, for wrapping (panorama) ones, the rows' padding only (W
+    is wrapped before the graph: :func:`wrap_then`)."""
     import torch.nn as nn
 
     def plain(c):
@@ -131,7 +133,12 @@ def _double_conv_graph(block):
         conv.bias.data.copy_(c.conv.bias.data)
         return conv
 
-    return nn.Sequential(plain(block.c1), nn.ReLU(), plain(block.c2), nn.ReLU()).eval()
+    layers = []
+    for i, c in enumerate(convs):
+        layers.append(plain(c))
+        if i < len(convs) - 1 or final_relu:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers).eval()
 
 
 def wrap_then(p: int, body):
@@ -153,29 +160,40 @@ def wrap_then(p: int, body):
 
 
 INT8_BLOCKS = ("enc.1", "enc.2", "enc.3", "dec.0", "dec.1", "dec.2")
-"""The U-Net blocks :func:`calibrate_densifier` runs in int8 by default: encoder and decoder
-levels 1-3 (the decoder list runs from the deepest level up), not the full-resolution pair at
-the input and output (with them in int8 too, the views' L2 29.41 against 29.43 dB and three
-times the L3 difference: ``weights/densifier.md``). A calibration names its blocks: its
+"""The blocks :func:`calibrate_densifier` runs in int8 by default: the U-Net's encoder and
+decoder levels 1-3 (the decoder list runs from the deepest level up), not the full-resolution
+pair at the input and output (with them in int8 too, the views' L2 29.41 against 29.43 dB and
+three times the L3 difference: ``weights/densifier.md``). A calibration names its blocks: its
 observers' keys start with them."""
 
-ALL_BLOCKS = ("enc.0",) + INT8_BLOCKS + ("dec.3",)
+ALL_BLOCKS = ("enc.0",) + INT8_BLOCKS + ("dec.3", "dcm")
+"""Every block that can run in int8: the eight U-Net blocks and ``dcm``, the DCM's 3-layer CNN."""
 
 
-def _block(model, name: str):
+def _convs(model, name: str):
+    """The :class:`densifier.model.Conv` s of block ``name`` and whether a ReLU ends it."""
+    if name == "dcm":
+        return (model.dcm.c1, model.dcm.c2, model.dcm.c3), False
     kind, i = name.split(".")
-    return getattr(model, kind)[int(i)]
+    block = getattr(model, kind)[int(i)]
+    return (block.c1, block.c2), True
 
 
-def _set_block(model, name: str, module) -> None:
+def _swap(model, name: str, module):
+    """Put ``module`` in block ``name``'s place (for ``dcm``: its CNN; None: the float one
+    again); returns what was there."""
+    if name == "dcm":
+        old, model.dcm.int8_cnn = model.dcm.int8_cnn, module
+        return old
     kind, i = name.split(".")
-    getattr(model, kind)[int(i)] = module
+    old, getattr(model, kind)[int(i)] = getattr(model, kind)[int(i)], module
+    return old
 
 
 def _installed(model, name: str, graph):
     """``graph`` (a block's prepared or int8 graph) as the module that replaces block ``name``."""
-    block = _block(model, name)
-    return wrap_then(block.c1.p + block.c2.p, graph) if block.c1.circular else graph
+    convs, _ = _convs(model, name)
+    return wrap_then(sum(c.p for c in convs), graph) if convs[0].circular else graph
 
 
 def _prepared_blocks(model, blocks) -> dict:
@@ -183,17 +201,19 @@ def _prepared_blocks(model, blocks) -> dict:
 
     unknown = sorted(set(blocks) - set(ALL_BLOCKS))
     if unknown:
-        raise InputError(f"no U-Net block {', '.join(unknown)}: choose from {' '.join(ALL_BLOCKS)}")
+        raise InputError(f"no block {', '.join(unknown)}: choose from {' '.join(ALL_BLOCKS)}")
+    if "dcm" in blocks and model.dcm is None:
+        raise InputError("no DCM in this network to run in int8")
     out = {}
     for name in blocks:
-        block = _block(model, name)
-        example = torch.zeros(1, block.c1.conv.in_channels, 32, 32)
-        out[name] = prepare(_double_conv_graph(block), example)
+        convs, final_relu = _convs(model, name)
+        example = torch.zeros(1, convs[0].conv.in_channels, 32, 32)
+        out[name] = prepare(_chain_graph(convs, final_relu), example)
     return out
 
 
 def calibration_blocks(observers: dict) -> list[str]:
-    """The U-Net blocks a calibration quantizes (the first two parts of its keys)."""
+    """The blocks a calibration quantizes (its keys start with their names)."""
     return [b for b in ALL_BLOCKS if any(k.startswith(b + ".") for k in observers)]
 
 
@@ -204,17 +224,17 @@ def calibrate_densifier(model, views, blocks=INT8_BLOCKS) -> dict:
     import torch
 
     prepared = _prepared_blocks(model, blocks)
-    float_blocks = {name: _block(model, name) for name in prepared}
+    float_blocks = {}
     try:
         for name, observed in prepared.items():
-            _set_block(model, name, _installed(model, name, observed))
+            float_blocks[name] = _swap(model, name, _installed(model, name, observed))
         with torch.inference_mode():
             for inten, depth in views:
                 model(torch.from_numpy(np.asarray(inten, np.float32))[None, None],
                       torch.from_numpy(np.asarray(depth, np.float32))[None, None])
     finally:
         for name, block in float_blocks.items():
-            _set_block(model, name, block)
+            _swap(model, name, block)
     return {f"{name}.{k}": v for name, p in prepared.items() for k, v in observer_state(p).items()}
 
 
@@ -224,7 +244,7 @@ def quantize_densifier(model, observers: dict):
     blocks = calibration_blocks(observers)
     for name, observed in _prepared_blocks(model, blocks).items():
         own = {k[len(name) + 1:]: v for k, v in observers.items() if k.startswith(name + ".")}
-        _set_block(model, name, _installed(model, name, convert(observed, own)))
+        _swap(model, name, _installed(model, name, convert(observed, own)))
     return model
 
 
@@ -289,8 +309,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("views", "pano"), default="views",
                    help="which shipped densifier (and which train images) when --weights is not given")
     p.add_argument("--blocks", nargs="+", default=None, metavar="BLOCK",
-                   help=f"U-Net blocks in int8 (default: {' '.join(INT8_BLOCKS)}, the levels below "
-                        f"full resolution; all: {' '.join(ALL_BLOCKS)})")
+                   help=f"blocks in int8 (default: {' '.join(INT8_BLOCKS)}, the U-Net levels below "
+                        f"full resolution; any of {' '.join(ALL_BLOCKS)}, where dcm is the DCM's CNN)")
 
 
 def run(args) -> int:

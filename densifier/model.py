@@ -339,12 +339,13 @@ class DynamicCompensation(nn.Module):
         nn.init.zeros_(self.c3.conv.bias)
         self.log_init = (0.0, -9.0, -12.0, -6.0, 0.0)
         self.log_span = 6.0
+        self.int8_cnn = None   # c1-c3 in int8 when set (densifier/int8.py)
 
     def parameters_from(self, L2, R, cos_alpha, autocast: bool = False):
         """The five positive per-pixel parameters (xi, beta, gamma, lambda, kappa), each (B,1,H,W)."""
         x = torch.cat([L2, R / self.depth_scale, cos_alpha], 1)
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16, enabled=autocast):
-            o = conv_chain((self.c1, self.c2, self.c3), x)
+            o = conv_chain((self.c1, self.c2, self.c3), x) if self.int8_cnn is None else self.int8_cnn(x)
         if self.param == "softplus":
             o = F.softplus(o.float())
         else:

@@ -71,7 +71,7 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
     p.add_argument("--bf16", action="store_true",
                    help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
     p.add_argument("--int8", action="store_true",
-                   help="run our rows' U-Net blocks in int8 (CPU), from the calibration beside "
+                   help="run our rows' calibrated blocks in int8 (CPU), from the calibration beside "
                         "their weights (superlidar quantize densifier)")
     p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
@@ -296,7 +296,7 @@ def checkpoint_summary(ck: dict) -> str:
 def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_label: str,
                  notes: list[str], bf16: bool = False, int8: bool = False) -> list[Method]:
     """The methods asked for that can run; a learned one without its checkpoint is skipped with a
-    note. ``int8``: our rows' U-Net blocks in int8 where a calibration lies beside their weights
+    note. ``int8``: our rows' calibrated blocks in int8 where a calibration lies beside their weights
     (``densifier/int8.py``; a note says which ran in fp32 for want of one)."""
     from densifier.baselines import ip_basic
 
@@ -328,7 +328,7 @@ def make_methods(keys: list[str], weights: Path, mode: str, device: str, cpu_lab
 
 
 def _to_int8(model, path: Path, device: str, notes: list[str], name: str) -> bool:
-    """Quantize ``model``'s U-Net blocks in place from the calibration beside ``path``; False
+    """Quantize ``model``'s calibrated blocks in place from the calibration beside ``path``; False
     (with a note) where there is none and it stays fp32."""
     import torch
 

@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train densifier": ("densifier.train", "train the U-Net + AFM + DCM densifier"),
     "train lanes": ("apps.lanes.train", "train the LaneATT-style lane detector"),
     "quantize lanes": ("apps.lanes.quantize", "int8 calibration of the lane model's backbone"),
-    "quantize densifier": ("densifier.int8", "int8 calibration of the densifier's U-Net blocks (views or panorama)"),
+    "quantize densifier": ("densifier.int8", "int8 calibration of the densifier (views or panorama)"),
     "densify": ("densifier.infer", "stream a bag through odometry fusion and the densifier"),
     "export-onnx": ("densifier.export", "export the densifier to ONNX"),
     "loops": ("apps.loop_closure.cli", "loop closure on a bag (or a day and a night bag)"),

@@ -56,8 +56,9 @@ def test_quantize_densifier_command_and_load(tmp_path, capsys):
 
 
 def test_the_panorama_quantizes_and_still_wraps(tmp_path):
-    """All eight blocks of a panorama model in int8: close to fp32, and, on a width the network's
-    four halvings divide, rolling the input in azimuth by 16 columns rolls the output by 16."""
+    """All eight U-Net blocks and the DCM's CNN of a panorama model in int8: close to fp32, and,
+    on a width the network's four halvings divide, rolling the input in azimuth by 16 columns
+    rolls the output (L2, D2 and the compensated L3) by 16."""
     from densifier.int8 import ALL_BLOCKS, calibrate_densifier, calibration_blocks, save_calibration
 
     weights = tmp_path / "pano.pt"
@@ -70,13 +71,15 @@ def test_the_panorama_quantizes_and_still_wraps(tmp_path):
     q = Densifier.load(weights, precision="int8")
     assert q.precision == "int8"
     for name in ALL_BLOCKS:
-        kind, i = name.split(".")
-        assert any(".quantized." in type(m).__module__ for m in getattr(q.model, kind)[int(i)].modules())
+        part = q.model.dcm.int8_cnn if name == "dcm" else getattr(q.model, name.split(".")[0])[int(name[-1])]
+        assert any(".quantized." in type(m).__module__ for m in part.modules())
     a, b = fp.densify(I, D), q.densify(I, D)
     assert np.abs(a.raw_intensity - b.raw_intensity).mean() < 0.02
     rolled = q.densify(np.roll(I, 16, -1), np.roll(D, 16, -1))
     np.testing.assert_allclose(rolled.raw_intensity, np.roll(b.raw_intensity, 16, -1), atol=1e-4)
     np.testing.assert_allclose(rolled.depth, np.roll(b.depth, 16, -1), rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(rolled.intensity, np.roll(b.intensity, 16, -1), atol=1e-4)
+    assert np.abs(a.intensity - b.intensity).mean() < 0.05
     # a zero-padding int8 graph would not wrap: the seam columns would differ
     assert np.abs(b.raw_intensity[:, :2] - a.raw_intensity[:, :2]).mean() < 0.05
 
