@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import hashlib
 import warnings
 from pathlib import Path
@@ -116,7 +117,7 @@ def load_calibration(weights: str | Path, say_stale: bool = False) -> dict | Non
 
 
 # ------------------------------------------------------------------------------------------ #
-# the views densifier
+# the densifier (views and panorama)
 
 
 def _chain_graph(convs, final_relu: bool):
@@ -141,22 +142,29 @@ def _chain_graph(convs, final_relu: bool):
     return nn.Sequential(*layers).eval()
 
 
-def wrap_then(p: int, body):
-    """A module that wraps W by ``p`` columns in fp32 (the panorama's azimuth, as
-    :func:`densifier.model.conv_chain` does) and then runs ``body``, a block's int8 graph."""
+@functools.cache
+def _wrap_then_class():
     import torch.nn as nn
 
     from densifier.model import wrap_w
 
     class WrapThen(nn.Module):
-        def __init__(self):
+        """W wrapped by ``p`` columns in fp32, then ``body``."""
+
+        def __init__(self, p: int, body):
             super().__init__()
             self.p, self.body = p, body
 
         def forward(self, x):
             return self.body(wrap_w(x, self.p))
 
-    return WrapThen()
+    return WrapThen
+
+
+def wrap_then(p: int, body):
+    """A module that wraps W by ``p`` columns in fp32 (the panorama's azimuth, as
+    :func:`densifier.model.conv_chain` does) and then runs ``body``, a block's int8 graph."""
+    return _wrap_then_class()(p, body)
 
 
 INT8_BLOCKS = ("enc.1", "enc.2", "enc.3", "dec.0", "dec.1", "dec.2")

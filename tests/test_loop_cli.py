@@ -161,6 +161,29 @@ def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys
     assert not list(d.glob("*.tmp*"))                      # written under a temporary name, renamed
 
 
+def test_keyframe_cache_key_follows_the_densifier_weights_and_their_int8_calibration(tmp_path):
+    """The model densifier's `auto` precision may run int8 from a calibration beside the
+    weights: a new calibration (or none) is another cache file, as new weights are."""
+    import shutil
+
+    from apps.loop_closure.bench import keyframe_cache_path
+    from apps.loop_closure.keyframes import KeyframeConfig
+    from densifier.infer import SHIPPED
+    from densifier.int8 import calibration_path
+
+    bag = tmp_path / "drive.mcap"
+    bag.write_bytes(b"x" * 10)
+    w = tmp_path / "pano.pt"
+    shutil.copy(SHIPPED["pano"], w)
+    kcfg = KeyframeConfig(densifier="model", weights=str(w))
+    bare = keyframe_cache_path(bag, kcfg, ["ours"])
+    shutil.copy(calibration_path(SHIPPED["pano"]), calibration_path(w))
+    calibrated = keyframe_cache_path(bag, kcfg, ["ours"])
+    assert calibrated != bare and keyframe_cache_path(bag, kcfg, ["ours"]) == calibrated
+    calibration_path(w).write_bytes(b"another calibration")
+    assert keyframe_cache_path(bag, kcfg, ["ours"]) not in (bare, calibrated)
+
+
 def test_candidates_verified_in_parallel_give_the_same_loops(drive_bag):
     """Verifying the candidates two or three at a time on threads, still taken in score order,
     gives the same detections as one by one (the same pairs, inliers and poses)."""

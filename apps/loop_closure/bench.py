@@ -126,7 +126,8 @@ KEYFRAME_CACHE_VERSION = 2   # 2: keyframe time and pose at the fused cloud's in
 def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     """Where :func:`cached_keyframes` keeps a drive's keyframes: the bag's name plus a hash of
     everything they depend on (the bag's size and time, the keyframe and ORB settings, whether
-    ours is among the methods, the densifier weights' bytes). Which descriptors a cached set
+    ours is among the methods, the densifier weights' and their int8 calibration's bytes, whether
+    the CPU runs bf16 natively: what the densifier's ``auto`` precision picks). Which descriptors a cached set
     holds is stored in it (``KeyframeSet.methods``)."""
     import hashlib
     from dataclasses import asdict
@@ -141,9 +142,14 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     if "ours" in methods and kcfg.densifier in ("auto", "model"):
         from densifier.infer import SHIPPED
 
+        from densifier.int8 import calibration_path
+        from superlidar.precision import bf16_supported
+
         w = Path(kcfg.weights) if kcfg.weights else SHIPPED["pano"]
-        if w.is_file():
-            h.update(w.read_bytes())
+        for f in (w, calibration_path(w)):    # the int8 calibration `auto` may run with
+            if f.is_file():
+                h.update(f.read_bytes())
+        h.update(repr(bf16_supported("cpu")).encode())
     return bag.parent / f"{bag.name}.keyframes-{h.hexdigest()[:12]}.pkl"
 
 
