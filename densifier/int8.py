@@ -149,14 +149,14 @@ def _wrap_then_class():
     from densifier.model import wrap_w
 
     class WrapThen(nn.Module):
-        """W wrapped by ``p`` columns in fp32, then ``body``."""
+        """W wrapped by ``wrap`` columns in fp32 (unless ``wrapped``: it comes so), then ``body``."""
 
         def __init__(self, p: int, body):
             super().__init__()
-            self.p, self.body = p, body
+            self.wrap, self.body = p, body
 
-        def forward(self, x):
-            return self.body(wrap_w(x, self.p))
+        def forward(self, x, wrapped: bool = False):
+            return self.body(x if wrapped else wrap_w(x, self.wrap))
 
     return WrapThen
 

@@ -64,6 +64,26 @@ def wrap_w(x: torch.Tensor, p: int) -> torch.Tensor:
     return _WrapW.apply(x, p)
 
 
+def cat_wrap_w(tensors, p: int) -> torch.Tensor:
+    """``wrap_w(torch.cat(tensors, 1), p)`` in one copy instead of two (a channels-last result):
+    the decoder's skip concatenation and its block's azimuth wrap, at inference (no backward).
+    The full-resolution level of a panorama, 2 x 16 channels at 240 x 1392: 12.5 against 22.6 ms
+    on 2 threads of an Ice Lake Xeon (ad hoc, 20 calls each), bit for bit the same; the whole
+    shipped panorama 192 -> 175 ms with its int8 calibration, 381 -> 356 in fp32 (alternated in
+    one process, 16 forwards each, the same outputs bit for bit)."""
+    B, _, H, W = tensors[0].shape
+    out = torch.empty((B, sum(t.shape[1] for t in tensors), H, W + 2 * p), dtype=tensors[0].dtype,
+                      device=tensors[0].device, memory_format=torch.channels_last)
+    c = 0
+    for t in tensors:
+        part, c = out[:, c:c + t.shape[1]], c + t.shape[1]
+        part[..., p:p + W] = t
+        if p:
+            part[..., :p] = t[..., W - p:]
+            part[..., W + p:] = t[..., :p]
+    return out
+
+
 class _WrapW(torch.autograd.Function):
     """``cat([x[..., -p:], x, x[..., :p]], -1)`` with a backward that folds the 2p edge columns'
     gradient into a copy of the centre's, instead of autograd's full-size zero tensor per slice
@@ -120,16 +140,17 @@ def relu_(x: torch.Tensor) -> torch.Tensor:
     return torch.relu_(x)
 
 
-def conv_chain(convs, x):
+def conv_chain(convs, x, wrapped: bool = False):
     """``convs`` (:class:`Conv`) in a row with a ReLU between each two (none after the last).
 
-    Circular ones wrap W once, by the sum of their paddings, and then run without W padding:
+    Circular ones wrap W once, by the sum of their paddings (``wrapped``: ``x`` comes so
+    already, e.g. from :func:`cat_wrap_w`), and then run without W padding:
     a convolution of a periodic row is periodic, so this is exactly (bit for bit, on the shipped
     weights) what wrapping before each gives, with one copy of the tensor instead of one per
     convolution: 162 -> 157 ms median for a bf16 panorama on one thread, 141 -> 137 on two (the
     two forwards alternated in one process, 9-15 times)."""
     if convs[0].circular:
-        x = wrap_w(x, sum(c.p for c in convs))
+        x = x if wrapped else wrap_w(x, sum(c.p for c in convs))
         run = [c.conv for c in convs]          # rows padded inside, W not
     else:
         run = list(convs)
@@ -145,9 +166,10 @@ class DoubleConv(nn.Module):
         super().__init__()
         self.c1 = Conv(cin, cout, 3, circular=circular)
         self.c2 = Conv(cout, cout, 3, circular=circular)
+        self.wrap = self.c1.p + self.c2.p if circular else 0   # columns it wraps W by
 
-    def forward(self, x):
-        return relu_(conv_chain((self.c1, self.c2), x))
+    def forward(self, x, wrapped: bool = False):
+        return relu_(conv_chain((self.c1, self.c2), x, wrapped))
 
 
 # --------------------------------------------------------------------------------------------- #
@@ -534,7 +556,10 @@ class SuperDensifier(nn.Module):
             x = self.pool(x)
         x = self.afm(x)
         for up, dec, skip in zip(self.up, self.dec, reversed(skips)):
-            x = dec(torch.cat([up(x), skip], 1))
+            if self.circular and not torch.is_grad_enabled():   # concatenated and wrapped in one copy
+                x = dec(cat_wrap_w([up(x), skip], dec.wrap), wrapped=True)
+            else:
+                x = dec(torch.cat([up(x), skip], 1))
         out = self.head(x)[..., :H, left:left + W].float()
         L2 = torch.sigmoid(out[:, 0:1])
         D2 = F.softplus(out[:, 1:2]) * self.depth_scale

@@ -211,3 +211,29 @@ def test_normals_of_a_backprojected_plane(geometry):
     cos = aux["cos_alpha"][0, 0].numpy()
     want = np.clip(np.abs(b @ n), 0.1, 1.0)
     assert np.abs(cos - want)[inner].max() < 1e-3  # fp32 depth and bearings, ranges to 60 m
+
+
+def test_cat_wrap_w_is_the_concatenation_then_the_wrap():
+    from densifier.model import cat_wrap_w, wrap_w
+
+    a, b = torch.rand(2, 3, 4, 10), torch.rand(2, 2, 4, 10).contiguous(memory_format=torch.channels_last)
+    for p in (0, 1, 3):
+        out = cat_wrap_w([a, b], p)
+        assert torch.equal(out, wrap_w(torch.cat([a, b], 1), p))
+        assert out.is_contiguous(memory_format=torch.channels_last)
+
+
+def test_the_panorama_at_inference_is_the_panorama_in_training():
+    """Without autograd the decoder concatenates and wraps its input in one copy; the outputs
+    are those of the path training takes."""
+    from densifier.model import SuperDensifier
+
+    torch.manual_seed(0)
+    m = SuperDensifier(width=4, circular=True, geometry="pano").eval()
+    inten = torch.rand(1, 1, 32, 72) * (torch.rand(1, 1, 32, 72) < 0.3)
+    depth = (1 + 20 * torch.rand(1, 1, 32, 72)) * (inten > 0)
+    with torch.inference_mode():
+        fast = m(inten, depth)
+    slow = m(inten, depth)                              # grad enabled: torch.cat, then the wrap
+    for k in ("intensity", "depth", "compensated"):
+        assert torch.allclose(fast[k], slow[k].detach(), atol=1e-6), k
