@@ -295,7 +295,9 @@ def pca_normals(points: torch.Tensor, circular: bool, k: int = 3, stride: int = 
         f = F.pad(f, (0, ew, 0, eh), mode="replicate") if (eh or ew) else f
         f = F.pad(wrap_w(f, q), (0, 0, q, q), mode="replicate") if circular and not ew else \
             F.pad(f, (q, q, q, q), mode="replicate")
-        E = F.avg_pool2d(f, 2 * stride, stride=stride)
+        # the 2s x 2s windows at stride s as 2 x 2 means of s x s block means: the same means
+        # (to 3e-7), 2.7 against 5.0 ms on a panorama's 9 channels (ad hoc, Ice Lake, 2 threads)
+        E = F.avg_pool2d(F.avg_pool2d(f, stride), 2, stride=1)
     else:
         raise ValueError("stride must be 1, 2, 4 or 8")
     m = E[:, :3]
