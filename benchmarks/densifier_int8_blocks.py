@@ -34,9 +34,8 @@ def _sets(args, model, weights):
         else:
             if views is None:
                 views, _ = train_views(args.data, args.views, 0, args.mode)
-            observers = calibrate_densifier(copy.deepcopy(model), views, tuple(spec.split(",")))
-        q = quantize_densifier(copy.deepcopy(model), observers).to(memory_format=torch.channels_last)
-        out[spec] = q
+            observers = calibrate_densifier(model, views, tuple(spec.split(",")))   # restores model
+        out[spec] = quantize_densifier(copy.deepcopy(model), observers).to(memory_format=torch.channels_last)
     return out
 
 

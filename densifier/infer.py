@@ -101,17 +101,14 @@ class Densifier:
         self.mode = ckpt.get("mode", "pano")
         self.info = {k: ckpt.get(k) for k in ("step", "train", "val") if k in ckpt}
         self.device = torch.device(device)
-        precision = self._auto_int8(precision, path)
-        if precision == "int8":   # the blocks calibrated beside the weights
-            from densifier.int8 import calibration_path, load_calibration, quantize_densifier
+        if self._int8_blocks(precision, path) is not None:   # the blocks calibrated beside the weights
+            precision, self.bf16 = "int8", False
+        elif precision == "int8":
+            from densifier.int8 import calibration_path
 
-            observers = load_calibration(path) if path is not None and self.device.type == "cpu" else None
-            if observers is None:
-                raise InputError(f"no int8 calibration for {Path(str(path)).name} on {self.device.type} "
-                                 f"(looked for {calibration_path(str(path))}); make one with "
-                                 f"`superlidar quantize densifier --data DIR --weights {path}`")
-            quantize_densifier(self.model, observers)
-            self.bf16 = False
+            raise InputError(f"no int8 calibration for {Path(str(path)).name} on {self.device.type} "
+                             f"(looked for {calibration_path(str(path))}); make one with "
+                             f"`superlidar quantize densifier --data DIR --weights {path}`")
         else:
             self.bf16 = use_bf16(precision, self.device.type)
         self.precision = "int8" if precision == "int8" else ("bf16" if self.bf16 else "fp32")
@@ -119,16 +116,17 @@ class Densifier:
         if self.device.type == "cpu":
             self.model.to(memory_format=torch.channels_last)
 
-    def _auto_int8(self, precision: str, path) -> str:
-        """``auto`` on a CPU without native bf16 where a calibration of these weights lies beside
-        them: int8 (the blocks it names, ``densifier/int8.py``); anything else as given."""
+    def _int8_blocks(self, precision: str, path) -> list[str] | None:
+        """Quantize the model from the calibration beside ``path`` where ``precision`` asks for
+        int8, or is ``auto`` on a CPU without native bf16; the blocks now in int8, or None."""
         from superlidar.precision import bf16_supported
 
-        if precision != "auto" or self.device.type != "cpu" or path is None or bf16_supported("cpu"):
-            return precision
-        from densifier.int8 import load_calibration
+        if path is None or self.device.type != "cpu" or precision not in ("int8", "auto") or \
+                (precision == "auto" and bf16_supported("cpu")):
+            return None
+        from densifier.int8 import apply_calibration
 
-        return "int8" if load_calibration(path, say_stale=True) is not None else precision
+        return apply_calibration(self.model, path, say_stale=precision == "auto")
 
     @classmethod
     def load(cls, path: str | Path | None = None, mode: str = "pano", device: str = "cpu",

@@ -256,6 +256,16 @@ def quantize_densifier(model, observers: dict):
     return model
 
 
+def apply_calibration(model, weights: str | Path, say_stale: bool = False) -> list[str] | None:
+    """Run ``model``'s blocks in int8 from the calibration beside ``weights`` (in place); the
+    blocks it names, or None (``model`` untouched) where there is none for these weights."""
+    observers = load_calibration(weights, say_stale)
+    if observers is None:
+        return None
+    quantize_densifier(model, observers)
+    return calibration_blocks(observers)
+
+
 def train_views(root: str | Path, n: int, seed: int, mode: str = "views") -> tuple[list, list]:
     """``n`` sparse 5-sweep (intensity, depth) images of a dataset's train split (seeded): for
     ``mode`` "views" the lane dataset's front views or the densifier dataset's views, for "pano"

@@ -332,17 +332,17 @@ def _to_int8(model, path: Path, device: str, notes: list[str], name: str) -> boo
     (with a note) where there is none and it stays fp32."""
     import torch
 
-    from densifier.int8 import calibration_blocks, calibration_path, load_calibration, quantize_densifier
+    from densifier.int8 import apply_calibration, calibration_path
 
     if str(device) != "cpu":
         raise InputError("--int8 runs on the CPU (--device cpu)")
-    observers = load_calibration(path)
-    if observers is None:
+    blocks = apply_calibration(model, path)
+    if blocks is None:
         notes.append(f"{name}: fp32, no int8 calibration for {path.name} (looked for "
                      f"{calibration_path(path).name})")
         return False
-    quantize_densifier(model, observers).to(memory_format=torch.channels_last)
-    notes.append(f"{name}: int8 blocks {' '.join(calibration_blocks(observers))}")
+    model.to(memory_format=torch.channels_last)
+    notes.append(f"{name}: int8 blocks {' '.join(blocks)}")
     return True
 
 
