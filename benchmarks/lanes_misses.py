@@ -1,0 +1,128 @@
+"""Where the lane pipeline misses lanes: each labelled lane it fails, by why, and along its length.
+
+    python benchmarks/lanes_misses.py --data /work/data/lanes --split val [--weights W]
+
+The whole pipeline runs as ``superlidar bench lanes --data`` runs it (network, NMS, the
+refinement onto the paint, the visibility step; ``--precision`` as there), then every labelled
+lane that fails TuSimple's rule (85 % of its points within 20 px / cos(angle) at 1280 px, 7.5 px
+at 480) is put in one class by the detection nearest it (the smallest median |x offset| over
+their common rows):
+
+- ``absent``: no detection with 3 common rows within 3 tolerances (median): the model missed it;
+- ``off the line``: a near detection whose failed rows are mostly drawn beside the lane;
+- ``short``: a near detection whose failed rows are mostly rows it leaves out (it ends early or
+  its points there were marked hidden).
+
+For the near misses, the rows are then cut into fifths of each lane's labelled extent (the first
+fifth is its far end, near the horizon) and the share of their drawn points beyond the tolerance
+is given per fifth. Unmatched detections are split into those beside a labelled lane (a near
+miss counts once as a missed and once as a false lane) and spurious ones (EVALUATION.md, Lanes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def lane_tolerance(gt: np.ndarray, h_samples: np.ndarray, width: int) -> float:
+    from apps.lanes.tusimple import PIXEL_THRESH, TUSIMPLE_WIDTH, get_angle
+
+    return PIXEL_THRESH * width / TUSIMPLE_WIDTH / np.cos(get_angle(gt, h_samples))
+
+
+def point_accuracy(pred: np.ndarray, gt: np.ndarray, tol: float) -> float:
+    """TuSimple's line accuracy: rows where both are absent or both within ``tol``."""
+    p, g = np.where(pred >= 0, pred, -100.0), np.where(gt >= 0, gt, -100.0)
+    return float(np.mean(np.abs(p - g) < tol))
+
+
+def classify(preds: list[np.ndarray], gts: list[np.ndarray], h_samples: np.ndarray, width: int,
+             counts: dict, fifths: np.ndarray) -> None:
+    """Add one image's lanes to ``counts`` and its near misses' rows to ``fifths`` ((5, 2):
+    points drawn, points beyond the tolerance)."""
+    used = set()
+    tol0 = lane_tolerance(np.zeros(0), h_samples, width)
+    for g in gts:
+        tol = lane_tolerance(g, h_samples, width)
+        accs = [point_accuracy(p, g, tol) for p in preds]
+        if accs and max(accs) >= 0.85:
+            counts["matched"] += 1
+            used.add(int(np.argmax(accs)))
+            continue
+        seen = g >= 0
+        near, best = None, 3 * tol
+        for i, p in enumerate(preds):
+            common = seen & (p >= 0)
+            if common.sum() >= 3 and np.median(np.abs(p[common] - g[common])) < best:
+                near, best = i, float(np.median(np.abs(p[common] - g[common])))
+        if near is None:
+            counts["absent"] += 1
+            continue
+        used.add(near)
+        p = preds[near]
+        drawn = seen & (p >= 0)
+        off = drawn & (np.abs(p - g) >= tol)
+        counts["short" if (seen & (p < 0)).sum() > off.sum() else "off the line"] += 1
+        rows = np.flatnonzero(seen)
+        part = np.minimum(((rows - rows[0]) / max(rows[-1] - rows[0], 1) * 5).astype(int), 4)
+        np.add.at(fifths[:, 0], part, drawn[rows])
+        np.add.at(fifths[:, 1], part, off[rows])
+    for i, p in enumerate(preds):
+        if i in used:
+            continue
+        beside = any(((g >= 0) & (p >= 0)).sum() >= 3 and
+                     np.median(np.abs(p - g)[(g >= 0) & (p >= 0)]) < 3 * tol0 for g in gts)
+        counts["false, beside a lane" if beside else "false, spurious"] += 1
+
+
+def main(argv=None) -> int:
+    from superlidar.precision import PRECISIONS_INT8
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", required=True, help="lane dataset (superlidar dataset lanes)")
+    p.add_argument("--split", default="val", choices=("train", "val", "test"))
+    p.add_argument("--weights", default=None, help="lane model (default: shipped)")
+    p.add_argument("--precision", default="auto", choices=PRECISIONS_INT8)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+
+    import torch
+
+    from apps.lanes import data as D
+    from apps.lanes.bench import split_paints
+    from apps.lanes.replay import LanePipeline
+    from apps.lanes.tusimple import detection_to_tusimple, labelled_span
+
+    torch.set_num_threads(max(1, args.threads))
+    pipe = LanePipeline(args.weights, None, None, precision=args.precision)
+    inputs, _, recs = D.load_split(args.data, args.split, pipe.source, pipe.densifier)
+    paints = split_paints(pipe, args.data, args.split, len(inputs))
+    width = pipe.model.cfg.img_w
+    counts = dict.fromkeys(("matched", "absent", "off the line", "short", "false, beside a lane",
+                            "false, spurious"), 0)
+    fifths = np.zeros((5, 2))
+    for x, paint, rec in zip(inputs, paints, recs):
+        lanes, _ = pipe.detect_encoded(x, paint)
+        span = labelled_span(rec)
+        hs = np.asarray(rec["h_samples"], np.float64)[span]
+        preds = [np.asarray(detection_to_tusimple(l, rec["h_samples"], width))[span] for l in lanes]
+        classify([q for q in preds if (q >= 0).any()], [np.asarray(g, np.float64)[span] for g in rec["lanes"]],
+                 hs, width, counts, fifths)
+    total = sum(v for k, v in counts.items() if not k.startswith("false"))
+    print(f"{args.split} split, {len(recs)} views, {total} labelled lanes ({pipe.path.name}, {pipe.precision})")
+    for k, v in counts.items():
+        print(f"  {k:<22} {v:5d}" + ("" if k.startswith("false") else f"  {100 * v / max(total, 1):5.1f} %"))
+    print("near misses, their drawn points beyond the tolerance by fifth of the lane (far end first):")
+    for i, (n, bad) in enumerate(fifths):
+        print(f"  fifth {i + 1}: {int(n):5d} points, {100 * bad / max(n, 1):5.1f} % beyond")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
