@@ -15,7 +15,9 @@ their common rows):
 
 For the near misses, the rows are then cut into fifths of each lane's labelled extent (the first
 fifth is its far end, near the horizon) and the share of their drawn points beyond the tolerance
-is given per fifth. Unmatched detections are split into those beside a labelled lane (a near
+is given per fifth, and every labelled lane's miss rate by its angle from the vertical (TuSimple's
+angle: of x fitted on y; the lanes beside the road's own enter the view low and nearly level).
+Unmatched detections are split into those beside a labelled lane (a near
 miss counts once as a missed and once as a false lane) and spurious ones (EVALUATION.md, Lanes).
 """
 
@@ -42,15 +44,25 @@ def point_accuracy(pred: np.ndarray, gt: np.ndarray, tol: float) -> float:
     return float(np.mean(np.abs(p - g) < tol))
 
 
+ANGLE_BINS = (0, 20, 40, 55, 70, 90)   # degrees from the vertical
+
+
 def classify(preds: list[np.ndarray], gts: list[np.ndarray], h_samples: np.ndarray, width: int,
-             counts: dict, fifths: np.ndarray) -> None:
-    """Add one image's lanes to ``counts`` and its near misses' rows to ``fifths`` ((5, 2):
-    points drawn, points beyond the tolerance)."""
+             counts: dict, fifths: np.ndarray, by_angle: np.ndarray | None = None) -> None:
+    """Add one image's lanes to ``counts``, its near misses' rows to ``fifths`` ((5, 2): points
+    drawn, points beyond the tolerance) and its lanes to ``by_angle`` ((len(ANGLE_BINS) - 1, 2):
+    lanes, lanes missed)."""
+    from apps.lanes.tusimple import get_angle
+
     used = set()
     tol0 = lane_tolerance(np.zeros(0), h_samples, width)
     for g in gts:
         tol = lane_tolerance(g, h_samples, width)
         accs = [point_accuracy(p, g, tol) for p in preds]
+        if by_angle is not None:
+            a = np.degrees(abs(get_angle(g, h_samples)))
+            k = min(int(np.searchsorted(ANGLE_BINS, a, side="right")) - 1, len(ANGLE_BINS) - 2)
+            by_angle[k] += (1, not (accs and max(accs) >= 0.85))
         if accs and max(accs) >= 0.85:
             counts["matched"] += 1
             used.add(int(np.argmax(accs)))
@@ -107,13 +119,14 @@ def main(argv=None) -> int:
     counts = dict.fromkeys(("matched", "absent", "off the line", "short", "false, beside a lane",
                             "false, spurious"), 0)
     fifths = np.zeros((5, 2))
+    by_angle = np.zeros((len(ANGLE_BINS) - 1, 2))
     for x, paint, rec in zip(inputs, paints, recs):
         lanes, _ = pipe.detect_encoded(x, paint)
         span = labelled_span(rec)
         hs = np.asarray(rec["h_samples"], np.float64)[span]
         preds = [np.asarray(detection_to_tusimple(l, rec["h_samples"], width))[span] for l in lanes]
         classify([q for q in preds if (q >= 0).any()], [np.asarray(g, np.float64)[span] for g in rec["lanes"]],
-                 hs, width, counts, fifths)
+                 hs, width, counts, fifths, by_angle)
     total = sum(v for k, v in counts.items() if not k.startswith("false"))
     print(f"{args.split} split, {len(recs)} views, {total} labelled lanes ({pipe.path.name}, {pipe.precision})")
     for k, v in counts.items():
@@ -121,6 +134,9 @@ def main(argv=None) -> int:
     print("near misses, their drawn points beyond the tolerance by fifth of the lane (far end first):")
     for i, (n, bad) in enumerate(fifths):
         print(f"  fifth {i + 1}: {int(n):5d} points, {100 * bad / max(n, 1):5.1f} % beyond")
+    print("labelled lanes by angle from the vertical:")
+    for lo, hi, (n, missed) in zip(ANGLE_BINS[:-1], ANGLE_BINS[1:], by_angle):
+        print(f"  {lo:2d}-{hi:2d} deg: {int(n):5d} lanes, {100 * missed / max(n, 1):5.1f} % missed")
     return 0
 
 

@@ -46,3 +46,10 @@ def test_a_duplicate_beside_a_matched_lane_is_a_false_lane_beside_it():
     counts = _counts()
     M.classify([GT + 1.0, GT + 14.0], [GT], H, 480, counts, np.zeros((5, 2)))
     assert counts["matched"] == 1 and counts["false, beside a lane"] == 1
+
+
+def test_lanes_binned_by_angle():
+    by_angle = np.zeros((len(M.ANGLE_BINS) - 1, 2))
+    level = 100.0 + 5.0 * (H - H[0])                  # 10 px per 2-row sample: atan(5) = 78.7 deg
+    M.classify([GT], [GT, level], H, 480, _counts(), np.zeros((5, 2)), by_angle)
+    assert by_angle.tolist() == [[1, 0], [0, 0], [0, 0], [0, 0], [1, 1]]
