@@ -112,6 +112,7 @@ def main(argv=None) -> int:
     from apps.lanes.tusimple import detection_to_tusimple, labelled_span
 
     torch.set_num_threads(max(1, args.threads))
+    D.lane_records(args.data, args.split)          # a missing dataset or split said before the model loads
     pipe = LanePipeline(args.weights, None, None, precision=args.precision)
     inputs, _, recs = D.load_split(args.data, args.split, pipe.source, pipe.densifier)
     paints = split_paints(pipe, args.data, args.split, len(inputs))
@@ -140,5 +141,16 @@ def main(argv=None) -> int:
     return 0
 
 
+def cli(argv=None) -> int:
+    """:func:`main`, bad input as one line on stderr and exit status 2 (as ``superlidar`` does)."""
+    from superlidar.errors import InputError
+
+    try:
+        return main(argv)
+    except InputError as exc:
+        print(f"lanes_misses: error: {exc}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli())

@@ -53,3 +53,9 @@ def test_lanes_binned_by_angle():
     level = 100.0 + 5.0 * (H - H[0])                  # 10 px per 2-row sample: atan(5) = 78.7 deg
     M.classify([GT], [GT, level], H, 480, _counts(), np.zeros((5, 2)), by_angle)
     assert by_angle.tolist() == [[1, 0], [0, 0], [0, 0], [0, 0], [1, 1]]
+
+
+def test_a_missing_dataset_is_one_line_and_status_2(tmp_path, capsys):
+    assert M.cli(["--data", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no lane labels for split 'val'" in err[0]
