@@ -32,16 +32,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def lane_tolerance(gt: np.ndarray, h_samples: np.ndarray, width: int) -> float:
-    from apps.lanes.tusimple import PIXEL_THRESH, TUSIMPLE_WIDTH, get_angle
-
-    return PIXEL_THRESH * width / TUSIMPLE_WIDTH / np.cos(get_angle(gt, h_samples))
-
-
-def point_accuracy(pred: np.ndarray, gt: np.ndarray, tol: float) -> float:
-    """TuSimple's line accuracy: rows where both are absent or both within ``tol``."""
-    p, g = np.where(pred >= 0, pred, -100.0), np.where(gt >= 0, gt, -100.0)
-    return float(np.mean(np.abs(p - g) < tol))
+def median_offset(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Median |x offset| over the rows both hold (inf with fewer than 3)."""
+    common = (gt >= 0) & (pred >= 0)
+    return float(np.median(np.abs(pred[common] - gt[common]))) if common.sum() >= 3 else np.inf
 
 
 ANGLE_BINS = (0, 20, 40, 55, 70, 90)   # degrees from the vertical
@@ -52,32 +46,28 @@ def classify(preds: list[np.ndarray], gts: list[np.ndarray], h_samples: np.ndarr
     """Add one image's lanes to ``counts``, its near misses' rows to ``fifths`` ((5, 2): points
     drawn, points beyond the tolerance) and its lanes to ``by_angle`` ((len(ANGLE_BINS) - 1, 2):
     lanes, lanes missed)."""
-    from apps.lanes.tusimple import get_angle
+    from apps.lanes.tusimple import PT_THRESH, get_angle, lane_threshold, line_accuracy, pixel_threshold
 
     used = set()
-    tol0 = lane_tolerance(np.zeros(0), h_samples, width)
     for g in gts:
-        tol = lane_tolerance(g, h_samples, width)
-        accs = [point_accuracy(p, g, tol) for p in preds]
+        tol = lane_threshold(g, h_samples, width)
+        accs = [line_accuracy(p, g, tol) for p in preds]
+        matched = bool(accs) and max(accs) >= PT_THRESH
         if by_angle is not None:
             a = np.degrees(abs(get_angle(g, h_samples)))
             k = min(int(np.searchsorted(ANGLE_BINS, a, side="right")) - 1, len(ANGLE_BINS) - 2)
-            by_angle[k] += (1, not (accs and max(accs) >= 0.85))
-        if accs and max(accs) >= 0.85:
+            by_angle[k] += (1, not matched)
+        if matched:
             counts["matched"] += 1
             used.add(int(np.argmax(accs)))
             continue
-        seen = g >= 0
-        near, best = None, 3 * tol
-        for i, p in enumerate(preds):
-            common = seen & (p >= 0)
-            if common.sum() >= 3 and np.median(np.abs(p[common] - g[common])) < best:
-                near, best = i, float(np.median(np.abs(p[common] - g[common])))
-        if near is None:
+        offsets = [median_offset(p, g) for p in preds]
+        if not offsets or min(offsets) >= 3 * tol:
             counts["absent"] += 1
             continue
+        near = int(np.argmin(offsets))
         used.add(near)
-        p = preds[near]
+        p, seen = preds[near], g >= 0
         drawn = seen & (p >= 0)
         off = drawn & (np.abs(p - g) >= tol)
         counts["short" if (seen & (p < 0)).sum() > off.sum() else "off the line"] += 1
@@ -88,8 +78,7 @@ def classify(preds: list[np.ndarray], gts: list[np.ndarray], h_samples: np.ndarr
     for i, p in enumerate(preds):
         if i in used:
             continue
-        beside = any(((g >= 0) & (p >= 0)).sum() >= 3 and
-                     np.median(np.abs(p - g)[(g >= 0) & (p >= 0)]) < 3 * tol0 for g in gts)
+        beside = any(median_offset(p, g) < 3 * pixel_threshold(width) for g in gts)
         counts["false, beside a lane" if beside else "false, spurious"] += 1
 
 
@@ -107,15 +96,14 @@ def main(argv=None) -> int:
     import torch
 
     from apps.lanes import data as D
-    from apps.lanes.bench import split_paints
+    from apps.lanes.bench import split_views
     from apps.lanes.replay import LanePipeline
     from apps.lanes.tusimple import detection_to_tusimple, labelled_span
 
     torch.set_num_threads(max(1, args.threads))
     D.lane_records(args.data, args.split)          # a missing dataset or split said before the model loads
     pipe = LanePipeline(args.weights, None, None, precision=args.precision)
-    inputs, _, recs = D.load_split(args.data, args.split, pipe.source, pipe.densifier)
-    paints = split_paints(pipe, args.data, args.split, len(inputs))
+    inputs, recs, paints = split_views(pipe, args.data, args.split)
     width = pipe.model.cfg.img_w
     counts = dict.fromkeys(("matched", "absent", "off the line", "short", "false, beside a lane",
                             "false, spurious"), 0)

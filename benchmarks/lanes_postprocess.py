@@ -33,16 +33,14 @@ def main(argv=None) -> int:
 
     import torch
 
-    from apps.lanes import data as D
-    from apps.lanes.bench import split_paints
+    from apps.lanes.bench import split_views
     from apps.lanes.refine import RefineConfig
     from apps.lanes.replay import LanePipeline
     from apps.lanes.train import score_lanes
 
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, None, None, precision=args.precision)
-    inputs, _, recs = D.load_split(args.data, args.split, pipe.source, pipe.densifier)
-    paints = split_paints(pipe, args.data, args.split, len(inputs))
+    inputs, recs, paints = split_views(pipe, args.data, args.split)
     t = time.perf_counter()
     outs = [pipe.network(x) for x in inputs]
     print(f"{len(inputs)} views of the {args.split} split, network {time.perf_counter() - t:.0f} s "

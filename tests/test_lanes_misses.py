@@ -20,7 +20,9 @@ def _counts():
 
 
 def test_tolerance_is_tusimple_at_480_px():
-    assert np.isclose(M.lane_tolerance(GT, H, 480), 7.5)
+    from apps.lanes.tusimple import lane_threshold
+
+    assert np.isclose(lane_threshold(GT, H, 480), 7.5)
 
 
 def test_each_class():

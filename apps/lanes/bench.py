@@ -145,15 +145,18 @@ def write_split_figures(out: Path, split: str, inputs, dets, recs, samples, n: i
     return written
 
 
-def split_paints(pipe, root, split: str, n: int) -> list:
-    """Per view of a dataset split, the image the refinement looks for paint in: the
-    compensated view L3 where the model sees L2, as the replay has it (None: the model's own
-    input)."""
+def split_views(pipe, root, split: str) -> tuple[list, list, list]:
+    """A dataset split as ``pipe`` sees it: the encoded inputs, the label records, and per view
+    the image the refinement looks for paint in (the compensated view L3 where the model sees
+    L2, as the replay has it; None: the model's own input)."""
     from apps.lanes import data as D
 
+    inputs, _, recs = D.load_split(root, split, pipe.source, pipe.densifier)
     if pipe.refine and pipe.source == "densified-l2":
-        return [x[0] for x in D.load_split(root, split, "densified", pipe.densifier)[0]]
-    return [None] * n
+        paints = [x[0] for x in D.load_split(root, split, "densified", pipe.densifier)[0]]
+    else:
+        paints = [None] * len(inputs)
+    return inputs, recs, paints
 
 
 def run_split(args) -> int:
@@ -173,8 +176,7 @@ def run_split(args) -> int:
                         nms=args.nms)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
-    inputs, _, recs = D.load_split(args.data, args.split, source, pipe.densifier)
-    paints = split_paints(pipe, args.data, args.split, len(inputs))
+    inputs, recs, paints = split_views(pipe, args.data, args.split)
     by_id = {s["id"]: s for s in man["samples"]}
     samples = [by_id[r["raw_file"]] for r in recs]
     dets, times = [], []

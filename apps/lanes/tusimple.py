@@ -122,6 +122,16 @@ def get_angle(xs, y_samples) -> float:
     return float(np.arctan(k))
 
 
+def pixel_threshold(image_width: int = TUSIMPLE_WIDTH) -> float:
+    """TuSimple's 20 px at 1280 wide, scaled to ``image_width``."""
+    return PIXEL_THRESH * image_width / TUSIMPLE_WIDTH
+
+
+def lane_threshold(gt, y_samples, image_width: int = TUSIMPLE_WIDTH) -> float:
+    """The x tolerance of gt lane ``gt``: :func:`pixel_threshold` / cos(its angle)."""
+    return pixel_threshold(image_width) / np.cos(get_angle(gt, y_samples))
+
+
 def line_accuracy(pred, gt, thresh: float) -> float:
     p = np.asarray(pred, dtype=np.float64)
     g = np.asarray(gt, dtype=np.float64)
@@ -137,8 +147,7 @@ def bench(pred: list, gt: list, y_samples, run_time_ms: float = 0.0,
         raise InputError("a predicted lane's length differs from h_samples")
     if run_time_ms > MAX_RUN_TIME_MS or len(gt) + 2 < len(pred):
         return 0.0, 0.0, 1.0
-    pixel_thresh = PIXEL_THRESH * image_width / TUSIMPLE_WIDTH
-    threshs = [pixel_thresh / np.cos(get_angle(g, y_samples)) for g in gt]
+    threshs = [lane_threshold(g, y_samples, image_width) for g in gt]
     line_accs, fn, matched = [], 0.0, 0.0
     for g, th in zip(gt, threshs):
         accs = [line_accuracy(p, g, th) for p in pred]
