@@ -56,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
     p.add_argument("--w-comp", type=float, default=1.0, help="weight of the L3 loss")
+    p.add_argument("--intensity-loss", default="l1", choices=("l1", "rmse"),
+                   help="loss of L2 against the dense ground truth: l1 (masked L1, the shipped "
+                        "weights) or rmse (masked root mean square, the error PSNR scores)")
     p.add_argument("--w-empty", type=float, default=0.0,
                    help="weight of an L2 -> 0 loss where the ground truth has no return (sky, beyond "
                         "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
@@ -85,16 +88,27 @@ def masked_l1(pred, target, mask):
     return (torch.abs(pred - target) * m).sum() / torch.clamp(m.sum(), min=1.0)
 
 
+def masked_rmse(pred, target, mask):
+    import torch
+
+    m = mask.to(pred.dtype)
+    mse = ((pred - target) ** 2 * m).sum() / torch.clamp(m.sum(), min=1.0)
+    return torch.sqrt(mse + 1e-8)
+
+
 def losses(out: dict, batch: dict, depth_scale: float = 40.0, w_depth: float = 1.0,
-           w_comp: float = 1.0, w_empty: float = 0.0) -> dict:
-    """Masked L1 losses of one batch: ``{"total", "intensity", "depth", "compensated"}`` and,
+           w_comp: float = 1.0, w_empty: float = 0.0, intensity_loss: str = "l1") -> dict:
+    """Masked losses of one batch: ``{"total", "intensity", "depth", "compensated"}`` and,
     with ``w_empty > 0``, ``"empty"``: L2 against 0 where the dense ground truth has no return
     (sky, beyond range), so the dense image stays dark there as the ground truth is, instead of
-    painting texture into the sky (the paper's loss covers every pixel)."""
+    painting texture into the sky (the paper's loss covers every pixel). Depth and L3 are L1;
+    L2 is L1 or, with ``intensity_loss="rmse"``, the root mean square error, whose minimum is
+    the conditional mean and so the highest PSNR (L1's is the median)."""
     import torch
 
     valid = batch["dense_depth"] > 0
-    li = masked_l1(out["intensity"].float(), batch["dense_intensity"], valid)
+    intensity_fn = {"l1": masked_l1, "rmse": masked_rmse}[intensity_loss]
+    li = intensity_fn(out["intensity"].float(), batch["dense_intensity"], valid)
     ld = masked_l1(out["depth"].float() / depth_scale, batch["dense_depth"] / depth_scale, valid)
     total = li + w_depth * ld
     res = {"intensity": li, "depth": ld}
@@ -160,7 +174,7 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
         torch.save(ckpt, tmp)
 
 
-RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty")
+RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty", "intensity_loss")
 """The training options ``--resume`` takes from the run's checkpoint, whatever the command line
 says (with the mode and the augmentation): what the steps after it draw and how they learn."""
 
@@ -237,10 +251,11 @@ def validate(model, data, n: int, device, precision_ctx, args) -> dict:
             b = {k: v.to(device) for k, v in collate([data.get(int(i))]).items()}
             with precision_ctx():
                 out = model(b["intensity"], b["depth"])
-            ls = losses(out, b, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty)
+            ls = losses(out, b, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty,
+                        intensity_loss=args.intensity_loss)
             tot.append(float(ls["total"]))
-            li.append(float(ls["intensity"]))
             valid = b["dense_depth"] > 0
+            li.append(float(masked_l1(out["intensity"].float(), b["dense_intensity"], valid)))
             mse = float(((out["intensity"].float() - b["dense_intensity"]) ** 2)[valid].mean()) \
                 if valid.any() else float("nan")
             psnr.append(10 * math.log10(1.0 / max(mse, 1e-12)))
@@ -369,7 +384,7 @@ def run(args) -> int:
                 "data": str(Path(args.data).resolve()), "augment": aug is not None,
                 "augment_off": sorted(off), "sweeps": args.sweeps, "lr": args.lr,
                 "w_depth": args.w_depth, "w_comp": args.w_comp, "w_empty": args.w_empty,
-                "minutes": args.minutes, "init": init_path}
+                "intensity_loss": args.intensity_loss, "minutes": args.minutes, "init": init_path}
         ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,
                 "kwargs": kwargs, "mode": args.mode,
                 "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
@@ -421,7 +436,8 @@ def run(args) -> int:
             g["lr"] = lr
         with precision_ctx():
             out = net(batch["intensity"], batch["depth"])
-        ls = losses(out, batch, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty)
+        ls = losses(out, batch, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty,
+                    intensity_loss=args.intensity_loss)
         opt.zero_grad(set_to_none=True)
         ls["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

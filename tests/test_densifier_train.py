@@ -87,6 +87,21 @@ def test_losses_by_hand():
     assert "empty" not in losses(out, batch)
 
 
+def test_rmse_intensity_loss_by_hand():
+    """``intensity_loss="rmse"``: the root mean square of L2's error over the valid pixels only,
+    worked out by hand (errors 0.3 and 0.4: sqrt((0.09 + 0.16) / 2)); depth and L3 stay L1."""
+    t = lambda *v: torch.tensor(v, dtype=torch.float32).reshape(1, 1, 2, 2)
+    batch = {"dense_intensity": t(0.5, 0.2, 0.0, 0.0), "dense_depth": t(10.0, 20.0, 0.0, 0.0),
+             "reflectance": t(0.4, 0.0, 0.0, 0.0)}
+    out = {"intensity": t(0.8, 0.6, 0.9, 0.9), "depth": t(14.0, 20.0, 5.0, 5.0),
+           "compensated": t(0.1, 0.9, 0.9, 0.9)}
+    ls = losses(out, batch, intensity_loss="rmse")
+    assert ls["intensity"].item() == pytest.approx(0.125 ** 0.5, rel=1e-5)
+    assert ls["depth"].item() == pytest.approx(0.05)
+    assert ls["total"].item() == pytest.approx(0.125 ** 0.5 + 0.05 + 0.3, rel=1e-5)
+    assert losses(out, batch)["intensity"].item() == pytest.approx(0.35)  # L1: (0.3 + 0.4) / 2
+
+
 def _state(path):
     return torch.load(path, map_location="cpu", weights_only=True)
 
