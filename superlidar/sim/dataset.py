@@ -234,9 +234,14 @@ def dense_ground_truth(sim, pose, n_sweeps: int, t0: float, window: list):
     the ground truth (a car driving off down the lane paints the road with its underside), so
     the agents appear only where the input saw them.
     """
+    return with_agents(sim.accumulate(pose, n_sweeps, t0=t0, dynamic=False), window)
+
+
+def with_agents(static, window: list):
+    """``static`` (a cloud of the static scene) plus the moving agents as the ``window`` sweeps
+    saw them, each point's true reflectance in ``extra["reflectance"]``."""
     from superlidar.scan import Scan
 
-    static = sim.accumulate(pose, n_sweeps, t0=t0, dynamic=False)
     parts = [static]
     for w in window:
         dyn = w.extra.get("dynamic") if w.extra else None
@@ -332,24 +337,33 @@ def _condition(cfg: BuildConfig, task: Task) -> str:
     return "day" if rng.random() < cfg.day_fraction else "night"
 
 
-def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
-    """All files of one stop; returns its record (manifest samples + lane lines)."""
-    from superlidar.scan import Scan
-    from superlidar.sim.cli import clear_agents, scene_lanes
+def static_stop(cfg: BuildConfig, task: Task):
+    """The simulator of one static stop (its scene cleared of agents passing the sensor, its
+    condition and noise seeded from (seed, scene, index)), the sensor pose and the time of the
+    stop's first sweep: ``(sim, pose, t_first)``."""
+    from superlidar.sim.cli import clear_agents
     from superlidar.sim.lidar import LidarSimulator
 
-    scene = _scene(task.scene)
-    setup = scene_setup(task.scene, cfg.seed)
     drive = stop_drive(task.scene, cfg)
     t0, _ = drive.stops[task.index]
     pose = drive.pose_at(t0 + 0.5)
-    cond = _condition(cfg, task)
-    seed = _sub_seed(cfg.seed, task.scene, "static", task.index)
+    scene = clear_agents(_scene(task.scene), pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
+    sim = LidarSimulator(scene, condition=_condition(cfg, task),
+                         seed=_sub_seed(cfg.seed, task.scene, "static", task.index))
+    return sim, pose, t0 + 0.5
+
+
+def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
+    """All files of one stop; returns its record (manifest samples + lane lines)."""
+    from superlidar.scan import Scan
+    from superlidar.sim.cli import scene_lanes
+
+    setup = scene_setup(task.scene, cfg.seed)
+    sim, pose, t_first = static_stop(cfg, task)
+    scene, cond = sim.scene, sim.condition
     pano, rig = projections(cfg.views_pitch_deg)
-    scene = clear_agents(scene, pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
-    sim = LidarSimulator(scene, condition=cond, seed=seed)
-    sweeps = [sim.sweep(pose, t0 + 0.5 + i * SWEEP, duration=SWEEP) for i in range(cfg.sweeps_raw)]
-    dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t0 + 0.5, sweeps[:max(SPARSE)])
+    sweeps = [sim.sweep(pose, t_first + i * SWEEP, duration=SWEEP) for i in range(cfg.sweeps_raw)]
+    dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t_first, sweeps[:max(SPARSE)])
     sw_rel = Path("sweeps") / task.scene / f"{task.id}.npz"
     _save(out / sw_rel, cfg.compress,
           xyz=np.concatenate([s.xyz for s in sweeps]).astype(np.float32),
