@@ -430,13 +430,33 @@ def motion_speed(cfg: BuildConfig, task: Task) -> float:
     return float(cfg.motion_speeds[(task.index + zlib.crc32(task.scene.encode())) % k])
 
 
-def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
-    """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
-    from superlidar.accumulate import fuse_with_poses
-    from superlidar.io import read_scans
-    from superlidar.odometry import run_odometry
-    from superlidar.sim.cli import clear_agents, drive_for, scene_lanes, simulate_bag
-    from superlidar.sim.lidar import LidarSimulator
+@dataclass
+class MotionSeq:
+    """What decides one motion sequence (seeded from (seed, scene, index)): the drive, the
+    scene cleared of agents crossing its path, the start time and the newest sweep's stamp."""
+
+    scene: object
+    drive: object
+    speed: float
+    seed: int
+    condition: str
+    mount_height: float
+    start: float
+    t_gt: float
+
+    def ground_truth_sim(self):
+        """The simulator of the dense ground truth, its pose and its first sweep's time:
+        ``(sim, pose, t_sweep)`` (the sensor stands at the newest sweep's mid-time pose)."""
+        from superlidar.sim.lidar import LidarSimulator
+
+        t_new = self.t_gt + GT_TIME_OFFSET
+        sim = LidarSimulator(self.scene, condition=self.condition, seed=_sub_seed(self.seed, "gt"))
+        return sim, self.drive.pose_at(t_new), t_new - GT_TIME_OFFSET
+
+
+def motion_seq(cfg: BuildConfig, task: Task) -> MotionSeq:
+    """The :class:`MotionSeq` of a motion task, drawn as the dataset builder draws it."""
+    from superlidar.sim.cli import clear_agents, drive_for
 
     scene = _scene(task.scene)
     setup = scene_setup(task.scene, cfg.seed)
@@ -455,6 +475,20 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     t_gt = start + seq - SWEEP                          # the newest sweep's stamp (drive time)
     scene = clear_agents(scene, lambda t: drive.pose_at(np.minimum(t, t_gt))[:, :2, 3], start,
                          t_gt + (cfg.sweeps_gt + 1) * SWEEP)
+    return MotionSeq(scene, drive, speed, seed, cond, mount_h, start, t_gt)
+
+
+def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
+    """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
+    from superlidar.accumulate import fuse_with_poses
+    from superlidar.io import read_scans
+    from superlidar.odometry import run_odometry
+    from superlidar.sim.cli import scene_lanes, simulate_bag
+
+    ms = motion_seq(cfg, task)
+    scene, drive, speed, seed, cond = ms.scene, ms.drive, ms.speed, ms.seed, ms.condition
+    setup, mount_h, start, t_gt = scene_setup(task.scene, cfg.seed), ms.mount_height, ms.start, ms.t_gt
+    seq = cfg.motion_sweeps * SWEEP
     work = out / ".work" / task.id
     if work.exists():
         shutil.rmtree(work)
@@ -478,8 +512,7 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     err = np.linalg.inv(truth) @ rel_odo
     err_t = float(np.linalg.norm(err[:3, 3]))
     err_r = float(np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1))))
-    sim = LidarSimulator(scene, condition=cond, seed=_sub_seed(seed, "gt"))
-    t_sweep = t_new - GT_TIME_OFFSET
+    sim, _, t_sweep = ms.ground_truth_sim()
     dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t_sweep, [sim.sweep(pose, t_sweep)])
     pano, rig = projections(cfg.views_pitch_deg)
     in_img = project_all(fused.xyz, fused.intensity, None, pano, rig)

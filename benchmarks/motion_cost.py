@@ -1,0 +1,155 @@
+"""What motion costs the densifier, at the same place: moving input against a static twin.
+
+    python benchmarks/motion_cost.py --data /work/data/dens --split test [--methods ip_fast,ours]
+
+``superlidar bench motion`` scores the odometry-fused 5-sweep input of each moving sequence
+against its exact dense ground truth; set against the static table, that compares different
+places (each scene's moving sequences end elsewhere than its stops, and a panorama's PSNR varies
+by 10 dB from place to place). Here each moving sample gets a *static twin*: the simulator that
+rendered its ground truth (checked against the stored file bit for bit) fires 5 sweeps from the
+ground truth's own pose, standing still, which are the first 5 of that ground truth's 500 as in
+a static stop. Both inputs are densified and scored against the same ground truth, so the
+difference is what the motion costs (odometry error and the sweeps' own motion), place for
+place.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from superlidar.errors import InputError  # noqa: E402
+
+INPUT_SWEEPS = 5
+
+
+def static_twin(cfg, task) -> tuple[dict, dict]:
+    """``(twin, gt)``: the static 5-sweep input at a motion task's ground-truth pose and that
+    ground truth, each ``{"intensity", "depth"}`` panorama images."""
+    from superlidar.scan import Scan
+    from superlidar.sim.dataset import SWEEP, dense_ground_truth, motion_seq, project_all, projections
+
+    sim, pose, t_sweep = motion_seq(cfg, task).ground_truth_sim()
+    dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t_sweep, [sim.sweep(pose, t_sweep)])
+    twin = Scan.concatenate([sim.sweep(pose, t_sweep + i * SWEEP, duration=SWEEP)
+                             for i in range(INPUT_SWEEPS)])
+    pano, rig = projections(cfg.views_pitch_deg)
+    out = []
+    for cloud in (twin, dense):
+        i, d, _ = project_all(cloud.xyz, cloud.intensity, None, pano, rig, ("pano",))["pano"]
+        out.append({"intensity": i, "depth": d})
+    return out[0], out[1]
+
+
+def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
+                progress: bool = True) -> list[dict]:
+    """One row per moving panorama of ``split``: ``{"id", "speed", "odometry_error_m",
+    "<key>_moving", "<key>_static"}`` masked PSNR per method. InputError if the dataset is not
+    the simulator's or its ground truth is not what this simulator renders."""
+    from tqdm import tqdm
+
+    from evaluation import metrics as M
+    from evaluation.runner import Dataset
+    from superlidar.sim.dataset import BuildConfig, Task
+
+    data = Dataset(root)
+    man = data.manifest
+    if man.get("source") != "simulator" or "build" not in man:
+        raise InputError(f"{root}: not a simulator dataset (its manifest has no build settings)")
+    cfg = BuildConfig(**{**man["build"], "scenes": man.get("scenes", [])})
+    if cfg.fused_sweeps != INPUT_SWEEPS:
+        raise InputError(f"{root}: moving inputs fuse {cfg.fused_sweeps} sweeps, this compares {INPUT_SWEEPS}")
+    rows = []
+    for s in tqdm(data.select(split, "motion", "pano", limit), desc="static twins", unit="seq",
+                  disable=not progress):
+        task = Task(s.scene, "motion", int(s.id.rsplit("-motion", 1)[1].split("-")[0]))
+        arr = s.load()
+        twin, gt = static_twin(cfg, task)
+        if not np.array_equal(gt["intensity"], arr["dense_intensity"]) or \
+                not np.array_equal(gt["depth"], arr["dense_depth"]):
+            raise InputError(f"{s.id}: the stored ground truth is not what this simulator renders "
+                             f"(a dataset from another version?)")
+        valid = arr["dense_depth"] > 0
+        row = {"id": s.id, "speed": s.speed, "odometry_error_m": s.meta.get("odometry_error_m"),
+               "odometry_error_deg": s.meta.get("odometry_error_deg")}
+        moving = (arr[f"fused_{INPUT_SWEEPS}_intensity"].astype(np.float32),
+                  arr[f"fused_{INPUT_SWEEPS}_depth"].astype(np.float32))
+        for m in methods:
+            for name, (i, d) in (("moving", moving), ("static", (twin["intensity"], twin["depth"]))):
+                row[f"{m.key}_{name}"] = M.score(m.run(i, d)["intensity"], arr["dense_intensity"],
+                                                 valid)["masked"]["psnr"]
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict], methods: list) -> str:
+    head = ["sample", "speed m/s", "odometry error (m / deg)"]
+    for m in methods:
+        head += [f"{m.name}: static twin", f"{m.name}: moving", f"{m.name}: motion costs"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+
+    def cells(label, speed, odo, rs):
+        c = [label, speed, odo]
+        for m in methods:
+            st = float(np.mean([r[f"{m.key}_static"] for r in rs]))
+            mv = float(np.mean([r[f"{m.key}_moving"] for r in rs]))
+            c += [f"{st:.3f}", f"{mv:.3f}", f"{st - mv:.2f}"]
+        return "| " + " | ".join(c) + " |"
+
+    for r in sorted(rows, key=lambda r: (r["speed"], r["id"])):
+        lines.append(cells(r["id"].replace("-pano", ""), f"{r['speed']:g}",
+                           f"{r['odometry_error_m']:.3f} / {r['odometry_error_deg']:.2f}", [r]))
+    for sp in sorted({r["speed"] for r in rows}):
+        lines.append(cells(f"**mean at {sp:g} m/s**", f"{sp:g}", "", [r for r in rows if r["speed"] == sp]))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="a simulator dataset with moving sequences (superlidar dataset build)")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--methods", default="ip_fast,ours", help="comma list of bench densify methods")
+    p.add_argument("--weights", default=str(Path(__file__).resolve().parents[1] / "weights"),
+                   help="folder of the learned methods' weights (as bench motion --weights)")
+    p.add_argument("--int8", action="store_true", help="our rows' calibrated blocks in int8, as bench motion --int8")
+    p.add_argument("--limit", type=int, default=None, help="first N moving panoramas only")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", default=None, help="also write the rows here")
+    args = p.parse_args(argv)
+    try:
+        from evaluation import runner as R
+
+        cpu = R.set_threads(args.threads)
+        if not Path(args.data, "manifest.json").is_file():
+            raise InputError(f"{args.data}: no manifest.json (build one with superlidar dataset build)")
+        notes: list[str] = []
+        methods = R.make_methods(R.parse_methods(args.methods), Path(args.weights), "pano", "cpu", cpu,
+                                 notes, False, args.int8)
+        if not methods:
+            raise InputError("no methods to score (--methods)")
+        rows = motion_cost(Path(args.data), args.split, methods, args.limit)
+    except InputError as exc:
+        print(f"motion_cost: {exc}", file=sys.stderr)
+        return 2
+    print(f"python benchmarks/motion_cost.py --data {args.data} --split {args.split} "
+          f"--methods {args.methods}{' --int8' if args.int8 else ''}  ({cpu})\n")
+    print(table(rows, methods))
+    for n in notes:
+        print(f"- {n}")
+    if args.json:
+        from superlidar.io.atomic import atomic_path
+
+        with atomic_path(args.json) as tmp:
+            Path(tmp).write_text(json.dumps({"rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""benchmarks/motion_cost.py: a moving sample's ground truth is re-rendered bit for bit, its
+static twin is a real 5-sweep input at the ground truth's pose, and bad data is refused."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import motion_cost as MC  # noqa: E402
+
+from superlidar.errors import InputError  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def moving(tmp_path_factory):
+    from superlidar.sim.dataset import BuildConfig, build_dataset
+
+    out = tmp_path_factory.mktemp("mc") / "ds"
+    build_dataset(out, BuildConfig(scenes=["atrium_a"], stops_per_scene=0, sweeps_gt=20,
+                                   motion_seqs=1, motion_sweeps=8, seed=5, compress=False),
+                  progress=False)
+    return out
+
+
+class _Passthrough:
+    """A method that returns its input: its PSNR is the input's own against the ground truth."""
+    key, name = "sparse", "Sparse input"
+
+    @staticmethod
+    def run(i, d):
+        return {"intensity": i, "depth": d}
+
+
+def test_static_twin_is_the_first_sweeps_of_the_ground_truth(moving):
+    from superlidar.sim.dataset import BuildConfig, Task
+    import json
+
+    man = json.loads((moving / "manifest.json").read_text())
+    cfg = BuildConfig(**{**man["build"], "scenes": man["scenes"]})
+    twin, gt = MC.static_twin(cfg, Task("atrium_a", "motion", 0))
+    has = twin["depth"] > 0
+    assert 0.05 < has.mean() < 0.9                         # a sparse 5-sweep input
+    # the twin's sweeps are the ground truth's first 5 of its 20: the static scene's returns are
+    # never nearer than the ground truth's winner (only a moving agent, which the ground truth
+    # holds as its first sweep saw it, may be: 19 of 83,230 pixels here)
+    both = has & (gt["depth"] > 0)
+    assert both.sum() == has.sum()
+    assert np.mean(gt["depth"][both] <= twin["depth"][both] + 1e-4) > 0.999
+
+
+def test_rows_score_both_inputs_against_the_stored_ground_truth(moving):
+    (row,) = MC.motion_cost(moving, "any", [_Passthrough()], progress=False)
+    assert row["speed"] in (0.7, 1.5) and row["odometry_error_m"] is not None
+    # the input alone scores low (empty pixels count as 0) but finitely, moving or not
+    assert 5.0 < row["sparse_static"] < 40.0 and 5.0 < row["sparse_moving"] < 40.0
+
+
+def test_a_ground_truth_from_elsewhere_is_refused(moving, tmp_path):
+    import shutil
+
+    copy = tmp_path / "ds"
+    shutil.copytree(moving, copy)
+    (f,) = (copy / "samples").rglob("*-pano.npz")
+    z = dict(np.load(f))
+    z["dense_depth"] = z["dense_depth"] + 0.01
+    np.savez(f, **z)
+    with pytest.raises(InputError, match="not what this simulator renders"):
+        MC.motion_cost(copy, "any", [_Passthrough()], progress=False)
+
+
+def test_missing_dataset_is_one_line_and_exit_2(tmp_path, capsys):
+    assert MC.main(["--data", str(tmp_path / "none"), "--methods", "ip_fast"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("motion_cost:") and "\n" not in err
