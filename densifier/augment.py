@@ -73,6 +73,16 @@ class AugmentConfig:
     def with_(self, **kw) -> "AugmentConfig":
         return replace(self, **kw)
 
+    def scaled(self, k: float) -> "AugmentConfig":
+        """The pose errors (velocity, yaw rate, bumps, jitter, jumps, sharp turns) ``k`` times as
+        large; the point noise and the probabilities unchanged."""
+        return replace(self, **{f: getattr(self, f) * k for f in POSE_ERROR_FIELDS})
+
+
+POSE_ERROR_FIELDS = ("vel_sigma", "yaw_rate_sigma", "bump_amp_rad", "bump_amp_z", "jitter_rad",
+                     "jitter_m", "jump_vel", "sharp_turn_rate")
+"""The magnitudes :meth:`AugmentConfig.scaled` multiplies (``--augment-scale``)."""
+
 
 @dataclass
 class Sweeps:

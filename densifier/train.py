@@ -45,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--augment-off", default="",
                    help="comma list of augmentation parts to switch off: "
                         "sample,motion,nonlinear,noise,flip_roll")
+    p.add_argument("--augment-scale", type=float, default=1.0,
+                   help="multiply the augmentation's pose errors (odometry velocity and yaw-rate "
+                        "errors, bumps, jitter, jumps, sharp turns) by this; 1 = the shipped weights")
     p.add_argument("--sweeps", type=int, default=5, help="N sweeps fused into one input")
     p.add_argument("--steps", type=int, default=None,
                    help="optimizer steps (default 3000, or unlimited with --minutes)")
@@ -174,7 +177,8 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
         torch.save(ckpt, tmp)
 
 
-RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty", "intensity_loss")
+RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty", "intensity_loss",
+                    "augment_scale")
 """The training options ``--resume`` takes from the run's checkpoint, whatever the command line
 says (with the mode and the augmentation): what the steps after it draw and how they learn."""
 
@@ -316,7 +320,10 @@ def run(args) -> int:
     bad = off - {"sample", "motion", "nonlinear", "noise", "flip_roll"}
     if bad:
         raise InputError(f"--augment-off: unknown part(s) {', '.join(sorted(bad))}")
-    aug = None if args.no_augment else AugmentConfig(n_sweeps=args.sweeps, **{k: False for k in off})
+    if args.augment_scale <= 0:
+        raise InputError(f"--augment-scale must be > 0 (got {args.augment_scale:g})")
+    aug = None if args.no_augment else \
+        AugmentConfig(n_sweeps=args.sweeps, **{k: False for k in off}).scaled(args.augment_scale)
     train = DensifierData(args.data, "train", args.mode, args.sweeps, augment=aug)
     val = DensifierData(args.data, "val", args.mode, args.sweeps, augment=None)
     if len(train) == 0:
@@ -382,7 +389,8 @@ def run(args) -> int:
                 "machine": f"{platform.machine()} {platform.processor() or ''} "
                            f"{os.cpu_count()} cpus".strip(),
                 "data": str(Path(args.data).resolve()), "augment": aug is not None,
-                "augment_off": sorted(off), "sweeps": args.sweeps, "lr": args.lr,
+                "augment_off": sorted(off), "augment_scale": args.augment_scale, "sweeps": args.sweeps,
+                "lr": args.lr,
                 "w_depth": args.w_depth, "w_comp": args.w_comp, "w_empty": args.w_empty,
                 "intensity_loss": args.intensity_loss, "minutes": args.minutes, "init": init_path}
         ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,

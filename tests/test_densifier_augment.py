@@ -110,3 +110,18 @@ def test_flip_roll_moves_input_and_target_together(mode):
         out = flip_roll(imgs, mode, np.random.default_rng(s))
         assert np.array_equal(out["intensity"], out["dense_intensity"])
         assert np.array_equal(out["reflectance"], 2 * out["intensity"])
+
+
+def test_scaled_multiplies_the_pose_errors_only():
+    """``scaled(k)`` (``--augment-scale``): the same draws give a "forward" drift k times as
+    large (it is linear in the velocity error); the point noise and the probabilities stay."""
+    sw = _sweeps()
+    base = _only(motion=True, patterns=("forward",), vel_sigma=0.5)
+    ref, _, _ = augment_points(sw, AugmentConfig.off(), np.random.default_rng(5))
+    d1 = augment_points(sw, base, np.random.default_rng(5))[0] - ref
+    d3 = augment_points(sw, base.scaled(3.0), np.random.default_rng(5))[0] - ref
+    assert np.abs(d1).max() > 1e-3
+    np.testing.assert_allclose(d3, 3.0 * d1, atol=2e-5)
+    s = AugmentConfig().scaled(2.0)
+    assert s.vel_sigma == pytest.approx(0.2) and s.sharp_turn_rate == pytest.approx(0.3)
+    assert s.noise_sigma == AugmentConfig().noise_sigma and s.jump_prob == AugmentConfig().jump_prob
