@@ -11,6 +11,12 @@ ground truth's own pose, standing still, which are the first 5 of that ground tr
 a static stop. Both inputs are densified and scored against the same ground truth, so the
 difference is what the motion costs (odometry error and the sweeps' own motion), place for
 place.
+
+``--fusion`` chooses the moving input: ``stored`` (the dataset's, whole sweeps moved by their
+KISS-ICP poses, as ``superlidar densify`` fuses), or re-recorded from the sequence's own bag
+(the builder's drive, bit for bit) and fused again, ``sweeps`` as stored or ``imu`` point by
+point with the built-in IMU's gyro (``superlidar.accumulate.fuse_deskewed``);
+``--odometry-voxel`` sets KISS-ICP's voxel size for the re-recorded fusions.
 """
 
 from __future__ import annotations
@@ -47,11 +53,52 @@ def static_twin(cfg, task) -> tuple[dict, dict]:
     return out[0], out[1]
 
 
+FUSIONS = ("stored", "sweeps", "imu")
+
+
+def window_error(poses, drive, t_new: float, k: int = INPUT_SWEEPS) -> tuple[float, float]:
+    """The odometry's error over the fused window, as the builder measures it: the relative pose
+    oldest -> newest sweep against the drive's (metres, degrees)."""
+    from superlidar.sim.dataset import SWEEP
+
+    rel = np.linalg.inv(poses[-1]) @ poses[-k]
+    truth = np.linalg.inv(drive.pose_at(t_new)) @ drive.pose_at(t_new - (k - 1) * SWEEP)
+    err = np.linalg.inv(truth) @ rel
+    cos = np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1)
+    return float(np.linalg.norm(err[:3, 3])), float(np.degrees(np.arccos(cos)))
+
+
+def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tuple[dict, tuple]:
+    """The moving input of a motion task recorded again from its bag and fused by ``fusion``
+    (``sweeps``: :func:`~superlidar.accumulate.fuse_with_poses`; ``imu``:
+    :func:`~superlidar.accumulate.fuse_deskewed`), KISS-ICP at ``voxel`` m (None: its default):
+    ``({"intensity", "depth"}, (odometry error m, deg))``."""
+    from superlidar.accumulate import fuse_deskewed, fuse_with_poses
+    from superlidar.odometry import GyroAttitude, run_odometry
+    from superlidar.sim.dataset import GT_TIME_OFFSET, SWEEP, motion_seq, project_all, projections, quantise_pose
+
+    ms = motion_seq(cfg, task)
+    scans, imu = ms.record(cfg.motion_sweeps * SWEEP, work)
+    kwargs = {} if voxel is None else {"voxel_size": voxel}
+    poses = [quantise_pose(T) for T in run_odometry(scans, **kwargs)]
+    k = INPUT_SWEEPS
+    if fusion == "imu":
+        fused = fuse_deskewed(scans[-k:], poses[-k:], GyroAttitude(imu))
+    else:
+        fused = fuse_with_poses(scans[-k:], poses[-k:])
+    pano, rig = projections(cfg.views_pitch_deg)
+    i, d, _ = project_all(fused.xyz, fused.intensity, None, pano, rig, ("pano",))["pano"]
+    return {"intensity": i, "depth": d}, window_error(poses, ms.drive, ms.t_gt + GT_TIME_OFFSET)
+
+
 def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
-                progress: bool = True) -> list[dict]:
+                progress: bool = True, fusion: str = "stored", voxel: float | None = None) -> list[dict]:
     """One row per moving panorama of ``split``: ``{"id", "speed", "odometry_error_m",
-    "<key>_moving", "<key>_static"}`` masked PSNR per method. InputError if the dataset is not
-    the simulator's or its ground truth is not what this simulator renders."""
+    "<key>_moving", "<key>_static"}`` masked PSNR per method, the moving input by ``fusion``
+    (:data:`FUSIONS`). InputError if the dataset is not the simulator's or its ground truth is
+    not what this simulator renders."""
+    import tempfile
+
     from tqdm import tqdm
 
     from evaluation import metrics as M
@@ -78,8 +125,14 @@ def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
         valid = arr["dense_depth"] > 0
         row = {"id": s.id, "speed": s.speed, "odometry_error_m": s.meta.get("odometry_error_m"),
                "odometry_error_deg": s.meta.get("odometry_error_deg")}
-        moving = (arr[f"fused_{INPUT_SWEEPS}_intensity"].astype(np.float32),
-                  arr[f"fused_{INPUT_SWEEPS}_depth"].astype(np.float32))
+        if fusion == "stored":
+            moving = (arr[f"fused_{INPUT_SWEEPS}_intensity"], arr[f"fused_{INPUT_SWEEPS}_depth"])
+        else:
+            with tempfile.TemporaryDirectory(prefix="motion_cost_") as tmp:
+                img, (row["odometry_error_m"], row["odometry_error_deg"]) = refused_input(
+                    cfg, task, fusion, voxel, Path(tmp) / "work")
+            moving = (img["intensity"], img["depth"])
+        moving = tuple(a.astype(np.float32) for a in moving)
         for m in methods:
             for name, (i, d) in (("moving", moving), ("static", (twin["intensity"], twin["depth"]))):
                 row[f"{m.key}_{name}"] = M.score(m.run(i, d)["intensity"], arr["dense_intensity"],
@@ -119,6 +172,12 @@ def main(argv=None) -> int:
     p.add_argument("--weights", default=str(Path(__file__).resolve().parents[1] / "weights"),
                    help="folder of the learned methods' weights (as bench motion --weights)")
     p.add_argument("--int8", action="store_true", help="our rows' calibrated blocks in int8, as bench motion --int8")
+    p.add_argument("--fusion", default="stored", choices=FUSIONS,
+                   help="the moving input: the dataset's (stored), or recorded again from its bag "
+                        "and fused by whole sweeps (sweeps) or point by point with the IMU's gyro (imu)")
+    p.add_argument("--odometry-voxel", type=float, default=None,
+                   help="KISS-ICP voxel size (m) of the re-recorded fusions (default: superlidar's, "
+                        "max range / 100 = 0.7)")
     p.add_argument("--limit", type=int, default=None, help="first N moving panoramas only")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="also write the rows here")
@@ -134,12 +193,18 @@ def main(argv=None) -> int:
                                  notes, False, args.int8)
         if not methods:
             raise InputError("no methods to score (--methods)")
-        rows = motion_cost(Path(args.data), args.split, methods, args.limit)
+        if args.odometry_voxel is not None and args.fusion == "stored":
+            raise InputError("--odometry-voxel needs --fusion sweeps or imu (the stored input is fused already)")
+        if args.odometry_voxel is not None and not args.odometry_voxel > 0:
+            raise InputError(f"--odometry-voxel {args.odometry_voxel}: a voxel size is a positive length")
+        rows = motion_cost(Path(args.data), args.split, methods, args.limit, fusion=args.fusion,
+                           voxel=args.odometry_voxel)
     except InputError as exc:
         print(f"motion_cost: {exc}", file=sys.stderr)
         return 2
     print(f"python benchmarks/motion_cost.py --data {args.data} --split {args.split} "
-          f"--methods {args.methods}{' --int8' if args.int8 else ''}  ({cpu})\n")
+          f"--methods {args.methods}{' --int8' if args.int8 else ''} --fusion {args.fusion}"
+          f"{'' if args.odometry_voxel is None else f' --odometry-voxel {args.odometry_voxel:g}'}  ({cpu})\n")
     print(table(rows, methods))
     for n in notes:
         print(f"- {n}")

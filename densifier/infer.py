@@ -202,6 +202,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
+    from superlidar.project_cmd import add_fuse_arguments
+
+    add_fuse_arguments(p)
     add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
                            "natively, else int8 where the weights have a calibration beside them, "
                            "else fp32; int8: the densifier's calibrated blocks in int8, "
@@ -227,7 +230,7 @@ def run(args) -> int:
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
     from superlidar.accumulate import fused_stamp
-    from superlidar.project_cmd import fused_frames, project_images
+    from superlidar.project_cmd import fused_frames, gyro_for, project_images
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
@@ -243,8 +246,10 @@ def run(args) -> int:
     written, t_net, poses = 0, [], []
     with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
+        gyro = gyro_for(args)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
-        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, "odometry")):
+        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, args.fuse,
+                                                             gyro=gyro)):
             poses.append(T)
             if k % args.stride:
                 continue

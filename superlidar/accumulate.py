@@ -3,6 +3,8 @@
 * :func:`accumulate_static` is Eq. 3: a sensor that stands still merges its sweeps as they are.
 * :func:`fuse_with_poses` is Eq. 4: a moving sensor moves every sweep ``R_i`` by its odometry pose
   ``T_i`` into the frame of the newest sweep before merging.
+* :func:`fuse_deskewed` is Eq. 4 point by point: each point moved by the pose at its own time, the
+  rotation from the built-in IMU's gyro, the translation from the odometry.
 * :func:`remove_dynamic_points` drops the ghosts that moving objects leave in the older sweeps.
 """
 
@@ -36,6 +38,11 @@ def fuse_with_poses(scans: Sequence[Scan], world_T_sensor: Sequence[np.ndarray],
     if len(scans) != len(world_T_sensor):
         raise ValueError(f"{len(scans)} sweeps but {len(world_T_sensor)} poses")
     moved = [s.transformed(T) for s, T in zip(scans, relative_poses(world_T_sensor))]
+    return _merge(moved, remove_dynamic)
+
+
+def _merge(moved: Sequence[Scan], remove_dynamic: bool) -> Scan:
+    """Sweeps already in one frame merged (the newest last), ghosts of moving things removed."""
     fused = Scan.concatenate(moved)
     fused.extra["sweep"] = np.concatenate([np.full(len(s), i, np.int32) for i, s in enumerate(moved)])
     if remove_dynamic and len(moved) > 1:
@@ -45,6 +52,57 @@ def fuse_with_poses(scans: Sequence[Scan], world_T_sensor: Sequence[np.ndarray],
                      fused.dropped, {"sweep": fused.extra["sweep"][keep],
                                      "dynamic_removed": int((~keep).sum())})
     return fused
+
+
+def fuse_deskewed(scans: Sequence[Scan], world_T_sensor: Sequence[np.ndarray], gyro,
+                  remove_dynamic: bool = True) -> Scan:
+    """Eq. 4 with one pose per point: every point moved into the sensor frame at
+    :func:`fused_stamp` of the newest sweep, by the rotation the gyro integrated between the
+    point's time and that instant (``gyro``: :class:`superlidar.odometry.GyroAttitude`) and the
+    odometry's translation at the point's time (linear between the sweeps' poses, which hold at
+    their sweeps' ends: :func:`superlidar.odometry.pose_stamps`; extrapolated beyond them).
+
+    :func:`fuse_with_poses` moves a whole sweep by one pose, so a sensor that pitches and rolls
+    within the window (a robot on rough ground) blurs every sweep by what it turned in 0.1 s, and
+    the odometry's rotation errs by tenths of a degree; the gyro sees both. Needs 2 or more sweeps
+    with per-point times and IMU samples that cover them; InputError otherwise.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from superlidar.errors import InputError
+    from superlidar.odometry import pose_stamps
+
+    if len(scans) != len(world_T_sensor):
+        raise ValueError(f"{len(scans)} sweeps but {len(world_T_sensor)} poses")
+    if len(scans) < 2:
+        raise InputError("IMU-deskewed fusion needs 2 or more sweeps (the translation is "
+                         "interpolated between their poses)")
+    t_pose = pose_stamps(scans)
+    if not np.all(np.diff(t_pose) > 0):
+        raise InputError("IMU-deskewed fusion needs sweeps with per-point times, in time order")
+    t_ref = fused_stamp(scans[-1])
+    t_first = min(float(s.time.min()) for s in scans if len(s))
+    if not gyro.covers(t_first, max(t_ref, t_pose[-1])):
+        raise InputError(f"the IMU samples ({gyro.t[0]:.3f}-{gyro.t[-1]:.3f} s) do not cover the "
+                         f"sweeps ({t_first:.3f}-{t_pose[-1]:.3f} s)")
+    P = np.array([np.asarray(T, dtype=np.float64)[:3, 3] for T in world_T_sensor])
+
+    def position(t):
+        k = np.clip(np.searchsorted(t_pose, t) - 1, 0, len(t_pose) - 2)
+        a = ((t - t_pose[k]) / (t_pose[k + 1] - t_pose[k]))[:, None]
+        return P[k] + a * (P[k + 1] - P[k])
+
+    # the world attitude at t_ref: the newest pose's, carried by the gyro from its time to t_ref
+    g_ref = gyro.at(t_ref)
+    world_R_ref = Rotation.from_matrix(np.asarray(world_T_sensor[-1], dtype=np.float64)[:3, :3]) \
+        * gyro.at(t_pose[-1]).inv() * g_ref
+    p_ref = position(np.array([t_ref]))[0]
+    moved = []
+    for s in scans:
+        xyz = (g_ref.inv() * gyro.at(s.time)).apply(s.xyz.astype(np.float64)) \
+            + world_R_ref.inv().apply(position(s.time) - p_ref)
+        moved.append(Scan(xyz, s.intensity, s.time, s.stamp, s.dropped))
+    return _merge(moved, remove_dynamic)
 
 
 def fused_stamp(newest: Scan) -> float:

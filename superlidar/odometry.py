@@ -61,6 +61,43 @@ class Odometry:
         return np.array(self._icp.last_pose, dtype=np.float64)
 
 
+class GyroAttitude:
+    """The sensor's attitude from its gyro: ``at(t)`` is the rotation from the sensor frame at
+    time ``t`` to the frame at the first IMU sample, the angular velocity integrated sample by
+    sample (trapezoid on the rotation vector between samples, the last rate held beyond them).
+
+    Over one fused window (0.4-0.5 s) this holds to the gyro's bias times the window: 0.05 deg
+    for the simulator's 2e-3 rad/s bias, where KISS-ICP's relative rotation over the same window
+    errs by 0.1-0.6 deg on the simulator's robot drives, which vibrate in roll and pitch (EVALUATION.md,
+    "IMU-deskewed fusion"). The gyro's axes must be the LiDAR's (they are on the MID-360, whose
+    IMU and LiDAR frames differ by a translation only, which a rotation rate does not see).
+    """
+
+    def __init__(self, imu: Iterable):
+        samples = sorted(imu, key=lambda s: s.stamp)
+        if len(samples) < 2:
+            raise InputError(f"IMU-deskewed fusion needs IMU samples: found {len(samples)}")
+        self.t = np.array([s.stamp for s in samples], dtype=np.float64)
+        self.w = np.array([s.angular_velocity for s in samples], dtype=np.float64)
+        if not np.all(np.diff(self.t) > 0):
+            raise InputError("IMU samples with repeated stamps: cannot integrate the gyro")
+        steps = Rotation.from_rotvec(0.5 * (self.w[1:] + self.w[:-1]) * np.diff(self.t)[:, None])
+        rot = [Rotation.identity()]
+        for r in steps:
+            rot.append(rot[-1] * r)
+        self._R = Rotation.concatenate(rot)
+
+    def covers(self, t0: float, t1: float, slack: float = 0.02) -> bool:
+        """Whether the samples span [t0, t1] (within ``slack`` s at either end)."""
+        return self.t[0] - slack <= t0 and t1 <= self.t[-1] + slack
+
+    def at(self, times) -> Rotation:
+        """Rotations (one per time) from the sensor frame at each time to the first sample's."""
+        times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        i = np.clip(np.searchsorted(self.t, times, side="right") - 1, 0, len(self.t) - 1)
+        return self._R[i] * Rotation.from_rotvec(self.w[i] * (times - self.t[i])[:, None])
+
+
 def pose_stamps(scans: Iterable[Scan]) -> np.ndarray:
     """The time at which each pose of :class:`Odometry` holds: the sweep's last point (KISS-ICP
     deskews to it), or the stamp of a sweep without per-point times (registered as it is)."""

@@ -1,7 +1,9 @@
 """Fuse N sweeps of a bag and project them to intensity and depth images.
 
 For every sweep from the N-th on, the last N sweeps are merged in the newest sweep's frame, with
-KISS-ICP poses (``--fuse odometry``, paper Eq. 4) or as they are (``--fuse static``, Eq. 3), and
+KISS-ICP poses (``--fuse odometry``, paper Eq. 4), point by point with the built-in IMU's gyro
+for the rotation and KISS-ICP for the translation (``--fuse imu``: a sensor that rocks or turns
+within a sweep) or as they are (``--fuse static``, Eq. 3), and
 projected to the panorama (``--mode pano``) or the four virtual cameras (``--mode views``). Each
 output frame is ``frame_NNNNNN.npz`` holding float32 images (``intensity`` in [0, 1] and
 ``depth`` in metres; for views ``front_intensity``, ``front_depth``, ...) and 16-bit PNG
@@ -23,8 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
     p.add_argument("--frames", type=int, default=5, help="sweeps fused into one image")
-    p.add_argument("--fuse", choices=["odometry", "static"], default="odometry",
-                   help="odometry: KISS-ICP poses (moving sensor); static: merge as recorded")
+    add_fuse_arguments(p, static=True)
     p.add_argument("--mode", choices=["pano", "views"], default="pano")
     p.add_argument("--stride", type=int, default=1, help="write every k-th output frame")
     p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' mount pitch (deg, down > 0)")
@@ -33,16 +34,47 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder")
 
 
-def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None):
+FUSE_HELP = ("odometry: whole sweeps moved by their KISS-ICP poses (a moving sensor, Eq. 4); "
+             "imu: every point moved by the pose at its own time, the rotation from the bag's IMU "
+             "gyro and the translation from KISS-ICP (a sensor that rocks or turns; needs the IMU "
+             "topic)")
+
+
+def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
+    """``--fuse`` (odometry | imu [| static]) and ``--imu-topic``."""
+    choices = ["odometry", "imu"] + (["static"] if static else [])
+    p.add_argument("--fuse", choices=choices, default="odometry",
+                   help=FUSE_HELP + ("; static: merge as recorded" if static else ""))
+    p.add_argument("--imu-topic", default=None, help="IMU topic for --fuse imu (default: the only one)")
+
+
+def gyro_for(args):
+    """The bag's gyro attitude for ``--fuse imu`` (None for the other fusions)."""
+    if args.fuse != "imu":
+        return None
+    from superlidar.io import read_imu
+    from superlidar.odometry import GyroAttitude
+
+    if args.frames < 2:
+        raise InputError("--fuse imu needs --frames 2 or more (the translation is interpolated "
+                         "between the sweeps' poses)")
+    return GyroAttitude(read_imu(args.bag, topic=args.imu_topic))
+
+
+def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None, gyro=None):
     """Yield ``(index, newest_scan, fused_scan, world_T_sensor)`` over a sweep stream.
 
-    ``world_T_sensor`` is the odometry pose at the instant the fused cloud shows
-    (:func:`superlidar.accumulate.fused_pose`: the middle of the newest sweep); identity with
-    ``fuse="static"``."""
-    from superlidar.accumulate import accumulate_static, fuse_with_poses, fused_pose
+    ``fuse``: ``odometry`` (:func:`~superlidar.accumulate.fuse_with_poses`), ``imu``
+    (:func:`~superlidar.accumulate.fuse_deskewed` with ``gyro``, a
+    :class:`~superlidar.odometry.GyroAttitude`) or ``static``. ``world_T_sensor`` is the odometry
+    pose at the instant the fused cloud shows (:func:`superlidar.accumulate.fused_pose`: the
+    middle of the newest sweep); identity with ``fuse="static"``."""
+    from superlidar.accumulate import accumulate_static, fuse_deskewed, fuse_with_poses, fused_pose
 
+    if fuse == "imu" and gyro is None:
+        raise ValueError("fuse='imu' needs the gyro")
     odo = None
-    if fuse == "odometry":
+    if fuse in ("odometry", "imu"):
         from superlidar.odometry import Odometry
 
         odo = Odometry(**(odometry_kwargs or {}))
@@ -55,6 +87,8 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
         ss, ps = [w[0] for w in window], [w[1] for w in window]
         if odo is None:
             yield i, scan, accumulate_static(ss[-frames:]), T
+        elif gyro is not None:
+            yield i, scan, fuse_deskewed(ss[-frames:], ps[-frames:], gyro), fused_pose(ss, ps)
         else:
             yield i, scan, fuse_with_poses(ss[-frames:], ps[-frames:]), fused_pose(ss, ps)
 
@@ -142,8 +176,10 @@ def run(args) -> int:
     written = 0
     with atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
+        gyro = gyro_for(args)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
-        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, args.fuse)):
+        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, args.fuse,
+                                                             gyro=gyro)):
             if k % args.stride:
                 continue
             images = project_images(fused, args.mode, args.pitch)

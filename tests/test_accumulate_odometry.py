@@ -5,8 +5,11 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from superlidar.accumulate import accumulate_static, fuse_with_poses, fused_stamp, remove_dynamic_points
-from superlidar.odometry import Odometry, pose_stamps, read_tum, run_odometry, write_tum
+from superlidar.accumulate import (accumulate_static, fuse_deskewed, fuse_with_poses, fused_stamp,
+                                   remove_dynamic_points)
+from superlidar.errors import InputError
+from superlidar.io import ImuSample
+from superlidar.odometry import GyroAttitude, Odometry, pose_stamps, read_tum, run_odometry, write_tum
 from superlidar.scan import Scan
 
 
@@ -161,3 +164,74 @@ def test_bad_tum_and_empty_sweep_are_input_errors(tmp_path):
         read_tum(tmp_path / "bad.tum")
     with pytest.raises(InputError):
         Odometry().register(Scan(np.zeros((0, 3)), np.zeros(0), np.zeros(0), 0.0))
+
+
+# a sensor driving at 1.5 m/s, turning 10 deg/s and rocking 1 deg in roll and pitch at 3 Hz
+def _attitude(t):
+    t = np.atleast_1d(t)
+    ph = 2 * np.pi * 3.0 * t
+    return Rotation.from_euler("zyx", np.c_[np.radians(10.0) * t, np.radians(1.0) * np.sin(ph + 1.0),
+                                            np.radians(1.0) * np.sin(ph)])
+
+
+def _position(t):
+    t = np.atleast_1d(t)
+    return np.c_[1.5 * t, 0.2 * t, np.zeros_like(t)]
+
+
+def _ideal_imu(times, h=1e-4):
+    """Gyro readings of the rocking drive: the body rate by central differences of its attitude."""
+    w = (_attitude(times - h).inv() * _attitude(times + h)).as_rotvec() / (2 * h)
+    return [ImuSample(float(t), wi, np.zeros(3)) for t, wi in zip(times, w)]
+
+
+def _rocking_sweeps(n=4000, seed=0):
+    """Five 0.1 s sweeps of points 5-20 m away, each point seen from the pose at its own time,
+    the poses at the sweeps' ends (as KISS-ICP's hold), and the world points."""
+    rng = np.random.default_rng(seed)
+    world = rng.normal(size=(5 * n, 3))
+    world *= rng.uniform(5, 20, (5 * n, 1)) / np.linalg.norm(world, axis=1, keepdims=True)
+    scans, poses = [], []
+    for i in range(5):
+        t = np.sort(rng.uniform(0.1 * i, 0.1 * i + 0.1, n))
+        X = world[i * n:(i + 1) * n]
+        scans.append(Scan(_attitude(t).inv().apply(X - _position(t)), np.full(n, 100.0), t, 0.1 * i))
+        T = np.eye(4)
+        T[:3, :3] = _attitude(t.max()).as_matrix()[0]
+        T[:3, 3] = _position(t.max())[0]
+        poses.append(T)
+    return scans, poses, world
+
+
+def test_gyro_attitude_integrates_a_constant_rate():
+    w = np.array([0.0, 0.1, 0.5])
+    gyro = GyroAttitude([ImuSample(t, w, np.zeros(3)) for t in np.arange(10.0, 11.0, 0.005)])
+    # 0.5 s at (0, 0.1, 0.5) rad/s is a turn of 0.255 rad about that axis, between samples too
+    got = gyro.at([10.0, 10.5, 10.5025])
+    np.testing.assert_allclose(got[1].as_rotvec(), w * 0.5, atol=1e-9)
+    np.testing.assert_allclose((got[1].inv() * got[2]).as_rotvec(), w * 0.0025, atol=1e-12)
+    with pytest.raises(InputError, match="IMU samples"):
+        GyroAttitude([ImuSample(0.0, w, np.zeros(3))])
+
+
+def test_imu_deskewed_fusion_puts_every_point_where_the_sensor_saw_it_at_the_fused_instant():
+    scans, poses, world = _rocking_sweeps()
+    t_ref = fused_stamp(scans[-1])
+    truth = _attitude(t_ref).inv().apply(world - _position(t_ref))
+    gyro = GyroAttitude(_ideal_imu(np.arange(-0.05, 0.6, 0.005)))   # 200 Hz
+    fused = fuse_deskewed(scans, poses, gyro, remove_dynamic=False)
+    err = np.linalg.norm(fused.xyz - truth, axis=1)
+    assert len(fused) == len(world)
+    assert err.max() < 3e-3        # measured: 0.55 mm mean, 2.5 mm at most, 5-20 m away
+    # whole sweeps by one pose each leave the motion inside each sweep: 0.2 m on average
+    whole = np.linalg.norm(fuse_with_poses(scans, poses, remove_dynamic=False).xyz - truth, axis=1)
+    assert whole.mean() > 100 * err.mean()
+
+
+def test_imu_deskewed_fusion_refuses_an_imu_that_misses_the_sweeps():
+    scans, poses, _ = _rocking_sweeps(n=200)
+    late = GyroAttitude(_ideal_imu(np.arange(0.3, 0.6, 0.005)))
+    with pytest.raises(InputError, match="do not cover"):
+        fuse_deskewed(scans, poses, late)
+    with pytest.raises(InputError, match="2 or more sweeps"):
+        fuse_deskewed(scans[:1], poses[:1], late)

@@ -60,7 +60,8 @@ def test_bad_inputs_give_one_line_and_exit_2(bag, tmp_path):
     (garbage / "metadata.yaml").write_bytes(np.random.default_rng(0).bytes(300))
     (garbage / "x.mcap").write_bytes(np.random.default_rng(1).bytes(3000))
     cases = [[str(tmp_path / "missing.bag")], [str(garbage)], [str(bag), "--topic", "/nope"],
-             [str(bag), "--frames", "50"]]
+             [str(bag), "--frames", "50"], [str(bag), "--fuse", "imu"],
+             [str(bag), "--fuse", "imu", "--frames", "1"]]
     for extra in cases:
         out = tmp_path / "never"
         r = run_cli("project", *extra, "--out", str(out))
@@ -75,3 +76,61 @@ def test_unknown_command_exits_2():
     r = run_cli("frobnicate")
     assert r.returncode == 2 and "unknown command" in r.stderr
     assert run_cli("--help").returncode == 0
+
+
+def rocking_room(n_sweeps=6, n=6000):
+    """A sensor standing in a 16 x 12 x 5 m room and rocking 2 deg in pitch at 3 Hz (a robot on
+    a rough floor), 6,000 points a sweep, with its ideal gyro at 200 Hz; and its pitch(t)."""
+    from scipy.spatial.transform import Rotation
+
+    from superlidar.io import ImuSample
+
+    def pitch(t):
+        return np.radians(2.0) * np.sin(2 * np.pi * 3.0 * np.asarray(t))
+
+    rng = np.random.default_rng(3)
+    scans = []
+    for i in range(n_sweeps):
+        t0 = 100.0 + 0.1 * i
+        t = t0 + np.sort(rng.uniform(0, 0.1, n))
+        d = rng.normal(size=(n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        # the ray from the origin to the box walls x = +-8, y = +-6, z = -1 / 4
+        lim = np.where(d > 0, [8.0, 6.0, 4.0], [-8.0, -6.0, -1.0]) / np.where(d == 0, 1e-9, d)
+        world = d * lim.min(axis=1, keepdims=True)
+        R = Rotation.from_euler("y", pitch(t)[:, None])
+        scans.append(Scan(R.inv().apply(world), np.full(n, 60.0), t, t0))
+    ts = np.arange(99.95, 100.0 + 0.1 * n_sweeps + 0.05, 0.005)
+    w = np.c_[np.zeros_like(ts), np.radians(2.0) * 2 * np.pi * 3.0 * np.cos(2 * np.pi * 3.0 * ts),
+              np.zeros_like(ts)]
+    imu = [ImuSample(float(t), wi, np.array([0.0, 0.0, 9.81])) for t, wi in zip(ts, w)]
+    return scans, imu, pitch
+
+
+def test_imu_fusion_holds_a_rocking_sensors_walls_where_whole_sweeps_blur_them(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from superlidar.accumulate import fused_stamp
+    from superlidar.io import read_imu, read_scans
+    from superlidar.odometry import GyroAttitude
+    from superlidar.project_cmd import fused_frames
+
+    scans, imu, pitch = rocking_room()
+    path = write_scans(tmp_path / "rocking", scans, imu=imu)
+    gyro = GyroAttitude(read_imu(path))
+    spread = {}
+    for fuse in ("odometry", "imu"):
+        *_, (i, newest, fused, T) = fused_frames(read_scans(path), 5, fuse, gyro=gyro if fuse == "imu" else None)
+        # back to the room's frame by the true attitude at the fused instant (the sensor stands)
+        room = Rotation.from_euler("y", [pitch(fused_stamp(newest))]).apply(fused.xyz)
+        front = room[(room[:, 0] > 7.0) & (np.abs(room[:, 1]) < 5.0) & (room[:, 2] > -0.5) & (room[:, 2] < 3.5)]
+        spread[fuse] = np.abs(front[:, 0] - 8.0)
+    # measured: the wall x = 8 m 5.6 cm off on average by whole sweeps (24 cm at the 99th
+    # percentile), 2.1 cm by the IMU fusion (6.5 cm), what is left being KISS-ICP's translation
+    # error in this small rocking room
+    odo, imu_ = spread["odometry"], spread["imu"]
+    assert imu_.mean() < 0.5 * odo.mean() and imu_.mean() < 0.03
+    assert np.percentile(imu_, 99) < 0.5 * np.percentile(odo, 99)
+    out = tmp_path / "frames"
+    assert main(["project", str(path), "--fuse", "imu", "--out", str(out), "--no-previews"]) == 0
+    assert [f.stem for f in sorted(out.glob("*.npz"))] == ["frame_000004", "frame_000005"]

@@ -75,3 +75,31 @@ def test_missing_dataset_is_one_line_and_exit_2(tmp_path, capsys):
     assert MC.main(["--data", str(tmp_path / "none"), "--methods", "ip_fast"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("motion_cost:") and "\n" not in err
+
+
+def test_re_recorded_whole_sweep_fusion_is_the_stored_input_and_imu_fusion_differs(moving):
+    import json
+
+    from superlidar.sim.dataset import BuildConfig, Task
+
+    man = json.loads((moving / "manifest.json").read_text())
+    cfg = BuildConfig(**{**man["build"], "scenes": man["scenes"]})
+    (meta,) = [s for s in man["samples"] if s["view"] == "pano"]
+    stored = np.load(moving / meta["path"])
+    task = Task("atrium_a", "motion", 0)
+    sweeps, err = MC.refused_input(cfg, task, "sweeps", None, moving.parent / "work_sweeps")
+    # the sequence's bag recorded again is the builder's, bit for bit, and so is its odometry
+    np.testing.assert_array_equal(sweeps["intensity"], stored["fused_5_intensity"])
+    np.testing.assert_array_equal(sweeps["depth"], stored["fused_5_depth"])
+    assert err == pytest.approx((meta["odometry_error_m"], meta["odometry_error_deg"]), abs=1e-5)
+    imu, _ = MC.refused_input(cfg, task, "imu", None, moving.parent / "work_imu")
+    has = imu["depth"] > 0
+    assert abs(has.mean() - (sweeps["depth"] > 0).mean()) < 0.02     # the same returns, moved
+    assert not np.array_equal(imu["depth"], sweeps["depth"])
+    (row,) = MC.motion_cost(moving, "any", [_Passthrough()], progress=False, fusion="imu")
+    assert 5.0 < row["sparse_moving"] < 40.0
+
+
+def test_a_voxel_without_re_recording_is_refused(moving, capsys):
+    assert MC.main(["--data", str(moving), "--methods", "ip_fast", "--odometry-voxel", "0.3"]) == 2
+    assert "--odometry-voxel needs --fusion" in capsys.readouterr().err

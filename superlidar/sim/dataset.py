@@ -444,6 +444,23 @@ class MotionSeq:
     start: float
     t_gt: float
 
+    def record(self, duration: float, work: Path) -> tuple[list, list]:
+        """The sequence's drive simulated into a real bag under ``work`` (removed after) and
+        read back: ``(scans, imu)``, the sweeps and the built-in IMU's samples."""
+        from superlidar.io import read_imu, read_scans
+        from superlidar.sim.cli import simulate_bag
+
+        if work.exists():
+            shutil.rmtree(work)
+        work.mkdir(parents=True)
+        try:
+            res = simulate_bag(self.scene, seed=self.seed, duration=duration, out=work / "bag",
+                               condition=self.condition, drive=self.drive, start=self.start,
+                               progress=False)
+            return list(read_scans(res.bag)), list(read_imu(res.bag))
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+
     def ground_truth_sim(self):
         """The simulator of the dense ground truth, its pose and its first sweep's time:
         ``(sim, pose, t_sweep)`` (the sensor stands at the newest sweep's mid-time pose)."""
@@ -481,25 +498,14 @@ def motion_seq(cfg: BuildConfig, task: Task) -> MotionSeq:
 def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
     from superlidar.accumulate import fuse_with_poses
-    from superlidar.io import read_scans
     from superlidar.odometry import run_odometry
-    from superlidar.sim.cli import scene_lanes, simulate_bag
+    from superlidar.sim.cli import scene_lanes
 
     ms = motion_seq(cfg, task)
-    scene, drive, speed, seed, cond = ms.scene, ms.drive, ms.speed, ms.seed, ms.condition
-    setup, mount_h, start, t_gt = scene_setup(task.scene, cfg.seed), ms.mount_height, ms.start, ms.t_gt
-    seq = cfg.motion_sweeps * SWEEP
-    work = out / ".work" / task.id
-    if work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True)
-    try:
-        res = simulate_bag(scene, seed=seed, duration=seq, out=work / "bag", condition=cond,
-                           drive=drive, start=start, progress=False)
-        scans = list(read_scans(res.bag))
-        poses = [quantise_pose(T) for T in run_odometry(scans)]
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+    scene, drive, speed, cond = ms.scene, ms.drive, ms.speed, ms.condition
+    setup, mount_h, t_gt = scene_setup(task.scene, cfg.seed), ms.mount_height, ms.t_gt
+    scans, _ = ms.record(cfg.motion_sweeps * SWEEP, out / ".work" / task.id)
+    poses = [quantise_pose(T) for T in run_odometry(scans)]
     k = cfg.fused_sweeps
     fused = fuse_with_poses(scans[-k:], poses[-k:])
     if len(scans) != cfg.motion_sweeps:
