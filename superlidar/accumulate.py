@@ -99,8 +99,7 @@ def fuse_deskewed(scans: Sequence[Scan], world_T_sensor: Sequence[np.ndarray], g
     p_ref = position(np.array([t_ref]))[0]
     moved = []
     for s in scans:
-        xyz = (g_ref.inv() * gyro.at(s.time)).apply(s.xyz.astype(np.float64)) \
-            + world_R_ref.inv().apply(position(s.time) - p_ref)
+        xyz = gyro.rotate_to(s.xyz, s.time, t_ref) + world_R_ref.inv().apply(position(s.time) - p_ref)
         moved.append(Scan(xyz, s.intensity, s.time, s.stamp, s.dropped))
     return _merge(moved, remove_dynamic)
 

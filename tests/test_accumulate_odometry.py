@@ -214,6 +214,16 @@ def test_gyro_attitude_integrates_a_constant_rate():
         GyroAttitude([ImuSample(0.0, w, np.zeros(3))])
 
 
+def test_gyro_rotate_to_is_the_composed_rotation_per_point():
+    rng = np.random.default_rng(2)
+    times = np.arange(0.0, 0.5, 0.005)
+    gyro = GyroAttitude([ImuSample(t, rng.normal(0, 0.5, 3), np.zeros(3)) for t in times])
+    t = rng.uniform(0.0, 0.5, 3000)
+    xyz = rng.normal(0, 10, (3000, 3))
+    exact = (gyro.at(0.31).inv() * gyro.at(t)).apply(xyz)
+    np.testing.assert_allclose(gyro.rotate_to(xyz, t, 0.31), exact, atol=1e-6)   # metres at ~10 m
+
+
 def test_imu_deskewed_fusion_puts_every_point_where_the_sensor_saw_it_at_the_fused_instant():
     scans, poses, world = _rocking_sweeps()
     t_ref = fused_stamp(scans[-1])
