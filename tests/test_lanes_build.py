@@ -121,6 +121,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["dataset", "lanes", "--out", str(f), "--train", "1"]) == 2
+    from apps.lanes.build import LaneBuildConfig
+    from superlidar.errors import InputError
+
+    with pytest.raises(InputError, match="fuse"):
+        LaneBuildConfig(fuse="gyro").validate()
 
 
 def test_bench_scores_a_dataset_split(tiny, tmp_path):
@@ -133,6 +138,8 @@ def test_bench_scores_a_dataset_split(tiny, tmp_path):
     rows = {r["scenario"]: r for r in json.loads(out.read_text())["runs"]}
     assert rows["all"]["frames"] == 2 and rows["1-lane road"]["frames"] == 2
     assert 0.0 <= rows["all"]["accuracy"] <= 1.0 and rows["all"]["fps"] > 0
+    # a stored split is fused already: --fuse is for the fresh drives
+    assert main(["bench", "lanes", "--data", str(tiny), "--fuse", "imu"]) == 2
 
 
 def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_path, monkeypatch):

@@ -188,3 +188,11 @@ def test_replay_a_simulated_street_bag(tmp_path):
         for x, y in zip(a, b):
             x.pop("run_time", None), y.pop("run_time", None)
         assert a == b
+    # fused point by point with the bag's gyro: the same frames and labels, other input views
+    out3 = tmp_path / "out3"
+    assert main(["lanes", str(res.bag), "--out", str(out3), "--weights", str(tmp_path / "lanes.pt"),
+                 "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
+                 "--fuse", "imu"]) == 0
+    p3 = [json.loads(l) for l in (out3 / "predictions.json").read_text().splitlines()]
+    assert [p["raw_file"] for p in p3] == [p["raw_file"] for p in preds]
+    assert (out3 / "labels.json").read_text() == (out / "labels.json").read_text()

@@ -37,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
+    p.add_argument("--fuse", choices=("odometry", "imu"), default="odometry",
+                   help="fresh drives' fusion: whole sweeps by KISS-ICP poses, or point by point "
+                        "with the IMU's gyro (superlidar densify --fuse)")
     p.add_argument("--speed", type=float, default=1.5, help="m/s")
     p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
@@ -71,7 +74,8 @@ def scenario_seed(seed: int, name: str) -> int:
 
 
 def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
-                 mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None) -> dict:
+                 mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None,
+                 fuse: str = "odometry") -> dict:
     from apps.lanes.replay import replay_bag
     from superlidar.sim.cli import simulate_bag
 
@@ -87,7 +91,7 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
         fig_dir = Path(figures) / name
         fig_dir.mkdir(parents=True, exist_ok=True)
     r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec,
-                   previews=10 if fig_dir else 0, preview_dir=fig_dir)
+                   previews=10 if fig_dir else 0, preview_dir=fig_dir, fuse=fuse)
     sc = r.scores
     return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
             "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "steady_hz": r.steady_hz, "frames": r.frames,
@@ -206,6 +210,8 @@ def run_split(args) -> int:
 def run(args) -> int:
     import torch
 
+    if args.data is not None and args.fuse != "odometry":
+        raise InputError("--fuse applies to the fresh drives: the --data split's views are fused already")
     if args.data is not None:
         return run_split(args)
 
@@ -226,7 +232,8 @@ def run(args) -> int:
 
         for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
             runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
-                                     args.mount_height, args.mount_pitch, rec, args.figures))
+                                     args.mount_height, args.mount_pitch, rec, args.figures,
+                                     args.fuse))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
           f"{'after 1st':>9} frames")
     for r in runs:

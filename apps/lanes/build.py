@@ -79,6 +79,7 @@ class LaneBuildConfig:
     mount_pitch_deg: float = 15.0
     min_lanes: int = 1
     compress: bool = True
+    fuse: str = "odometry"          # or "imu": point by point with the gyro (fuse_deskewed)
 
     def validate(self) -> None:
         for s in SPLITS:
@@ -90,6 +91,10 @@ class LaneBuildConfig:
             raise InputError("--frames-per-street, --stride and --fused-sweeps must be >= 1")
         if not (0 < self.speed[0] <= self.speed[1]):
             raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
+        if self.fuse not in ("odometry", "imu"):
+            raise InputError(f"--fuse {self.fuse!r}: choose odometry or imu")
+        if self.fuse == "imu" and self.fused_sweeps < 2:
+            raise InputError("--fuse imu needs 2 or more fused sweeps")
 
     def target(self, split: str) -> int:
         return int(getattr(self, split))
@@ -165,8 +170,8 @@ class Street:
 def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) -> dict:
     """Simulate, replay and label one street drive; returns its record (samples + lane lines)."""
     from apps.lanes.data import load_densifier
-    from superlidar.io import read_scans
-    from superlidar.odometry import interpolate_poses, read_tum
+    from superlidar.io import read_imu, read_scans
+    from superlidar.odometry import GyroAttitude, interpolate_poses, read_tum
     from superlidar.project_cmd import fused_frames
     from superlidar.projection import VirtualCameraRig
     from superlidar.sim import scenes
@@ -200,8 +205,9 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
                            condition=cond, drive=drive, start=start, progress=False)
         stamps, poses = read_tum(res.gt_tum)
         sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
+        gyro = GyroAttitude(read_imu(res.bag)) if cfg.fuse == "imu" else None
         for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
-                                                              "odometry")):
+                                                              cfg.fuse, gyro=gyro)):
             if k % cfg.stride:
                 continue
             t_abs = scan.stamp + GT_TIME_OFFSET
@@ -523,6 +529,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
     p.add_argument("--speed", type=float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
                    help="drive speed range (m/s)")
+    p.add_argument("--fuse", choices=("odometry", "imu"), default=d.fuse,
+                   help="the 5-sweep views' fusion: whole sweeps by KISS-ICP poses, or point by "
+                        "point with the IMU's gyro (superlidar densify --fuse)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
     p.add_argument("--redensify", action="store_true",
@@ -533,7 +542,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
                           frames_per_street=args.frames_per_street, stride=args.stride,
-                          speed=tuple(float(v) for v in args.speed), compress=not args.no_compress)
+                          speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
+                          fuse=args.fuse)
     if args.workers < 1:
         raise InputError("--workers must be >= 1")
     t = time.perf_counter()

@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "fused view (default: what the model was fine-tuned on)")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
     p.add_argument("--frames", type=int, default=5, help="sweeps fused into one view")
+    from superlidar.project_cmd import add_fuse_arguments
+
+    add_fuse_arguments(p)
     p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
@@ -384,10 +387,12 @@ class ReplayResult:
 def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: str | None = None,
                frames: int = 5, stride: int = 1, max_frames: int | None = None, rec=None,
                progress: bool = True, previews: int = 0, preview_dir: Path | None = None,
-               prefetch: bool = True) -> ReplayResult:
+               prefetch: bool = True, fuse: str = "odometry", imu_topic: str | None = None) -> ReplayResult:
     """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
     write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
-    read, registered and fused on a second thread while the networks run (the same frames)."""
+    read, registered and fused on a second thread while the networks run (the same frames).
+    ``fuse``: ``odometry`` (whole sweeps) or ``imu`` (point by point with the bag's gyro,
+    :func:`superlidar.accumulate.fuse_deskewed`)."""
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
@@ -411,7 +416,15 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     t_start = time.perf_counter()
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
-    stream = fused_frames(scans, frames, "odometry")
+    gyro = None
+    if fuse == "imu":
+        from superlidar.io import read_imu
+        from superlidar.odometry import GyroAttitude
+
+        if frames < 2:
+            raise InputError("--fuse imu needs --frames 2 or more")
+        gyro = GyroAttitude(read_imu(bag, topic=imu_topic))
+    stream = fused_frames(scans, frames, fuse, gyro=gyro)
     if prefetch:
         stream = prefetched(stream)
     for k, (i, scan, fused, T) in enumerate(stream):
@@ -503,7 +516,7 @@ def run(args) -> int:
         tmp.mkdir(parents=True)
         res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
                          args.max_frames, rec, previews=args.previews, preview_dir=tmp,
-                         prefetch=not args.no_prefetch)
+                         prefetch=not args.no_prefetch, fuse=args.fuse, imu_topic=args.imu_topic)
         write_json_lines(tmp / "predictions.json", res.predictions)
         write_json_lines(tmp / "lanes_world.json", res.lanes_world)
         if res.labels:
