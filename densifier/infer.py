@@ -230,7 +230,7 @@ def run(args) -> int:
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
     from superlidar.accumulate import fused_stamp
-    from superlidar.project_cmd import fused_frames, gyro_for, project_images
+    from superlidar.project_cmd import fused_frames, project_images, resolve_fusion
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
@@ -246,10 +246,9 @@ def run(args) -> int:
     written, t_net, poses = 0, [], []
     with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
-        gyro = gyro_for(args)
+        fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
-        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, args.fuse,
-                                                             gyro=gyro)):
+        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro)):
             poses.append(T)
             if k % args.stride:
                 continue
@@ -287,7 +286,7 @@ def run(args) -> int:
         if written == 0:
             raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to densify")
     ms = 1000 * float(np.median(t_net))
-    print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each; network median "
+    print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion; network median "
           f"{ms:.0f} ms/frame, {dens.precision}) to {out}"
           + (f"; recording {args.rrd}" if args.rrd else ""))
     return 0

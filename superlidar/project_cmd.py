@@ -34,31 +34,38 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder")
 
 
-FUSE_HELP = ("odometry: whole sweeps moved by their KISS-ICP poses (a moving sensor, Eq. 4); "
-             "imu: every point moved by the pose at its own time, the rotation from the bag's IMU "
-             "gyro and the translation from KISS-ICP (a sensor that rocks or turns; needs the IMU "
-             "topic)")
+FUSE_HELP = ("auto (the default): imu where the bag has one IMU topic (or --imu-topic names it), "
+             "else odometry; odometry: whole sweeps moved by their KISS-ICP poses (Eq. 4); imu: "
+             "every point moved by the pose at its own time, the rotation from the IMU's gyro "
+             "(its axes the LiDAR's, as on the MID-360) and the translation from KISS-ICP")
 
 
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
-    """``--fuse`` (odometry | imu [| static]) and ``--imu-topic``."""
-    choices = ["odometry", "imu"] + (["static"] if static else [])
-    p.add_argument("--fuse", choices=choices, default="odometry",
+    """``--fuse`` (auto | odometry | imu [| static]) and ``--imu-topic``."""
+    choices = ["auto", "odometry", "imu"] + (["static"] if static else [])
+    p.add_argument("--fuse", choices=choices, default="auto",
                    help=FUSE_HELP + ("; static: merge as recorded" if static else ""))
-    p.add_argument("--imu-topic", default=None, help="IMU topic for --fuse imu (default: the only one)")
+    p.add_argument("--imu-topic", default=None, help="IMU topic for the imu fusion (default: the only one)")
 
 
-def gyro_for(args):
-    """The bag's gyro attitude for ``--fuse imu`` (None for the other fusions)."""
-    if args.fuse != "imu":
-        return None
-    from superlidar.io import read_imu
+def resolve_fusion(bag, fuse: str, frames: int, imu_topic: str | None = None):
+    """``(fusion, gyro)`` for a bag: ``auto`` becomes ``imu`` (with the bag's
+    :class:`~superlidar.odometry.GyroAttitude`) where the bag has one IMU topic or ``imu_topic``,
+    else ``odometry`` (the commands name the fusion they used); ``imu`` without an IMU is an
+    InputError."""
+    if fuse not in ("auto", "imu"):
+        return fuse, None
+    from superlidar.io import imu_topics, read_imu
     from superlidar.odometry import GyroAttitude
 
-    if args.frames < 2:
-        raise InputError("--fuse imu needs --frames 2 or more (the translation is interpolated "
-                         "between the sweeps' poses)")
-    return GyroAttitude(read_imu(args.bag, topic=args.imu_topic))
+    if frames < 2:
+        if fuse == "imu":
+            raise InputError("--fuse imu needs --frames 2 or more (the translation is "
+                             "interpolated between the sweeps' poses)")
+        return "odometry", None
+    if fuse == "auto" and imu_topic is None and len(imu_topics(bag)) != 1:
+        return "odometry", None
+    return "imu", GyroAttitude(read_imu(bag, topic=imu_topic))
 
 
 def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None, gyro=None):
@@ -176,10 +183,9 @@ def run(args) -> int:
     written = 0
     with atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
-        gyro = gyro_for(args)
+        fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
-        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, args.fuse,
-                                                             gyro=gyro)):
+        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro)):
             if k % args.stride:
                 continue
             images = project_images(fused, args.mode, args.pitch)
@@ -192,5 +198,5 @@ def run(args) -> int:
                 break
         if written == 0:
             raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to write")
-    print(f"wrote {written} frame(s) ({args.mode}, {args.frames} sweeps each, {args.fuse} fusion) to {out}")
+    print(f"wrote {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion) to {out}")
     return 0

@@ -134,3 +134,8 @@ def test_imu_fusion_holds_a_rocking_sensors_walls_where_whole_sweeps_blur_them(t
     out = tmp_path / "frames"
     assert main(["project", str(path), "--fuse", "imu", "--out", str(out), "--no-previews"]) == 0
     assert [f.stem for f in sorted(out.glob("*.npz"))] == ["frame_000004", "frame_000005"]
+    # the default (auto) takes the bag's IMU: the same frames
+    auto = tmp_path / "auto"
+    assert main(["project", str(path), "--out", str(auto), "--no-previews"]) == 0
+    for f in sorted(out.glob("*.npz")):
+        np.testing.assert_array_equal(np.load(f)["depth"], np.load(auto / f.name)["depth"])

@@ -37,9 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
-    p.add_argument("--fuse", choices=("odometry", "imu"), default="odometry",
-                   help="fresh drives' fusion: whole sweeps by KISS-ICP poses, or point by point "
-                        "with the IMU's gyro (superlidar densify --fuse)")
+    p.add_argument("--fuse", choices=("imu", "odometry"), default=None,
+                   help="fresh drives' fusion: point by point with the IMU's gyro (the default, as "
+                        "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
     p.add_argument("--speed", type=float, default=1.5, help="m/s")
     p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
@@ -210,7 +210,7 @@ def run_split(args) -> int:
 def run(args) -> int:
     import torch
 
-    if args.data is not None and args.fuse != "odometry":
+    if args.data is not None and args.fuse is not None:
         raise InputError("--fuse applies to the fresh drives: the --data split's views are fused already")
     if args.data is not None:
         return run_split(args)
@@ -233,7 +233,7 @@ def run(args) -> int:
         for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
             runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
                                      args.mount_height, args.mount_pitch, rec, args.figures,
-                                     args.fuse))
+                                     args.fuse or "imu"))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
           f"{'after 1st':>9} frames")
     for r in runs:

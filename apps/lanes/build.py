@@ -9,7 +9,8 @@ its drives and replayed the way ``superlidar lanes`` replays a bag:
    (s // 4) % 2) is driven by a car (sensor 1.7 m up, pitched 15 deg forward, 1-3.5 m/s) into a
    real ROS2 bag (``simulate_bag``), day or night;
 2. the bag is read back, every sweep registered with KISS-ICP and the newest 5 sweeps fused
-   (``superlidar.project_cmd.fused_frames``, paper Eq. 4); every ``--stride``-th fused frame is
+   (``superlidar.project_cmd.fused_frames``, paper Eq. 4, point by point with the bag's gyro:
+   ``--fuse imu``, the default since 2026-12-24); every ``--stride``-th fused frame is
    kept (consecutive fused frames share 4 of their 5 sweeps; the default stride 3 keeps frames
    0.3 s apart, 0.3-1 m at the drive speeds);
 3. the fused cloud is projected to the front view (``fused_5_intensity``/``fused_5_depth``: the
@@ -79,7 +80,7 @@ class LaneBuildConfig:
     mount_pitch_deg: float = 15.0
     min_lanes: int = 1
     compress: bool = True
-    fuse: str = "odometry"          # or "imu": point by point with the gyro (fuse_deskewed)
+    fuse: str = "imu"               # point by point with the gyro (fuse_deskewed), or "odometry"
 
     def validate(self) -> None:
         for s in SPLITS:
@@ -529,9 +530,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
     p.add_argument("--speed", type=float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
                    help="drive speed range (m/s)")
-    p.add_argument("--fuse", choices=("odometry", "imu"), default=d.fuse,
-                   help="the 5-sweep views' fusion: whole sweeps by KISS-ICP poses, or point by "
-                        "point with the IMU's gyro (superlidar densify --fuse)")
+    p.add_argument("--fuse", choices=("imu", "odometry"), default=d.fuse,
+                   help="the 5-sweep views' fusion: point by point with the IMU's gyro, as "
+                        "superlidar lanes fuses a bag with an IMU, or whole sweeps by KISS-ICP poses "
+                        "(the sets built before 2026-12-24)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
     p.add_argument("--redensify", action="store_true",

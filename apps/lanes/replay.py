@@ -391,15 +391,16 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
     write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
     read, registered and fused on a second thread while the networks run (the same frames).
-    ``fuse``: ``odometry`` (whole sweeps) or ``imu`` (point by point with the bag's gyro,
-    :func:`superlidar.accumulate.fuse_deskewed`)."""
+    ``fuse``: ``odometry`` (whole sweeps), ``imu`` (point by point with the bag's gyro,
+    :func:`superlidar.accumulate.fuse_deskewed`) or ``auto`` (imu where the bag has an IMU:
+    :func:`superlidar.project_cmd.resolve_fusion`)."""
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
     from apps.lanes.tusimple import detection_to_tusimple, evaluate
     from superlidar import viz
     from superlidar.io import read_scans
-    from superlidar.project_cmd import fused_frames, prefetched
+    from superlidar.project_cmd import fused_frames, prefetched, resolve_fusion
 
     if frames < 1 or stride < 1:
         raise InputError("--frames and --stride must be at least 1")
@@ -416,14 +417,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     t_start = time.perf_counter()
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
-    gyro = None
-    if fuse == "imu":
-        from superlidar.io import read_imu
-        from superlidar.odometry import GyroAttitude
-
-        if frames < 2:
-            raise InputError("--fuse imu needs --frames 2 or more")
-        gyro = GyroAttitude(read_imu(bag, topic=imu_topic))
+    fuse, gyro = resolve_fusion(bag, fuse, frames, imu_topic)
     stream = fused_frames(scans, frames, fuse, gyro=gyro)
     if prefetch:
         stream = prefetched(stream)

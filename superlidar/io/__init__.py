@@ -5,11 +5,11 @@
 :mod:`superlidar.io.atomic`.
 """
 
-from superlidar.io.bags import (ImuSample, bag_summary, point_cloud_topic, read_imu, read_scans,
-                                write_scans)
+from superlidar.io.bags import (ImuSample, bag_summary, imu_topics, point_cloud_topic, read_imu,
+                                read_scans, write_scans)
 
-__all__ = ["ImuSample", "bag_summary", "point_cloud_topic", "read_imu", "read_scans", "write_scans",
-           "read_point_file"]
+__all__ = ["ImuSample", "bag_summary", "imu_topics", "point_cloud_topic", "read_imu", "read_scans",
+           "write_scans", "read_point_file"]
 
 
 def __getattr__(name):

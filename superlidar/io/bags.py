@@ -29,7 +29,7 @@ from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
 from superlidar.scan import Scan
 
-__all__ = ["ImuSample", "read_scans", "read_imu", "write_scans", "bag_summary", "point_cloud_topic",
+__all__ = ["ImuSample", "read_scans", "read_imu", "imu_topics", "write_scans", "bag_summary", "point_cloud_topic",
            "pointcloud2_to_scan", "custom_to_scan"]
 
 
@@ -419,6 +419,15 @@ def read_imu(path, topic: str | None = None) -> Iterator[ImuSample]:
         reader.close()
         raise
     return _imu_stream(reader, conns, path)
+
+
+def imu_topics(path) -> list[str]:
+    """The ``sensor_msgs/Imu`` topics of a bag (InputError if it cannot be read)."""
+    reader = _open(path)
+    try:
+        return sorted(name for name, info in reader.topics.items() if info.msgtype in (IMU,))
+    finally:
+        reader.close()
 
 
 def _imu_stream(reader, conns, path):
