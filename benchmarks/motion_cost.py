@@ -56,18 +56,6 @@ def static_twin(cfg, task) -> tuple[dict, dict]:
 FUSIONS = ("stored", "sweeps", "imu")
 
 
-def window_error(poses, drive, t_new: float, k: int = INPUT_SWEEPS) -> tuple[float, float]:
-    """The odometry's error over the fused window, as the builder measures it: the relative pose
-    oldest -> newest sweep against the drive's (metres, degrees)."""
-    from superlidar.sim.dataset import SWEEP
-
-    rel = np.linalg.inv(poses[-1]) @ poses[-k]
-    truth = np.linalg.inv(drive.pose_at(t_new)) @ drive.pose_at(t_new - (k - 1) * SWEEP)
-    err = np.linalg.inv(truth) @ rel
-    cos = np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1)
-    return float(np.linalg.norm(err[:3, 3])), float(np.degrees(np.arccos(cos)))
-
-
 def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tuple[dict, tuple]:
     """The moving input of a motion task recorded again from its bag and fused by ``fusion``
     (``sweeps``: :func:`~superlidar.accumulate.fuse_with_poses`; ``imu``:
@@ -75,7 +63,8 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tu
     ``({"intensity", "depth"}, (odometry error m, deg))``."""
     from superlidar.accumulate import fuse_deskewed, fuse_with_poses
     from superlidar.odometry import GyroAttitude, run_odometry
-    from superlidar.sim.dataset import GT_TIME_OFFSET, SWEEP, motion_seq, project_all, projections, quantise_pose
+    from superlidar.sim.dataset import (GT_TIME_OFFSET, SWEEP, motion_seq, project_all, projections,
+                                        quantise_pose, window_error)
 
     ms = motion_seq(cfg, task)
     scans, imu = ms.record(cfg.motion_sweeps * SWEEP, work)
@@ -88,7 +77,7 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tu
         fused = fuse_with_poses(scans[-k:], poses[-k:])
     pano, rig = projections(cfg.views_pitch_deg)
     i, d, _ = project_all(fused.xyz, fused.intensity, None, pano, rig, ("pano",))["pano"]
-    return {"intensity": i, "depth": d}, window_error(poses, ms.drive, ms.t_gt + GT_TIME_OFFSET)
+    return {"intensity": i, "depth": d}, window_error(poses, ms.drive, ms.t_gt + GT_TIME_OFFSET, k)
 
 
 def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,

@@ -495,6 +495,16 @@ def motion_seq(cfg: BuildConfig, task: Task) -> MotionSeq:
     return MotionSeq(scene, drive, speed, seed, cond, mount_h, start, t_gt)
 
 
+def window_error(poses, drive, t_new: float, k: int) -> tuple[float, float]:
+    """The odometry's error over a fused window of ``k`` sweeps whose newest shows ``t_new``:
+    the relative pose oldest -> newest sweep against the drive's (metres, degrees)."""
+    rel = np.linalg.inv(poses[-1]) @ poses[-k]
+    truth = np.linalg.inv(drive.pose_at(t_new)) @ drive.pose_at(t_new - (k - 1) * SWEEP)
+    err = np.linalg.inv(truth) @ rel
+    cos = np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1)
+    return float(np.linalg.norm(err[:3, 3])), float(np.degrees(np.arccos(cos)))
+
+
 def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
     from superlidar.accumulate import fuse_with_poses
@@ -512,12 +522,7 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
         raise RuntimeError(f"{task.id}: {len(scans)} sweeps read back, {cfg.motion_sweeps} written")
     t_new = t_gt + GT_TIME_OFFSET
     pose = drive.pose_at(t_new)
-    # odometry error of the fused window: relative pose oldest -> newest against the truth
-    rel_odo = np.linalg.inv(poses[-1]) @ poses[-k]
-    truth = np.linalg.inv(pose) @ drive.pose_at(t_new - (k - 1) * SWEEP)
-    err = np.linalg.inv(truth) @ rel_odo
-    err_t = float(np.linalg.norm(err[:3, 3]))
-    err_r = float(np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1))))
+    err_t, err_r = window_error(poses, drive, t_new, k)
     sim, _, t_sweep = ms.ground_truth_sim()
     dense = dense_ground_truth(sim, pose, cfg.sweeps_gt, t_sweep, [sim.sweep(pose, t_sweep)])
     pano, rig = projections(cfg.views_pitch_deg)
