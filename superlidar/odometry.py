@@ -68,8 +68,8 @@ class GyroAttitude:
 
     Over one fused window (0.4-0.5 s) this holds to the gyro's bias times the window: 0.05 deg
     for the simulator's 2e-3 rad/s bias, where KISS-ICP's relative rotation over the same window
-    errs by 0.1-0.6 deg on the simulator's robot drives, which vibrate in roll and pitch (EVALUATION.md,
-    "IMU-deskewed fusion"). The gyro's axes must be the LiDAR's (they are on the MID-360, whose
+    errs by 0.1-0.5 deg on the simulator's robot drives, which rock in roll and pitch
+    (EVALUATION.md, "IMU-deskewed fusion"). The gyro's axes must be the LiDAR's (they are on the MID-360, whose
     IMU and LiDAR frames differ by a translation only, which a rotation rate does not see).
     """
 

@@ -94,7 +94,7 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
         ss, ps = [w[0] for w in window], [w[1] for w in window]
         if odo is None:
             yield i, scan, accumulate_static(ss[-frames:]), T
-        elif gyro is not None:
+        elif fuse == "imu":
             yield i, scan, fuse_deskewed(ss[-frames:], ps[-frames:], gyro), fused_pose(ss, ps)
         else:
             yield i, scan, fuse_with_poses(ss[-frames:], ps[-frames:]), fused_pose(ss, ps)

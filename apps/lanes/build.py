@@ -171,9 +171,9 @@ class Street:
 def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) -> dict:
     """Simulate, replay and label one street drive; returns its record (samples + lane lines)."""
     from apps.lanes.data import load_densifier
-    from superlidar.io import read_imu, read_scans
-    from superlidar.odometry import GyroAttitude, interpolate_poses, read_tum
-    from superlidar.project_cmd import fused_frames
+    from superlidar.io import read_scans
+    from superlidar.odometry import interpolate_poses, read_tum
+    from superlidar.project_cmd import fused_frames, resolve_fusion
     from superlidar.projection import VirtualCameraRig
     from superlidar.sim import scenes
     from superlidar.sim.cli import EPOCH, drive_for, simulate_bag
@@ -206,9 +206,9 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
                            condition=cond, drive=drive, start=start, progress=False)
         stamps, poses = read_tum(res.gt_tum)
         sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
-        gyro = GyroAttitude(read_imu(res.bag)) if cfg.fuse == "imu" else None
+        fuse, gyro = resolve_fusion(res.bag, cfg.fuse, cfg.fused_sweeps)
         for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
-                                                              cfg.fuse, gyro=gyro)):
+                                                              fuse, gyro=gyro)):
             if k % cfg.stride:
                 continue
             t_abs = scan.stamp + GT_TIME_OFFSET

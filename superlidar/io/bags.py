@@ -29,8 +29,8 @@ from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
 from superlidar.scan import Scan
 
-__all__ = ["ImuSample", "read_scans", "read_imu", "imu_topics", "write_scans", "bag_summary", "point_cloud_topic",
-           "pointcloud2_to_scan", "custom_to_scan"]
+__all__ = ["ImuSample", "read_scans", "read_imu", "imu_topics", "write_scans", "bag_summary",
+           "point_cloud_topic", "pointcloud2_to_scan", "custom_to_scan"]
 
 
 @dataclass
