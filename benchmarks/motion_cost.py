@@ -16,7 +16,9 @@ place.
 KISS-ICP poses, as ``superlidar densify`` fuses), or re-recorded from the sequence's own bag
 (the builder's drive, bit for bit) and fused again, ``sweeps`` as stored or ``imu`` point by
 point with the built-in IMU's gyro (``superlidar.accumulate.fuse_deskewed``);
-``--odometry-voxel`` sets KISS-ICP's voxel size for the re-recorded fusions.
+``--odometry-voxel`` sets KISS-ICP's voxel size for the re-recorded fusions; ``--steady N``
+(``imu``) refits KISS-ICP's positions over the last N sweeps to one velocity in the sensor's frame
+as superlidar fuses (``superlidar.odometry.steady_positions``; 0: KISS-ICP's own positions).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from superlidar.errors import InputError  # noqa: E402
+from superlidar.odometry import STEADY_HISTORY  # noqa: E402
 
 INPUT_SWEEPS = 5
 
@@ -56,13 +59,16 @@ def static_twin(cfg, task) -> tuple[dict, dict]:
 FUSIONS = ("stored", "sweeps", "imu")
 
 
-def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tuple[dict, tuple]:
+def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
+                  steady: int = 0) -> tuple[dict, tuple]:
     """The moving input of a motion task recorded again from its bag and fused by ``fusion``
     (``sweeps``: :func:`~superlidar.accumulate.fuse_with_poses`; ``imu``:
-    :func:`~superlidar.accumulate.fuse_deskewed`), KISS-ICP at ``voxel`` m (None: its default):
-    ``({"intensity", "depth"}, (odometry error m, deg))``."""
+    :func:`~superlidar.accumulate.fuse_deskewed`, with KISS-ICP's positions over the last
+    ``steady`` sweeps refit by :func:`~superlidar.odometry.steady_positions` where ``steady`` >= 3,
+    as ``superlidar.project_cmd.fused_frames`` fuses), KISS-ICP at ``voxel`` m (None: its
+    default): ``({"intensity", "depth"}, (odometry error m, deg))``, the error of the poses fused."""
     from superlidar.accumulate import fuse_deskewed, fuse_with_poses
-    from superlidar.odometry import GyroAttitude, run_odometry
+    from superlidar.odometry import GyroAttitude, pose_stamps, run_odometry, steady_positions
     from superlidar.sim.dataset import (GT_TIME_OFFSET, SWEEP, motion_seq, project_all, projections,
                                         quantise_pose, window_error)
 
@@ -72,7 +78,10 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tu
     poses = [quantise_pose(T) for T in run_odometry(scans, **kwargs)]
     k = INPUT_SWEEPS
     if fusion == "imu":
-        fused = fuse_deskewed(scans[-k:], poses[-k:], GyroAttitude(imu))
+        gyro = GyroAttitude(imu)
+        if steady >= 3:
+            poses = list(steady_positions(poses, pose_stamps(scans), gyro, steady))
+        fused = fuse_deskewed(scans[-k:], poses[-k:], gyro)
     else:
         fused = fuse_with_poses(scans[-k:], poses[-k:])
     pano, rig = projections(cfg.views_pitch_deg)
@@ -81,7 +90,8 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path) -> tu
 
 
 def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
-                progress: bool = True, fusion: str = "stored", voxel: float | None = None) -> list[dict]:
+                progress: bool = True, fusion: str = "stored", voxel: float | None = None,
+                steady: int = 0) -> list[dict]:
     """One row per moving panorama of ``split``: ``{"id", "speed", "odometry_error_m",
     "<key>_moving", "<key>_static"}`` masked PSNR per method, the moving input by ``fusion``
     (:data:`FUSIONS`). InputError if the dataset is not the simulator's or its ground truth is
@@ -119,7 +129,7 @@ def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
         else:
             with tempfile.TemporaryDirectory(prefix="motion_cost_") as tmp:
                 img, (row["odometry_error_m"], row["odometry_error_deg"]) = refused_input(
-                    cfg, task, fusion, voxel, Path(tmp) / "work")
+                    cfg, task, fusion, voxel, Path(tmp) / "work", steady)
             moving = (img["intensity"], img["depth"])
         moving = tuple(a.astype(np.float32) for a in moving)
         for m in methods:
@@ -167,6 +177,9 @@ def main(argv=None) -> int:
     p.add_argument("--odometry-voxel", type=float, default=None,
                    help="KISS-ICP voxel size (m) of the re-recorded fusions (default: superlidar's, "
                         "max range / 100 = 0.7)")
+    p.add_argument("--steady", type=int, default=STEADY_HISTORY,
+                   help="--fusion imu: KISS-ICP's positions over this many sweeps refit to one velocity "
+                        "in the sensor's frame, as superlidar fuses (0: KISS-ICP's own)")
     p.add_argument("--limit", type=int, default=None, help="first N moving panoramas only")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="also write the rows here")
@@ -186,14 +199,19 @@ def main(argv=None) -> int:
             raise InputError("--odometry-voxel needs --fusion sweeps or imu (the stored input is fused already)")
         if args.odometry_voxel is not None and not args.odometry_voxel > 0:
             raise InputError(f"--odometry-voxel {args.odometry_voxel}: a voxel size is a positive length")
+        if args.steady and args.fusion != "imu":
+            args.steady = 0                       # the whole-sweep fusions keep KISS-ICP's poses
+        if args.steady < 0 or 0 < args.steady < 3:
+            raise InputError(f"--steady {args.steady}: 0 (off) or 3 sweeps or more")
         rows = motion_cost(Path(args.data), args.split, methods, args.limit, fusion=args.fusion,
-                           voxel=args.odometry_voxel)
+                           voxel=args.odometry_voxel, steady=args.steady)
     except InputError as exc:
         print(f"motion_cost: {exc}", file=sys.stderr)
         return 2
     print(f"python benchmarks/motion_cost.py --data {args.data} --split {args.split} "
           f"--methods {args.methods}{' --int8' if args.int8 else ''} --fusion {args.fusion}"
-          f"{'' if args.odometry_voxel is None else f' --odometry-voxel {args.odometry_voxel:g}'}  ({cpu})\n")
+          f"{'' if args.odometry_voxel is None else f' --odometry-voxel {args.odometry_voxel:g}'}"
+          f"{f' --steady {args.steady}' if args.fusion == 'imu' else ''}  ({cpu})\n")
     print(table(rows, methods))
     for n in notes:
         print(f"- {n}")

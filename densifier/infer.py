@@ -230,7 +230,7 @@ def run(args) -> int:
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
     from superlidar.accumulate import fused_stamp
-    from superlidar.project_cmd import fused_frames, project_images, resolve_fusion
+    from superlidar.project_cmd import check_steady, fused_frames, project_images, resolve_fusion
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
@@ -243,12 +243,14 @@ def run(args) -> int:
         raise InputError(f"{dens.path}: weights were trained for mode {dens.mode!r}, not {args.mode!r}")
     names = ("",) if args.mode == "pano" else tuple(f"{v}_" for v in VIEWS)
     out = Path(args.out)
+    steady = check_steady(args.steady)
     written, t_net, poses = 0, [], []
     with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
-        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro)):
+        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
+                                                                 steady=steady)):
             poses.append(T)
             if k % args.stride:
                 continue

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.odometry import STEADY_HISTORY, pose_stamps, steady_positions
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,11 +42,22 @@ FUSE_HELP = ("auto (the default): imu where the bag has one IMU topic (or --imu-
 
 
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
-    """``--fuse`` (auto | odometry | imu [| static]) and ``--imu-topic``."""
+    """``--fuse`` (auto | odometry | imu [| static]), ``--imu-topic`` and ``--steady``."""
     choices = ["auto", "odometry", "imu"] + (["static"] if static else [])
     p.add_argument("--fuse", choices=choices, default="auto",
                    help=FUSE_HELP + ("; static: merge as recorded" if static else ""))
     p.add_argument("--imu-topic", default=None, help="IMU topic for the imu fusion (default: the only one)")
+    p.add_argument("--steady", type=int, default=STEADY_HISTORY, metavar="N",
+                   help="imu fusion: KISS-ICP's positions over the last N sweeps refit to one "
+                        "velocity in the sensor's frame (a vehicle driving on, turning as the gyro "
+                        "says; 0: KISS-ICP's own positions)")
+
+
+def check_steady(n: int) -> int:
+    """``--steady N`` as given, or InputError: 0 (off) or 3 sweeps or more (6 unknowns)."""
+    if n < 0 or 0 < n < 3:
+        raise InputError(f"--steady {n}: 0 (KISS-ICP's own positions) or 3 sweeps or more")
+    return int(n)
 
 
 def resolve_fusion(bag, fuse: str, frames: int, imu_topic: str | None = None):
@@ -68,13 +80,16 @@ def resolve_fusion(bag, fuse: str, frames: int, imu_topic: str | None = None):
     return "imu", GyroAttitude(read_imu(bag, topic=imu_topic))
 
 
-def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None, gyro=None):
+def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None, gyro=None,
+                 steady: int = STEADY_HISTORY):
     """Yield ``(index, newest_scan, fused_scan, world_T_sensor)`` over a sweep stream.
 
     ``fuse``: ``odometry`` (:func:`~superlidar.accumulate.fuse_with_poses`), ``imu``
     (:func:`~superlidar.accumulate.fuse_deskewed` with ``gyro``, a
-    :class:`~superlidar.odometry.GyroAttitude`) or ``static``. ``world_T_sensor`` is the odometry
-    pose at the instant the fused cloud shows (:func:`superlidar.accumulate.fused_pose`: the
+    :class:`~superlidar.odometry.GyroAttitude`, and KISS-ICP's positions over the last ``steady``
+    sweeps refit to one velocity in the sensor's frame: :func:`~superlidar.odometry
+    .steady_positions`; ``steady=0`` keeps KISS-ICP's own) or ``static``. ``world_T_sensor`` is
+    the pose at the instant the fused cloud shows (:func:`superlidar.accumulate.fused_pose`: the
     middle of the newest sweep); identity with ``fuse="static"``."""
     from superlidar.accumulate import accumulate_static, fuse_deskewed, fuse_with_poses, fused_pose
 
@@ -85,7 +100,9 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
         from superlidar.odometry import Odometry
 
         odo = Odometry(**(odometry_kwargs or {}))
-    window: deque = deque(maxlen=max(frames, 2))     # one more sweep than fused: its pose's time
+    # one more sweep than fused (its pose's time), and the steady fit's history
+    keep = max(frames, 2, steady if fuse == "imu" else 0)
+    window: deque = deque(maxlen=keep)
     for i, scan in enumerate(scans):
         T = odo.register(scan) if odo is not None else np.eye(4)
         window.append((scan, T))
@@ -95,6 +112,8 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
         if odo is None:
             yield i, scan, accumulate_static(ss[-frames:]), T
         elif fuse == "imu":
+            if steady >= 3:
+                ps = list(steady_positions(ps, pose_stamps(ss), gyro, steady))
             yield i, scan, fuse_deskewed(ss[-frames:], ps[-frames:], gyro), fused_pose(ss, ps)
         else:
             yield i, scan, fuse_with_poses(ss[-frames:], ps[-frames:]), fused_pose(ss, ps)
@@ -179,13 +198,15 @@ def run(args) -> int:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
     if args.stride < 1:
         raise InputError(f"--stride must be at least 1, got {args.stride}")
+    steady = check_steady(args.steady)
     out = Path(args.out)
     written = 0
     with atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
-        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro)):
+        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
+                                                              steady=steady)):
             if k % args.stride:
                 continue
             images = project_images(fused, args.mode, args.pitch)

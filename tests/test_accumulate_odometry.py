@@ -245,3 +245,62 @@ def test_imu_deskewed_fusion_refuses_an_imu_that_misses_the_sweeps():
         fuse_deskewed(scans, poses, late)
     with pytest.raises(InputError, match="2 or more sweeps"):
         fuse_deskewed(scans[:1], poses[:1], late)
+
+
+# the steady translation: a car-like sensor at 1.5 m/s along its own x axis, turning 0.5 rad/s
+# (a 3 m radius) and rocking as above, so a straight line in the world would miss its path
+def _turning_attitude(t):
+    t = np.atleast_1d(t)
+    ph = 2 * np.pi * 3.0 * t
+    return Rotation.from_euler("zyx", np.c_[0.5 * t, np.radians(1.0) * np.sin(ph + 1.0),
+                                            np.radians(1.0) * np.sin(ph)])
+
+
+def _turning_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4):
+    """Poses at ``t_pose`` of the drive ``p' = R(t) v_body`` (integrated at 0.1 ms) and its ideal
+    200 Hz gyro."""
+    fine = np.arange(0.0, t_pose[-1] + 2 * h, h)
+    vel = _turning_attitude(fine).apply(np.asarray(v_body))
+    p = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (vel[1:] + vel[:-1]) * h, 0)])
+    poses = np.repeat(np.eye(4)[None], len(t_pose), 0)
+    poses[:, :3, :3] = _turning_attitude(t_pose).as_matrix()
+    poses[:, :3, 3] = np.stack([np.interp(t_pose, fine, p[:, j]) for j in range(3)], 1)
+    times = np.arange(0.0, t_pose[-1] + 0.05, 0.005)
+    w = (_turning_attitude(times - h).inv() * _turning_attitude(times + h)).as_rotvec() / (2 * h)
+    return poses, GyroAttitude([ImuSample(float(t), wi, np.zeros(3)) for t, wi in zip(times, w)])
+
+
+def _window_error(poses, truth, k=5):
+    """Oldest-to-newest translation of a k-sweep window against the truth's, in the newest frame."""
+    rel = lambda P: (P[-k, :3, 3] - P[-1, :3, 3]) @ P[-1, :3, :3]
+    return float(np.linalg.norm(rel(poses) - rel(truth)))
+
+
+def test_steady_positions_keep_an_exact_turning_drive_and_average_out_noise():
+    from superlidar.odometry import STEADY_HISTORY, steady_positions
+
+    t_pose = 0.1 + 0.1 * np.arange(20)
+    truth, gyro = _turning_drive(t_pose)
+    # exact positions on a 3 m circle (rocking): the model holds, the fit returns them
+    fit = steady_positions(truth, t_pose, gyro)
+    assert np.abs(fit[-STEADY_HISTORY:, :3, 3] - truth[-STEADY_HISTORY:, :3, 3]).max() < 1e-4   # 1.6 um
+    np.testing.assert_array_equal(fit[:-STEADY_HISTORY], truth[:-STEADY_HISTORY])   # older kept
+    np.testing.assert_array_equal(fit[:, :3, :3], truth[:, :3, :3])                 # rotations kept
+    # a straight world line through the same 12 positions misses the circle by centimetres
+    t = t_pose[-12:]
+    A = np.stack([np.ones(12), t], 1)
+    line = A @ np.linalg.lstsq(A, truth[-12:, :3, 3], rcond=None)[0]
+    assert np.abs(line - truth[-12:, :3, 3]).max() > 0.02     # measured: 5.3 cm
+    # 3 cm of independent noise per position (KISS-ICP's step jitter): the window's error
+    # falls to about a quarter (sqrt(2) sigma for two raw poses against ~0.33 sigma for the
+    # fitted slope over 1.1 s; measured over 50 draws: 1.6 cm against 7.1, 0.22 of it)
+    rng = np.random.default_rng(0)
+    raw, steady = [], []
+    for _ in range(50):
+        noisy = truth.copy()
+        noisy[:, :3, 3] += rng.normal(0, 0.03, (len(truth), 3))
+        raw.append(_window_error(noisy, truth))
+        steady.append(_window_error(steady_positions(noisy, t_pose, gyro), truth))
+    assert np.mean(steady) < 0.45 * np.mean(raw)
+    # fewer than 3 poses: nothing to fit, returned as they are
+    np.testing.assert_array_equal(steady_positions(truth[:2], t_pose[:2], gyro), truth[:2])

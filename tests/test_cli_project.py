@@ -61,7 +61,7 @@ def test_bad_inputs_give_one_line_and_exit_2(bag, tmp_path):
     (garbage / "x.mcap").write_bytes(np.random.default_rng(1).bytes(3000))
     cases = [[str(tmp_path / "missing.bag")], [str(garbage)], [str(bag), "--topic", "/nope"],
              [str(bag), "--frames", "50"], [str(bag), "--fuse", "imu"],
-             [str(bag), "--fuse", "imu", "--frames", "1"]]
+             [str(bag), "--fuse", "imu", "--frames", "1"], [str(bag), "--steady", "2"]]
     for extra in cases:
         out = tmp_path / "never"
         r = run_cli("project", *extra, "--out", str(out))
@@ -119,18 +119,22 @@ def test_imu_fusion_holds_a_rocking_sensors_walls_where_whole_sweeps_blur_them(t
     path = write_scans(tmp_path / "rocking", scans, imu=imu)
     gyro = GyroAttitude(read_imu(path))
     spread = {}
-    for fuse in ("odometry", "imu"):
-        *_, (i, newest, fused, T) = fused_frames(read_scans(path), 5, fuse, gyro=gyro if fuse == "imu" else None)
+    for name, fuse, steady in (("odometry", "odometry", 0), ("imu, KISS-ICP's positions", "imu", 0),
+                               ("imu", "imu", 12)):
+        *_, (i, newest, fused, T) = fused_frames(read_scans(path), 5, fuse, steady=steady,
+                                                 gyro=gyro if fuse == "imu" else None)
         # back to the room's frame by the true attitude at the fused instant (the sensor stands)
         room = Rotation.from_euler("y", [pitch(fused_stamp(newest))]).apply(fused.xyz)
         front = room[(room[:, 0] > 7.0) & (np.abs(room[:, 1]) < 5.0) & (room[:, 2] > -0.5) & (room[:, 2] < 3.5)]
-        spread[fuse] = np.abs(front[:, 0] - 8.0)
+        spread[name] = np.abs(front[:, 0] - 8.0)
     # measured: the wall x = 8 m 5.6 cm off on average by whole sweeps (24 cm at the 99th
-    # percentile), 2.1 cm by the IMU fusion (6.5 cm), what is left being KISS-ICP's translation
-    # error in this small rocking room
-    odo, imu_ = spread["odometry"], spread["imu"]
-    assert imu_.mean() < 0.5 * odo.mean() and imu_.mean() < 0.03
-    assert np.percentile(imu_, 99) < 0.5 * np.percentile(odo, 99)
+    # percentile), 2.1 cm by the gyro with KISS-ICP's positions (6.5 cm), what is left being
+    # KISS-ICP's translation error in this small rocking room, and 1.3 cm (2.9 cm) with those
+    # positions refit to one velocity (the default, superlidar.odometry.steady_positions)
+    odo, raw, imu_ = spread["odometry"], spread["imu, KISS-ICP's positions"], spread["imu"]
+    assert raw.mean() < 0.5 * odo.mean() and raw.mean() < 0.03
+    assert np.percentile(raw, 99) < 0.5 * np.percentile(odo, 99)
+    assert imu_.mean() < 0.8 * raw.mean() and np.percentile(imu_, 99) < 0.6 * np.percentile(raw, 99)
     out = tmp_path / "frames"
     assert main(["project", str(path), "--fuse", "imu", "--out", str(out), "--no-previews"]) == 0
     assert [f.stem for f in sorted(out.glob("*.npz"))] == ["frame_000004", "frame_000005"]

@@ -58,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.odometry import STEADY_HISTORY
 
 SPLITS = ("train", "val", "test")
 SEED_BASE = {"train": 100, "val": 500, "test": 700}
@@ -81,6 +82,7 @@ class LaneBuildConfig:
     min_lanes: int = 1
     compress: bool = True
     fuse: str = "imu"               # point by point with the gyro (fuse_deskewed), or "odometry"
+    steady: int = STEADY_HISTORY    # imu: KISS-ICP's positions refit over this many sweeps (0: off)
 
     def validate(self) -> None:
         for s in SPLITS:
@@ -94,6 +96,8 @@ class LaneBuildConfig:
             raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
         if self.fuse not in ("odometry", "imu"):
             raise InputError(f"--fuse {self.fuse!r}: choose odometry or imu")
+        if self.steady < 0 or 0 < self.steady < 3:
+            raise InputError(f"--steady {self.steady}: 0 (KISS-ICP's own positions) or 3 sweeps or more")
         if self.fuse == "imu" and self.fused_sweeps < 2:
             raise InputError("--fuse imu needs 2 or more fused sweeps")
 
@@ -208,7 +212,7 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
         sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
         fuse, gyro = resolve_fusion(res.bag, cfg.fuse, cfg.fused_sweeps)
         for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
-                                                              fuse, gyro=gyro)):
+                                                              fuse, gyro=gyro, steady=cfg.steady)):
             if k % cfg.stride:
                 continue
             t_abs = scan.stamp + GT_TIME_OFFSET
@@ -534,6 +538,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the 5-sweep views' fusion: point by point with the IMU's gyro, as "
                         "superlidar lanes fuses a bag with an IMU, or whole sweeps by KISS-ICP poses "
                         "(the sets built before 2026-12-24)")
+    p.add_argument("--steady", type=int, default=d.steady, metavar="N",
+                   help="--fuse imu: KISS-ICP's positions over the last N sweeps refit to one velocity "
+                        "in the sensor's frame, as superlidar lanes fuses (0: KISS-ICP's own; the "
+                        "sets built before 2026-12-24 03:00 UTC)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
     p.add_argument("--redensify", action="store_true",
@@ -545,7 +553,7 @@ def run(args) -> int:
     cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
                           frames_per_street=args.frames_per_street, stride=args.stride,
                           speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
-                          fuse=args.fuse)
+                          fuse=args.fuse, steady=args.steady)
     if args.workers < 1:
         raise InputError("--workers must be >= 1")
     t = time.perf_counter()
