@@ -126,6 +126,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
 
     with pytest.raises(InputError, match="fuse"):
         LaneBuildConfig(fuse="gyro").validate()
+    with pytest.raises(InputError, match="--steady 2"):
+        LaneBuildConfig(steady=2).validate()
 
 
 def test_bench_scores_a_dataset_split(tiny, tmp_path):
@@ -138,8 +140,9 @@ def test_bench_scores_a_dataset_split(tiny, tmp_path):
     rows = {r["scenario"]: r for r in json.loads(out.read_text())["runs"]}
     assert rows["all"]["frames"] == 2 and rows["1-lane road"]["frames"] == 2
     assert 0.0 <= rows["all"]["accuracy"] <= 1.0 and rows["all"]["fps"] > 0
-    # a stored split is fused already: --fuse is for the fresh drives
+    # a stored split is fused already: --fuse and --steady are for the fresh drives
     assert main(["bench", "lanes", "--data", str(tiny), "--fuse", "imu"]) == 2
+    assert main(["bench", "lanes", "--data", str(tiny), "--steady", "0"]) == 2
 
 
 def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_path, monkeypatch):

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from apps.lanes.replay import LANE_PRECISION_HELP, add_nms_argument
 from superlidar.errors import InputError
+from superlidar.odometry import STEADY_HISTORY
 from superlidar.precision import add_precision_argument
 
 SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
@@ -40,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fuse", choices=("imu", "odometry"), default=None,
                    help="fresh drives' fusion: point by point with the IMU's gyro (the default, as "
                         "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
+    p.add_argument("--steady", type=int, default=None, metavar="N",
+                   help="fresh drives, imu fusion: KISS-ICP's positions over the last N sweeps refit "
+                        "to one velocity (default: 12, as superlidar lanes; 0: KISS-ICP's own)")
     p.add_argument("--speed", type=float, default=1.5, help="m/s")
     p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
@@ -75,7 +79,7 @@ def scenario_seed(seed: int, name: str) -> int:
 
 def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
                  mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None,
-                 fuse: str = "odometry") -> dict:
+                 fuse: str = "odometry", steady: int = STEADY_HISTORY) -> dict:
     from apps.lanes.replay import replay_bag
     from superlidar.sim.cli import simulate_bag
 
@@ -91,7 +95,8 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
         fig_dir = Path(figures) / name
         fig_dir.mkdir(parents=True, exist_ok=True)
     r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec,
-                   previews=10 if fig_dir else 0, preview_dir=fig_dir, fuse=fuse)
+                   previews=10 if fig_dir else 0, preview_dir=fig_dir, fuse=fuse,
+                   steady=steady)
     sc = r.scores
     return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
             "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "steady_hz": r.steady_hz, "frames": r.frames,
@@ -210,8 +215,9 @@ def run_split(args) -> int:
 def run(args) -> int:
     import torch
 
-    if args.data is not None and args.fuse is not None:
-        raise InputError("--fuse applies to the fresh drives: the --data split's views are fused already")
+    if args.data is not None and (args.fuse is not None or args.steady is not None):
+        raise InputError("--fuse and --steady apply to the fresh drives: the --data split's views "
+                         "are fused already")
     if args.data is not None:
         return run_split(args)
 
@@ -233,7 +239,8 @@ def run(args) -> int:
         for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
             runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
                                      args.mount_height, args.mount_pitch, rec, args.figures,
-                                     args.fuse or "imu"))
+                                     args.fuse or "imu",
+                                     STEADY_HISTORY if args.steady is None else args.steady))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
           f"{'after 1st':>9} frames")
     for r in runs:
