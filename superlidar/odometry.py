@@ -119,9 +119,9 @@ class GyroAttitude:
 
 STEADY_HISTORY = 12
 """Poses (1.1 s at 10 Hz) that :func:`steady_positions` fits one velocity to. On the densifier
-set's 12 test and validation drives the fit's window error (5 sweeps) falls from 0.062 / 0.029 m
-(KISS-ICP's own poses, mean over each split) to 0.020 / 0.015 m, and from 8 to 15 poses the
-test mean is 0.034 / 0.020 / 0.024 m (``benchmarks/motion_cost.py``, EVALUATION.md, "Steady
+set's moving drives the 5-sweep window's translation error falls from 6.2 / 2.9 / 3.0 cm
+(KISS-ICP's own positions; test / val / train means) to 2.0 / 1.5 / 1.9 cm, the best of 8, 12
+and 15 poses on every split (``benchmarks/window_error.py``; EVALUATION.md, "Steady
 translation")."""
 
 
