@@ -103,3 +103,24 @@ def test_re_recorded_whole_sweep_fusion_is_the_stored_input_and_imu_fusion_diffe
 def test_a_voxel_without_re_recording_is_refused(moving, capsys):
     assert MC.main(["--data", str(moving), "--methods", "ip_fast", "--odometry-voxel", "0.3"]) == 2
     assert "--odometry-voxel needs --fusion" in capsys.readouterr().err
+
+
+def test_window_error_measures_the_windows_translation_against_the_drive(moving):
+    import window_error as WE
+    from scipy.spatial.transform import Rotation
+
+    # a 5-pose window whose oldest position is 3 cm / 4 cm off in the newest pose's frame: 5 cm
+    truth = np.repeat(np.eye(4)[None], 6, 0)
+    truth[:, :3, 3] = np.c_[np.arange(6) * 0.15, np.zeros(6), np.zeros(6)]
+    truth[-1, :3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    off = truth.copy()
+    off[-5, :3, 3] += truth[-1, :3, :3] @ np.array([0.03, 0.04, 0.0])
+    assert WE.window_translation_error(off, truth) == pytest.approx(0.05)
+    # a straight drive at constant speed lies on the world line: the refit keeps it
+    np.testing.assert_allclose(WE.world_line(truth, np.arange(6) * 0.1, 6)[:, :3, 3], truth[:, :3, 3],
+                               atol=1e-12)
+    # the dataset's moving sequence re-recorded: KISS-ICP, 2 lines and 2 steady refits
+    (row,) = WE.run(moving, "any", [3, 8], None)
+    assert row[0].startswith("atrium_a-motion00") and len(row[2]) == 5
+    assert all(0.0 <= e < 0.3 for e in row[2])
+    assert WE.main(["--data", str(moving), "--history", "2"]) == 2
