@@ -186,6 +186,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         from evaluation import runner as R
+        from superlidar.project_cmd import check_steady
 
         cpu = R.set_threads(args.threads)
         if not Path(args.data, "manifest.json").is_file():
@@ -201,8 +202,7 @@ def main(argv=None) -> int:
             raise InputError(f"--odometry-voxel {args.odometry_voxel}: a voxel size is a positive length")
         if args.steady and args.fusion != "imu":
             args.steady = 0                       # the whole-sweep fusions keep KISS-ICP's poses
-        if args.steady < 0 or 0 < args.steady < 3:
-            raise InputError(f"--steady {args.steady}: 0 (off) or 3 sweeps or more")
+        check_steady(args.steady)
         rows = motion_cost(Path(args.data), args.split, methods, args.limit, fusion=args.fusion,
                            voxel=args.odometry_voxel, steady=args.steady)
     except InputError as exc:

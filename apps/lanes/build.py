@@ -96,8 +96,9 @@ class LaneBuildConfig:
             raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
         if self.fuse not in ("odometry", "imu"):
             raise InputError(f"--fuse {self.fuse!r}: choose odometry or imu")
-        if self.steady < 0 or 0 < self.steady < 3:
-            raise InputError(f"--steady {self.steady}: 0 (KISS-ICP's own positions) or 3 sweeps or more")
+        from superlidar.project_cmd import check_steady
+
+        check_steady(self.steady)
         if self.fuse == "imu" and self.fused_sweeps < 2:
             raise InputError("--fuse imu needs 2 or more fused sweeps")
 
