@@ -541,8 +541,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(the sets built before 2026-12-24)")
     p.add_argument("--steady", type=int, default=d.steady, metavar="N",
                    help="--fuse imu: KISS-ICP's positions over the last N sweeps refit to one velocity "
-                        "in the sensor's frame, as superlidar lanes fuses (0: KISS-ICP's own; the "
-                        "sets built before 2026-12-24 03:00 UTC)")
+                        "in the sensor's frame, as superlidar lanes fuses (0: KISS-ICP's own "
+                        "positions, as the sets built before this option)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
     p.add_argument("--redensify", action="store_true",
