@@ -89,6 +89,24 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
     return {"intensity": i, "depth": d}, window_error(poses, ms.drive, ms.t_gt + GT_TIME_OFFSET, k)
 
 
+def moving_sequences(root: Path, split: str, limit: int | None = None):
+    """``(cfg, [(sample, task), ...])``: a simulator dataset's build settings and its moving
+    panoramas of ``split`` with the builder's task of each. InputError if ``root`` is not a
+    simulator dataset."""
+    from evaluation.runner import Dataset
+    from superlidar.sim.dataset import BuildConfig, Task
+
+    if not Path(root, "manifest.json").is_file():
+        raise InputError(f"{root}: no manifest.json (build one with superlidar dataset build)")
+    data = Dataset(root)
+    man = data.manifest
+    if man.get("source") != "simulator" or "build" not in man:
+        raise InputError(f"{root}: not a simulator dataset (its manifest has no build settings)")
+    cfg = BuildConfig(**{**man["build"], "scenes": man.get("scenes", [])})
+    return cfg, [(s, Task(s.scene, "motion", int(s.id.rsplit("-motion", 1)[1].split("-")[0])))
+                 for s in data.select(split, "motion", "pano", limit)]
+
+
 def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
                 progress: bool = True, fusion: str = "stored", voxel: float | None = None,
                 steady: int = 0) -> list[dict]:
@@ -101,20 +119,12 @@ def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
     from tqdm import tqdm
 
     from evaluation import metrics as M
-    from evaluation.runner import Dataset
-    from superlidar.sim.dataset import BuildConfig, Task
 
-    data = Dataset(root)
-    man = data.manifest
-    if man.get("source") != "simulator" or "build" not in man:
-        raise InputError(f"{root}: not a simulator dataset (its manifest has no build settings)")
-    cfg = BuildConfig(**{**man["build"], "scenes": man.get("scenes", [])})
+    cfg, seqs = moving_sequences(root, split, limit)
     if cfg.fused_sweeps != INPUT_SWEEPS:
         raise InputError(f"{root}: moving inputs fuse {cfg.fused_sweeps} sweeps, this compares {INPUT_SWEEPS}")
     rows = []
-    for s in tqdm(data.select(split, "motion", "pano", limit), desc="static twins", unit="seq",
-                  disable=not progress):
-        task = Task(s.scene, "motion", int(s.id.rsplit("-motion", 1)[1].split("-")[0]))
+    for s, task in tqdm(seqs, desc="static twins", unit="seq", disable=not progress):
         arr = s.load()
         twin, gt = static_twin(cfg, task)
         if not np.array_equal(gt["intensity"], arr["dense_intensity"]) or \

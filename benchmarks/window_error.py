@@ -84,20 +84,13 @@ def main(argv=None) -> int:
 def run(root: Path, split: str, hist: list[int], limit: int | None) -> list[tuple]:
     from tqdm import tqdm
 
-    from evaluation.runner import Dataset
+    from motion_cost import moving_sequences
     from superlidar.odometry import GyroAttitude, pose_stamps, run_odometry, steady_positions
-    from superlidar.sim.dataset import SWEEP, BuildConfig, Task, motion_seq
+    from superlidar.sim.dataset import SWEEP, motion_seq
 
-    if not Path(root, "manifest.json").is_file():
-        raise InputError(f"{root}: no manifest.json (build one with superlidar dataset build)")
-    data = Dataset(root)
-    man = data.manifest
-    if man.get("source") != "simulator" or "build" not in man:
-        raise InputError(f"{root}: not a simulator dataset (its manifest has no build settings)")
-    cfg = BuildConfig(**{**man["build"], "scenes": man.get("scenes", [])})
+    cfg, seqs = moving_sequences(root, split, limit)
     rows = []
-    for s in tqdm(data.select(split, "motion", "pano", limit), desc="window error", unit="seq"):
-        task = Task(s.scene, "motion", int(s.id.rsplit("-motion", 1)[1].split("-")[0]))
+    for s, task in tqdm(seqs, desc="window error", unit="seq"):
         ms = motion_seq(cfg, task)
         with tempfile.TemporaryDirectory(prefix="window_error_") as tmp:
             scans, imu = ms.record(cfg.motion_sweeps * SWEEP, Path(tmp) / "work")
