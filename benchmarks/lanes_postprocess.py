@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     rows += [(f"confidence {c}", dict(conf=c)) for c in (0.2, 0.25, 0.35, 0.4, 0.5)
              if abs(c - cfg.conf_threshold) > 1e-9]
     rows += [(f"NMS {n} px", dict(nms=n)) for n in (45, 50, 60, 70)]
-    rows += [(f"refinement window {h} px", dict(refine_cfg=replace(base, half=h))) for h in (8, 16, 32)]
+    rows += [(f"refinement window {h} px", dict(refine_cfg=replace(base, half=h))) for h in (8, 10, 16, 24)]
     rows += [(f"ridge contrast {c:g}", dict(refine_cfg=replace(base, min_contrast=c))) for c in (0.02, 0.05)]
     rows += [(f"ridge rows needed {f:.0%}", dict(refine_cfg=replace(base, min_fraction=f))) for f in (0.3, 0.5)]
     rows += [(f"offset fit of degree {d}", dict(refine_cfg=replace(base, degree=d))) for d in (0, 2)

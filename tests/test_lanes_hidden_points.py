@@ -3,7 +3,7 @@
 import numpy as np
 
 from apps.lanes.tusimple import points_to_tusimple
-from apps.lanes.visible import VisibilityConfig, ground_plane, mark_visible
+from apps.lanes.visible import VisibilityConfig, ground_plane, mark_visible, on_every_row
 from superlidar.projection import VirtualCameraRig
 
 PITCH = np.radians(15.0)
@@ -42,15 +42,25 @@ def test_points_behind_a_car_are_hidden_and_the_rest_seen():
     H, W = depth.shape
     rows = np.arange(150, 236, 2, dtype=np.float64)
     lane = np.stack([np.full(len(rows), W / 2 + 40.0), rows], 1)   # a lane of points (x, y)
-    car = (rows >= 170) & (rows <= 190)
     depth[170:191, int(W / 2) + 20:int(W / 2) + 60] = 4.0             # a car 4 m away hides them
     assert (_road_depth(rig)[170:191, int(W / 2) + 40] > 4.0 / 0.93 + 0.5).all()   # (it does)
     out = mark_visible([{"points": lane, "score": 0.9}], depth, rig)
-    assert out[0]["score"] == 0.9 and out[0]["points"] is lane
-    np.testing.assert_array_equal(out[0]["visible"], ~car)
+    assert out[0]["score"] == 0.9
+    pts = out[0]["points"]                                           # tested on every row
+    np.testing.assert_array_equal(pts[:, 1], np.arange(150, 235))
+    assert (pts[:, 0] == W / 2 + 40.0).all()
+    np.testing.assert_array_equal(out[0]["visible"], (pts[:, 1] < 170) | (pts[:, 1] > 190))
     # no road in the view (everything 2 m away, a wall): no plane, every point left visible
     wall = mark_visible([{"points": lane}], np.full((H, W), 2.0), rig)
     assert wall[0]["visible"].all()
+
+
+def test_a_lane_is_resampled_on_every_row_with_its_ends_kept():
+    # points a strip apart (3.3 rows) with continuous ends, x = 100 + 0.5 y
+    y = np.array([57.4, 60.0, 63.3, 66.6, 69.2])
+    out = on_every_row(np.stack([100 + 0.5 * y, y], 1)[::-1], 240)   # any order in
+    np.testing.assert_allclose(out[:, 1], np.r_[57.4, np.arange(58, 70), 69.2])
+    np.testing.assert_allclose(out[:, 0], 100 + 0.5 * out[:, 1])
 
 
 def test_hidden_points_leave_their_rows_absent_in_tusimple():

@@ -57,13 +57,13 @@ def test_every_lane_of_a_frame_keeps_its_other_fields():
 
 
 def test_the_edge_of_a_kerb_does_not_pull_a_lane_off_the_paint():
-    """A lane drawn between a bright kerb (a wide surface) and the paint 14 px away goes to the
+    """A lane drawn between a bright kerb (a wide surface) and the paint 10 px away goes to the
     paint: the kerb's edge is as bright as the kerb beside it, so it is no ridge (the far edge
     line of the demo's street, where the model's lane lay between the two)."""
     img = _road(lambda y: 200.0)
     img[:, :180] = 0.45                                                   # the kerb, 20+ px wide
     ys = np.arange(100, 240, 4.0)
-    drawn = np.stack([186.0 + 0 * ys, ys], 1)
+    drawn = np.stack([190.0 + 0 * ys, ys], 1)
     out = refine_lane(img, drawn)
     assert np.abs(out[:, 0] - 200.0).max() < 0.5
     # where only the kerb is in reach, the lane stays as drawn rather than moving onto its edge

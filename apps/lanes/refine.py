@@ -37,7 +37,7 @@ import numpy as np
 class RefineConfig:
     """Defaults chosen on the validation split of the lane dataset (``EVALUATION.md``, Lanes)."""
 
-    half: int = 24                # px either side of the detected lane searched for the ridge
+    half: int = 12                # px either side of the detected lane searched for the ridge
     gap: int = 3                  # a ridge pixel's sides begin this many px from it
     side: int = 4                 # and are the mean of this many px
     min_contrast: float = 0.03    # ridge above its brighter side (the compensated view L3, in [0, 1])
@@ -45,7 +45,7 @@ class RefineConfig:
     degree: int = 1               # of the fitted offset (0: a shift, 1: a shift and a turn)
 
 
-def _rows_of(points: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
+def rows_of(points: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray]:
     """Integer rows within the lane's extent and the lane's x on them (linear between points)."""
     o = np.argsort(points[:, 1])
     py, px = points[o, 1], points[o, 0]
@@ -107,7 +107,7 @@ def _refine(smooth: np.ndarray, wide: np.ndarray, points: np.ndarray, cfg: Refin
     points = np.asarray(points, np.float64)
     if len(points) < 3:
         return points
-    ys, xs = _rows_of(points, smooth.shape[0])
+    ys, xs = rows_of(points, smooth.shape[0])
     if not len(ys):
         return points
     ry, rx = ridge_points(smooth, wide, ys, xs, cfg)

@@ -64,11 +64,29 @@ def ground_plane(points: np.ndarray, cfg: VisibilityConfig | None = None
     return normal, float(-normal @ c)
 
 
+def on_every_row(points: np.ndarray, height: int) -> np.ndarray:
+    """A lane polyline (K, 2) (x, y) resampled on every pixel row of its extent, its two
+    (continuous) ends kept: the labels test every row, and a lane's points lie a strip (3.3 rows)
+    apart, so testing them alone moves the lane's far end by up to a strip."""
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    if len(pts) < 2:
+        return pts
+    from apps.lanes.refine import rows_of
+
+    ys, xs = rows_of(pts, height)
+    o = np.argsort(pts[:, 1])
+    y = np.r_[pts[o[0], 1], ys, pts[o[-1], 1]]
+    x = np.r_[pts[o[0], 0], xs, pts[o[-1], 0]]
+    y, k = np.unique(y, return_index=True)
+    return np.stack([x[k], y], 1)
+
+
 def mark_visible(lanes: list[dict], depth: np.ndarray, rig, view: str = "front",
                  cfg: VisibilityConfig | None = None) -> list[dict]:
-    """Each lane dict with ``visible`` added: (K,) bool per point of ``points`` ((K, 2) x, y,
-    pixel centres at integers). ``depth`` (H, W) metres is the view's (densified) depth; where no
-    road plane is found every point stays visible."""
+    """Each lane dict with its ``points`` resampled on every pixel row (:func:`on_every_row`)
+    and ``visible`` added: (K,) bool per point ((K, 2) x, y, pixel centres at integers).
+    ``depth`` (H, W) metres is the view's (densified) depth; where no road plane is found every
+    point stays visible."""
     if not lanes:
         return lanes
     cfg = cfg or VisibilityConfig()
@@ -82,7 +100,7 @@ def mark_visible(lanes: list[dict], depth: np.ndarray, rig, view: str = "front",
     plane = ground_plane(P, cfg)
     out = []
     for lane in lanes:
-        pts = np.asarray(lane["points"], np.float64).reshape(-1, 2)
+        pts = on_every_row(lane["points"], H)
         vis = np.ones(len(pts), bool)
         if plane is not None and len(pts):
             n, d = plane
@@ -94,5 +112,5 @@ def mark_visible(lanes: list[dict], depth: np.ndarray, rig, view: str = "front",
             x = np.clip(np.rint(pts[:, 0]).astype(np.int64), 0, W - 1)
             near = np.max(np.stack([depth[y, np.clip(x + k, 0, W - 1)] for k in (-1, 0, 1)], -1), -1)
             vis = ~hits | (near >= cfg.scale * road - cfg.slack)
-        out.append(dict(lane, visible=vis))
+        out.append(dict(lane, points=pts, visible=vis))
     return out
