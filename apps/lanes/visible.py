@@ -7,12 +7,15 @@ depth, within one column of it, is not nearer than the point (``superlidar.sim.d
 model draws whole lanes, through cars and past the last visible point. Here each detected
 point's range ``r`` on the road is predicted from a ground plane fitted to the view's own depth
 (RANSAC over the lower half of the view, no labels, no mount calibration), and the point is
-marked invisible where the depth beside it is nearer than that (the labels' rule). Invisible
+marked invisible where the depth beside it is nearer than that (the labels' rule), on every
+pixel row of the lane as the labels test it (:func:`on_every_row`). Invisible
 points stay in the lane's polyline (drawing and 3D are unchanged); the TuSimple rows they
 cover are written as absent (:func:`apps.lanes.tusimple.points_to_tusimple`, ``visible``).
 On the lane test split it takes the TuSimple accuracy from 83.45 to 83.82 % and FDR / FNR from
 27.08 / 24.29 to 26.17 / 23.38 % (validation: 85.22 -> 85.60, 32.25 -> 31.00, 28.72 -> 27.53) for
-about 3 ms a frame (EVALUATION.md, Lanes).
+about 3 ms a frame (EVALUATION.md, Lanes); testing every row rather than the lane's own points
+(a strip, 3.3 rows, apart) took the eleventh model's val split from 93.36 / 8.42 / 8.25 to
+93.52 / 7.92 / 7.75 % (``benchmarks/lanes_postprocess.py``).
 """
 
 from __future__ import annotations
