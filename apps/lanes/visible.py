@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apps.lanes.refine import rows_of
+
 
 @dataclass
 class VisibilityConfig:
@@ -74,8 +76,6 @@ def on_every_row(points: np.ndarray, height: int) -> np.ndarray:
     pts = np.asarray(points, np.float64).reshape(-1, 2)
     if len(pts) < 2:
         return pts
-    from apps.lanes.refine import rows_of
-
     ys, xs = rows_of(pts, height)
     o = np.argsort(pts[:, 1])
     y = np.r_[pts[o[0], 1], ys, pts[o[-1], 1]]
