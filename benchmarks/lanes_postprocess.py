@@ -48,18 +48,24 @@ def main(argv=None) -> int:
 
     cfg, base, shipped_conf = pipe.model.cfg, RefineConfig(), pipe.conf
 
-    def score(conf=shipped_conf, nms=None, refine_cfg=base, visibility=True):
+    shipped_far_end = pipe.far_end
+
+    def score(conf=shipped_conf, nms=None, refine_cfg=base, visibility=True, far_end=shipped_far_end):
         pipe.conf, pipe.refine, pipe.visibility = conf, refine_cfg is not None, visibility
+        pipe.far_end = far_end
         dets = [pipe.after_network(o, x, paint, nms, refine_cfg)
                 for o, x, paint in zip(outs, inputs, paints)]
         return score_lanes(dets, recs, cfg.img_w)
 
     rows = [(f"as shipped: confidence {cfg.conf_threshold}, NMS {pipe.nms:g} px at 640, "
+             f"far end +{shipped_far_end:g} rows, "
              f"window {base.half} px, contrast {base.min_contrast:g}, {base.min_fraction:.0%} ridge rows, "
              f"offset degree {base.degree}", {})]
     rows += [(f"confidence {c}", dict(conf=c)) for c in (0.2, 0.25, 0.35, 0.4, 0.5)
              if abs(c - cfg.conf_threshold) > 1e-9]
     rows += [(f"NMS {n} px", dict(nms=n)) for n in (45, 50, 60, 70)]
+    rows += [(f"far end +{r:g} rows", dict(far_end=r)) for r in (0, 1, 2, 3)
+             if abs(r - shipped_far_end) > 1e-9]
     rows += [(f"refinement window {h} px", dict(refine_cfg=replace(base, half=h))) for h in (8, 10, 16, 24)]
     rows += [(f"ridge contrast {c:g}", dict(refine_cfg=replace(base, min_contrast=c))) for c in (0.02, 0.05)]
     rows += [(f"ridge rows needed {f:.0%}", dict(refine_cfg=replace(base, min_fraction=f))) for f in (0.3, 0.5)]

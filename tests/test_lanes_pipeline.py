@@ -199,3 +199,28 @@ def test_replay_a_simulated_street_bag(tmp_path):
     l3 = [json.loads(l) for l in (out3 / "labels.json").read_text().splitlines()]
     assert [l["raw_file"] for l in l3] == [l["raw_file"] for l in labels]
     assert set(json.loads((out3 / "metrics.json").read_text())) >= {"accuracy", "fdr", "fnr"}
+
+
+def test_the_pipeline_extends_each_lane_far_end_by_its_rows():
+    import torch
+
+    from apps.lanes.replay import PIPELINE_FAR_END, LanePipeline
+
+    pipe = LanePipeline(source="sparse", refine=False, precision="fp32")
+    assert pipe.far_end == PIPELINE_FAR_END
+    cfg = pipe.model.cfg
+    x = np.zeros((2, cfg.img_h, cfg.img_w), np.float32)
+    out = {k: v.clone() for k, v in pipe.network(x).items()}
+    # one confident vertical lane at x = 200 from the bottom row (strip 0) up to strip 30.2
+    out["logits"][..., 0], out["logits"][..., 1] = 5.0, -5.0
+    out["logits"][0, 0] = torch.tensor([-5.0, 5.0])
+    out["start"][0, 0], out["length"][0, 0], out["xs"][0, 0] = 0.0, 30.2, 200.0
+    top = {}
+    for rows in (0.0, 1.5):
+        pipe.far_end = rows
+        (lane,) = pipe.after_network(out, x)
+        assert np.allclose(lane["points"][:, 0], 200.0)
+        top[rows] = lane["points"][:, 1].min()
+    # strip k lies at y = 239 (1 - k / 71): strip 30.2 at y = 137.34; 1.5 rows above it, 135.84
+    assert top[0.0] == pytest.approx(239 * (1 - 30.2 / 71), abs=1e-4)
+    assert top[1.5] == pytest.approx(top[0.0] - 1.5, abs=1e-4)

@@ -78,6 +78,17 @@ suppression pays: on the validation split F1 0.803 at 45 px, 0.818 at 55, 0.816 
 train split: 0.830 / 0.839 / 0.835; EVALUATION.md, Lanes)."""
 
 
+PIPELINE_FAR_END = 1.5
+"""Pixel rows added to every decoded lane's far (upper) end. The labels' ends fall on every
+second row (the TuSimple ``h_samples``), the model regresses the last labelled row with a few
+rows of scatter, and a labelled row counts only where the lane reaches it: the matched lanes of
+the shipped model end 0.5 rows short of the labelled far end (median, val and test), so half of
+them miss the last labelled row. The visibility step then cuts an extension the sensor cannot
+see. On the validation split (``benchmarks/lanes_postprocess.py``): accuracy 94.05 % with
+none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows, FDR 6.22 -> 6.19 %, FNR 6.47 ->
+6.42 % at 1.5 (EVALUATION.md, Lanes)."""
+
+
 def add_nms_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nms", type=float, default=PIPELINE_NMS,
                    help="non-maximum suppression threshold: mean lane distance in px at 640 wide")
@@ -109,7 +120,7 @@ class LanePipeline:
 
     def __init__(self, weights=None, densifier=None, source: str | None = None, precision: str = "auto",
                  conf: float | None = None, refine: bool = True, visibility: bool = True,
-                 nms: float = PIPELINE_NMS):
+                 nms: float = PIPELINE_NMS, far_end: float = PIPELINE_FAR_END):
         import torch
 
         from apps.lanes.model import load_checkpoint
@@ -134,7 +145,7 @@ class LanePipeline:
             trained = (ck.get("sources") or ["densified"])[-1]
             source = trained if trained in ("densified", "densified-l2", "sparse") else "densified"
         self.source, self.conf, self.refine, self.visibility = source, conf, refine, visibility
-        self.nms = float(nms)
+        self.nms, self.far_end = float(nms), float(far_end)
         self.densifier = None
         if source.startswith("densified"):
             from apps.lanes.data import load_densifier
@@ -219,7 +230,11 @@ class LanePipeline:
         """The lanes of :meth:`network`'s outputs for input ``x``: decoded (``self.conf``,
         ``nms`` px at 640 wide, None: ``self.nms``), refined and marked visible as
         :meth:`detect_encoded` says (``refine_cfg``: a :class:`apps.lanes.refine.RefineConfig`,
-        None: its defaults)."""
+        None: its defaults). Each lane reaches ``self.far_end`` px rows farther up than the model
+        said (:data:`PIPELINE_FAR_END`)."""
+        if self.far_end:
+            cfg = self.model.cfg
+            out = dict(out, length=out["length"] + self.far_end * (cfg.n_offsets - 1) / (cfg.img_h - 1))
         lanes = self.model.decode(out, conf_threshold=self.conf,
                                   nms_thres=self.nms if nms is None else nms)[0]
         if self.refine:
