@@ -145,6 +145,10 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "bench", "lanes", "--data",
                         str(tmp_path / "nothing"), "--nms", "0"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--nms" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "superlidar.cli", "lanes", str(tmp_path / "nobag"),
+                        "--out", str(tmp_path / "o"), "--far-end", "nan"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--far-end" in r.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_replay_a_simulated_street_bag(tmp_path):

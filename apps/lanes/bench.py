@@ -20,7 +20,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from apps.lanes.replay import LANE_PRECISION_HELP, add_nms_argument
+from apps.lanes.replay import LANE_PRECISION_HELP, add_decoding_arguments
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY
 from superlidar.precision import add_precision_argument
@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
     p.add_argument("--conf", type=float, default=None,
                    help="the lane model's confidence threshold (default: the one stored with its weights)")
-    add_nms_argument(p)
+    add_decoding_arguments(p)
     p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
                    help="the lane model's input (default: what it was fine-tuned on)")
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
@@ -182,7 +182,7 @@ def run_split(args) -> int:
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms)
+                        nms=args.nms, far_end=args.far_end)
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, recs, paints = split_views(pipe, args.data, args.split)
@@ -228,7 +228,7 @@ def run(args) -> int:
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms)
+                        nms=args.nms, far_end=args.far_end)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:

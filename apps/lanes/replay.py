@@ -54,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
-    add_nms_argument(p)
+    add_decoding_arguments(p)
     p.add_argument("--previews", type=int, default=0,
                    help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
     p.add_argument("--no-refine", action="store_true",
@@ -89,9 +89,13 @@ none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows, FDR 6.22 -> 6.19 
 6.42 % at 1.5 (EVALUATION.md, Lanes)."""
 
 
-def add_nms_argument(p: argparse.ArgumentParser) -> None:
+def add_decoding_arguments(p: argparse.ArgumentParser) -> None:
+    """``--nms`` and ``--far-end``: how the lane model's outputs become lanes."""
     p.add_argument("--nms", type=float, default=PIPELINE_NMS,
                    help="non-maximum suppression threshold: mean lane distance in px at 640 wide")
+    p.add_argument("--far-end", type=float, default=PIPELINE_FAR_END, metavar="ROWS",
+                   help="pixel rows added to each lane's far end (chosen on val for the shipped "
+                        "weights; `python benchmarks/lanes_postprocess.py` scores others)")
 
 
 # -- the per-frame pipeline ------------------------------------------------------------------
@@ -129,6 +133,8 @@ class LanePipeline:
             raise InputError(f"--conf must be between 0 and 1 (a lane's softmax score), got {conf}")
         if not nms > 0:
             raise InputError(f"--nms must be a positive distance in pixels, got {nms}")
+        if not 0 <= far_end < 1e3:
+            raise InputError(f"--far-end must be 0 or more pixel rows, got {far_end}")
         path = Path(weights) if weights else WEIGHTS
         if not path.is_file():
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
@@ -522,7 +528,7 @@ def run(args) -> int:
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms)
+                        nms=args.nms, far_end=args.far_end)
     out = Path(args.out)
     with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
