@@ -82,11 +82,12 @@ PIPELINE_FAR_END = 1.5
 """Pixel rows added to every decoded lane's far (upper) end. The labels' ends fall on every
 second row (the TuSimple ``h_samples``), the model regresses the last labelled row with a few
 rows of scatter, and a labelled row counts only where the lane reaches it: the matched lanes of
-the shipped model end 0.5 rows short of the labelled far end (median, val and test), so half of
-them miss the last labelled row. The visibility step then cuts an extension the sensor cannot
-see. On the validation split (``benchmarks/lanes_postprocess.py``): accuracy 94.05 % with
-none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows, FDR 6.22 -> 6.19 %, FNR 6.47 ->
-6.42 % at 1.5 (EVALUATION.md, Lanes)."""
+the thirteenth lane model ended 0.5 rows short of the labelled far end (median, val and test),
+so half of them missed the last labelled row. The visibility step then cuts an extension the
+sensor cannot see. On the validation split (``benchmarks/lanes_postprocess.py``), that model:
+accuracy 94.05 % with none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows; the
+fourteenth (shipped): 94.06 / 94.33 / 94.38 / 94.35 / 94.30 % at 0 / 1 / 1.5 / 2 / 3 rows
+(EVALUATION.md, Lanes)."""
 
 
 def add_decoding_arguments(p: argparse.ArgumentParser) -> None:
