@@ -60,6 +60,12 @@ class LaneATTConfig:
     def px_scale(self) -> float:
         return self.img_w / 640.0
 
+    @property
+    def strip_px(self) -> float:
+        """Pixel rows between two of the ``n_offsets`` lane rows (strips): start and length are
+        regressed in strips."""
+        return (self.img_h - 1) / (self.n_offsets - 1)
+
 
 def _backbone(name: str, in_channels: int) -> tuple[nn.Module, int]:
     import torchvision
@@ -301,7 +307,7 @@ def laneatt_loss(model: LaneATT, out: dict[str, torch.Tensor], targets: torch.Te
             m = torch.isfinite(tgt)
             pred_x = out["xs"][b][pos]
             off = F.smooth_l1_loss(pred_x[m], tgt[m], reduction="sum") / m.sum()
-            px = (cfg.img_h - 1) / (cfg.n_offsets - 1)      # pixels per row: ends to ~1 px
+            px = cfg.strip_px                               # pixels per row: ends to ~1 px
             se = F.smooth_l1_loss(out["start"][b][pos] * px, t_start * px) + \
                 F.smooth_l1_loss(out["length"][b][pos] * px, t_len * px)
             reg = off + se

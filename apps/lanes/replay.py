@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,8 +135,8 @@ class LanePipeline:
             raise InputError(f"--conf must be between 0 and 1 (a lane's softmax score), got {conf}")
         if not nms > 0:
             raise InputError(f"--nms must be a positive distance in pixels, got {nms}")
-        if not 0 <= far_end < 1e3:
-            raise InputError(f"--far-end must be 0 or more pixel rows, got {far_end}")
+        if not (math.isfinite(far_end) and far_end >= 0):
+            raise InputError(f"--far-end must be a finite number of pixel rows, 0 or more, got {far_end}")
         path = Path(weights) if weights else WEIGHTS
         if not path.is_file():
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"
@@ -240,8 +241,7 @@ class LanePipeline:
         None: its defaults). Each lane reaches ``self.far_end`` px rows farther up than the model
         said (:data:`PIPELINE_FAR_END`)."""
         if self.far_end:
-            cfg = self.model.cfg
-            out = dict(out, length=out["length"] + self.far_end * (cfg.n_offsets - 1) / (cfg.img_h - 1))
+            out = dict(out, length=out["length"] + self.far_end / self.model.cfg.strip_px)
         lanes = self.model.decode(out, conf_threshold=self.conf,
                                   nms_thres=self.nms if nms is None else nms)[0]
         if self.refine:
