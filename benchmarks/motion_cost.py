@@ -18,7 +18,9 @@ KISS-ICP poses, as ``superlidar densify`` fuses), or re-recorded from the sequen
 point with the built-in IMU's gyro (``superlidar.accumulate.fuse_deskewed``);
 ``--odometry-voxel`` sets KISS-ICP's voxel size for the re-recorded fusions; ``--steady N``
 (``imu``) refits KISS-ICP's positions over the last N sweeps to one velocity in the sensor's frame
-as superlidar fuses (``superlidar.odometry.steady_positions``; 0: KISS-ICP's own positions).
+as superlidar fuses (``superlidar.odometry.steady_positions``; 0: KISS-ICP's own positions), and
+``--vertical N`` takes the height from the accelerometer over the last N sweeps, as superlidar
+does (0: the steady refit's).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from superlidar.errors import InputError  # noqa: E402
-from superlidar.odometry import STEADY_HISTORY  # noqa: E402
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY  # noqa: E402
 
 INPUT_SWEEPS = 5
 
@@ -60,12 +62,12 @@ FUSIONS = ("stored", "sweeps", "imu")
 
 
 def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
-                  steady: int = 0) -> tuple[dict, tuple]:
+                  steady: int = 0, vertical: int = 0) -> tuple[dict, tuple]:
     """The moving input of a motion task recorded again from its bag and fused by ``fusion``
     (``sweeps``: :func:`~superlidar.accumulate.fuse_with_poses`; ``imu``:
     :func:`~superlidar.accumulate.fuse_deskewed`, with KISS-ICP's positions over the last
     ``steady`` sweeps refit by :func:`~superlidar.odometry.steady_positions` where ``steady`` >= 3,
-    as ``superlidar.project_cmd.fused_frames`` fuses), KISS-ICP at ``voxel`` m (None: its
+    the height from the accelerometer over the last ``vertical`` (0: off), as ``superlidar.project_cmd.fused_frames`` fuses), KISS-ICP at ``voxel`` m (None: its
     default): ``({"intensity", "depth"}, (odometry error m, deg))``, the error of the poses fused."""
     from superlidar.accumulate import fuse_deskewed, fuse_with_poses
     from superlidar.odometry import GyroAttitude, pose_stamps, run_odometry, steady_positions
@@ -80,7 +82,7 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
     if fusion == "imu":
         gyro = GyroAttitude(imu)
         if steady >= 3:
-            poses = list(steady_positions(poses, pose_stamps(scans), gyro, steady))
+            poses = list(steady_positions(poses, pose_stamps(scans), gyro, steady, vertical))
         fused = fuse_deskewed(scans[-k:], poses[-k:], gyro)
     else:
         fused = fuse_with_poses(scans[-k:], poses[-k:])
@@ -109,7 +111,7 @@ def moving_sequences(root: Path, split: str, limit: int | None = None):
 
 def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
                 progress: bool = True, fusion: str = "stored", voxel: float | None = None,
-                steady: int = 0) -> list[dict]:
+                steady: int = 0, vertical: int = 0) -> list[dict]:
     """One row per moving panorama of ``split``: ``{"id", "speed", "odometry_error_m",
     "<key>_moving", "<key>_static"}`` masked PSNR per method, the moving input by ``fusion``
     (:data:`FUSIONS`). InputError if the dataset is not the simulator's or its ground truth is
@@ -139,7 +141,7 @@ def motion_cost(root: Path, split: str, methods: list, limit: int | None = None,
         else:
             with tempfile.TemporaryDirectory(prefix="motion_cost_") as tmp:
                 img, (row["odometry_error_m"], row["odometry_error_deg"]) = refused_input(
-                    cfg, task, fusion, voxel, Path(tmp) / "work", steady)
+                    cfg, task, fusion, voxel, Path(tmp) / "work", steady, vertical)
             moving = (img["intensity"], img["depth"])
         moving = tuple(a.astype(np.float32) for a in moving)
         for m in methods:
@@ -190,6 +192,9 @@ def main(argv=None) -> int:
     p.add_argument("--steady", type=int, default=STEADY_HISTORY,
                    help="--fusion imu: KISS-ICP's positions over this many sweeps refit to one velocity "
                         "in the sensor's frame, as superlidar fuses (0: KISS-ICP's own)")
+    p.add_argument("--vertical", type=int, default=VERTICAL_HISTORY,
+                   help="--fusion imu with --steady: the height from the accelerometer over this many "
+                        "sweeps, as superlidar fuses (0: the steady refit's)")
     p.add_argument("--limit", type=int, default=None, help="first N moving panoramas only")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="also write the rows here")
@@ -213,15 +218,20 @@ def main(argv=None) -> int:
         if args.steady and args.fusion != "imu":
             args.steady = 0                       # the whole-sweep fusions keep KISS-ICP's poses
         check_steady(args.steady)
+        if not args.steady:
+            args.vertical = 0
+        if args.vertical < 0 or 0 < args.vertical < 3:
+            raise InputError(f"--vertical {args.vertical}: 0 (off) or 3 sweeps or more")
         rows = motion_cost(Path(args.data), args.split, methods, args.limit, fusion=args.fusion,
-                           voxel=args.odometry_voxel, steady=args.steady)
+                           voxel=args.odometry_voxel, steady=args.steady, vertical=args.vertical)
     except InputError as exc:
         print(f"motion_cost: {exc}", file=sys.stderr)
         return 2
     print(f"python benchmarks/motion_cost.py --data {args.data} --split {args.split} "
           f"--methods {args.methods}{' --int8' if args.int8 else ''} --fusion {args.fusion}"
           f"{'' if args.odometry_voxel is None else f' --odometry-voxel {args.odometry_voxel:g}'}"
-          f"{f' --steady {args.steady}' if args.fusion == 'imu' else ''}  ({cpu})\n")
+          f"{f' --steady {args.steady} --vertical {args.vertical}' if args.fusion == 'imu' else ''}"
+          f"  ({cpu})\n")
     print(table(rows, methods))
     for n in notes:
         print(f"- {n}")

@@ -68,7 +68,8 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"window_error: {exc}", file=sys.stderr)
         return 2
-    cols = ["KISS-ICP"] + [f"line {n}" for n in hist] + [f"steady {n}" for n in hist]
+    cols = (["KISS-ICP"] + [f"line {n}" for n in hist] + [f"steady {n}" for n in hist]
+            + [f"steady {n} + accel. vertical" for n in hist])
     print(f"python benchmarks/window_error.py --data {args.data} --split {args.split} "
           f"--history {args.history}\n")
     print("| sequence | speed m/s | " + " | ".join(cols) + " |")
@@ -100,6 +101,8 @@ def run(root: Path, split: str, hist: list[int], limit: int | None) -> list[tupl
         gyro = GyroAttitude(imu)
         errs = [window_translation_error(poses, truth)]
         errs += [window_translation_error(world_line(poses, t, n), truth) for n in hist]
+        errs += [window_translation_error(steady_positions(poses, t, gyro, n, vertical_history=0),
+                                          truth) for n in hist]
         errs += [window_translation_error(steady_positions(poses, t, gyro, n), truth) for n in hist]
         rows.append((s.id.replace("-pano", ""), s.speed, errs))
     return rows

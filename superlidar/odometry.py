@@ -71,6 +71,12 @@ class GyroAttitude:
     errs by 0.1-0.5 deg on the simulator's robot drives, which rock in roll and pitch
     (EVALUATION.md, "IMU-deskewed fusion"). The gyro's axes must be the LiDAR's (they are on the MID-360, whose
     IMU and LiDAR frames differ by a translation only, which a rotation rate does not see).
+
+    ``f`` holds the accelerometer's specific force in m/s^2 (the sensor frame; what
+    :func:`steady_positions` takes the vertical motion from), or None where the samples carry
+    none. Units are told apart by the readings' median magnitude, gravity's: ``livox_ros_driver2``
+    publishes g (median about 1), most drivers m/s^2 (about 9.8); anything else is treated as
+    no accelerometer.
     """
 
     def __init__(self, imu: Iterable):
@@ -86,6 +92,7 @@ class GyroAttitude:
         for r in steps:
             rot.append(rot[-1] * r)
         self._R = Rotation.concatenate(rot)
+        self.f = _specific_force(np.array([s.linear_acceleration for s in samples], np.float64))
 
     def covers(self, t0: float, t1: float, slack: float = 0.02) -> bool:
         """Whether the samples span [t0, t1] (within ``slack`` s at either end)."""
@@ -117,6 +124,19 @@ class GyroAttitude:
         return np.einsum("nij,nj->ni", M[inv], local)
 
 
+def _specific_force(acc: np.ndarray) -> np.ndarray | None:
+    """The accelerometer's readings in m/s^2, or None (see :class:`GyroAttitude`)."""
+    g = float(np.median(np.linalg.norm(acc, axis=1))) if len(acc) else 0.0
+    if 0.5 < g < 2.0:
+        return acc * GRAVITY
+    if 5.0 < g < 20.0:
+        return acc
+    return None
+
+
+GRAVITY = 9.80665
+"""Standard gravity (m/s^2): what an accelerometer at rest reads, and the unit of ``livox_ros_driver2``."""
+
 STEADY_HISTORY = 12
 """Poses (1.1 s at 10 Hz) that :func:`steady_positions` fits one velocity to. On the densifier
 set's moving drives the 5-sweep window's translation error falls from 6.2 / 2.9 / 3.0 cm
@@ -125,8 +145,16 @@ and 15 poses on every split (``benchmarks/window_error.py``; EVALUATION.md, "Ste
 translation")."""
 
 
-def steady_positions(world_T_sensor, t_pose: np.ndarray, gyro, history: int = STEADY_HISTORY
-                     ) -> np.ndarray:
+VERTICAL_HISTORY = 15
+"""Poses (1.4 s at 10 Hz) over which :func:`steady_positions` fits the accelerometer's vertical
+motion to KISS-ICP's. With it the 5-sweep window's translation error falls from 2.0 / 1.5 / 1.9 cm
+(the steady refit alone; test / val / train means) to 1.6 / 1.2 / 1.6 cm, its maximum from 5.5 /
+2.8 / 6.1 to 3.8 / 2.7 / 3.0 (``benchmarks/window_error.py``; EVALUATION.md, "The vertical from
+the accelerometer")."""
+
+
+def steady_positions(world_T_sensor, t_pose: np.ndarray, gyro, history: int = STEADY_HISTORY,
+                     vertical_history: int = VERTICAL_HISTORY) -> np.ndarray:
     """The poses with the positions of the last ``history`` of them refit on one assumption:
     over those ~1 s the sensor moves at one constant velocity *in its own frame* (a vehicle or
     robot driving on, turning as the gyro says), so ``p(t) = p_ref + (int_{t_ref}^t R(s) ds) v``
@@ -135,8 +163,14 @@ def steady_positions(world_T_sensor, t_pose: np.ndarray, gyro, history: int = ST
     (:func:`pose_stamps`). KISS-ICP registers each sweep alone, and its step from one sweep to
     the next errs by up to half the step (a 0.7 m voxel map, a few centimetres); the fit averages
     that over ``history`` steps. Rotations are kept (the gyro's in :func:`superlidar.accumulate
-    .fuse_deskewed`). Returns an (N, 4, 4) array; fewer than 3 poses come back as they are."""
-    poses = np.array(world_T_sensor, dtype=np.float64).reshape(-1, 4, 4)
+    .fuse_deskewed`).
+
+    One velocity cannot follow a bump in the ground (3 cm up in 0.4 s), so where the gyro's samples
+    carry the accelerometer (``gyro.f``) and ``vertical_history`` >= 3, the component along gravity
+    is then replaced by :func:`_accelerometer_vertical`'s. Returns an (N, 4, 4) array; fewer than
+    3 poses come back as they are."""
+    kiss = np.array(world_T_sensor, dtype=np.float64).reshape(-1, 4, 4)
+    poses = kiss.copy()
     t_pose = np.asarray(t_pose, dtype=np.float64)
     n = min(int(history), len(poses))
     if n < 3:
@@ -153,7 +187,45 @@ def steady_positions(world_T_sensor, t_pose: np.ndarray, gyro, history: int = ST
     A = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), A_int], 2).reshape(3 * n, 6)
     x, *_ = np.linalg.lstsq(A, poses[-n:, :3, 3].reshape(-1), rcond=None)
     poses[-n:, :3, 3] = (A @ x).reshape(n, 3)
+    m = min(int(vertical_history), len(poses))
+    if getattr(gyro, "f", None) is not None and m >= 3:
+        t = t_pose[-m:]
+        ends = (world_R * gyro.at(t[[0, -1]])).apply(x[3:])      # the fit's velocity at both ends
+        up, z = _accelerometer_vertical(kiss[-m:, :3, 3], t, world_R, gyro,
+                                        (ends[1] - ends[0]) / (t[-1] - t[0]))
+        p = poses[-m:, :3, 3]
+        poses[-m:, :3, 3] = p + np.outer(z - p @ up, up)
     return poses
+
+
+def _accelerometer_vertical(positions: np.ndarray, t: np.ndarray, world_R: Rotation, gyro,
+                            mean_accel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(up, z)``: the world's up axis and the height along it at times ``t``, from the
+    accelerometer. The specific force ``f`` is carried into the world by the gyro's attitude
+    (``world_R`` maps the gyro's frame to the world); its mean over the window less the
+    window's mean acceleration ``mean_accel`` (the steady fit's, which holds a turn's
+    centripetal part) is gravity's, which points up, and along that axis ``f - g`` is the
+    vertical acceleration (a bump's), integrated twice (trapezoid, sample by sample). The start
+    height and vertical speed, which the accelerometer cannot give, are fit to ``positions``
+    (KISS-ICP's) by least squares. A bias b along gravity errs by b tau^2 / 2: 2.4 mm over the
+    0.4 s of a 5-sweep window for the simulator's 0.03 m/s^2."""
+    sel = (gyro.t >= t[0] - 0.01) & (gyro.t <= t[-1] + 0.01)
+    if sel.sum() < 3:
+        raise InputError(f"the IMU has {int(sel.sum())} samples over the poses' "
+                         f"{t[-1] - t[0]:.2f} s: cannot integrate the accelerometer")
+    ts = gyro.t[sel]
+    f_world = (world_R * gyro.at(ts)).apply(gyro.f[sel])
+    gravity = f_world.mean(0) - mean_accel
+    up = gravity / np.linalg.norm(gravity)
+    a = f_world @ up - GRAVITY
+    v = np.concatenate([[0.0], np.cumsum(0.5 * (a[1:] + a[:-1]) * np.diff(ts))])
+    h = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(ts))])
+    # beyond the last sample (the newest pose is up to one IMU period later): at the last speed
+    h_t = np.interp(t, ts, h) + np.clip(t - ts[-1], 0.0, None) * v[-1] \
+        + np.clip(t - ts[0], None, 0.0) * v[0]
+    A = np.stack([np.ones_like(t), t - t[-1]], 1)
+    x, *_ = np.linalg.lstsq(A, positions @ up - h_t, rcond=None)
+    return up, A @ x + h_t
 
 
 def pose_stamps(scans: Iterable[Scan]) -> np.ndarray:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.odometry import STEADY_HISTORY, pose_stamps, steady_positions
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY, pose_stamps, steady_positions
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,7 +50,7 @@ def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None
     p.add_argument("--steady", type=int, default=STEADY_HISTORY, metavar="N",
                    help="imu fusion: KISS-ICP's positions over the last N sweeps refit to one "
                         "velocity in the sensor's frame (a vehicle driving on, turning as the gyro "
-                        "says; 0: KISS-ICP's own positions)")
+                        "says), the height from the accelerometer; 0: KISS-ICP's own positions)")
 
 
 def check_steady(n: int) -> int:
@@ -87,8 +87,9 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
     ``fuse``: ``odometry`` (:func:`~superlidar.accumulate.fuse_with_poses`), ``imu``
     (:func:`~superlidar.accumulate.fuse_deskewed` with ``gyro``, a
     :class:`~superlidar.odometry.GyroAttitude`, and KISS-ICP's positions over the last ``steady``
-    sweeps refit to one velocity in the sensor's frame: :func:`~superlidar.odometry
-    .steady_positions`; ``steady=0`` keeps KISS-ICP's own) or ``static``. ``world_T_sensor`` is
+    sweeps refit to one velocity in the sensor's frame, the height from the accelerometer over
+    the last ``VERTICAL_HISTORY``: :func:`~superlidar.odometry.steady_positions`; ``steady=0``
+    keeps KISS-ICP's own) or ``static``. ``world_T_sensor`` is
     the pose at the instant the fused cloud shows (:func:`superlidar.accumulate.fused_pose`: the
     middle of the newest sweep); identity with ``fuse="static"``."""
     from superlidar.accumulate import accumulate_static, fuse_deskewed, fuse_with_poses, fused_pose
@@ -100,8 +101,8 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
         from superlidar.odometry import Odometry
 
         odo = Odometry(**(odometry_kwargs or {}))
-    # one more sweep than fused (its pose's time), and the steady fit's history
-    keep = max(frames, 2, steady if fuse == "imu" else 0)
+    # one more sweep than fused (its pose's time), and the steady fit's histories
+    keep = max(frames, 2, max(steady, VERTICAL_HISTORY) if fuse == "imu" and steady else 0)
     window: deque = deque(maxlen=keep)
     for i, scan in enumerate(scans):
         T = odo.register(scan) if odo is not None else np.eye(4)

@@ -43,7 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
     p.add_argument("--steady", type=int, default=None, metavar="N",
                    help="fresh drives, imu fusion: KISS-ICP's positions over the last N sweeps refit "
-                        "to one velocity (default: 12, as superlidar lanes; 0: KISS-ICP's own)")
+                        "to one velocity, the height from the accelerometer (default: 12, as superlidar "
+                        "lanes; 0: KISS-ICP's own)")
     p.add_argument("--speed", type=float, default=1.5, help="m/s")
     p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
