@@ -105,6 +105,12 @@ def test_a_voxel_without_re_recording_is_refused(moving, capsys):
     assert "--odometry-voxel needs --fusion" in capsys.readouterr().err
 
 
+def test_a_vertical_history_under_three_sweeps_is_refused(moving, capsys):
+    assert MC.main(["--data", str(moving), "--methods", "ip_fast", "--fusion", "imu",
+                    "--vertical", "2"]) == 2
+    assert "--vertical 2: 0 (off) or 3 sweeps or more" in capsys.readouterr().err
+
+
 def test_window_error_measures_the_windows_translation_against_the_drive(moving):
     import window_error as WE
     from scipy.spatial.transform import Rotation
@@ -119,8 +125,9 @@ def test_window_error_measures_the_windows_translation_against_the_drive(moving)
     # a straight drive at constant speed lies on the world line: the refit keeps it
     np.testing.assert_allclose(WE.world_line(truth, np.arange(6) * 0.1, 6)[:, :3, 3], truth[:, :3, 3],
                                atol=1e-12)
-    # the dataset's moving sequence re-recorded: KISS-ICP, 2 lines and 2 steady refits
+    # the dataset's moving sequence re-recorded: KISS-ICP, 2 lines, 2 steady refits without and
+    # 2 with the accelerometer's height
     (row,) = WE.run(moving, "any", [3, 8], None)
-    assert row[0].startswith("atrium_a-motion00") and len(row[2]) == 5
+    assert row[0].startswith("atrium_a-motion00") and len(row[2]) == 7
     assert all(0.0 <= e < 0.3 for e in row[2])
     assert WE.main(["--data", str(moving), "--history", "2"]) == 2
