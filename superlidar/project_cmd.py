@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 FUSE_HELP = ("auto (the default): imu where the bag has one IMU topic (or --imu-topic names it), "
              "else odometry; odometry: whole sweeps moved by their KISS-ICP poses (Eq. 4); imu: "
              "every point moved by the pose at its own time, the rotation from the IMU's gyro "
-             "(its axes the LiDAR's, as on the MID-360) and the translation from KISS-ICP")
+             "(its axes the LiDAR's, as on the MID-360) and the translation from KISS-ICP, "
+             "refit (--steady) with the height from the accelerometer where the IMU has one")
 
 
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
