@@ -198,17 +198,28 @@ def steady_positions(world_T_sensor, t_pose: np.ndarray, gyro, history: int = ST
     return poses
 
 
+GRAVITY_WINDOW = 10.0
+"""Seconds of IMU readings before the newest pose over which :func:`steady_positions` measures
+how much the accelerometer reads for gravity. A MID-360's accelerometer is not calibrated (an
+offset of tens of mg is within its chip's tolerance): taking the nominal 9.80665 m/s^2 instead,
+0.1 m/s^2 of bias along gravity turns the window's error from 1.6 to 2.5 cm (test split, worse
+than no accelerometer), 0.3 m/s^2 to 6.2 cm (EVALUATION.md, "The vertical from the
+accelerometer")."""
+
+
 def _accelerometer_vertical(positions: np.ndarray, t: np.ndarray, world_R: Rotation, gyro,
                             mean_accel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(up, z)``: the world's up axis and the height along it at times ``t``, from the
     accelerometer. The specific force ``f`` is carried into the world by the gyro's attitude
-    (``world_R`` maps the gyro's frame to the world); its mean over the window less the
-    window's mean acceleration ``mean_accel`` (the steady fit's, which holds a turn's
-    centripetal part) is gravity's, which points up, and along that axis ``f - g`` is the
-    vertical acceleration (a bump's), integrated twice (trapezoid, sample by sample). The start
-    height and vertical speed, which the accelerometer cannot give, are fit to ``positions``
-    (KISS-ICP's) by least squares. A bias b along gravity errs by b tau^2 / 2: 2.4 mm over the
-    0.4 s of a 5-sweep window for the simulator's 0.03 m/s^2."""
+    (``world_R`` maps the gyro's frame to the world); its mean over the poses' window less
+    their mean acceleration ``mean_accel`` (the steady fit's, which holds a turn's centripetal
+    part) is gravity, whose direction is up. What the accelerometer reads for gravity, bias and
+    scale error included, is the magnitude of its mean over the last :data:`GRAVITY_WINDOW`
+    seconds (a ground vehicle's mean acceleration over 10 s changes it only at second order
+    horizontally, and little vertically). Along up, ``f`` less that reading is the vertical
+    acceleration (a bump's), integrated twice (trapezoid, sample by sample); the start height
+    and vertical speed, which the accelerometer cannot give, are fit to ``positions``
+    (KISS-ICP's) by least squares."""
     sel = (gyro.t >= t[0] - 0.01) & (gyro.t <= t[-1] + 0.01)
     if sel.sum() < 3:
         raise InputError(f"the IMU has {int(sel.sum())} samples over the poses' "
@@ -217,7 +228,10 @@ def _accelerometer_vertical(positions: np.ndarray, t: np.ndarray, world_R: Rotat
     f_world = (world_R * gyro.at(ts)).apply(gyro.f[sel])
     gravity = f_world.mean(0) - mean_accel
     up = gravity / np.linalg.norm(gravity)
-    a = f_world @ up - GRAVITY
+    past = np.flatnonzero((gyro.t >= t[-1] - GRAVITY_WINDOW) & (gyro.t <= t[-1] + 0.01))
+    past = past[::max(1, len(past) // 500)]                  # at most ~500 readings (10 s at 50 Hz)
+    reading = np.linalg.norm((world_R * gyro.at(gyro.t[past])).apply(gyro.f[past]).mean(0))
+    a = f_world @ up - reading
     v = np.concatenate([[0.0], np.cumsum(0.5 * (a[1:] + a[:-1]) * np.diff(ts))])
     h = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(ts))])
     # beyond the last sample (the newest pose is up to one IMU period later): at the last speed

@@ -306,14 +306,17 @@ def test_steady_positions_keep_an_exact_turning_drive_and_average_out_noise():
     np.testing.assert_array_equal(steady_positions(truth[:2], t_pose[:2], gyro), truth[:2])
 
 
-def _bumpy_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4, in_g=False):
+def _bumpy_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4, in_g=False, bias=0.0):
     """The turning, rocking drive of :func:`_turning_drive` over a 3 cm bump (up and down within
-    0.5 s around t = 1.75 s), and its ideal 200 Hz IMU: gyro, and specific force ``R^T (a + g z)``
-    (in g where ``in_g``, as livox_ros_driver2 publishes it)."""
+    0.5 s, 0.25 s before the last pose), and its ideal 200 Hz IMU: gyro, and specific force
+    ``R^T (a + g z)`` plus ``bias`` m/s^2 on the sensor's z axis (in g where ``in_g``, as
+    livox_ros_driver2 publishes it)."""
     from superlidar.odometry import GRAVITY
 
+    t_bump = t_pose[-1] - 0.25
+
     def bump_rate(t):
-        return -2 * (t - 1.75) / 0.15 ** 2 * 0.03 * np.exp(-((t - 1.75) / 0.15) ** 2)
+        return -2 * (t - t_bump) / 0.15 ** 2 * 0.03 * np.exp(-((t - t_bump) / 0.15) ** 2)
 
     def vel(t):
         return _turning_attitude(t).apply(np.asarray(v_body)) + np.outer(bump_rate(t), [0, 0, 1])
@@ -327,27 +330,33 @@ def _bumpy_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4, in_g=False):
     times = np.arange(0.0, t_pose[-1] + 0.05, 0.005)
     w = (_turning_attitude(times - h).inv() * _turning_attitude(times + h)).as_rotvec() / (2 * h)
     acc = (vel(times + h) - vel(times - h)) / (2 * h)
-    f = _turning_attitude(times).inv().apply(acc + [0, 0, GRAVITY]) / (GRAVITY if in_g else 1.0)
+    f = _turning_attitude(times).inv().apply(acc + [0, 0, GRAVITY]) + [0, 0, bias]
+    f = f / (GRAVITY if in_g else 1.0)
     return poses, GyroAttitude([ImuSample(float(t), wi, fi) for t, wi, fi in zip(times, w, f)])
 
 
 def test_steady_positions_take_a_bump_from_the_accelerometer():
     from superlidar.odometry import steady_positions
 
-    t_pose = 0.1 + 0.1 * np.arange(20)
+    t_pose = 0.1 + 0.1 * np.arange(120)          # 12 s: the IMU's gravity reading over 10 s
     truth, imu = _bumpy_drive(t_pose)
     # exact positions: one velocity misses the bump (measured 1.6 cm over the last window), the
-    # accelerometer's height follows it (measured 0.013 mm)
+    # accelerometer's height follows it (measured 0.56 mm)
     assert _window_error(steady_positions(truth, t_pose, imu, vertical_history=0), truth) > 0.015
     with_acc = steady_positions(truth, t_pose, imu)
-    assert _window_error(with_acc, truth) < 1e-4
+    assert _window_error(with_acc, truth) < 1e-3
     np.testing.assert_array_equal(with_acc[:, :3, :3], truth[:, :3, :3])          # rotations kept
     # the same readings in g (livox_ros_driver2's unit) give the same poses
     _, imu_g = _bumpy_drive(t_pose, in_g=True)
     np.testing.assert_allclose(imu_g.f, imu.f, rtol=1e-12)
     np.testing.assert_allclose(steady_positions(truth, t_pose, imu_g), with_acc, atol=1e-9)
+    # an uncalibrated accelerometer, 0.3 m/s^2 off along gravity: the reading of gravity is
+    # measured, not assumed, so the height holds (measured 0.57 mm; taking the nominal 9.80665
+    # instead, ad hoc, the window was 6.0 cm off)
+    _, biased = _bumpy_drive(t_pose, bias=0.3)
+    assert _window_error(steady_positions(truth, t_pose, biased), truth) < 1e-3
     # 3 cm of noise per position: the accelerometer's height still helps (50 draws; measured
-    # 1.5 cm against 2.2 cm mean window error)
+    # 1.4 cm against 2.2 cm mean window error)
     rng = np.random.default_rng(0)
     gyro_only, both = [], []
     for _ in range(50):
