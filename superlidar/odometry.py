@@ -148,8 +148,8 @@ translation")."""
 VERTICAL_HISTORY = 15
 """Poses (1.4 s at 10 Hz) over which :func:`steady_positions` fits the accelerometer's vertical
 motion to KISS-ICP's. With it the 5-sweep window's translation error falls from 2.0 / 1.5 / 1.9 cm
-(the steady refit alone; test / val / train means) to 1.6 / 1.2 / 1.6 cm, its maximum from 5.5 /
-2.8 / 6.1 to 3.8 / 2.7 / 3.0 (``benchmarks/window_error.py``; EVALUATION.md, "The vertical from
+(the steady refit alone; test / val / train means) to 1.3 / 1.1 / 1.9 cm, its maximum from 5.5 /
+2.8 / 6.1 to 3.7 / 2.7 / 3.9 (``benchmarks/window_error.py``; EVALUATION.md, "The vertical from
 the accelerometer")."""
 
 
