@@ -256,18 +256,40 @@ def _turning_attitude(t):
                                             np.radians(1.0) * np.sin(ph)])
 
 
-def _turning_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4):
-    """Poses at ``t_pose`` of the drive ``p' = R(t) v_body`` (integrated at 0.1 ms) and its ideal
-    200 Hz gyro."""
+def _turning_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4, bump=0.0, accelerometer=False,
+                   in_g=False, bias=0.0):
+    """Poses at ``t_pose`` of the drive ``p' = R(t) v_body`` (integrated at 0.1 ms; a 3 m circle,
+    rocking), over a ``bump`` m high (up and down within 0.5 s, 0.25 s before the last pose), and
+    its ideal 200 Hz IMU: the gyro, and where ``accelerometer`` the specific force ``R^T (a + g
+    z)`` plus ``bias`` m/s^2 on the sensor's z axis (in g where ``in_g``, as livox_ros_driver2
+    publishes it; without it, zeros)."""
+    from superlidar.odometry import GRAVITY
+
+    t_bump = t_pose[-1] - 0.25
+
+    def bump_rate(t):
+        return -2 * (t - t_bump) / 0.15 ** 2 * bump * np.exp(-((t - t_bump) / 0.15) ** 2)
+
+    def vel(t):
+        return _turning_attitude(t).apply(np.asarray(v_body)) + np.outer(bump_rate(t), [0, 0, 1])
+
     fine = np.arange(0.0, t_pose[-1] + 2 * h, h)
-    vel = _turning_attitude(fine).apply(np.asarray(v_body))
-    p = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (vel[1:] + vel[:-1]) * h, 0)])
+    v = vel(fine)
+    p = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (v[1:] + v[:-1]) * h, 0)])
     poses = np.repeat(np.eye(4)[None], len(t_pose), 0)
     poses[:, :3, :3] = _turning_attitude(t_pose).as_matrix()
     poses[:, :3, 3] = np.stack([np.interp(t_pose, fine, p[:, j]) for j in range(3)], 1)
     times = np.arange(0.0, t_pose[-1] + 0.05, 0.005)
     w = (_turning_attitude(times - h).inv() * _turning_attitude(times + h)).as_rotvec() / (2 * h)
-    return poses, GyroAttitude([ImuSample(float(t), wi, np.zeros(3)) for t, wi in zip(times, w)])
+    acc = (vel(times + h) - vel(times - h)) / (2 * h)
+    f = _turning_attitude(times).inv().apply(acc + [0, 0, GRAVITY]) + [0, 0, bias]
+    f = f / (GRAVITY if in_g else 1.0) if accelerometer else np.zeros_like(f)
+    return poses, GyroAttitude([ImuSample(float(t), wi, fi) for t, wi, fi in zip(times, w, f)])
+
+
+def _bumpy_drive(t_pose, **kwargs):
+    """:func:`_turning_drive` over a 3 cm bump, with the accelerometer."""
+    return _turning_drive(t_pose, bump=0.03, accelerometer=True, **kwargs)
 
 
 def _window_error(poses, truth, k=5):
@@ -304,35 +326,6 @@ def test_steady_positions_keep_an_exact_turning_drive_and_average_out_noise():
     assert np.mean(steady) < 0.45 * np.mean(raw)
     # fewer than 3 poses: nothing to fit, returned as they are
     np.testing.assert_array_equal(steady_positions(truth[:2], t_pose[:2], gyro), truth[:2])
-
-
-def _bumpy_drive(t_pose, v_body=(1.5, 0.0, 0.0), h=1e-4, in_g=False, bias=0.0):
-    """The turning, rocking drive of :func:`_turning_drive` over a 3 cm bump (up and down within
-    0.5 s, 0.25 s before the last pose), and its ideal 200 Hz IMU: gyro, and specific force
-    ``R^T (a + g z)`` plus ``bias`` m/s^2 on the sensor's z axis (in g where ``in_g``, as
-    livox_ros_driver2 publishes it)."""
-    from superlidar.odometry import GRAVITY
-
-    t_bump = t_pose[-1] - 0.25
-
-    def bump_rate(t):
-        return -2 * (t - t_bump) / 0.15 ** 2 * 0.03 * np.exp(-((t - t_bump) / 0.15) ** 2)
-
-    def vel(t):
-        return _turning_attitude(t).apply(np.asarray(v_body)) + np.outer(bump_rate(t), [0, 0, 1])
-
-    fine = np.arange(0.0, t_pose[-1] + 2 * h, h)
-    v = vel(fine)
-    p = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (v[1:] + v[:-1]) * h, 0)])
-    poses = np.repeat(np.eye(4)[None], len(t_pose), 0)
-    poses[:, :3, :3] = _turning_attitude(t_pose).as_matrix()
-    poses[:, :3, 3] = np.stack([np.interp(t_pose, fine, p[:, j]) for j in range(3)], 1)
-    times = np.arange(0.0, t_pose[-1] + 0.05, 0.005)
-    w = (_turning_attitude(times - h).inv() * _turning_attitude(times + h)).as_rotvec() / (2 * h)
-    acc = (vel(times + h) - vel(times - h)) / (2 * h)
-    f = _turning_attitude(times).inv().apply(acc + [0, 0, GRAVITY]) + [0, 0, bias]
-    f = f / (GRAVITY if in_g else 1.0)
-    return poses, GyroAttitude([ImuSample(float(t), wi, fi) for t, wi, fi in zip(times, w, f)])
 
 
 def test_steady_positions_take_a_bump_from_the_accelerometer():
