@@ -220,8 +220,7 @@ def main(argv=None) -> int:
         check_steady(args.steady)
         if not args.steady:
             args.vertical = 0
-        if args.vertical < 0 or 0 < args.vertical < 3:
-            raise InputError(f"--vertical {args.vertical}: 0 (off) or 3 sweeps or more")
+        check_steady(args.vertical, "--vertical")
         rows = motion_cost(Path(args.data), args.split, methods, args.limit, fusion=args.fusion,
                            voxel=args.odometry_voxel, steady=args.steady, vertical=args.vertical)
     except InputError as exc:

@@ -243,14 +243,14 @@ def run(args) -> int:
         raise InputError(f"{dens.path}: weights were trained for mode {dens.mode!r}, not {args.mode!r}")
     names = ("",) if args.mode == "pano" else tuple(f"{v}_" for v in VIEWS)
     out = Path(args.out)
-    steady = check_steady(args.steady)
+    steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
     written, t_net, poses = 0, [], []
     with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
         for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
-                                                                 steady=steady)):
+                                                                 steady=steady, vertical=vertical)):
             poses.append(T)
             if k % args.stride:
                 continue

@@ -43,7 +43,8 @@ FUSE_HELP = ("auto (the default): imu where the bag has one IMU topic (or --imu-
 
 
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
-    """``--fuse`` (auto | odometry | imu [| static]), ``--imu-topic`` and ``--steady``."""
+    """``--fuse`` (auto | odometry | imu [| static]), ``--imu-topic``, ``--steady`` and
+    ``--vertical``."""
     choices = ["auto", "odometry", "imu"] + (["static"] if static else [])
     p.add_argument("--fuse", choices=choices, default="auto",
                    help=FUSE_HELP + ("; static: merge as recorded" if static else ""))
@@ -52,12 +53,16 @@ def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None
                    help="imu fusion: KISS-ICP's positions over the last N sweeps refit to one "
                         "velocity in the sensor's frame (a vehicle driving on, turning as the gyro "
                         "says), the height from the accelerometer; 0: KISS-ICP's own positions)")
+    p.add_argument("--vertical", type=int, default=VERTICAL_HISTORY, metavar="N",
+                   help="imu fusion with --steady: the height from the IMU's accelerometer, fit to "
+                        "KISS-ICP's over the last N sweeps (0: the steady refit's own height)")
 
 
-def check_steady(n: int) -> int:
-    """``--steady N`` as given, or InputError: 0 (off) or 3 sweeps or more (6 unknowns)."""
+def check_steady(n: int, option: str = "--steady") -> int:
+    """A refit's history (``--steady N``, ``--vertical N``) as given, or InputError: 0 (off) or
+    3 sweeps or more."""
     if n < 0 or 0 < n < 3:
-        raise InputError(f"--steady {n}: 0 (KISS-ICP's own positions) or 3 sweeps or more")
+        raise InputError(f"{option} {n}: 0 (off) or 3 sweeps or more")
     return int(n)
 
 
@@ -82,15 +87,15 @@ def resolve_fusion(bag, fuse: str, frames: int, imu_topic: str | None = None):
 
 
 def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = None, gyro=None,
-                 steady: int = STEADY_HISTORY):
+                 steady: int = STEADY_HISTORY, vertical: int = VERTICAL_HISTORY):
     """Yield ``(index, newest_scan, fused_scan, world_T_sensor)`` over a sweep stream.
 
     ``fuse``: ``odometry`` (:func:`~superlidar.accumulate.fuse_with_poses`), ``imu``
     (:func:`~superlidar.accumulate.fuse_deskewed` with ``gyro``, a
     :class:`~superlidar.odometry.GyroAttitude`, and KISS-ICP's positions over the last ``steady``
     sweeps refit to one velocity in the sensor's frame, the height from the accelerometer over
-    the last ``VERTICAL_HISTORY``: :func:`~superlidar.odometry.steady_positions`; ``steady=0``
-    keeps KISS-ICP's own) or ``static``. ``world_T_sensor`` is
+    the last ``vertical``: :func:`~superlidar.odometry.steady_positions`; ``steady=0`` keeps
+    KISS-ICP's own) or ``static``. ``world_T_sensor`` is
     the pose at the instant the fused cloud shows (:func:`superlidar.accumulate.fused_pose`: the
     middle of the newest sweep); identity with ``fuse="static"``."""
     from superlidar.accumulate import accumulate_static, fuse_deskewed, fuse_with_poses, fused_pose
@@ -103,7 +108,7 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
 
         odo = Odometry(**(odometry_kwargs or {}))
     # one more sweep than fused (its pose's time), and the steady fit's histories
-    keep = max(frames, 2, max(steady, VERTICAL_HISTORY) if fuse == "imu" and steady else 0)
+    keep = max(frames, 2, max(steady, vertical) if fuse == "imu" and steady else 0)
     window: deque = deque(maxlen=keep)
     for i, scan in enumerate(scans):
         T = odo.register(scan) if odo is not None else np.eye(4)
@@ -115,7 +120,7 @@ def fused_frames(scans, frames: int, fuse: str, odometry_kwargs: dict | None = N
             yield i, scan, accumulate_static(ss[-frames:]), T
         elif fuse == "imu":
             if steady >= 3:
-                ps = list(steady_positions(ps, pose_stamps(ss), gyro, steady))
+                ps = list(steady_positions(ps, pose_stamps(ss), gyro, steady, vertical))
             yield i, scan, fuse_deskewed(ss[-frames:], ps[-frames:], gyro), fused_pose(ss, ps)
         else:
             yield i, scan, fuse_with_poses(ss[-frames:], ps[-frames:]), fused_pose(ss, ps)
@@ -200,7 +205,7 @@ def run(args) -> int:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
     if args.stride < 1:
         raise InputError(f"--stride must be at least 1, got {args.stride}")
-    steady = check_steady(args.steady)
+    steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
     out = Path(args.out)
     written = 0
     with atomic_path(out, suffix="") as tmp:
@@ -208,7 +213,7 @@ def run(args) -> int:
         fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
         for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
-                                                              steady=steady)):
+                                                              steady=steady, vertical=vertical)):
             if k % args.stride:
                 continue
             images = project_images(fused, args.mode, args.pitch)

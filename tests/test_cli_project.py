@@ -61,7 +61,8 @@ def test_bad_inputs_give_one_line_and_exit_2(bag, tmp_path):
     (garbage / "x.mcap").write_bytes(np.random.default_rng(1).bytes(3000))
     cases = [[str(tmp_path / "missing.bag")], [str(garbage)], [str(bag), "--topic", "/nope"],
              [str(bag), "--frames", "50"], [str(bag), "--fuse", "imu"],
-             [str(bag), "--fuse", "imu", "--frames", "1"], [str(bag), "--steady", "2"]]
+             [str(bag), "--fuse", "imu", "--frames", "1"], [str(bag), "--steady", "2"],
+             [str(bag), "--vertical", "-1"]]
     for extra in cases:
         out = tmp_path / "never"
         r = run_cli("project", *extra, "--out", str(out))

@@ -143,6 +143,27 @@ def test_bench_scores_a_dataset_split(tiny, tmp_path):
     # a stored split is fused already: --fuse and --steady are for the fresh drives
     assert main(["bench", "lanes", "--data", str(tiny), "--fuse", "imu"]) == 2
     assert main(["bench", "lanes", "--data", str(tiny), "--steady", "0"]) == 2
+    assert main(["bench", "lanes", "--data", str(tiny), "--vertical", "0"]) == 2
+
+
+def test_a_set_built_before_a_setting_was_added_is_read_as_it_was_built(tmp_path):
+    """config.json of a set built before --vertical (and --steady, --fuse) holds no such key: it
+    is read as what that set did (0, 0, odometry), so finishing or redensifying it needs those
+    values and refuses the new defaults."""
+    import dataclasses
+
+    from apps.lanes.build import LaneBuildConfig, _build_settings, _check_same_build
+    from superlidar.errors import InputError
+
+    old = LaneBuildConfig(fuse="imu", steady=12, vertical=0)
+    stored = _build_settings(old)
+    del stored["vertical"]
+    dens = {"weights": "densifier_views.pt", "sha256": "0" * 64}
+    (tmp_path / ".progress").mkdir()
+    (tmp_path / ".progress" / "config.json").write_text(json.dumps({"build": stored, "densifier": dens}))
+    _check_same_build(tmp_path, old, dens)                                  # the same build
+    with pytest.raises(InputError, match="other settings"):
+        _check_same_build(tmp_path, dataclasses.replace(old, vertical=15), dens)
 
 
 def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_path, monkeypatch):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from apps.lanes.replay import LANE_PRECISION_HELP, add_decoding_arguments
 from superlidar.errors import InputError
-from superlidar.odometry import STEADY_HISTORY
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 from superlidar.precision import add_precision_argument
 
 SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
@@ -45,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fresh drives, imu fusion: KISS-ICP's positions over the last N sweeps refit "
                         "to one velocity, the height from the accelerometer (default: 12, as superlidar "
                         "lanes; 0: KISS-ICP's own)")
+    p.add_argument("--vertical", type=int, default=None, metavar="N",
+                   help="fresh drives, imu fusion: the height from the accelerometer over the last N "
+                        "sweeps (default: 15, as superlidar lanes; 0: the steady refit's)")
     p.add_argument("--speed", type=float, default=1.5, help="m/s")
     p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
     p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
@@ -80,7 +83,8 @@ def scenario_seed(seed: int, name: str) -> int:
 
 def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
                  mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None,
-                 fuse: str = "odometry", steady: int = STEADY_HISTORY) -> dict:
+                 fuse: str = "odometry", steady: int = STEADY_HISTORY,
+                 vertical: int = VERTICAL_HISTORY) -> dict:
     from apps.lanes.replay import replay_bag
     from superlidar.sim.cli import simulate_bag
 
@@ -97,7 +101,7 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
         fig_dir.mkdir(parents=True, exist_ok=True)
     r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec,
                    previews=10 if fig_dir else 0, preview_dir=fig_dir, fuse=fuse,
-                   steady=steady)
+                   steady=steady, vertical=vertical)
     sc = r.scores
     return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
             "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "steady_hz": r.steady_hz, "frames": r.frames,
@@ -216,9 +220,10 @@ def run_split(args) -> int:
 def run(args) -> int:
     import torch
 
-    if args.data is not None and (args.fuse is not None or args.steady is not None):
-        raise InputError("--fuse and --steady apply to the fresh drives: the --data split's views "
-                         "are fused already")
+    if args.data is not None and (args.fuse is not None or args.steady is not None
+                                  or args.vertical is not None):
+        raise InputError("--fuse, --steady and --vertical apply to the fresh drives: the --data "
+                         "split's views are fused already")
     if args.data is not None:
         return run_split(args)
 
@@ -241,7 +246,8 @@ def run(args) -> int:
             runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
                                      args.mount_height, args.mount_pitch, rec, args.figures,
                                      args.fuse or "imu",
-                                     STEADY_HISTORY if args.steady is None else args.steady))
+                                     STEADY_HISTORY if args.steady is None else args.steady,
+                                     VERTICAL_HISTORY if args.vertical is None else args.vertical))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
           f"{'after 1st':>9} frames")
     for r in runs:

@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.odometry import STEADY_HISTORY
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 SPLITS = ("train", "val", "test")
 SEED_BASE = {"train": 100, "val": 500, "test": 700}
@@ -83,6 +83,7 @@ class LaneBuildConfig:
     compress: bool = True
     fuse: str = "imu"               # point by point with the gyro (fuse_deskewed), or "odometry"
     steady: int = STEADY_HISTORY    # imu: KISS-ICP's positions refit over this many sweeps (0: off)
+    vertical: int = VERTICAL_HISTORY  # imu + steady: the accelerometer's height over this many (0: off)
 
     def validate(self) -> None:
         for s in SPLITS:
@@ -99,6 +100,7 @@ class LaneBuildConfig:
         from superlidar.project_cmd import check_steady
 
         check_steady(self.steady)
+        check_steady(self.vertical, "--vertical")
         if self.fuse == "imu" and self.fused_sweeps < 2:
             raise InputError("--fuse imu needs 2 or more fused sweeps")
 
@@ -213,7 +215,8 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
         sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
         fuse, gyro = resolve_fusion(res.bag, cfg.fuse, cfg.fused_sweeps)
         for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
-                                                              fuse, gyro=gyro, steady=cfg.steady)):
+                                                              fuse, gyro=gyro, steady=cfg.steady,
+                                                              vertical=cfg.vertical)):
             if k % cfg.stride:
                 continue
             t_abs = scan.stamp + GT_TIME_OFFSET
@@ -352,12 +355,21 @@ def _densifier_id() -> dict:
     return {"weights": p.name, "sha256": h}
 
 
+LATER_SETTINGS = {"fuse": "odometry", "steady": 0, "vertical": 0}
+"""Build settings added after the first sets were built, with what those sets did."""
+
+
 def _build_settings(cfg: LaneBuildConfig) -> dict:
     """What decides a street's content (the split sizes do not), as stored in config.json."""
     build = dataclasses.asdict(cfg)
     for split in SPLITS:
         build.pop(split)
     return json.loads(json.dumps(build))
+
+
+def _stored_settings(conf: dict) -> dict:
+    """A stored config.json's ``build``, with the settings it predates filled in."""
+    return {**LATER_SETTINGS, **conf.get("build", {})}
 
 
 def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
@@ -367,7 +379,7 @@ def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
     p = out / ".progress" / "config.json"
     if p.exists():
         old = json.loads(p.read_text())
-        if old != key:
+        if {**old, "build": _stored_settings(old)} != key:
             raise InputError(f"{out} holds a lane build with other settings or another densifier; "
                              f"use a fresh --out")
     else:
@@ -494,7 +506,7 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
     dens = _densifier_id()
     conf_path = out / ".progress" / "config.json"
     conf = json.loads(conf_path.read_text())
-    if _build_settings(cfg) != conf.get("build"):
+    if _build_settings(cfg) != _stored_settings(conf):
         raise InputError(f"{out} was built with other settings; pass the build's own options")
     recs = sorted(p for p in (out / ".progress").glob("*.json") if p.name != "config.json")
     todo = [p for p in recs if json.loads(p.read_text()).get("densifier_sha256") != dens["sha256"]]
@@ -543,6 +555,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--fuse imu: KISS-ICP's positions over the last N sweeps refit to one velocity "
                         "in the sensor's frame, as superlidar lanes fuses (0: KISS-ICP's own "
                         "positions, as the sets built before this option)")
+    p.add_argument("--vertical", type=int, default=d.vertical, metavar="N",
+                   help="--fuse imu with --steady: the height from the accelerometer over the last N "
+                        "sweeps, as superlidar lanes fuses (0: the steady refit's, as the sets built "
+                        "before 2026-12-24 17:00 UTC)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
     p.add_argument("--redensify", action="store_true",
@@ -554,7 +570,7 @@ def run(args) -> int:
     cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
                           frames_per_street=args.frames_per_street, stride=args.stride,
                           speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
-                          fuse=args.fuse, steady=args.steady)
+                          fuse=args.fuse, steady=args.steady, vertical=args.vertical)
     if args.workers < 1:
         raise InputError("--workers must be >= 1")
     t = time.perf_counter()

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.odometry import STEADY_HISTORY
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 from superlidar.precision import PRECISIONS_INT8, add_precision_argument, bf16_supported
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
@@ -411,14 +411,15 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
                frames: int = 5, stride: int = 1, max_frames: int | None = None, rec=None,
                progress: bool = True, previews: int = 0, preview_dir: Path | None = None,
                prefetch: bool = True, fuse: str = "odometry", imu_topic: str | None = None,
-               steady: int = STEADY_HISTORY) -> ReplayResult:
+               steady: int = STEADY_HISTORY, vertical: int = VERTICAL_HISTORY) -> ReplayResult:
     """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
     write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
     read, registered and fused on a second thread while the networks run (the same frames).
     ``fuse``: ``odometry`` (whole sweeps), ``imu`` (point by point with the bag's gyro,
     :func:`superlidar.accumulate.fuse_deskewed`) or ``auto`` (imu where the bag has an IMU:
     :func:`superlidar.project_cmd.resolve_fusion`); ``steady``: the imu fusion's
-    :func:`superlidar.odometry.steady_positions` history (0: KISS-ICP's positions)."""
+    :func:`superlidar.odometry.steady_positions` history (0: KISS-ICP's positions), ``vertical``
+    its accelerometer height's (0: off)."""
     from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
@@ -443,7 +444,8 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     t_prev = t_start
     scans = tqdm(read_scans(bag, topic=topic), desc="lanes", unit="sweep", disable=None if progress else True)
     fuse, gyro = resolve_fusion(bag, fuse, frames, imu_topic)
-    stream = fused_frames(scans, frames, fuse, gyro=gyro, steady=check_steady(steady))
+    stream = fused_frames(scans, frames, fuse, gyro=gyro, steady=check_steady(steady),
+                          vertical=check_steady(vertical, "--vertical"))
     if prefetch:
         stream = prefetched(stream)
     for k, (i, scan, fused, T) in enumerate(stream):
@@ -536,7 +538,7 @@ def run(args) -> int:
         res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
                          args.max_frames, rec, previews=args.previews, preview_dir=tmp,
                          prefetch=not args.no_prefetch, fuse=args.fuse, imu_topic=args.imu_topic,
-                         steady=args.steady)
+                         steady=args.steady, vertical=args.vertical)
         write_json_lines(tmp / "predictions.json", res.predictions)
         write_json_lines(tmp / "lanes_world.json", res.lanes_world)
         if res.labels:
