@@ -445,17 +445,6 @@ def _box_sum(x: torch.Tensor, k: int, dim: int) -> torch.Tensor:
     return c.narrow(dim, k, n) - c.narrow(dim, 0, n)
 
 
-NEAR_M = 0.5
-"""Metres below which :func:`inverse_depth` holds its value (the sensor's blind zone is 0.1 m)."""
-
-
-def inverse_depth(depth: torch.Tensor) -> torch.Tensor:
-    """``1 / max(D1, 0.5 m)`` where the input has a return, 0 where it has none: a return 1.5 m
-    away reads 0.67 here where ``D1 / depth_scale`` reads 0.04 beside the 0 of an empty pixel (the
-    depth the network drew up close erred by 4.9 m on average: EVALUATION.md, "Near surfaces")."""
-    return torch.where(depth > 0, 1.0 / depth.clamp(min=NEAR_M), torch.zeros_like(depth))
-
-
 def normalized_fill(x: torch.Tensor, valid: torch.Tensor, sizes, circular: bool) -> torch.Tensor:
     """The mask and a fixed normalized convolution of every channel of ``x`` at each box size k:
     ``box_k(x m) / box_k(m)`` (0 where no return falls in the box). It gives the U-Net's first
@@ -504,18 +493,17 @@ class SuperDensifier(nn.Module):
                  hfov_deg: float = 90.0, depth_scale: float = DEPTH_SCALE, afm_rates=(1, 2, 4, 6),
                  dcm_hidden: int = 16, cos_min: float = 0.1, eta_params: dict | None = None,
                  normal_stride: int = 4, dcm_param: str = "exp", l3_bound: str = "soft",
-                 passthrough: bool = False, prefill: tuple = (), inverse_depth: bool = False):
+                 passthrough: bool = False, prefill: tuple = ()):
         super().__init__()
         self.width, self.use_afm, self.use_dcm, self.circular = int(width), bool(afm), bool(dcm), bool(circular)
         self.passthrough = bool(passthrough)
         self.prefill = tuple(int(k) for k in prefill)
-        self.inverse_depth = bool(inverse_depth)
         self.geometry = geometry
         self.fov = dict(fov_up_deg=float(fov_up_deg), fov_down_deg=float(fov_down_deg),
                         hfov_deg=float(hfov_deg))
         self.depth_scale = float(depth_scale)
         c = [self.width, 2 * self.width, 4 * self.width, 8 * self.width]
-        cin0 = 2 + (1 + 2 * len(self.prefill) if self.prefill else 0) + int(self.inverse_depth)
+        cin0 = 2 + (1 + 2 * len(self.prefill) if self.prefill else 0)
         self.enc = nn.ModuleList([DoubleConv(cin0 if i == 0 else c[i - 1], c[i], self.circular) for i in range(4)])
         self.pool = nn.AvgPool2d(2)
         self.afm = AdaptiveFusion(c[3], tuple(afm_rates), circular=self.circular) if self.use_afm else nn.Identity()
@@ -569,8 +557,6 @@ class SuperDensifier(nn.Module):
         x = torch.cat([intensity, depth / self.depth_scale], 1)
         if self.prefill:
             x = torch.cat([x, normalized_fill(x, depth > 0, self.prefill, self.circular)], 1)
-        if self.inverse_depth:
-            x = torch.cat([x, inverse_depth(depth)], 1)
         x, (H, W, left) = self._pad(x)
         x = x.contiguous(memory_format=torch.channels_last)  # ~2-3x faster convs on CPU
         skips = []

@@ -31,8 +31,7 @@ def build_model(arch: str, **kwargs):
 
 
 def default_kwargs(arch: str, mode: str, width: int | None = None, afm: bool = True,
-                   dcm: bool = True, passthrough: bool = False, prefill: tuple = (),
-                   inverse_depth: bool = False) -> dict:
+                   dcm: bool = True, passthrough: bool = False, prefill: tuple = ()) -> dict:
     """Constructor arguments the training command passes for ``arch`` in ``mode`` (pano|views)."""
     if arch != "ours":
         kw = {"circular": mode == "pano"}      # every model wraps the panorama in azimuth
@@ -44,6 +43,4 @@ def default_kwargs(arch: str, mode: str, width: int | None = None, afm: bool = T
           "geometry": "pano" if mode == "pano" else "view"}
     if width is not None:
         kw["width"] = int(width)
-    if inverse_depth:
-        kw["inverse_depth"] = True
     return kw

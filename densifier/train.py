@@ -40,9 +40,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prefill", type=int, nargs="*", default=[], metavar="K",
                    help="ours: also feed a fixed normalized convolution of the input at these box "
                         "sizes (e.g. 5 11 23)")
-    p.add_argument("--inverse-depth", action="store_true",
-                   help="ours: also feed 1 / depth of the measured returns (near surfaces stand out "
-                        "from empty pixels)")
     p.add_argument("--no-augment", action="store_true",
                    help="train on the stored sparse_N images (no motion augmentation)")
     p.add_argument("--augment-off", default="",
@@ -200,7 +197,7 @@ def resume_settings(args, ckpt: dict) -> None:
         args.augment_off = ",".join(info.get("augment_off", []))
 
 
-WIDENING_KWARGS = ("prefill", "passthrough", "inverse_depth")
+WIDENING_KWARGS = ("prefill", "passthrough")
 """The constructor arguments ``--init`` may change: they widen a tensor or two, nothing else."""
 
 
@@ -339,8 +336,7 @@ def run(args) -> int:
     else:
         arch = args.arch
         kwargs = default_kwargs(arch, args.mode, args.width, afm=not args.no_afm, dcm=not args.no_dcm,
-                                passthrough=args.passthrough, prefill=args.prefill,
-                                inverse_depth=args.inverse_depth)
+                                passthrough=args.passthrough, prefill=args.prefill)
         if arch == "ours":
             kwargs["eta_params"] = eta_constants()
             if args.width is None:

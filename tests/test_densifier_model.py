@@ -237,13 +237,3 @@ def test_the_panorama_at_inference_is_the_panorama_in_training():
     slow = m(inten, depth)                              # grad enabled: torch.cat, then the wrap
     for k in ("intensity", "depth", "compensated"):
         assert torch.allclose(fast[k], slow[k].detach(), atol=1e-6), k
-
-
-def test_inverse_depth_input_by_hand():
-    """1 / max(D1, 0.5 m) where there is a return, 0 where there is none."""
-    from densifier.model import inverse_depth
-
-    d = torch.tensor([0.0, 0.2, 0.5, 1.5, 40.0])
-    torch.testing.assert_close(inverse_depth(d), torch.tensor([0.0, 2.0, 2.0, 1 / 1.5, 0.025]))
-    net = SuperDensifier(width=4, inverse_depth=True, geometry="pano")
-    assert net.enc[0].c1.conv.in_channels == 3          # intensity, depth / 40 m, 1 / depth

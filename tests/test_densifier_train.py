@@ -217,12 +217,6 @@ def test_init_widens_the_network_and_starts_where_the_old_one_ended(tiny, tmp_pa
         out = wide.eval()(b["intensity"], b["depth"])
         for k in ("intensity", "depth", "compensated"):
             assert torch.allclose(out[k], ref[k], atol=1e-5), k
-        kw = {**ckpt["kwargs"], "inverse_depth": True}               # one more input, silent
-        near = SuperDensifier(**kw)
-        init_from(near, old_run / "last.pt", "ours", kw)
-        out = near.eval()(b["intensity"], b["depth"])
-        for k in ("intensity", "depth", "compensated"):
-            assert torch.allclose(out[k], ref[k], atol=1e-5), k
         kw = {**ckpt["kwargs"], "prefill": [3], "passthrough": True}
         gated = SuperDensifier(**kw)
         init_from(gated, old_run / "last.pt", "ours", kw)
