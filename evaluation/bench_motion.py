@@ -49,6 +49,10 @@ def run(args) -> int:
     with recording(args.rrd, "superlidar-bench-motion") as rec:
         res, _ = R.run_methods(methods, by_speed, "fused_5", group=speed_of, desc="motion", rec=rec,
                                prefix="motion")
+    notes.append("input: the dataset's stored fused_5 (whole sweeps moved by their KISS-ICP poses); "
+                 "`superlidar densify` on a bag with an IMU fuses point by point with the gyro and "
+                 "the accelerometer: benchmarks/motion_cost.py --fusion imu scores that, against "
+                 "static twins")
     rows = []
     for v in args.speeds:
         if v not in res:
