@@ -85,7 +85,7 @@ def main(argv=None) -> int:
 def run(root: Path, split: str, hist: list[int], limit: int | None) -> list[tuple]:
     from tqdm import tqdm
 
-    from motion_cost import moving_sequences
+    from evaluation.refuse import moving_sequences
     from superlidar.odometry import GyroAttitude, pose_stamps, run_odometry, steady_positions
     from superlidar.sim.dataset import SWEEP, motion_seq
 

@@ -7,6 +7,8 @@ PSNR min-max over the images is reported too (the paper gives only a range, 25.7
 
 from __future__ import annotations
 
+from pathlib import Path
+
 NAME = "bench motion"
 
 
@@ -15,6 +17,11 @@ def add_arguments(p) -> None:
 
     add_common(p, "sparse,ip_fast,ours_noaug,ours")
     p.add_argument("--speeds", type=float, nargs="+", default=[0.7, 1.5], help="speeds (m/s) to report")
+    p.add_argument("--fusion", choices=("stored", "imu"), default="stored",
+                   help="the moving input: the dataset's (whole sweeps moved by KISS-ICP's poses), or "
+                        "each sequence recorded again from its bag and fused as superlidar densify "
+                        "fuses a bag with an IMU (point by point with the gyro, KISS-ICP's positions "
+                        "refit, the height from the accelerometer; panoramas, about 6 s a sequence)")
 
 
 def run(args) -> int:
@@ -41,6 +48,8 @@ def run(args) -> int:
         for v in args.speeds:
             picked += [s for s in by_speed if speed_of(s) == v][: args.limit]
         by_speed = picked
+    if args.fusion == "imu":
+        by_speed = _refused(args, by_speed)
     notes: list[str] = []
     methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
                              args.int8)
@@ -49,10 +58,14 @@ def run(args) -> int:
     with recording(args.rrd, "superlidar-bench-motion") as rec:
         res, _ = R.run_methods(methods, by_speed, "fused_5", group=speed_of, desc="motion", rec=rec,
                                prefix="motion")
-    notes.append("input: the dataset's stored fused_5 (whole sweeps moved by their KISS-ICP poses); "
-                 "`superlidar densify` on a bag with an IMU fuses point by point with the gyro and "
-                 "the accelerometer: benchmarks/motion_cost.py --fusion imu scores that, against "
-                 "static twins")
+    if args.fusion == "imu":
+        notes.append("input: each sequence recorded again from its bag and fused point by point with "
+                     "the gyro, KISS-ICP's positions refit, the height from the accelerometer "
+                     "(--fusion imu, as superlidar densify fuses a bag with an IMU)")
+    else:
+        notes.append("input: the dataset's stored fused_5 (whole sweeps moved by their KISS-ICP "
+                     "poses); --fusion imu fuses as superlidar densify does a bag with an IMU; "
+                     "benchmarks/motion_cost.py scores either against static twins")
     rows = []
     for v in args.speeds:
         if v not in res:
@@ -65,6 +78,27 @@ def run(args) -> int:
     cols = ["speed"] + list(T.BASE_COLUMNS[:2]) + ["psnr", "ssim", "psnr_min", "psnr_max", "rmse", "mae",
                                                    "ms", "device"]
     head = T.header(T.command_line(NAME, args), data.manifest_path, samples=len(by_speed),
-                    mode=args.mode, split=args.split, input="odometry-fused 5 sweeps, moving")
+                    mode=args.mode, split=args.split,
+                    input="odometry-fused 5 sweeps, moving" + (", IMU fusion" if args.fusion == "imu" else ""))
     T.emit("In motion: fused input vs exact moving ground truth", head, rows, cols, args.md, args.json, notes)
     return 0
+
+
+def _refused(args, samples: list) -> list:
+    """The samples with their input fused again from their bags (``--fusion imu``)."""
+    import tempfile
+
+    from tqdm import tqdm
+
+    from evaluation.refuse import RefusedSample, moving_sequences
+    from superlidar.errors import InputError
+
+    if args.mode != "pano":
+        raise InputError("--fusion imu scores panoramas (--mode pano)")
+    cfg, pairs = moving_sequences(args.data, args.split)
+    task_of = {s.id: t for s, t in pairs}
+    out = []
+    with tempfile.TemporaryDirectory(prefix="bench_motion_") as tmp:
+        for i, s in enumerate(tqdm(samples, desc="fusing again", unit="seq", leave=False)):
+            out.append(RefusedSample(s, cfg, task_of[s.id], Path(tmp) / f"work{i}"))
+    return out

@@ -131,3 +131,30 @@ def test_window_error_measures_the_windows_translation_against_the_drive(moving)
     assert row[0].startswith("atrium_a-motion00") and len(row[2]) == 7
     assert all(0.0 <= e < 0.3 for e in row[2])
     assert WE.main(["--data", str(moving), "--history", "2"]) == 2
+
+
+def test_bench_motion_with_the_imu_fusion_scores_the_sequence_fused_again(moving, tmp_path):
+    """``superlidar bench motion --fusion imu`` scores the input that refused_input makes with
+    superlidar's defaults (checked through the sparse row: the input's own RMSE against the
+    stored ground truth, worked out here from that input); views are refused."""
+    import json
+
+    from evaluation.runner import Dataset
+    from superlidar.cli import main
+    from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
+
+    js = tmp_path / "m.json"
+    assert main(["bench", "motion", "--data", str(moving), "--split", "any", "--methods", "sparse",
+                 "--speeds", "0.7", "1.5", "--fusion", "imu", "--threads", "1", "--json", str(js)]) == 0
+    res = json.loads(js.read_text())
+    row = next(r for r in res["rows"] if r["protocol"] == "masked")
+    cfg, ((sample, task),) = MC.moving_sequences(moving, "any")
+    img, _ = MC.refused_input(cfg, task, "imu", None, tmp_path / "work", STEADY_HISTORY, VERTICAL_HISTORY)
+    arr = sample.load()
+    valid = arr["dense_depth"] > 0
+    rmse = float(np.sqrt(np.mean((np.clip(img["intensity"], 0, 1) - arr["dense_intensity"])[valid] ** 2)))
+    assert row["rmse"] == pytest.approx(rmse, rel=1e-6)
+    assert not np.array_equal(img["intensity"], arr["fused_5_intensity"])   # not the stored input
+    assert any("--fusion imu" in n for n in res["notes"])
+    assert main(["bench", "motion", "--data", str(moving), "--split", "any", "--mode", "views",
+                 "--methods", "sparse", "--fusion", "imu"]) == 2
