@@ -36,7 +36,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from superlidar.errors import InputError  # noqa: E402
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY  # noqa: E402
-from evaluation.refuse import FUSIONS, INPUT_SWEEPS, moving_sequences, refused_input  # noqa: E402,F401
+from evaluation.refuse import INPUT_SWEEPS, moving_sequences, refused_input  # noqa: E402,F401
+
+FUSIONS = ("stored", "sweeps", "imu")
 
 
 def static_twin(cfg, task) -> tuple[dict, dict]:

@@ -49,7 +49,7 @@ def run(args) -> int:
             picked += [s for s in by_speed if speed_of(s) == v][: args.limit]
         by_speed = picked
     if args.fusion == "imu":
-        by_speed = _refused(args, by_speed)
+        by_speed = _refused(args, data, by_speed)
     notes: list[str] = []
     methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
                              args.int8)
@@ -84,21 +84,18 @@ def run(args) -> int:
     return 0
 
 
-def _refused(args, samples: list) -> list:
+def _refused(args, data, samples: list) -> list:
     """The samples with their input fused again from their bags (``--fusion imu``)."""
     import tempfile
 
     from tqdm import tqdm
 
-    from evaluation.refuse import RefusedSample, moving_sequences
+    from evaluation.refuse import RefusedSample, build_config
     from superlidar.errors import InputError
 
     if args.mode != "pano":
         raise InputError("--fusion imu scores panoramas (--mode pano)")
-    cfg, pairs = moving_sequences(args.data, args.split)
-    task_of = {s.id: t for s, t in pairs}
-    out = []
+    cfg = build_config(data)
     with tempfile.TemporaryDirectory(prefix="bench_motion_") as tmp:
-        for i, s in enumerate(tqdm(samples, desc="fusing again", unit="seq", leave=False)):
-            out.append(RefusedSample(s, cfg, task_of[s.id], Path(tmp) / f"work{i}"))
-    return out
+        return [RefusedSample(s, cfg, Path(tmp) / f"work{i}")
+                for i, s in enumerate(tqdm(samples, desc="fusing again", unit="seq", leave=False))]

@@ -18,8 +18,6 @@ from superlidar.errors import InputError
 
 INPUT_SWEEPS = 5
 
-FUSIONS = ("stored", "sweeps", "imu")
-
 
 def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
                   steady: int = 0, vertical: int = 0) -> tuple[dict, tuple]:
@@ -52,33 +50,48 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
     return {"intensity": i, "depth": d}, window_error(poses, ms.drive, ms.t_gt + GT_TIME_OFFSET, k)
 
 
+def build_config(data):
+    """The :class:`~superlidar.sim.dataset.BuildConfig` an opened simulator dataset was built
+    with; InputError if ``data`` is not one."""
+    from superlidar.sim.dataset import BuildConfig
+
+    man = data.manifest
+    if man.get("source") != "simulator" or "build" not in man:
+        raise InputError(f"{data.root}: not a simulator dataset (its manifest has no build settings)")
+    return BuildConfig(**{**man["build"], "scenes": man.get("scenes", [])})
+
+
+def motion_task(sample):
+    """The builder's :class:`~superlidar.sim.dataset.Task` of a moving sample (from its id)."""
+    from superlidar.sim.dataset import Task
+
+    return Task(sample.scene, "motion", int(sample.id.rsplit("-motion", 1)[1].split("-")[0]))
+
+
 def moving_sequences(root: Path, split: str, limit: int | None = None):
     """``(cfg, [(sample, task), ...])``: a simulator dataset's build settings and its moving
     panoramas of ``split`` with the builder's task of each. InputError if ``root`` is not a
     simulator dataset."""
     from evaluation.runner import Dataset
-    from superlidar.sim.dataset import BuildConfig, Task
 
     if not Path(root, "manifest.json").is_file():
         raise InputError(f"{root}: no manifest.json (build one with superlidar dataset build)")
     data = Dataset(root)
-    man = data.manifest
-    if man.get("source") != "simulator" or "build" not in man:
-        raise InputError(f"{root}: not a simulator dataset (its manifest has no build settings)")
-    cfg = BuildConfig(**{**man["build"], "scenes": man.get("scenes", [])})
-    return cfg, [(s, Task(s.scene, "motion", int(s.id.rsplit("-motion", 1)[1].split("-")[0])))
-                 for s in data.select(split, "motion", "pano", limit)]
+    cfg = build_config(data)
+    return cfg, [(s, motion_task(s)) for s in data.select(split, "motion", "pano", limit)]
 
 
 class RefusedSample:
-    """A stored moving sample whose ``fused_5`` input is replaced by its sequence fused again
-    (:func:`refused_input`); everything else, the ground truth included, is the stored file's."""
+    """A stored moving sample whose ``fused_5`` input is replaced by its sequence fused again as
+    superlidar fuses a bag with an IMU (:func:`refused_input` with ``imu`` and the default
+    histories); everything else, the ground truth included, is the stored file's."""
 
-    def __init__(self, sample, cfg, task, work: Path, fusion: str = "imu"):
+    def __init__(self, sample, cfg, work: Path):
         from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
         self._sample = sample
-        img, _ = refused_input(cfg, task, fusion, None, work, STEADY_HISTORY, VERTICAL_HISTORY)
+        img, _ = refused_input(cfg, motion_task(sample), "imu", None, work, STEADY_HISTORY,
+                               VERTICAL_HISTORY)
         self._fused = {f"fused_{INPUT_SWEEPS}_intensity": img["intensity"].astype(np.float32),
                        f"fused_{INPUT_SWEEPS}_depth": img["depth"].astype(np.float32)}
 

@@ -188,7 +188,7 @@ def steady_positions(world_T_sensor, t_pose: np.ndarray, gyro, history: int = ST
     x, *_ = np.linalg.lstsq(A, poses[-n:, :3, 3].reshape(-1), rcond=None)
     poses[-n:, :3, 3] = (A @ x).reshape(n, 3)
     m = min(int(vertical_history), len(poses))
-    if getattr(gyro, "f", None) is not None and m >= 3:
+    if gyro.f is not None and m >= 3:
         t = t_pose[-m:]
         ends = (world_R * gyro.at(t[[0, -1]])).apply(x[3:])      # the fit's velocity at both ends
         up, z = _accelerometer_vertical(kiss[-m:, :3, 3], t, world_R, gyro,

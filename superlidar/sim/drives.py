@@ -36,7 +36,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from superlidar.errors import InputError
-from superlidar.odometry import GRAVITY  # noqa: F401  (re-exported: the IMU's unit)
+from superlidar.odometry import GRAVITY
 
 _DS = 0.05  # metres between grid points of the path and the velocity profile
 
