@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     import cv2
     import torch
 
-    from apps.loop_closure.bench import simulate
+    from superlidar.sim.loop_drive import simulate_loop_drive as simulate
     from apps.loop_closure.check import check_candidate
     from apps.loop_closure.database import BowDatabase
     from apps.loop_closure.detect import DetectConfig, _allowed, _lengths, detect_ours

@@ -151,7 +151,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         from evaluation import runner as R
-        from superlidar.project_cmd import check_steady
+        from superlidar.fusion import check_steady
 
         cpu = R.set_threads(args.threads)
         if not Path(args.data, "manifest.json").is_file():

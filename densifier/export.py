@@ -9,22 +9,10 @@ the file is for one image size (the panorama 240 x 1380 or a 240 x 480 view by d
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", default=None, help="checkpoint (default: weights/densifier_<mode>.pt)")
-    p.add_argument("--mode", choices=("pano", "views"), default="pano")
-    p.add_argument("--out", required=True, help="output .onnx file")
-    p.add_argument("--height", type=int, default=240)
-    p.add_argument("--width", type=int, default=None, help="default 1380 (pano) or 480 (views)")
-    p.add_argument("--batch", type=int, default=None, help="default 1 (pano) or 4 (views)")
-    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
 
 
 def _wrapper(model, height: int, width: int):
@@ -81,22 +69,3 @@ def export_onnx(model, out: str | Path, height: int, width: int, batch: int = 1,
             result["max_abs_diff"] = {n: float(np.abs(a - b).max()) for n, a, b in
                                       zip(("compensated", "raw_intensity", "depth"), got, ref)}
     return result
-
-
-def run(args) -> int:
-    from densifier.infer import SHIPPED, build_from_checkpoint, load_checkpoint
-
-    path = args.weights or SHIPPED[args.mode]
-    if args.weights is None and not Path(path).is_file():
-        raise InputError(f"no shipped weights at {path}; pass --weights")
-    ckpt = load_checkpoint(path)
-    mode = ckpt.get("mode", args.mode)
-    width = args.width or (1380 if mode == "pano" else 480)
-    batch = args.batch or (1 if mode == "pano" else 4)
-    model = build_from_checkpoint(ckpt, path)
-    res = export_onnx(model, args.out, args.height, width, batch, check=not args.no_check)
-    msg = f"wrote {args.out} ({ckpt['arch']}, {batch}x1x{args.height}x{width})"
-    if "max_abs_diff" in res:
-        msg += "; onnxruntime vs torch max |diff| " + ", ".join(f"{k} {v:.2e}" for k, v in res["max_abs_diff"].items())
-    print(msg)
-    return 0

@@ -16,7 +16,6 @@ normals and Eq. 9-10 stay fp32.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import functools
 import hashlib
@@ -287,60 +286,3 @@ def train_views(root: str | Path, n: int, seed: int, mode: str = "views") -> tup
         except (OSError, KeyError, ValueError) as exc:
             raise InputError(f"{train[i]['path']}: {exc}") from None
     return views, [train[i]["id"] for i in pick]
-
-
-# ------------------------------------------------------------------------------------------ #
-# `superlidar quantize densifier`
-
-
-def add_calibration_arguments(p: argparse.ArgumentParser, data_help: str, weights_help: str,
-                              views: int) -> None:
-    """The options of ``superlidar quantize lanes|densifier`` (``views``: the default count)."""
-    p.add_argument("--data", required=True, help=data_help)
-    p.add_argument("--weights", default=None, help=weights_help)
-    p.add_argument("--out", default=None,
-                   help="calibration file (default: <weights stem>.int8.pt beside the weights, "
-                        "where --precision int8 and auto look for it)")
-    p.add_argument("--views", type=int, default=views, help="train views the observers see")
-    p.add_argument("--seed", type=int, default=0, help="which train views (a seeded sample)")
-    p.add_argument("--threads", type=int, default=2)
-
-
-def calibration_setup(args, default_weights: Path) -> Path:
-    """Check the calibration options, set the threads; the weights' path."""
-    import torch
-
-    if args.views < 1:
-        raise InputError(f"--views must be at least 1, got {args.views}")
-    weights = Path(args.weights) if args.weights else default_weights
-    if not weights.is_file():
-        raise InputError(f"no weights at {weights}")
-    torch.set_num_threads(max(1, args.threads))
-    return weights
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_calibration_arguments(p, "a dataset with sparse 5-sweep images in its train split "
-                                 "(superlidar dataset lanes or dataset build for views, "
-                                 "dataset build for the panorama)",
-                              "densifier weights (default: the shipped one of --mode)", views=32)
-    p.add_argument("--mode", choices=("views", "pano"), default="views",
-                   help="which shipped densifier (and which train images) when --weights is not given")
-    p.add_argument("--blocks", nargs="+", default=None, metavar="BLOCK",
-                   help=f"blocks in int8 (default: {' '.join(INT8_BLOCKS)}, the U-Net levels below "
-                        f"full resolution; any of {' '.join(ALL_BLOCKS)}, where dcm is the DCM's CNN)")
-
-
-def run(args) -> int:
-    from densifier.infer import SHIPPED, Densifier
-
-    weights = calibration_setup(args, SHIPPED[args.mode])
-    densifier = Densifier.load(weights, precision="fp32")
-    blocks = tuple(args.blocks or INT8_BLOCKS)
-    views, ids = train_views(args.data, args.views, args.seed, densifier.mode)
-    observers = calibrate_densifier(densifier.model, views, blocks)
-    out = save_calibration(weights, observers, args.out, views=ids, seed=args.seed,
-                           blocks=list(blocks))
-    kind = "panoramas" if densifier.mode == "pano" else "views"
-    print(f"int8 calibration of {weights.name} ({' '.join(blocks)}) on {len(views)} train {kind} -> {out}")
-    return 0

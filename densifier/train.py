@@ -6,13 +6,12 @@ reflectance (where it is known). Inputs are motion-augmented sweeps (paper Eq. 5
 fly, unless --no-augment. Seeded: every step draws its samples and augmentation from (seed, step,
 rank), so --resume continues exactly (same weights as an uninterrupted run) when the run is
 step-limited; with --minutes the learning-rate schedule follows the wall-clock budget.
-Runs as one process or under `torchrun --nproc_per_node N` (DistributedDataParallel; gloo on CPU,
+Runs as one process or under `torchrun --nproc_per_node N -m superlidar.cli train densifier ...` (DistributedDataParallel; gloo on CPU,
 nccl on GPU). Writes RUN/last.pt, RUN/best.pt (lowest validation loss), RUN/curve.png, RUN/log.json.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import platform
@@ -22,66 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import add_precision_argument, bf16_supported, use_bf16
+from superlidar.precision import bf16_supported, use_bf16
 
 CKPT_FORMAT = "superlidar-densifier/1"
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset folder (manifest.json)")
-    p.add_argument("--out", required=True, help="run folder (checkpoints, curve)")
-    p.add_argument("--arch", default="ours", help="ours | s2d | pncnn | lidarnet | released")
-    p.add_argument("--mode", default="pano", choices=("pano", "views"))
-    p.add_argument("--width", type=int, default=None, help="channels of the first block (ours: 16)")
-    p.add_argument("--no-afm", action="store_true", help="ablation: no Adaptive Fusion Module")
-    p.add_argument("--no-dcm", action="store_true", help="ablation: no Dynamic Compensation Module")
-    p.add_argument("--passthrough", action="store_true",
-                   help="ours: gate the measured returns through to L2/D2 (keeps thin lane paint)")
-    p.add_argument("--prefill", type=int, nargs="*", default=[], metavar="K",
-                   help="ours: also feed a fixed normalized convolution of the input at these box "
-                        "sizes (e.g. 5 11 23)")
-    p.add_argument("--no-augment", action="store_true",
-                   help="train on the stored sparse_N images (no motion augmentation)")
-    p.add_argument("--augment-off", default="",
-                   help="comma list of augmentation parts to switch off: "
-                        "sample,motion,nonlinear,noise,flip_roll")
-    p.add_argument("--augment-scale", type=float, default=1.0,
-                   help="multiply the augmentation's pose errors (odometry velocity and yaw-rate "
-                        "errors, bumps, jitter, jumps, sharp turns) by this; 1 = the shipped weights")
-    p.add_argument("--sweeps", type=int, default=5, help="N sweeps fused into one input")
-    p.add_argument("--steps", type=int, default=None,
-                   help="optimizer steps (default 3000, or unlimited with --minutes)")
-    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget; stops cleanly")
-    p.add_argument("--stop-at", type=int, default=None,
-                   help="stop after this step (with a checkpoint), keeping the --steps learning-rate "
-                        "schedule: equal-training comparisons, or a run split over sessions (--resume)")
-    p.add_argument("--batch", type=int, default=2, help="samples per step and process")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
-    p.add_argument("--w-comp", type=float, default=1.0, help="weight of the L3 loss")
-    p.add_argument("--intensity-loss", default="l1", choices=("l1", "rmse"),
-                   help="loss of L2 against the dense ground truth: l1 (masked L1, the shipped "
-                        "weights) or rmse (masked root mean square, the error PSNR scores)")
-    p.add_argument("--w-empty", type=float, default=0.0,
-                   help="weight of an L2 -> 0 loss where the ground truth has no return (sky, beyond "
-                        "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true",
-                   help="continue from RUN/last.pt with that run's seed, batch, learning rate, "
-                        "augmentation and losses (--steps may change the schedule's length)")
-    p.add_argument("--init", default=None, metavar="WEIGHTS",
-                   help="start from these densifier weights (same arch and width; a fresh optimiser "
-                        "and schedule). Tensors that --prefill or --passthrough widen keep the old "
-                        "values in their leading slice: the new input channels start at zero")
-    add_precision_argument(p)
-    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per process")
-    p.add_argument("--ckpt-every", type=int, default=100, help="steps between checkpoints")
-    p.add_argument("--val-samples", type=int, default=12, help="validation samples per check")
-    p.add_argument("--no-progress", action="store_true")
-
-
-# ------------------------------------------------------------------------------------------ #
 
 
 def masked_l1(pred, target, mask):
@@ -268,7 +210,8 @@ def validate(model, data, n: int, device, precision_ctx, args) -> dict:
             "val_psnr_l2": float(np.mean(psnr))}
 
 
-def run(args) -> int:
+def train(args) -> int:
+    """Train from the options of ``superlidar train densifier`` (``superlidar/cli/train.py``)."""
     import contextlib
 
     import torch
@@ -485,23 +428,3 @@ def run(args) -> int:
         dist.barrier()
         dist.destroy_process_group()
     return 0
-
-
-def main() -> int:  # `python -m densifier.train` (what torchrun launches)
-    import sys
-
-    from superlidar.cli import HelpFormatter
-    from superlidar.errors import InputError as _IE
-
-    p = argparse.ArgumentParser(prog="python -m densifier.train", description=__doc__.split("\n\n")[0],
-                                formatter_class=HelpFormatter)
-    add_arguments(p)
-    try:
-        return run(p.parse_args())
-    except _IE as exc:
-        print(f"superlidar: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

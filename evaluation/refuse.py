@@ -26,7 +26,7 @@ def refused_input(cfg, task, fusion: str, voxel: float | None, work: Path,
     :func:`~superlidar.accumulate.fuse_deskewed`, with KISS-ICP's positions over the last
     ``steady`` sweeps refit by :func:`~superlidar.odometry.steady_positions` where ``steady`` >= 3,
     the height from the accelerometer over the last ``vertical`` (0: off), as
-    :func:`superlidar.project_cmd.fused_frames` fuses), KISS-ICP at ``voxel`` m (None: its
+    :func:`superlidar.fusion.fused_frames` fuses), KISS-ICP at ``voxel`` m (None: its
     default): ``({"intensity", "depth"}, (odometry error m, deg))``, the error of the poses fused."""
     from superlidar.accumulate import fuse_deskewed, fuse_with_poses
     from superlidar.odometry import GyroAttitude, pose_stamps, run_odometry, steady_positions

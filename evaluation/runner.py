@@ -46,39 +46,6 @@ TABLE1 = ("sparse", "ip_fast", "ip_multi", "pncnn", "s2d", "lidarnet", "released
           "ours_nodcm", "ours")
 
 
-# --------------------------------------------------------------------------- common options
-
-def add_common(p, methods_default: str, data_required: bool = True) -> None:
-    """Options every bench command shares."""
-    if data_required:
-        p.add_argument("--data", type=Path, default=None, help="dataset folder (with manifest.json)")
-        p.add_argument("--seed", type=int, default=None,
-                       help="build fresh test data from this seed instead of --data")
-        p.add_argument("--cache", type=Path, default=None,
-                       help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
-        p.add_argument("--seed-scenes", nargs="+", default=None,
-                       help="--seed: scenes to build (default: the builder's test-split scenes)")
-        p.add_argument("--seed-sweeps-gt", type=int, default=500,
-                       help="--seed: sweeps accumulated for the dense ground truth")
-        p.add_argument("--split", default="test", help="which split to score ('any': all)")
-    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="folder of checkpoints")
-    p.add_argument("--mode", choices=("pano", "views"), default="pano", help="panoramas or virtual views")
-    p.add_argument("--limit", type=int, default=None, help="score at most N samples")
-    p.add_argument("--methods", default=methods_default,
-                   help=f"comma list of: {', '.join(METHODS)}")
-    p.add_argument("--device", default="cpu", help="torch device for learned methods (cpu, cuda)")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
-    p.add_argument("--bf16", action="store_true",
-                   help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
-    p.add_argument("--int8", action="store_true",
-                   help="run our rows' calibrated blocks in int8 (CPU), from the calibration beside "
-                        "their weights (superlidar quantize densifier)")
-    p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
-    p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
-    p.add_argument("--rrd", type=Path, default=None,
-                   help="Rerun recording of every scored image: input, each method, ground truth")
-
-
 def parse_methods(text: str, allowed=None) -> list[str]:
     keys = [k.strip() for k in text.split(",") if k.strip()]
     bad = [k for k in keys if k not in METHODS or (allowed is not None and k not in allowed)]

@@ -1,5 +1,5 @@
-"""Fit the LiDAR intensity model (paper Eq. 6-8) from a bag of one material seen at known distances
-and incidence angles, and write its constants as json plus a plot of raw vs compensated intensity.
+"""The LiDAR intensity model (paper Eq. 6-8), and its fit from returns of one material seen at known
+distances and incidence angles (``superlidar calibrate``).
 
 The physics (paper Sec. III-C, after Fang et al. 2014):
 
@@ -17,7 +17,6 @@ full scale. Only ``r_d / (D S_d)`` is identifiable from intensities, so the fit 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -245,69 +244,6 @@ def incidence_cos(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return np.abs(np.einsum("...c,...c->...", d, np.asarray(normals, np.float64))).astype(np.float32)
 
 
-# --------------------------------------------------------------------------------------------------
-# calibration sessions: a wall of one material at controlled distances and angles
-
-@dataclass
-class WallStation:
-    """One station of a calibration session: the wall at ``distance`` (m, along the sensor's x
-    axis, to the wall's centre) and rotated by ``angle_deg`` about the vertical axis."""
-    distance: float
-    angle_deg: float
-
-
-def calibration_stations(distances=(1, 1.5, 2, 3, 4, 5, 6, 8, 10, 13, 16, 20, 25, 30, 35, 40),
-                         angles_deg=(0, 15, 30, 45, 60, 75)) -> list[WallStation]:
-    """The default session: a wall at 1..40 m and 0..75 deg."""
-    return [WallStation(float(r), float(a)) for r in distances for a in angles_deg]
-
-
-def wall_pose(station: WallStation, t: float = 0.0) -> np.ndarray:
-    """world_T_sensor for a station: the sensor at the origin facing +x... expressed by moving the
-    sensor instead of the wall (the wall is fixed at x = 0 facing -x in :func:`wall_scene`)."""
-    a = np.deg2rad(station.angle_deg)
-    # the sensor looks at the wall centre (0, 0, 1.5) from `distance`, along a direction at angle a
-    # to the wall normal (-x); it keeps its own x axis pointing at the wall centre.
-    pos = np.array([-station.distance * np.cos(a), station.distance * np.sin(a), 1.5])
-    fwd = -pos.copy()
-    fwd[2] = 0.0
-    fwd /= np.linalg.norm(fwd)
-    left = np.array([-fwd[1], fwd[0], 0.0])
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = fwd, left, (0, 0, 1), pos
-    return T
-
-
-def simulate_calibration_session(rho: float = 0.2, stations: list[WallStation] | None = None,
-                                 sweeps_per_station: int = 3, seed: int = 0,
-                                 condition: str = "night", params: IntensityModel | None = None,
-                                 dt_station: float = 1.0):
-    """Scans of the simulator looking at a planar wall of reflectance ``rho`` at each station.
-
-    Returns ``(scans, stations_per_scan)``: every scan is a normal sensor-frame :class:`Scan` whose
-    ``extra`` also holds ``station_distance`` and ``station_angle_deg`` (for the record; the fit
-    does not need them because it measures range and incidence from the points).
-    """
-    from superlidar.sim.lidar import LidarSimulator
-    from superlidar.sim.scenes import wall_scene
-
-    stations = stations or calibration_stations()
-    scene = wall_scene(rho=rho)
-    sim = LidarSimulator(scene, condition=condition, seed=seed, intensity_model=params)
-    scans = []
-    t = 0.0
-    for st in stations:
-        T = wall_pose(st)
-        for _ in range(sweeps_per_station):
-            s = sim.sweep(T, t)
-            s.extra["station_distance"] = st.distance
-            s.extra["station_angle_deg"] = st.angle_deg
-            scans.append(s)
-            t += 0.1
-        t += dt_station
-    return scans
-
-
 def wall_samples(scans, plane_tol: float = 0.05, min_points: int = 30):
     """(R, cos_alpha, raw) of the returns on the dominant plane of each scan (the wall).
 
@@ -380,58 +316,3 @@ def plot_calibration(path, R, cos_alpha, raw, model: IntensityModel, rho: float)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-
-
-# --------------------------------------------------------------------------------------------------
-# `superlidar calibrate BAG --out PARAMS`
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", help="bag of a calibration session (one planar material at several "
-                        "distances and angles); 'sim' makes one with the simulator")
-    parser.add_argument("--out", required=True, help="output parameters (json)")
-    parser.add_argument("--rho", type=float, default=0.2,
-                        help="reflectance of the calibration material")
-    parser.add_argument("--topic", default=None, help="point cloud topic (default: the only one)")
-    parser.add_argument("--plot", default=None,
-                        help="plot path (default: PARAMS with .png)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated session ('sim')")
-    parser.add_argument("--sweeps-per-station", type=int, default=2,
-                        help="sweeps per wall station of the simulated session ('sim')")
-    parser.add_argument("--rrd", default=None, help="write a Rerun recording of the wall points")
-
-
-def run(args) -> int:
-    from tqdm import tqdm
-    from superlidar.io.atomic import write_json
-
-    if not (0.0 < args.rho <= 1.0):
-        raise InputError(f"--rho must be in (0, 1], got {args.rho}")
-    if args.bag == "sim":
-        scans = simulate_calibration_session(rho=args.rho, seed=args.seed,
-                                             sweeps_per_station=args.sweeps_per_station)
-    else:
-        from superlidar.io import read_scans
-        if not Path(args.bag).exists():
-            raise InputError(f"bag not found: {args.bag}")
-        scans = [s.cleaned() for s in tqdm(read_scans(args.bag, args.topic), desc="reading", unit="sweep")]
-    if not scans:
-        raise InputError(f"no scans in {args.bag}")
-    R, ca, raw = wall_samples(scans)
-    fit = fit_intensity_model(R, ca, raw, rho=args.rho)
-    out = Path(args.out)
-    plot = Path(args.plot) if args.plot else out.with_suffix(".png")
-    plot_calibration(plot, R, ca, raw, fit.model, args.rho)
-    write_json(out, {"format": "superlidar-intensity/1", "model": fit.model.to_dict(),
-                     "k_per_m2": fit.model.k, "rho": args.rho, "rms_counts": fit.rms,
-                     "n_used": fit.n_used, "n_total": fit.n_total, "source": str(args.bag)})
-    if args.rrd:
-        from superlidar import viz
-        with viz.recording(args.rrd, "superlidar_calibrate") as rec:
-            for i, s in enumerate(scans[:200]):
-                viz.set_frame(rec, i, s.stamp)
-                viz.log_points(rec, "wall/points", s.xyz, s.intensity)
-    m = fit.model
-    print(f"fit: C={m.C:.1f} r_d={m.r_d * 1e3:.4f} mm d={m.d:.4f} m (k={m.k:.4f}/m^2), "
-          f"rms {fit.rms:.2f} counts on {fit.n_used}/{fit.n_total} returns")
-    print(f"wrote {out} and {plot}")
-    return 0

@@ -7,7 +7,7 @@ emulates it and it is several times *slower*: the ResNet-34 lane model, 2 thread
 AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python benchmarks/bench_lanes.py
 --threads 2 --iters 10``).
 ``superlidar densify``, ``lanes``, ``bench lanes`` and ``train densifier|lanes`` take
-``--precision auto|bf16|fp32`` (:func:`add_precision_argument`); everything else runs ``auto``.
+``--precision auto|bf16|fp32`` (``superlidar.cli.options.add_precision_argument``); everything else runs ``auto``.
 The lane commands also take ``int8``: the lane model's backbone quantized with a calibration
 shipped beside its weights (``apps/lanes/quantize.py``), and the views densifier's inner blocks
 where they have one (``densifier/int8.py``), which their ``auto`` picks on a CPU without native
@@ -20,18 +20,6 @@ from superlidar.errors import InputError
 
 PRECISIONS = ("auto", "bf16", "fp32")
 PRECISIONS_INT8 = PRECISIONS + ("int8",)
-
-
-def add_precision_argument(parser, int8_help: str | None = None) -> None:
-    """The ``--precision`` option of a command that runs a network; ``int8_help``: the command
-    also offers int8 (:data:`PRECISIONS_INT8`), described by this help."""
-    if int8_help:
-        parser.add_argument("--precision", choices=PRECISIONS_INT8, default="auto", help=int8_help)
-        return
-    parser.add_argument("--precision", choices=PRECISIONS, default="auto",
-                        help="auto: bf16 autocast where the device multiplies bf16 natively (AMX, "
-                             "AVX512-BF16, a recent GPU), else fp32 (emulated bf16 is several times "
-                             "slower)")
 
 
 def bf16_supported(device: str = "cpu") -> bool:

@@ -41,7 +41,7 @@ def test_prefetched_keeps_order_passes_errors_and_stops_early():
     the iterable reaches the consumer; breaking off stops the thread."""
     import threading
 
-    from superlidar.project_cmd import prefetched
+    from superlidar.fusion import prefetched
 
     assert list(prefetched(iter(range(50)), depth=3)) == list(range(50))
 

@@ -114,7 +114,7 @@ def test_imu_fusion_holds_a_rocking_sensors_walls_where_whole_sweeps_blur_them(t
     from superlidar.accumulate import fused_stamp
     from superlidar.io import read_imu, read_scans
     from superlidar.odometry import GyroAttitude
-    from superlidar.project_cmd import fused_frames
+    from superlidar.fusion import fused_frames
 
     scans, imu, pitch = rocking_room()
     path = write_scans(tmp_path / "rocking", scans, imu=imu)

@@ -123,7 +123,7 @@ def test_stationary_spans():
 def test_simulated_bag_reads_back_the_simulated_points(tmp_path):
     from superlidar.io import read_imu, read_scans
     from superlidar.odometry import read_tum
-    from superlidar.sim.cli import simulate_bag
+    from superlidar.sim.simulate import simulate_bag
 
     for ros, name in ((2, "drive"), (1, "drive.bag")):
         res = simulate_bag("atrium_a", seed=2, duration=0.5, out=tmp_path / name, ros=ros,
@@ -283,7 +283,7 @@ def test_street_stop_lanes_land_on_paint(tmp_path):
 
 
 def test_from_bags_finds_the_stationary_span(tmp_path):
-    from superlidar.sim.cli import resolve_scene, simulate_bag
+    from superlidar.sim.simulate import resolve_scene, simulate_bag
     from superlidar.sim.dataset import BuildConfig, build_from_bags
     from superlidar.sim.drives import make_drive
 

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from superlidar.intensity import (IntensityModel, WallStation, calibration_stations, compensate, eta,
-                                  estimate_normals, fit_intensity_model, incidence_cos, raw_intensity,
-                                  simulate_calibration_session, wall_samples)
+from superlidar.intensity import (IntensityModel, compensate, eta, estimate_normals, fit_intensity_model,
+                                  incidence_cos, raw_intensity, wall_samples)
+from superlidar.sim.calibration import calibration_stations, simulate_calibration_session
 
 
 def test_eta_by_hand():

@@ -39,7 +39,7 @@ def test_tiny_build_layout_and_labels(tiny):
     # the labels are those the replay scores with: the lanes at the stored true pose, visibility
     # on the stored densified depth
     from superlidar.sim import scenes
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     sc = scenes.make_scene("street", seed=100)
     world = merge_double_lines(scene_lanes(sc), sc.lane_styles)
@@ -195,7 +195,7 @@ def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_pat
     assert stored_densified_ok(read_manifest(out))
     dn = Densifier.load(new)
     from superlidar.sim import scenes
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     sc = scenes.make_scene("street", seed=100)
     world = merge_double_lines(scene_lanes(sc), sc.lane_styles)

@@ -155,7 +155,7 @@ def test_replay_a_simulated_street_bag(tmp_path):
     import torch
 
     from apps.lanes.model import LaneATT, LaneATTConfig, save_checkpoint
-    from superlidar.sim.cli import simulate_bag
+    from superlidar.sim.simulate import simulate_bag
 
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "lanes.pt", LaneATT(LaneATTConfig(backbone="resnet18", topk_anchors=200)))

@@ -16,14 +16,10 @@ of a lane dataset instead (``--split test``), with rows per condition, road shap
 
 from __future__ import annotations
 
-import argparse
-import tempfile
 from pathlib import Path
 
-from apps.lanes.replay import LANE_PRECISION_HELP, add_decoding_arguments
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
-from superlidar.precision import add_precision_argument
 
 SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, curved if (seed // 4) % 2
     "day": (1, "day"),
@@ -31,50 +27,6 @@ SCENARIOS = {  # name -> (seed offset, condition); street lanes = 1 + seed % 4, 
     "curved": (5, "night"),
     "multi-lane": (3, "night"),
 }
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=0, help="builds fresh drives from this seed")
-    p.add_argument("--json", default=None, help="write the results here")
-    p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
-    p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
-    p.add_argument("--fuse", choices=("imu", "odometry"), default=None,
-                   help="fresh drives' fusion: point by point with the IMU's gyro (the default, as "
-                        "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
-    p.add_argument("--steady", type=int, default=None, metavar="N",
-                   help="fresh drives, imu fusion: KISS-ICP's positions over the last N sweeps refit "
-                        "to one velocity, the height from the accelerometer (default: 12, as superlidar "
-                        "lanes; 0: KISS-ICP's own)")
-    p.add_argument("--vertical", type=int, default=None, metavar="N",
-                   help="fresh drives, imu fusion: the height from the accelerometer over the last N "
-                        "sweeps (default: 15, as superlidar lanes; 0: the steady refit's)")
-    p.add_argument("--speed", type=float, default=1.5, help="m/s")
-    p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
-    p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
-    p.add_argument("--weights", default=None, help="lane model (default: shipped)")
-    p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
-    p.add_argument("--conf", type=float, default=None,
-                   help="the lane model's confidence threshold (default: the one stored with its weights)")
-    add_decoding_arguments(p)
-    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
-                   help="the lane model's input (default: what it was fine-tuned on)")
-    p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
-    p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
-    p.add_argument("--figures", default=None,
-                   help="write every 10th frame of each scenario (labels white, detections in colour) "
-                        "here; with --data, a day and a night grid of the split")
-    add_precision_argument(p, LANE_PRECISION_HELP)
-    p.add_argument("--no-refine", action="store_true",
-                   help="score the lanes as the model drew them, without apps/lanes/refine.py")
-    p.add_argument("--no-visibility", action="store_true",
-                   help="score every detected point, without apps/lanes/visible.py (default: points "
-                        "hidden from the sensor left out, as the labels leave them)")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--data", default=None,
-                   help="score a split of a lane dataset (superlidar dataset lanes) instead of "
-                        "simulating drives: rows per condition, road and lane count")
-    p.add_argument("--split", default="test", choices=("train", "val", "test"),
-                   help="the split scored with --data")
 
 
 def scenario_seed(seed: int, name: str) -> int:
@@ -86,7 +38,7 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
                  fuse: str = "odometry", steady: int = STEADY_HISTORY,
                  vertical: int = VERTICAL_HISTORY) -> dict:
     from apps.lanes.replay import replay_bag
-    from superlidar.sim.cli import simulate_bag
+    from superlidar.sim.simulate import simulate_bag
 
     s = scenario_seed(seed, name)
     bag = work / f"{name}_{s}"
@@ -171,89 +123,3 @@ def split_views(pipe, root, split: str) -> tuple[list, list, list]:
     else:
         paints = [None] * len(inputs)
     return inputs, recs, paints
-
-
-def run_split(args) -> int:
-    """TuSimple scores of the lane model on a dataset split, per condition / road / lane count;
-    ``fps`` is the lane model's at batch 1 on these views."""
-    import numpy as np
-    import torch
-
-    from apps.lanes import data as D
-    from apps.lanes.replay import LanePipeline
-    from apps.lanes.train import score_lanes
-    from superlidar.io.atomic import write_json
-
-    torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms, far_end=args.far_end)
-    model, source, path = pipe.model, pipe.source, pipe.path
-    man = D.read_manifest(args.data)
-    inputs, recs, paints = split_views(pipe, args.data, args.split)
-    by_id = {s["id"]: s for s in man["samples"]}
-    samples = [by_id[r["raw_file"]] for r in recs]
-    dets, times = [], []
-    for x, paint in zip(inputs, paints):
-        lanes, ms = pipe.detect_encoded(x, paint)
-        dets.append(lanes)
-        times.append(ms / 1000.0)
-    fps = 1.0 / float(np.mean(times))
-    runs = []
-    for name, idx in split_groups(samples).items():
-        sc = score_lanes([dets[i] for i in idx], [recs[i] for i in idx], model.cfg.img_w)
-        runs.append({"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
-                     "f1": sc.f1, "fps": fps, "frames": len(idx)})
-    if args.figures:
-        write_split_figures(Path(args.figures), args.split, inputs, dets, recs, samples)
-    print(f"{args.split} split of {args.data} ({source}, {path.name})")
-    print(f"{'rows':<13} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} frames")
-    for r in runs:
-        print(f"{r['scenario']:<13} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
-              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['frames']:>6}")
-    if args.json:
-        write_json(args.json, {"data": str(args.data), "split": args.split, "source": source,
-                               "weights": str(path), "runs": runs})
-    return 0
-
-
-def run(args) -> int:
-    import torch
-
-    if args.data is not None and (args.fuse is not None or args.steady is not None
-                                  or args.vertical is not None):
-        raise InputError("--fuse, --steady and --vertical apply to the fresh drives: the --data "
-                         "split's views are fused already")
-    if args.data is not None:
-        return run_split(args)
-
-    from apps.lanes.replay import LanePipeline
-    from superlidar import viz
-    from superlidar.io.atomic import write_json
-
-    torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms, far_end=args.far_end)
-    runs = []
-    with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
-            viz.recording(args.rrd, "superlidar-bench-lanes") as rec:
-        work = Path(args.work) if args.work else Path(tmpdir)
-        work.mkdir(parents=True, exist_ok=True)
-        from tqdm import tqdm
-
-        for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
-            runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
-                                     args.mount_height, args.mount_pitch, rec, args.figures,
-                                     args.fuse or "imu",
-                                     STEADY_HISTORY if args.steady is None else args.steady,
-                                     VERTICAL_HISTORY if args.vertical is None else args.vertical))
-    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
-          f"{'after 1st':>9} frames")
-    for r in runs:
-        print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
-              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
-              f"{r['frames']:>6}")
-    if args.json:
-        write_json(args.json, {"seed": args.seed, "runs": runs})
-    return 0

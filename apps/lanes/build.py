@@ -9,7 +9,7 @@ its drives and replayed the way ``superlidar lanes`` replays a bag:
    (s // 4) % 2) is driven by a car (sensor 1.7 m up, pitched 15 deg forward, 1-3.5 m/s) into a
    real ROS2 bag (``simulate_bag``), day or night;
 2. the bag is read back, every sweep registered with KISS-ICP and the newest 5 sweeps fused
-   (``superlidar.project_cmd.fused_frames``, paper Eq. 4, point by point with the bag's gyro:
+   (``superlidar.fusion.fused_frames``, paper Eq. 4, point by point with the bag's gyro:
    ``--fuse imu``, the default since 2026-12-24); every ``--stride``-th fused frame is
    kept (consecutive fused frames share 4 of their 5 sweeps; the default stride 3 keeps frames
    0.3 s apart, 0.3-1 m at the drive speeds);
@@ -46,7 +46,6 @@ are dropped, and streets are added if a split falls short (:func:`redensify_lane
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -97,7 +96,7 @@ class LaneBuildConfig:
             raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
         if self.fuse not in ("odometry", "imu"):
             raise InputError(f"--fuse {self.fuse!r}: choose odometry or imu")
-        from superlidar.project_cmd import check_steady
+        from superlidar.fusion import check_steady
 
         check_steady(self.steady)
         check_steady(self.vertical, "--vertical")
@@ -180,10 +179,10 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     from apps.lanes.data import load_densifier
     from superlidar.io import read_scans
     from superlidar.odometry import interpolate_poses, read_tum
-    from superlidar.project_cmd import fused_frames, resolve_fusion
+    from superlidar.fusion import fused_frames, resolve_fusion
     from superlidar.projection import VirtualCameraRig
     from superlidar.sim import scenes
-    from superlidar.sim.cli import EPOCH, drive_for, simulate_bag
+    from superlidar.sim.simulate import EPOCH, drive_for, simulate_bag
     from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP, lane_labels
     from superlidar.sim.lidar import LidarSimulator
 
@@ -253,7 +252,7 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
 def label_lanes(scene) -> list:
     """The 3D lanes of a street scene as the labels use them (double centre lines merged)."""
     from apps.lanes.replay import merge_double_lines
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     return merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
 
@@ -530,54 +529,3 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
         bar.close()
     write_json(conf_path, {**conf, "densifier": dens})
     return build_lane_dataset(out, cfg, workers=workers, progress=progress)
-
-
-# --------------------------------------------------------------------------- command line
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = LaneBuildConfig()
-    p.add_argument("--out", required=True, help="dataset folder (resumes a build there)")
-    p.add_argument("--train", type=int, default=d.train, help="train views")
-    p.add_argument("--val", type=int, default=d.val, help="val views")
-    p.add_argument("--test", type=int, default=d.test, help="test views")
-    p.add_argument("--seed", type=int, default=d.seed, help="seeds the drives (not the streets)")
-    p.add_argument("--frames-per-street", type=int, default=d.frames_per_street,
-                   help="fused frames kept per street drive")
-    p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
-    p.add_argument("--speed", type=float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
-                   help="drive speed range (m/s)")
-    p.add_argument("--fuse", choices=("imu", "odometry"), default=d.fuse,
-                   help="the 5-sweep views' fusion: point by point with the IMU's gyro, as "
-                        "superlidar lanes fuses a bag with an IMU, or whole sweeps by KISS-ICP poses "
-                        "(the sets built before 2026-12-24)")
-    p.add_argument("--steady", type=int, default=d.steady, metavar="N",
-                   help="--fuse imu: KISS-ICP's positions over the last N sweeps refit to one velocity "
-                        "in the sensor's frame, as superlidar lanes fuses (0: KISS-ICP's own "
-                        "positions, as the sets built before this option)")
-    p.add_argument("--vertical", type=int, default=d.vertical, metavar="N",
-                   help="--fuse imu with --steady: the height from the accelerometer over the last N "
-                        "sweeps, as superlidar lanes fuses (0: the steady refit's, as the sets built "
-                        "before 2026-12-24 17:00 UTC)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes")
-    p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
-    p.add_argument("--redensify", action="store_true",
-                   help="refresh a built dataset in --out to the shipped views densifier: "
-                        "densified views and labels remade from the stored 5-sweep views")
-
-
-def run(args) -> int:
-    cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
-                          frames_per_street=args.frames_per_street, stride=args.stride,
-                          speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
-                          fuse=args.fuse, steady=args.steady, vertical=args.vertical)
-    if args.workers < 1:
-        raise InputError("--workers must be >= 1")
-    t = time.perf_counter()
-    build = redensify_lane_dataset if args.redensify else build_lane_dataset
-    man = build(args.out, cfg, workers=args.workers)
-    n = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in SPLITS}
-    print(f"lane dataset: {n['train']} train / {n['val']} val / {n['test']} test front views from "
-          f"{sum(len(v) for v in man['splits'].values())} streets in {time.perf_counter() - t:.0f} s "
-          f"-> {args.out}")
-    return 0

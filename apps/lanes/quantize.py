@@ -17,12 +17,10 @@ from the fp32 weights and that state at load time (weights are quantized from th
 
 from __future__ import annotations
 
-import argparse
 
 import numpy as np
 
-from densifier.int8 import add_calibration_arguments, calibration_path, calibration_setup, convert, \
-    load_calibration, observer_state, prepare, save_calibration
+from densifier.int8 import calibration_path, convert, load_calibration, observer_state, prepare
 
 __all__ = ["calibrate", "quantize_model", "calibration_path", "load_calibration"]
 
@@ -92,32 +90,3 @@ def quantize_model(model, observers: dict):
     model.backbone = convert(_prepared(model), observers)
     model.conv1 = torch.nn.Identity()
     return model
-
-
-# ------------------------------------------------------------------------------------------ #
-# `superlidar quantize lanes`
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_calibration_arguments(p, "lane dataset (superlidar dataset lanes)",
-                              "lane weights (default: the shipped ones)", views=128)
-
-
-def run(args) -> int:
-    from apps.lanes import data as D
-    from apps.lanes.model import load_checkpoint
-    from apps.lanes.replay import WEIGHTS
-
-    weights = calibration_setup(args, WEIGHTS)
-    model, ck = load_checkpoint(weights)
-    model.fuse_for_inference()
-    source = (ck.get("sources") or ["densified-l2"])[-1]
-    inputs, _, recs = D.load_split(args.data, "train", source, D.load_densifier()
-                                   if source.startswith("densified") else None)
-    pick = np.sort(np.random.default_rng(args.seed).choice(len(inputs), min(args.views, len(inputs)),
-                                                           replace=False))
-    observers = calibrate(model, [inputs[i] for i in pick])
-    out = save_calibration(weights, observers, args.out, source=source, seed=args.seed,
-                           views=[recs[i]["raw_file"] for i in pick])
-    print(f"int8 calibration of {weights.name} on {len(pick)} {source} train views -> {out}")
-    return 0

@@ -15,7 +15,6 @@ view with the detected lanes drawn on it, the lanes in 3D, the fused points and 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
@@ -26,49 +25,10 @@ import numpy as np
 
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
-from superlidar.precision import PRECISIONS_INT8, add_precision_argument, bf16_supported
+from superlidar.precision import PRECISIONS_INT8, bf16_supported
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
-LANE_PRECISION_HELP = ("auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, AVX512-BF16), "
-                       "else int8 where the lane weights have a calibration beside them (<weights "
-                       "stem>.int8.pt; the views densifier's inner blocks too, where calibrated), "
-                       "else fp32")
 LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--labels", default=None,
-                   help="TuSimple json lines for the frames, or the simulator's <bag>.lanes.json")
-    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
-    p.add_argument("--weights", default=None, help=f"lane model (default: {WEIGHTS.name} shipped)")
-    p.add_argument("--densifier", default=None, help="views densifier weights (default: shipped)")
-    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
-                   help="what the lane model sees: the densified view (L3 or L2) or the sparse "
-                        "fused view (default: what the model was fine-tuned on)")
-    p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one view")
-    from superlidar.project_cmd import add_fuse_arguments
-
-    add_fuse_arguments(p)
-    p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
-    add_decoding_arguments(p)
-    p.add_argument("--previews", type=int, default=0,
-                   help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
-    p.add_argument("--no-refine", action="store_true",
-                   help="keep the lanes as the model drew them (default: moved onto the paint "
-                        "ridge of the view, apps/lanes/refine.py)")
-    p.add_argument("--no-visibility", action="store_true",
-                   help="keep every detected point in the TuSimple output (default: the points where "
-                        "the view's depth shows something nearer than the road are left out, "
-                        "apps/lanes/visible.py)")
-    add_precision_argument(p, LANE_PRECISION_HELP)
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
-    p.add_argument("--no-prefetch", action="store_true",
-                   help="read, register and fuse the sweeps in the main thread, one frame at a time")
 
 
 PIPELINE_NMS = 55.0
@@ -89,15 +49,6 @@ sensor cannot see. On the validation split (``benchmarks/lanes_postprocess.py``)
 accuracy 94.05 % with none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows; the
 fourteenth (shipped): 94.06 / 94.33 / 94.38 / 94.35 / 94.30 % at 0 / 1 / 1.5 / 2 / 3 rows
 (EVALUATION.md, Lanes)."""
-
-
-def add_decoding_arguments(p: argparse.ArgumentParser) -> None:
-    """``--nms`` and ``--far-end``: how the lane model's outputs become lanes."""
-    p.add_argument("--nms", type=float, default=PIPELINE_NMS,
-                   help="non-maximum suppression threshold: mean lane distance in px at 640 wide")
-    p.add_argument("--far-end", type=float, default=PIPELINE_FAR_END, metavar="ROWS",
-                   help="pixel rows added to each lane's far end (chosen on val for the shipped "
-                        "weights; `python benchmarks/lanes_postprocess.py` scores others)")
 
 
 # -- the per-frame pipeline ------------------------------------------------------------------
@@ -417,7 +368,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     read, registered and fused on a second thread while the networks run (the same frames).
     ``fuse``: ``odometry`` (whole sweeps), ``imu`` (point by point with the bag's gyro,
     :func:`superlidar.accumulate.fuse_deskewed`) or ``auto`` (imu where the bag has an IMU:
-    :func:`superlidar.project_cmd.resolve_fusion`); ``steady``: the imu fusion's
+    :func:`superlidar.fusion.resolve_fusion`); ``steady``: the imu fusion's
     :func:`superlidar.odometry.steady_positions` history (0: KISS-ICP's positions), ``vertical``
     its accelerometer height's (0: off)."""
     from scipy.ndimage import grey_dilation
@@ -426,7 +377,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     from apps.lanes.tusimple import detection_to_tusimple, evaluate
     from superlidar import viz
     from superlidar.io import read_scans
-    from superlidar.project_cmd import check_steady, fused_frames, prefetched, resolve_fusion
+    from superlidar.fusion import check_steady, fused_frames, prefetched, resolve_fusion
 
     if frames < 1 or stride < 1:
         raise InputError("--frames and --stride must be at least 1")
@@ -519,48 +470,3 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         scored = [p for p in preds if p["raw_file"] in {g["raw_file"] for g in gts}]
         res.scores = evaluate(scored, gts, W)
     return res
-
-
-def run(args) -> int:
-    import torch
-
-    from apps.lanes.tusimple import write_json_lines
-    from superlidar import viz
-    from superlidar.io.atomic import atomic_path, write_json
-
-    torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms, far_end=args.far_end)
-    out = Path(args.out)
-    with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
-        tmp.mkdir(parents=True)
-        res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
-                         args.max_frames, rec, previews=args.previews, preview_dir=tmp,
-                         prefetch=not args.no_prefetch, fuse=args.fuse, imu_topic=args.imu_topic,
-                         steady=args.steady, vertical=args.vertical)
-        write_json_lines(tmp / "predictions.json", res.predictions)
-        write_json_lines(tmp / "lanes_world.json", res.lanes_world)
-        if res.labels:
-            write_json_lines(tmp / "labels.json", res.labels)
-        summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
-                   "replay_hz": round(res.hz, 3), "steady_hz": round(res.steady_hz, 3),
-                   "first_frame_s": round(res.first_frame_s, 3), "warm_up_s": round(res.warm_up_s, 3),
-                   "lane_model_fps": round(res.lane_fps, 2),
-                   "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
-                   "source": pipe.source, "precision": pipe.precision,
-                   "densifier_precision": getattr(pipe.densifier, "precision", None)}
-        write_json(tmp / "replay.json", summary)
-        if res.scores is not None:
-            write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,
-                                              "replay_hz": round(res.hz, 3),
-                                              "lane_model_fps": round(res.lane_fps, 2)})
-    msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz ({res.steady_hz:.1f} Hz after the first; "
-           f"lane model {res.lane_fps:.0f} FPS in {pipe.precision}) -> {out}")
-    if res.scores is not None:
-        s = res.scores
-        msg += f"; accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} FNR {s.fnr:.4f}"
-    if args.rrd:
-        msg += f"; recording {args.rrd}"
-    print(msg)
-    return 0

@@ -11,61 +11,23 @@ kept (``--topk-anchors``) are the ones most often matched by the training lanes.
 ``--val-every`` steps the model is scored on the val split with the TuSimple metric; at the end the
 confidence threshold is tuned on val. Writes ``RUN/last.pt`` (resumable with ``--resume``),
 ``RUN/best.pt`` (best val score), ``RUN/log.jsonl`` and ``RUN/curve.png``. Multi-process with
-``torchrun --nproc_per_node N -m apps.lanes.train ...`` (DDP, gloo on the CPU).
+``torchrun --nproc_per_node N -m superlidar.cli train lanes ...`` (DDP, gloo on the CPU).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import add_precision_argument, bf16_or_auto, use_bf16
+from superlidar.precision import bf16_or_auto, use_bf16
 
 SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset folder (manifest.json, lanes/<split>.json)")
-    p.add_argument("--out", required=True, help="run folder for checkpoints and logs")
-    p.add_argument("--backbone", choices=["resnet34", "resnet18"], default="resnet34")
-    p.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget of both stages")
-    p.add_argument("--pretrain-share", type=float, default=0.35,
-                   help="share of --steps (or --minutes) spent pretraining (0 skips it)")
-    p.add_argument("--pretrain-source", choices=SOURCES, default="dense")
-    p.add_argument("--finetune-source", choices=SOURCES, default="densified")
-    p.add_argument("--densifier", default=None,
-                   help="views densifier weights for the densified source (default: shipped)")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (LaneATT's)")
-    p.add_argument("--warmup", type=int, default=0, metavar="STEPS",
-                   help="raise the learning rate linearly over the first STEPS steps of each stage "
-                        "(a fresh Adam's first updates are about --lr for every weight)")
-    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
-                   help="validate and keep an exponential moving average of the weights and "
-                        "batch-norm statistics (0 = off): best.pt holds the average; the shipped "
-                        "weights' last fine-tune used 0.998 with --warmup 100")
-    p.add_argument("--topk-anchors", type=int, default=1000)
-    p.add_argument("--steps", type=int, default=None, help="stop after this many steps in all")
-    p.add_argument("--val-every", type=int, default=150, help="steps between val scores")
-    p.add_argument("--val-limit", type=int, default=150, help="val images scored (0 = all)")
-    p.add_argument("--train-limit", type=int, default=None, help="use only the first N train images")
-    p.add_argument("--no-augment", action="store_true", help="no affine/flip augmentation")
-    add_precision_argument(p)
-    p.add_argument("--threads", type=int, default=2, help="torch threads per process")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
-    p.add_argument("--init", default=None, metavar="WEIGHTS",
-                   help="start from these lane weights (e.g. weights/lanes_laneatt.pt: their backbone, "
-                        "anchors and image size) with a fresh optimiser and schedule, to fine-tune")
-    p.add_argument("--no-progress", action="store_true")
 
 
 # -- one optimisation step (shared with the tests) -------------------------------------------
@@ -213,7 +175,8 @@ def _ddp():
     return world, rank
 
 
-def run(args) -> int:
+def train(args) -> int:
+    """Train from the options of ``superlidar train lanes`` (``superlidar/cli/train.py``)."""
     import torch
 
     from apps.lanes import data as D
@@ -460,13 +423,3 @@ def ship_weights(src, dst, notes: str = "", half: bool = True) -> None:
     if notes:
         lines += ["", notes]
     write_text(Path(dst).with_suffix(".md"), "\n".join(lines) + "\n")
-
-
-def main(argv=None) -> int:  # torchrun entry point
-    from superlidar.cli import main as cli_main
-
-    return cli_main(["train", "lanes"] + list(sys.argv[1:] if argv is None else argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

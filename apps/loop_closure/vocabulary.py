@@ -91,7 +91,7 @@ class Vocabulary:
         path = Path(path) if path is not None else SHIPPED
         if not path.exists():
             raise InputError(f"vocabulary file not found: {path} (train one with "
-                             "python -m apps.loop_closure.train_vocab)")
+                             "superlidar train vocabulary)")
         try:
             z = np.load(path, allow_pickle=False)
             nodes, children, word_of, idf = z["nodes"], z["children"], z["word_of"], z["idf"]

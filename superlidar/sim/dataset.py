@@ -19,7 +19,6 @@ deterministic (every stop is seeded from (seed, scene, stop) only: the same file
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -268,7 +267,7 @@ _SCENE_CACHE: dict = {}
 
 
 def _scene(name: str):
-    from superlidar.sim.cli import resolve_scene
+    from superlidar.sim.simulate import resolve_scene
 
     if name not in _SCENE_CACHE:
         _SCENE_CACHE.clear()                         # one scene at a time per process (memory)
@@ -301,7 +300,7 @@ def scene_setup(name: str, seed: int) -> dict:
 
 def stop_drive(name: str, cfg: BuildConfig):
     """The drive whose stops are the scene's static samples (seeded from (seed, scene))."""
-    from superlidar.sim.cli import drive_for
+    from superlidar.sim.simulate import drive_for
 
     setup = scene_setup(name, cfg.seed)
     scene = _scene(name)
@@ -341,7 +340,7 @@ def static_stop(cfg: BuildConfig, task: Task):
     """The simulator of one static stop (its scene cleared of agents passing the sensor, its
     condition and noise seeded from (seed, scene, index)), the sensor pose and the time of the
     stop's first sweep: ``(sim, pose, t_first)``."""
-    from superlidar.sim.cli import clear_agents
+    from superlidar.sim.simulate import clear_agents
     from superlidar.sim.lidar import LidarSimulator
 
     drive = stop_drive(task.scene, cfg)
@@ -356,7 +355,7 @@ def static_stop(cfg: BuildConfig, task: Task):
 def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """All files of one stop; returns its record (manifest samples + lane lines)."""
     from superlidar.scan import Scan
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     setup = scene_setup(task.scene, cfg.seed)
     sim, pose, t_first = static_stop(cfg, task)
@@ -448,7 +447,7 @@ class MotionSeq:
         """The sequence's drive simulated into a real bag under ``work`` (removed after) and
         read back: ``(scans, imu)``, the sweeps and the built-in IMU's samples."""
         from superlidar.io import read_imu, read_scans
-        from superlidar.sim.cli import simulate_bag
+        from superlidar.sim.simulate import simulate_bag
 
         if work.exists():
             shutil.rmtree(work)
@@ -473,7 +472,7 @@ class MotionSeq:
 
 def motion_seq(cfg: BuildConfig, task: Task) -> MotionSeq:
     """The :class:`MotionSeq` of a motion task, drawn as the dataset builder draws it."""
-    from superlidar.sim.cli import clear_agents, drive_for
+    from superlidar.sim.simulate import clear_agents, drive_for
 
     scene = _scene(task.scene)
     setup = scene_setup(task.scene, cfg.seed)
@@ -509,7 +508,7 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
     from superlidar.accumulate import fuse_with_poses
     from superlidar.odometry import run_odometry
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     ms = motion_seq(cfg, task)
     scene, drive, speed, cond = ms.scene, ms.drive, ms.speed, ms.condition
@@ -662,7 +661,7 @@ def _execute(out: Path, cfg: BuildConfig, todo: list[Task], workers: int, progre
 def build_dataset(out, cfg: BuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish building) the simulated dataset in ``out``; returns the manifest."""
     from superlidar.sim import scenes as sc
-    from superlidar.sim.cli import resolve_scene
+    from superlidar.sim.simulate import resolve_scene
 
     cfg.validate()
     for name in cfg.scenes:
@@ -843,68 +842,9 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
     return _assemble(out, manifest_header(cfg, splits, source="bags"), tasks, splits)
 
 
-# --------------------------------------------------------------------------- command line
-
 DEFAULT_STOPS = 3
 DEFAULT_MOTION = 2
 SMALL = dict(stops_per_scene=1, sweeps_gt=50, sweeps_raw=20, motion_seqs=1)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
-    p.add_argument("--scenes", nargs="+", default=None,
-                   help="default scene names (default: all 20 DEFAULT_SCENES)")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (every stop seeded from "
-                                                       "(seed, scene, stop))")
-    p.add_argument("--stops-per-scene", type=int, default=DEFAULT_STOPS, help="static stops")
-    p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
-    p.add_argument("--sweeps-raw", type=int, default=20,
-                   help="consecutive raw sweeps kept per stop (>= 20)")
-    p.add_argument("--motion-seqs", type=int, default=DEFAULT_MOTION,
-                   help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
-    p.add_argument("--motion-sweeps", type=int, default=15,
-                   help="sweeps simulated per motion sequence (odometry warm-up + the 5 fused)")
-    p.add_argument("--no-compress", action="store_true",
-                   help="store the npz files uncompressed (faster, about 3x larger)")
-    p.add_argument("--workers", type=int, default=1, help="processes")
-    p.add_argument("--small", action="store_true",
-                   help="a tiny dataset in seconds: 2 scenes (one street), 1 stop, 50-sweep GT, "
-                        "1 motion sequence each (explicit flags still win)")
-    p.add_argument("--from-bags", nargs="+", default=None, metavar="BAG",
-                   help="build from your own bags (stationary spans >= 5 s) instead of the "
-                        "simulator; no reflectance (zeros)")
-    p.add_argument("--topic", default=None, help="point-cloud topic of --from-bags")
-    p.add_argument("--still", nargs=3, type=float, default=None,
-                   metavar=("METRES", "DEGREES", "SECONDS"),
-                   help="--from-bags: a span is still when the (1 s median-filtered) odometry "
-                        f"stays within METRES and DEGREES of its median for SECONDS (default "
-                        f"{STILL_TRANSLATION} {STILL_ROTATION_DEG} {STILL_SECONDS})")
-    p.add_argument("--split", choices=["train", "val", "test"], default=None,
-                   help="--from-bags: put every bag in this split (default: split by bag)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _given(args, name: str, default) -> bool:
-    return getattr(args, name) != default
-
-
-def config_from_args(args) -> BuildConfig:
-    from superlidar.sim import scenes as sc
-
-    scenes = args.scenes
-    kw = dict(seed=args.seed, stops_per_scene=args.stops_per_scene, sweeps_gt=args.sweeps_gt,
-              sweeps_raw=args.sweeps_raw, motion_seqs=args.motion_seqs,
-              motion_sweeps=args.motion_sweeps, compress=not args.no_compress)
-    if args.small:
-        for k, v in SMALL.items():
-            if not _given(args, k, {"stops_per_scene": DEFAULT_STOPS, "sweeps_gt": 500,
-                                    "sweeps_raw": 20, "motion_seqs": DEFAULT_MOTION}[k]):
-                kw[k] = v
-        if scenes is None and args.from_bags is None:
-            scenes = small_scenes()
-    if scenes is None:
-        scenes = list(sc.DEFAULT_SCENES) if args.from_bags is None else []
-    return BuildConfig(scenes=list(scenes), **kw)
 
 
 def small_scenes() -> list[str]:
@@ -915,23 +855,3 @@ def small_scenes() -> list[str]:
     street = [n for n in names if scene_setup(n, 0)["street"]]
     other = [n for n in names if n not in street]
     return (street[:1] + other[:1]) or names[:2]
-
-
-def run(args) -> int:
-    if args.workers < 1:
-        raise InputError("--workers must be >= 1")
-    cfg = config_from_args(args)
-    t = time.perf_counter()
-    if args.from_bags:
-        man = build_from_bags(args.from_bags, args.out, cfg, topic=args.topic, split=args.split,
-                              progress=not args.no_progress,
-                              still=tuple(args.still) if args.still else
-                              (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS))
-    else:
-        man = build_dataset(args.out, cfg, workers=args.workers, progress=not args.no_progress)
-    n = len(man["samples"])
-    counts = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in ("train", "val", "test")}
-    print(f"dataset {args.out}: {n} samples (train {counts['train']}, val {counts['val']}, "
-          f"test {counts['test']}) in {time.perf_counter() - t:.0f} s; manifest "
-          f"{Path(args.out) / 'manifest.json'}")
-    return 0

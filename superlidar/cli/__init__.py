@@ -1,8 +1,12 @@
-"""`superlidar <command>`: one entry point for every job.
+"""`superlidar <command>`: one entry point for every job; the command layer.
 
-Each command lives in the module that owns its idea and exposes two functions:
-``add_arguments(parser)`` and ``run(args) -> int | None``. Only the chosen command's module is
-imported, so ``superlidar --help`` and light commands start fast and never load torch.
+This package is the top layer: every argparse parser and every command's ``run`` live here, one
+module per command family (``superlidar/cli/bench.py`` holds ``bench densify`` ... ``bench
+lanes``), and nothing below imports it. A command ``"family word"`` (or ``"word"``) is the pair
+``add_<word>_arguments(parser)`` and ``run_<word>(args) -> int | None`` in its family's module;
+the first paragraph of ``run_<word>``'s docstring is the command's ``--help`` description. Only
+the chosen command's module is imported, so ``superlidar --help`` and light commands start fast
+and never load torch.
 
 Bad input anywhere ends as one line on stderr and exit status 2 (:class:`InputError`).
 """
@@ -18,27 +22,28 @@ from superlidar.errors import InputError
 
 # command words -> (module, one-line help). Two-word commands ("train densifier") are groups.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("superlidar.demo", "run the whole chain on a built-in simulated drive"),
-    "info": ("superlidar.io.info", "topics, message types, counts and points per sweep of a bag"),
-    "project": ("superlidar.project_cmd", "fuse sweeps of a bag and project them to images"),
-    "simulate": ("superlidar.sim.cli", "simulate a MID-360 drive into a real ROS bag"),
-    "dataset build": ("superlidar.sim.dataset", "build the Super LiDAR Intensity dataset"),
-    "dataset lanes": ("apps.lanes.build", "build the lane dataset (1,300/300/200 front views)"),
-    "calibrate": ("superlidar.intensity", "fit the intensity model (Eq. 6-8) from a bag"),
-    "train densifier": ("densifier.train", "train the U-Net + AFM + DCM densifier"),
-    "train lanes": ("apps.lanes.train", "train the LaneATT-style lane detector"),
-    "quantize lanes": ("apps.lanes.quantize", "int8 calibration of the lane model's backbone"),
-    "quantize densifier": ("densifier.int8", "int8 calibration of the densifier (views or panorama)"),
-    "densify": ("densifier.infer", "stream a bag through odometry fusion and the densifier"),
-    "export-onnx": ("densifier.export", "export the densifier to ONNX"),
-    "loops": ("apps.loop_closure.cli", "loop closure on a bag (or a day and a night bag)"),
-    "lanes": ("apps.lanes.replay", "lane detection on a drive bag"),
-    "bench densify": ("evaluation.bench_densify", "Table I: densification methods compared"),
-    "bench frames": ("evaluation.bench_frames", "1/5/10-sweep inputs compared"),
-    "bench motion": ("evaluation.bench_motion", "odometry-fused input in motion vs exact ground truth"),
-    "bench real": ("evaluation.bench_real", "leave-points-out test on real Livox frames"),
-    "bench loops": ("apps.loop_closure.bench", "the paper's loop-closure experiment on the simulator"),
-    "bench lanes": ("apps.lanes.bench", "the paper's lane table per scenario"),
+    "demo": ("superlidar.cli.demo", "run the whole chain on a built-in simulated drive"),
+    "info": ("superlidar.cli.info", "topics, message types, counts and points per sweep of a bag"),
+    "project": ("superlidar.cli.project", "fuse sweeps of a bag and project them to images"),
+    "simulate": ("superlidar.cli.simulate", "simulate a MID-360 drive into a real ROS bag"),
+    "dataset build": ("superlidar.cli.dataset", "build the Super LiDAR Intensity dataset"),
+    "dataset lanes": ("superlidar.cli.dataset", "build the lane dataset (1,300/300/200 front views)"),
+    "calibrate": ("superlidar.cli.calibrate", "fit the intensity model (Eq. 6-8) from a bag"),
+    "train densifier": ("superlidar.cli.train", "train the U-Net + AFM + DCM densifier"),
+    "train lanes": ("superlidar.cli.train", "train the LaneATT-style lane detector"),
+    "train vocabulary": ("superlidar.cli.train", "train the ORB vocabulary of the loop closure"),
+    "quantize lanes": ("superlidar.cli.quantize", "int8 calibration of the lane model's backbone"),
+    "quantize densifier": ("superlidar.cli.quantize", "int8 calibration of the densifier (views or panorama)"),
+    "densify": ("superlidar.cli.densify", "stream a bag through odometry fusion and the densifier"),
+    "export-onnx": ("superlidar.cli.export", "export the densifier to ONNX"),
+    "loops": ("superlidar.cli.loops", "loop closure on a bag (or a day and a night bag)"),
+    "lanes": ("superlidar.cli.lanes", "lane detection on a drive bag"),
+    "bench densify": ("superlidar.cli.bench", "Table I: densification methods compared"),
+    "bench frames": ("superlidar.cli.bench", "1/5/10-sweep inputs compared"),
+    "bench motion": ("superlidar.cli.bench", "odometry-fused input in motion vs exact ground truth"),
+    "bench real": ("superlidar.cli.bench", "leave-points-out test on real Livox frames"),
+    "bench loops": ("superlidar.cli.bench", "the paper's loop-closure experiment on the simulator"),
+    "bench lanes": ("superlidar.cli.bench", "the paper's lane table per scenario"),
 }
 
 
@@ -88,12 +93,14 @@ def main(argv: list[str] | None = None) -> int:
         name, rest = _find_command(argv)
         module_name, help_ = COMMANDS[name]
         module = importlib.import_module(module_name)
+        word = name.split()[-1].replace("-", "_")
+        run = getattr(module, f"run_{word}")
         parser = argparse.ArgumentParser(
-            prog=f"superlidar {name}", description=(module.__doc__ or help_).strip().split("\n\n")[0],
+            prog=f"superlidar {name}", description=(run.__doc__ or help_).strip().split("\n\n")[0],
             formatter_class=HelpFormatter)
-        module.add_arguments(parser)
+        getattr(module, f"add_{word}_arguments")(parser)
         args = parser.parse_args(rest)
-        code = module.run(args)
+        code = run(args)
         return int(code or 0)
     except InputError as exc:
         print(f"superlidar: error: {exc}", file=sys.stderr)
@@ -105,6 +112,3 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
 
-
-if __name__ == "__main__":
-    sys.exit(main())

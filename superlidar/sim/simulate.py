@@ -9,8 +9,6 @@ true sensor pose (world_T_sensor) at every sweep's header stamp, and for street 
 
 from __future__ import annotations
 
-import argparse
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -234,61 +232,3 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
     return SimResult(out, gt_path, lanes_path if lanes else None,
                      getattr(scene, "name", scene_name), n, counter["points"], stamps, poses,
                      drive, EPOCH, keep or [])
-
-
-# --------------------------------------------------------------------------- command line
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scene", required=True,
-                   help="a default scene name (see the error for the list) or a scene kind")
-    p.add_argument("--seed", type=int, default=0, help="drive, sensor-noise and IMU seed")
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of driving to simulate")
-    p.add_argument("--out", required=True, help="bag to write (ROS2 folder; *.bag with --ros1)")
-    cond = p.add_mutually_exclusive_group()
-    cond.add_argument("--night", dest="condition", action="store_const", const="night",
-                      help="no solar background")
-    cond.add_argument("--day", dest="condition", action="store_const", const="day",
-                      help="solar background noise points and a slightly shorter range")
-    p.set_defaults(condition="night")
-    p.add_argument("--kind", choices=["robot", "car"], default="robot",
-                   help="ground robot (0.7 m/s, sensor 0.45 m up) or a car following a street "
-                        "lane (6 m/s, sensor 1.7 m up pitched 15 deg forward)")
-    p.add_argument("--speed", type=float, default=None, help="cruise speed m/s (None: 0.7 robot, 6 car)")
-    p.add_argument("--stops", type=int, default=None, help="stops along the path (None: robot 2, car 1)")
-    p.add_argument("--stop-seconds", type=float, default=None, help="seconds per stop (None: 60)")
-    p.add_argument("--mount-height", type=float, default=None, help="sensor height above ground m (None: robot 0.45, car 1.7)")
-    p.add_argument("--mount-pitch", type=float, default=None,
-                   help="sensor pitch deg, forward-down positive (None: robot 0, car 15)")
-    p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="ROS2 storage")
-    p.add_argument("--ros1", action="store_true", help="write a ROS1 .bag (livox_ros_driver)")
-    p.add_argument("--pointcloud2", action="store_true",
-                   help="sensor_msgs/PointCloud2 instead of Livox CustomMsg")
-    p.add_argument("--imu-si", action="store_true",
-                   help="IMU acceleration in m/s^2 (default: in g, as livox_ros_driver2 does)")
-    p.add_argument("--rrd", default=None, help="write a Rerun recording of the drive")
-
-
-def run(args) -> int:
-    res = simulate_bag(args.scene, seed=args.seed, duration=args.duration, out=args.out,
-                       condition=args.condition, speed=args.speed, kind=args.kind,
-                       storage=args.storage, ros=1 if args.ros1 else 2,
-                       msg="pointcloud2" if args.pointcloud2 else "custom",
-                       n_stops=args.stops, stop_seconds=args.stop_seconds,
-                       mount_height=args.mount_height, mount_pitch_deg=args.mount_pitch,
-                       imu_units="si" if args.imu_si else "g", keep_scans=bool(args.rrd))
-    if args.rrd:
-        from superlidar import viz
-
-        with viz.recording(args.rrd, "superlidar-simulate") as rec:
-            viz.log_trajectory(rec, "world/gt", res.poses)
-            if res.lanes_json is not None:
-                lanes = json.loads(Path(res.lanes_json).read_text())["lanes"]
-                viz.log_lines3d(rec, "world/lanes", [np.asarray(l) for l in lanes])
-            for i, s in enumerate(res.scans[::10]):
-                viz.set_frame(rec, i, s.stamp)
-                T = res.poses[i * 10]
-                viz.log_points(rec, "world/sweep", s.xyz @ T[:3, :3].T + T[:3, 3], s.intensity)
-    print(f"wrote {res.bag} ({res.n_sweeps} sweeps, {res.n_points} points, "
-          f"{res.n_sweeps * 20} IMU samples), ground truth {res.gt_tum}"
-          + (f", lanes {res.lanes_json}" if res.lanes_json else ""))
-    return 0

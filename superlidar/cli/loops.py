@@ -1,13 +1,4 @@
-"""Loop closure on dense intensity panoramas of one bag, or of several bags of one place (a day bag
-and a night bag): keyframes, detection (ours = ORB bag-of-words + PnP-RANSAC; or ISC, IRIS, Scan
-Context), metrics against ground truth, and the GTSAM pose graph.
-
-Writes to DIR: ``summary.json`` (one row per method: detected, TP, FP, precision, recall, max F1,
-ms per query, ATE of odometry and of the optimised graph), ``loops_<method>.csv``,
-``pr_curve.png``, ``odometry.tum`` and ``optimized_<method>.tum`` (keyframe poses; several
-sessions one after the other), and with ``--rrd`` a Rerun recording (trajectories, keyframe
-panoramas, loop edges in 3D, ORB matches of each accepted loop).
-"""
+"""`superlidar loops`: loop closure on a bag, or on a day and a night bag of one place."""
 
 from __future__ import annotations
 
@@ -20,9 +11,9 @@ import numpy as np
 METHODS = ("ours", "isc", "iris", "sc")
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from .detect import DetectConfig
-    from .verify import VerifyConfig
+def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
+    from apps.loop_closure.detect import DetectConfig
+    from apps.loop_closure.verify import VerifyConfig
 
     parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
     parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
@@ -87,17 +78,27 @@ def _read(bag, topic, max_sweeps):
     return scans
 
 
-def run(args) -> int:
+def run_loops(args) -> int:
+    """Loop closure on dense intensity panoramas of one bag, or of several bags of one place (a day bag
+    and a night bag): keyframes, detection (ours = ORB bag-of-words + PnP-RANSAC; or ISC, IRIS, Scan
+    Context), metrics against ground truth, and the GTSAM pose graph.
+
+    Writes to DIR: ``summary.json`` (one row per method: detected, TP, FP, precision, recall, max F1,
+    ms per query, ATE of odometry and of the optimised graph), ``loops_<method>.csv``,
+    ``pr_curve.png``, ``odometry.tum`` and ``optimized_<method>.tum`` (keyframe poses; several
+    sessions one after the other), and with ``--rrd`` a Rerun recording (trajectories, keyframe
+    panoramas, loop edges in 3D, ORB matches of each accepted loop).
+    """
     from superlidar.errors import InputError
 
     if not 0.0 <= args.yaw_window <= 180.0:
         raise InputError(f"--yaw-window {args.yaw_window}: expected 0 (off) to 180 degrees")
     from superlidar.odometry import read_tum
 
-    from .detect import DetectConfig
-    from .experiment import make_baselines, run_method
-    from .keyframes import KeyframeConfig, build_keyframes
-    from .verify import VerifyConfig
+    from apps.loop_closure.detect import DetectConfig
+    from apps.loop_closure.experiment import make_baselines, run_method
+    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
+    from apps.loop_closure.verify import VerifyConfig
 
     methods = _methods(args.method)
     if args.gt is not None and len(args.gt) not in (0, len(args.bags)):
@@ -111,7 +112,7 @@ def run(args) -> int:
         raise InputError(f"ground truth not found: {missing[0]}")
     vocab = None
     if "ours" in methods:
-        from .vocabulary import Vocabulary
+        from apps.loop_closure.vocabulary import Vocabulary
 
         vocab = Vocabulary.load(args.vocabulary)
     sessions = [_read(b, args.topic, args.max_sweeps) for b in args.bags]
@@ -138,7 +139,7 @@ def _write(args, kfset, results, gts):
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import write_tum
 
-    from .evaluate import plot_pr
+    from apps.loop_closure.evaluate import plot_pr
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

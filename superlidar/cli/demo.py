@@ -26,7 +26,7 @@ from superlidar.errors import InputError
 STREET = "street_2lane_curved"
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo_out", help="output folder")
     p.add_argument("--street-seconds", type=float, default=6.0, help="length of the street drive")
     p.add_argument("--loop-seconds", type=float, default=90.0, help="length of the loop drive")
@@ -67,8 +67,9 @@ def _read_json(path: Path):
         return None
 
 
-def run(args) -> int:
-    from apps.loop_closure.bench import simulate as simulate_loop
+def run_demo(args) -> int:
+    """Run the whole chain on a built-in simulated drive: no argument, no download."""
+    from superlidar.sim.loop_drive import simulate_loop_drive as simulate_loop
     from superlidar.io.atomic import write_text
 
     out = Path(args.out)

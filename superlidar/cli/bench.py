@@ -1,0 +1,609 @@
+"""`superlidar bench ...`: the paper's tables and the fresh-seed benchmarks.
+
+``bench densify``, ``frames``, ``motion`` and ``real`` score the densifiers (``evaluation/``);
+``bench loops`` and ``bench lanes`` run the two applications' experiments (``apps/loop_closure/``,
+``apps/lanes/``). Every one takes ``--seed S`` (fresh data from that seed) and ``--json FILE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.cli.options import LANE_PRECISION_HELP, add_decoding_arguments, add_precision_argument
+from superlidar.errors import InputError
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
+
+
+def add_common(p, methods_default: str, data_required: bool = True) -> None:
+    """Options every densifier bench command shares."""
+    from evaluation.runner import DEFAULT_WEIGHTS, METHODS
+
+    if data_required:
+        p.add_argument("--data", type=Path, default=None, help="dataset folder (with manifest.json)")
+        p.add_argument("--seed", type=int, default=None,
+                       help="build fresh test data from this seed instead of --data")
+        p.add_argument("--cache", type=Path, default=None,
+                       help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
+        p.add_argument("--seed-scenes", nargs="+", default=None,
+                       help="--seed: scenes to build (default: the builder's test-split scenes)")
+        p.add_argument("--seed-sweeps-gt", type=int, default=500,
+                       help="--seed: sweeps accumulated for the dense ground truth")
+        p.add_argument("--split", default="test", help="which split to score ('any': all)")
+    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="folder of checkpoints")
+    p.add_argument("--mode", choices=("pano", "views"), default="pano", help="panoramas or virtual views")
+    p.add_argument("--limit", type=int, default=None, help="score at most N samples")
+    p.add_argument("--methods", default=methods_default,
+                   help=f"comma list of: {', '.join(METHODS)}")
+    p.add_argument("--device", default="cpu", help="torch device for learned methods (cpu, cuda)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
+    p.add_argument("--bf16", action="store_true",
+                   help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
+    p.add_argument("--int8", action="store_true",
+                   help="run our rows' calibrated blocks in int8 (CPU), from the calibration beside "
+                        "their weights (superlidar quantize densifier)")
+    p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
+    p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
+    p.add_argument("--rrd", type=Path, default=None,
+                   help="Rerun recording of every scored image: input, each method, ground truth")
+
+
+def add_densify_arguments(p) -> None:
+    from evaluation.runner import TABLE1
+
+    add_common(p, ",".join(TABLE1))
+    p.add_argument("--frames", type=int, choices=(1, 5, 10), default=5, help="sweeps in the sparse input")
+    p.add_argument("--fig", type=Path, default=None,
+                   help="also draw Fig. 8 / Fig. 7 style PNGs of the first sample into this folder")
+
+
+def run_densify(args) -> int:
+    """Table I: densification methods compared (IP-basic, pNCNN, Sparse-to-Dense, LiDAR-Net, the
+    authors' released network, ours without AFM / without DCM / full) on the static test samples."""
+    from evaluation import runner as R
+    from evaluation import tables as T
+
+    data, samples, methods, notes = R.prepare_static(args)
+    from superlidar.viz import recording
+
+    with recording(args.rrd, "superlidar-bench-densify") as rec:
+        res, first = R.run_methods(methods, samples, f"sparse_{args.frames}", keep_first=args.fig is not None,
+                                   desc="Table I", rec=rec, prefix="densify")
+    rows = []
+    for m in methods:
+        rows += R.rows_of(m, res[None][m.key], frames=args.frames)
+    cols = list(T.BASE_COLUMNS) + ["target"]
+    head = T.header(T.command_line("bench densify", args), data.manifest_path, samples=len(samples),
+                    mode=args.mode, split=args.split, input=f"{args.frames} sweeps")
+    notes.append("masked: pixels with a ground-truth return, fixed scale raw/255; paper: all pixels, GT "
+                 "min-max normalised per image (the authors' code); time: median per image, batch 1")
+    T.emit("Table I: densification", head, rows, cols, args.md, args.json, notes)
+    if args.fig is not None and first is not None:
+        from evaluation.figures import figures_from_outputs
+
+        for p in figures_from_outputs(first, methods, args.fig, args.mode):
+            print(f"figure: {p}")
+    return 0
+
+
+def add_frames_arguments(p) -> None:
+    add_common(p, "sparse,ip_fast,ours")
+    p.add_argument("--frames", type=int, nargs="+", default=[1, 5, 10], choices=(1, 5, 10),
+                   help="sweep counts to compare")
+
+
+def run_frames(args) -> int:
+    """The 1/5/10-sweep table: the same methods fed 1, 5 and 10 accumulated sweeps, each scored
+    against the dense ground truth in both protocols (masked and paper)."""
+    from evaluation import runner as R
+    from evaluation import tables as T
+
+    data, samples, methods, notes = R.prepare_static(args)
+    from superlidar.viz import recording
+
+    rows = []
+    with recording(args.rrd, "superlidar-bench-frames") as rec:
+        for n in args.frames:
+            res, _ = R.run_methods(methods, samples, f"sparse_{n}", desc=f"{n} sweeps", rec=rec,
+                                   prefix=f"frames/{n}_sweeps")
+            for m in methods:
+                rows += R.rows_of(m, res[None][m.key], frames=n)
+    rows = [r for r in rows if r["target"] == "dense_intensity"]
+    cols = ["frames"] + list(T.BASE_COLUMNS)
+    head = T.header(T.command_line("bench frames", args), data.manifest_path, samples=len(samples),
+                    mode=args.mode, split=args.split)
+    T.emit("Sparse input of 1 / 5 / 10 sweeps", head, rows, cols, args.md, args.json, notes)
+    return 0
+
+
+def add_motion_arguments(p) -> None:
+    add_common(p, "sparse,ip_fast,ours_noaug,ours")
+    p.add_argument("--speeds", type=float, nargs="+", default=[0.7, 1.5], help="speeds (m/s) to report")
+    p.add_argument("--fusion", choices=("stored", "imu"), default="stored",
+                   help="the moving input: the dataset's (whole sweeps moved by KISS-ICP's poses), or "
+                        "each sequence recorded again from its bag and fused as superlidar densify "
+                        "fuses a bag with an IMU (point by point with the gyro, KISS-ICP's positions "
+                        "refit, the height from the accelerometer; panoramas, about 6 s a sequence)")
+
+
+def run_motion(args) -> int:
+    """In motion: odometry-fused 5-sweep input of a moving sensor against the exact ground truth at
+    the same pose (which the simulator can render and the paper could not measure), at each speed
+    (0.7 and 1.5 m/s by default), for ours with and without motion augmentation in training."""
+    from evaluation import runner as R
+    from evaluation import tables as T
+
+    keys = R.parse_methods(args.methods)
+    cpu = R.set_threads(args.threads)
+    data = R.open_dataset(args, motion=True)
+    samples = data.select(args.split, "motion", args.mode, None)
+
+    def speed_of(s):
+        for v in args.speeds:
+            if s.speed is not None and abs(float(s.speed) - v) < 1e-6:
+                return v
+        return None
+
+    by_speed = [s for s in samples if speed_of(s) is not None]
+    if not by_speed:
+        raise InputError(f"no motion samples at speeds {args.speeds} in split '{args.split}'")
+    if args.limit:
+        picked = []
+        for v in args.speeds:
+            picked += [s for s in by_speed if speed_of(s) == v][: args.limit]
+        by_speed = picked
+    if args.fusion == "imu":
+        by_speed = _refused(args, data, by_speed)
+    notes: list[str] = []
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
+                             args.int8)
+    from superlidar.viz import recording
+
+    with recording(args.rrd, "superlidar-bench-motion") as rec:
+        res, _ = R.run_methods(methods, by_speed, "fused_5", group=speed_of, desc="motion", rec=rec,
+                               prefix="motion")
+    if args.fusion == "imu":
+        notes.append("input: each sequence recorded again from its bag and fused point by point with "
+                     "the gyro, KISS-ICP's positions refit, the height from the accelerometer "
+                     "(--fusion imu, as superlidar densify fuses a bag with an IMU)")
+    else:
+        notes.append("input: the dataset's stored fused_5 (whole sweeps moved by their KISS-ICP "
+                     "poses); --fusion imu fuses as superlidar densify does a bag with an IMU; "
+                     "benchmarks/motion_cost.py scores either against static twins")
+    rows = []
+    for v in args.speeds:
+        if v not in res:
+            notes.append(f"no samples at {v} m/s")
+            continue
+        for m in methods:
+            aug = {"ours": True, "ours_noaug": False}.get(m.key)
+            rows += [r for r in R.rows_of(m, res[v][m.key], speed=v, augment=aug)
+                     if r["target"] == "dense_intensity"]
+    cols = ["speed"] + list(T.BASE_COLUMNS[:2]) + ["psnr", "ssim", "psnr_min", "psnr_max", "rmse", "mae",
+                                                   "ms", "device"]
+    head = T.header(T.command_line("bench motion", args), data.manifest_path, samples=len(by_speed),
+                    mode=args.mode, split=args.split,
+                    input="odometry-fused 5 sweeps, moving" + (", IMU fusion" if args.fusion == "imu" else ""))
+    T.emit("In motion: fused input vs exact moving ground truth", head, rows, cols, args.md, args.json, notes)
+    return 0
+
+
+def _refused(args, data, samples: list) -> list:
+    """The samples with their input fused again from their bags (``--fusion imu``)."""
+    import tempfile
+
+    from tqdm import tqdm
+
+    from evaluation.refuse import RefusedSample, build_config
+
+    if args.mode != "pano":
+        raise InputError("--fusion imu scores panoramas (--mode pano)")
+    cfg = build_config(data)
+    with tempfile.TemporaryDirectory(prefix="bench_motion_") as tmp:
+        return [RefusedSample(s, cfg, Path(tmp) / f"work{i}")
+                for i, s in enumerate(tqdm(samples, desc="fusing again", unit="seq", leave=False))]
+
+
+def add_real_arguments(p) -> None:
+    from evaluation.bench_real import REAL_FILES
+    from evaluation.runner import DEFAULT_REAL
+
+    add_common(p, "ip_fast,ip_multi,ours", data_required=False)
+    p.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of the real sample data")
+    p.add_argument("--files", nargs="+", default=list(REAL_FILES), help="point files under --real")
+    p.add_argument("--hide", type=float, default=0.2, help="share of the returned pixels hidden")
+    p.add_argument("--seed", type=int, default=0, help="seed of the hidden-pixel draw")
+    p.add_argument("--max-range", type=float, default=100.0, help="drop returns farther than this (m)")
+
+
+def run_real(args) -> int:
+    """Leave-points-out test on real Livox frames: project each frame, hide a seeded share of the
+    pixels that hold a return, densify the rest, and score the methods on the hidden pixels only
+    (their true intensity is known; no dense ground truth exists for these frames)."""
+    import numpy as np
+
+    from evaluation import metrics as M
+    from evaluation import runner as R
+    from evaluation import tables as T
+    from evaluation.bench_real import project_real
+
+    if not 0.0 < args.hide < 1.0:
+        raise InputError("--hide must be in (0, 1)")
+    keys = R.parse_methods(args.methods)
+    cpu = R.set_threads(args.threads)
+    notes: list[str] = []
+    methods = R.make_methods(keys, args.weights, args.mode, args.device, cpu, notes, args.bf16,
+                             args.int8)
+    files = [Path(args.real) / f for f in args.files][: args.limit or None]
+    per: dict[str, dict[str, list]] = {m.key: {"psnr": [], "rmse": [], "mae": [], "drmse": [], "ms": []}
+                                       for m in methods}
+    rows, pitches = [], {}
+    from superlidar.viz import recording
+
+    with recording(args.rrd, "superlidar-bench-real") as rec:
+        for k, path in enumerate(files):
+            inten, depth, pitch, n = project_real(path, args.mode, args.max_range)
+            pitches[str(path.relative_to(args.real) if path.is_relative_to(args.real) else path)] = round(pitch, 2)
+            valid = depth > 0
+            rng = np.random.default_rng(args.seed + k)
+            hidden = valid & (rng.random(valid.shape) < args.hide)
+            if hidden.sum() < 10:
+                raise InputError(f"{path}: too few returned pixels to hide")
+            si = np.where(hidden, 0.0, inten).astype(np.float32)
+            sd = np.where(hidden, 0.0, depth).astype(np.float32)
+            imgs = {"full": inten, "input": si}
+            for m in methods:
+                if k == 0:
+                    m.run(si, sd)  # warm-up: first call allocates
+                out, ms = R.timed(m, si, sd)
+                imgs[m.key] = out["intensity"]
+                pi = np.clip(out["intensity"], 0.0, 1.0)
+                for key, val in (("psnr", M.psnr(pi, inten, hidden)), ("rmse", M.rmse(pi, inten, hidden)),
+                                 ("mae", M.mae(pi, inten, hidden)), ("drmse", M.rmse(out["depth"], depth, hidden)),
+                                 ("ms", ms)):
+                    per[m.key][key].append(val)
+                rows.append({"method": m.name, "protocol": "masked", "psnr": per[m.key]["psnr"][-1], "ssim": None,
+                             "rmse": per[m.key]["rmse"][-1], "mae": per[m.key]["mae"][-1], "ms": ms,
+                             "device": m.device, "file": path.name, "returns": n,
+                             "hidden_pixels": int(hidden.sum()), "hide": args.hide,
+                             "depth_rmse_m": per[m.key]["drmse"][-1]})
+            R.log_images(rec, k, f"real/{path.stem}", imgs)
+    for m in methods:
+        d = per[m.key]
+        rows.append({"method": m.name, "protocol": "masked", "psnr": float(np.mean(d["psnr"])), "ssim": None,
+                     "rmse": float(np.mean(d["rmse"])), "mae": float(np.mean(d["mae"])),
+                     "ms": float(np.median(d["ms"])), "device": m.device, "file": "mean",
+                     "hide": args.hide, "depth_rmse_m": float(np.mean(d["drmse"]))})
+    notes.append("scored on the hidden pixels only (masked protocol); the 'paper' protocol and SSIM need a "
+                 "dense ground truth, which these frames do not have")
+    notes.append(f"clouds pitched up by (deg): {pitches}")
+    cols = ["file"] + list(T.BASE_COLUMNS)
+    import hashlib
+
+    head = T.header(T.command_line("bench real", args), None, mode=args.mode, hide=args.hide, seed=args.seed,
+                    files=[str(f) for f in args.files])
+    # no manifest here: the hash of the files' own hashes stands for it
+    head["manifest_sha256"] = hashlib.sha256("\n".join(T.file_sha256(f) or "" for f in files).encode()).hexdigest()
+    T.emit("Real Livox frames: leave-points-out", head, rows, cols, args.md, args.json, notes,
+           pitch_deg=pitches)
+    return 0
+
+
+def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
+    from apps.loop_closure.bench import DEFAULT_ENVS
+    from apps.loop_closure.detect import DetectConfig
+
+    parser.add_argument("--seed", type=int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
+    parser.add_argument("--json", default=None, metavar="FILE", help="results, machine-readable")
+    parser.add_argument("--out", default="bench_loops", metavar="DIR", help="tables and PR curves")
+    parser.add_argument("--cache", default=None, metavar="DIR",
+                        help="where simulated bags are kept and reused (default: OUT/bags)")
+    parser.add_argument("--envs", default=DEFAULT_ENVS, help="scene kinds (comma list)")
+    parser.add_argument("--speeds", default="0.73,1.52", help="robot speeds in m/s (comma list)")
+    parser.add_argument("--conditions", default="day,night,day-night", help="comma list")
+    parser.add_argument("--methods", default="all", help="ours, isc, iris, sc (comma list) or all")
+    parser.add_argument("--duration", type=float, default=90.0, help="out-and-back drives last at most this long (s); "
+                        "closed paths are driven one whole lap")
+    parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"))
+    parser.add_argument("--vocabulary", default=None, help="ORB vocabulary (default: shipped)")
+    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther "
+                        "apart are rejected; a detection is true within it of the ground truth")
+    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
+    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
+                        help="ours: rank the bag-of-words candidates by the query's and its predecessor's "
+                        "scores (apps.loop_closure.database.sequence_scores)")
+    parser.add_argument("--continuation", action=argparse.BooleanOptionalAction,
+                        default=DetectConfig().continuation,
+                        help="ours: after a loop, first verify the place it predicts for the next keyframe "
+                        "(apps.loop_closure.detect.continuation)")
+    parser.add_argument("--reuse-keyframes", action="store_true",
+                        help="keep each drive's keyframes (ORB features, descriptors, clouds) in --cache "
+                        "and reuse them when the bag, the densifier weights and the keyframe and ORB "
+                        "settings are the same: detection settings can then be compared without "
+                        "densifying again; the ORB and descriptor times are those of the run that "
+                        "made them")
+    parser.add_argument("--rrd", default=None, metavar="FILE",
+                        help="Rerun recording of the first environment's night run")
+
+
+def _loop_methods(text):
+    from apps.loop_closure.bench import METHODS
+
+    names = list(METHODS) if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
+    if not names or any(n not in METHODS for n in names):
+        raise InputError(f"unknown method in {text!r}; choose from {', '.join(METHODS)} or all")
+    return names
+
+
+def run_loops(args) -> int:
+    """The paper's loop-closure experiment on the simulator: environments x day / night / day-night,
+    at the two speeds of its speed table (0.73 and 1.52 m/s), ours vs ISC, IRIS and Scan Context.
+
+    Each drive goes out along the scene's path and back 1 m beside it (or around it when the path is
+    closed), so every place is revisited, in the opposite direction on the way back (a 360 deg
+    panorama must still recognise it). ``day`` and ``night`` are separate single-session runs; ``day-night`` queries
+    the night drive's keyframes against the day drive's (multi-session, the other session only).
+    Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes) and
+    the drives with seed ``S``. Bags are cached in ``--cache`` and reused.
+
+    Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
+    "precision", "recall", "max_f1", "ms_per_query", "ms_check_per_query", "ate_odometry",
+    "ate_optimized", ...}]}`` (``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
+    in ``--out``, a Markdown table ``loops.md`` and PR curves ``pr_<env>_<condition>_<speed>.png``."""
+    from superlidar.io.atomic import write_json, write_text
+    from superlidar.odometry import read_tum
+    from superlidar.sim.loop_drive import simulate_loop_drive
+    from superlidar.sim.scenes import SCENE_KINDS
+
+    from apps.loop_closure.bench import cached_keyframes, table
+
+    from apps.loop_closure.detect import DetectConfig
+    from apps.loop_closure.evaluate import plot_pr
+    from apps.loop_closure.experiment import make_baselines, run_method
+    from apps.loop_closure.keyframes import KeyframeConfig
+    from apps.loop_closure.vocabulary import Vocabulary
+
+    envs = [e.strip() for e in args.envs.split(",") if e.strip()]
+    bad = [e for e in envs if e not in SCENE_KINDS]
+    if bad:
+        raise InputError(f"unknown scene kind {bad[0]}; choose from {', '.join(SCENE_KINDS)}")
+    try:
+        speeds = [float(s) for s in args.speeds.split(",") if s.strip()]
+    except ValueError:
+        raise InputError(f"--speeds must be numbers, got {args.speeds!r}") from None
+    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    if any(c not in ("day", "night", "day-night") for c in conditions):
+        raise InputError("--conditions are day, night and/or day-night")
+    methods = _loop_methods(args.methods)
+    vocab = Vocabulary.load(args.vocabulary) if "ours" in methods else None
+    out = Path(args.out)
+    cache = Path(args.cache) if args.cache else out / "bags"
+    cache.mkdir(parents=True, exist_ok=True)
+    baselines = make_baselines()
+    kcfg = KeyframeConfig(distance=args.kf_distance, densifier=args.densifier)
+    rows, rrd_done = [], False
+    t_start = time.time()
+    for env in envs:
+        for speed in speeds:
+            need = {"day"} if conditions == ["day"] else set()
+            for c in conditions:
+                need |= {"day", "night"} if c == "day-night" else {c}
+            kf, gts = {}, {}
+            for cond in sorted(need):
+                bag, gt = simulate_loop_drive(env, args.seed, speed, cond, args.duration, cache)
+                kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
+                gts[cond] = read_tum(gt)
+            curves = {}
+            for cond in conditions:
+                if cond == "day-night":
+                    from apps.loop_closure.keyframes import KeyframeSet
+
+                    a, b = kf["day"], kf["night"]
+                    for k in b.keyframes:
+                        k.session = 1
+                    ks = KeyframeSet(a.keyframes + b.keyframes, a.densifier, a.odometry + b.odometry,
+                                     a.sweep_stamps + b.sweep_stamps)
+                    for i, k in enumerate(ks.keyframes):
+                        k.index = i
+                    g = [gts["day"], gts["night"]]
+                    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=True,
+                                        sequence=args.sequence, continuation=args.continuation)
+                    queries = ks.sessions() == 1
+                else:
+                    ks, g = kf[cond], [gts[cond]]
+                    for i, k in enumerate(ks.keyframes):
+                        k.index, k.session = i, 0
+                    dcfg = DetectConfig(exclusion_s=args.exclusion, sequence=args.sequence,
+                                        continuation=args.continuation)
+                    queries = None
+                dcfg.check.max_translation = args.radius   # one definition of a revisit
+                results = []
+                for m in methods:
+                    res = run_method(ks, m, g, vocab, dcfg, args.radius, baselines, progress=True,
+                                     queries=queries)
+                    row = {"env": env, "condition": cond, "speed": speed, **res.row}
+                    row["trajectory_length_m"] = float(sum(
+                        np.linalg.norm(np.diff(gg[1][:, :3, 3], axis=0), axis=1).sum() for gg in g))
+                    rows.append(row)
+                    results.append(res)
+                    curves[f"{m} ({cond})"] = res.pr_curve
+                    row["pr_curve"] = np.round(res.pr_curve, 4).tolist()   # [score, P, R] rows
+                    print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} "
+                          f"({row['continued']} continued) TP {row['tp']} "
+                          f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
+                          f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
+                          f"(+ check {row['ms_check_per_query']:.1f}) "
+                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
+                if args.rrd and not rrd_done and cond == "night":
+                    from superlidar.cli.loops import log_rerun
+
+                    log_rerun(args.rrd, ks, results)
+                    rrd_done = True
+                for k in ks.keyframes:      # restore for the next condition
+                    k.session = 0
+                if cond == "day-night":
+                    for c2 in ("day", "night"):
+                        for i, k in enumerate(kf[c2].keyframes):
+                            k.index = i
+            plot_pr(curves, out / f"pr_{env}_{speed:.2f}.png", f"{env}, {speed} m/s")
+    write_text(out / "loops.md", table(rows))
+    result = {"runs": rows, "seed": args.seed, "radius_m": args.radius, "exclusion_s": args.exclusion,
+              "keyframe_distance_m": args.kf_distance, "wall_s": time.time() - t_start}
+    if args.json:
+        write_json(args.json, result)
+    write_json(out / "bench_loops.json", result)
+    print(table(rows))
+    return 0
+
+
+def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
+    from apps.lanes.bench import SCENARIOS
+
+    p.add_argument("--seed", type=int, default=0, help="builds fresh drives from this seed")
+    p.add_argument("--json", default=None, help="write the results here")
+    p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
+    p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
+    p.add_argument("--fuse", choices=("imu", "odometry"), default=None,
+                   help="fresh drives' fusion: point by point with the IMU's gyro (the default, as "
+                        "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
+    p.add_argument("--steady", type=int, default=None, metavar="N",
+                   help="fresh drives, imu fusion: KISS-ICP's positions over the last N sweeps refit "
+                        "to one velocity, the height from the accelerometer (default: 12, as superlidar "
+                        "lanes; 0: KISS-ICP's own)")
+    p.add_argument("--vertical", type=int, default=None, metavar="N",
+                   help="fresh drives, imu fusion: the height from the accelerometer over the last N "
+                        "sweeps (default: 15, as superlidar lanes; 0: the steady refit's)")
+    p.add_argument("--speed", type=float, default=1.5, help="m/s")
+    p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
+    p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
+    p.add_argument("--weights", default=None, help="lane model (default: shipped)")
+    p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
+    p.add_argument("--conf", type=float, default=None,
+                   help="the lane model's confidence threshold (default: the one stored with its weights)")
+    add_decoding_arguments(p)
+    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
+                   help="the lane model's input (default: what it was fine-tuned on)")
+    p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
+    p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
+    p.add_argument("--figures", default=None,
+                   help="write every 10th frame of each scenario (labels white, detections in colour) "
+                        "here; with --data, a day and a night grid of the split")
+    add_precision_argument(p, LANE_PRECISION_HELP)
+    p.add_argument("--no-refine", action="store_true",
+                   help="score the lanes as the model drew them, without apps/lanes/refine.py")
+    p.add_argument("--no-visibility", action="store_true",
+                   help="score every detected point, without apps/lanes/visible.py (default: points "
+                        "hidden from the sensor left out, as the labels leave them)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--data", default=None,
+                   help="score a split of a lane dataset (superlidar dataset lanes) instead of "
+                        "simulating drives: rows per condition, road and lane count")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"),
+                   help="the split scored with --data")
+
+
+def _run_lanes_split(args) -> int:
+    """TuSimple scores of the lane model on a dataset split, per condition / road / lane count;
+    ``fps`` is the lane model's at batch 1 on these views."""
+    import numpy as np
+    import torch
+
+    from apps.lanes import data as D
+    from apps.lanes.replay import LanePipeline
+    from apps.lanes.bench import split_groups, split_views, write_split_figures
+    from apps.lanes.train import score_lanes
+    from superlidar.io.atomic import write_json
+
+    torch.set_num_threads(max(1, args.threads))
+    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
+                        nms=args.nms, far_end=args.far_end)
+    model, source, path = pipe.model, pipe.source, pipe.path
+    man = D.read_manifest(args.data)
+    inputs, recs, paints = split_views(pipe, args.data, args.split)
+    by_id = {s["id"]: s for s in man["samples"]}
+    samples = [by_id[r["raw_file"]] for r in recs]
+    dets, times = [], []
+    for x, paint in zip(inputs, paints):
+        lanes, ms = pipe.detect_encoded(x, paint)
+        dets.append(lanes)
+        times.append(ms / 1000.0)
+    fps = 1.0 / float(np.mean(times))
+    runs = []
+    for name, idx in split_groups(samples).items():
+        sc = score_lanes([dets[i] for i in idx], [recs[i] for i in idx], model.cfg.img_w)
+        runs.append({"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
+                     "f1": sc.f1, "fps": fps, "frames": len(idx)})
+    if args.figures:
+        write_split_figures(Path(args.figures), args.split, inputs, dets, recs, samples)
+    print(f"{args.split} split of {args.data} ({source}, {path.name})")
+    print(f"{'rows':<13} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} frames")
+    for r in runs:
+        print(f"{r['scenario']:<13} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
+              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['frames']:>6}")
+    if args.json:
+        write_json(args.json, {"data": str(args.data), "split": args.split, "source": source,
+                               "weights": str(path), "runs": runs})
+    return 0
+
+
+def run_lanes(args) -> int:
+    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
+
+    Four scenarios, each a fresh simulated street drive built from ``--seed`` (street seeds
+    ``1000 + 16 seed + offset``, never used by the dataset, whose street scenes use seeds 0..7):
+    ``day`` (2 lanes, straight, sunlight), ``night`` (2 lanes, straight, no sunlight), ``curved``
+    (2 lanes, curved, night) and ``multi-lane`` (4 lanes, straight, night). Each drive is written to a
+    real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
+    view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
+    The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
+    1, with the refinement and the visibility step after it), ``replay_hz`` the whole bag-to-lanes
+    loop (the first N sweeps read before the first frame included; the networks loaded and warmed up
+    before it, ``LanePipeline.warm_up``), ``steady_hz`` the same after the
+    first frame, the rate of a long drive. With ``--data DIR`` the model is scored on a split
+    of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count."""
+    import torch
+
+    if args.data is not None and (args.fuse is not None or args.steady is not None
+                                  or args.vertical is not None):
+        raise InputError("--fuse, --steady and --vertical apply to the fresh drives: the --data "
+                         "split's views are fused already")
+    if args.data is not None:
+        return _run_lanes_split(args)
+
+    from apps.lanes.bench import run_scenario
+    from apps.lanes.replay import LanePipeline
+    from superlidar import viz
+    from superlidar.io.atomic import write_json
+
+    torch.set_num_threads(max(1, args.threads))
+    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
+                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
+                        nms=args.nms, far_end=args.far_end)
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
+            viz.recording(args.rrd, "superlidar-bench-lanes") as rec:
+        work = Path(args.work) if args.work else Path(tmpdir)
+        work.mkdir(parents=True, exist_ok=True)
+        from tqdm import tqdm
+
+        for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
+            runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
+                                     args.mount_height, args.mount_pitch, rec, args.figures,
+                                     args.fuse or "imu",
+                                     STEADY_HISTORY if args.steady is None else args.steady,
+                                     VERTICAL_HISTORY if args.vertical is None else args.vertical))
+    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
+          f"{'after 1st':>9} frames")
+    for r in runs:
+        print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
+              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
+              f"{r['frames']:>6}")
+    if args.json:
+        write_json(args.json, {"seed": args.seed, "runs": runs})
+    return 0

@@ -1,0 +1,122 @@
+"""`superlidar densify`: stream a bag through odometry fusion and the densifier.
+
+For every sweep from the N-th on, the last N sweeps are fused in the newest sweep's frame with
+KISS-ICP poses (paper Eq. 4), projected (panorama or the four virtual cameras) and densified. Each
+output frame is ``frame_NNNNNN.npz`` with float32 images ``sparse_intensity``, ``sparse_depth``,
+``intensity`` (L3, compensated), ``raw_intensity`` (L2) and ``depth`` (D2, metres) (views: each key
+prefixed ``front_``, ``left_``, ...), plus 8-bit PNG previews. The folder appears only when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from superlidar.cli.options import add_fuse_arguments, add_precision_argument
+from superlidar.errors import InputError
+
+
+def add_densify_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one input (N)")
+    p.add_argument("--mode", choices=("pano", "views"), default="pano")
+    p.add_argument("--weights", default=None, help="checkpoint (default: weights/densifier_<mode>.pt)")
+    p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
+    p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
+    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
+    add_fuse_arguments(p)
+    add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
+                           "natively, else int8 where the weights have a calibration beside them, "
+                           "else fp32; int8: the densifier's calibrated blocks in int8, "
+                           "from the calibration beside the weights (superlidar quantize densifier)")
+    p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
+    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
+
+
+def _preview(path: Path, rows: list[np.ndarray]) -> None:
+    import cv2
+
+    from superlidar.io.atomic import atomic_path
+
+    img = np.concatenate([np.clip(r, 0, 1) for r in rows], 0)
+    with atomic_path(path, suffix=".png") as tmp:
+        cv2.imwrite(str(tmp), (img * 255 + 0.5).astype(np.uint8))
+
+
+def run_densify(args) -> int:
+    """Stream a bag through odometry fusion and the densifier: dense L2, D2 and calibrated L3 images."""
+    from tqdm import tqdm
+
+    from superlidar import viz
+    from superlidar.io import read_scans
+    from superlidar.io.atomic import atomic_path, save_npz
+    from superlidar.accumulate import fused_stamp
+    from superlidar.fusion import check_steady, fused_frames, project_images, resolve_fusion
+
+    from densifier.infer import VIEWS, Densifier
+
+    if args.frames < 1:
+        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.stride < 1:
+        raise InputError(f"--stride must be at least 1, got {args.stride}")
+    if not Path(args.bag).exists():
+        raise InputError(f"{args.bag}: no such bag")
+    dens = Densifier.load(args.weights, mode=args.mode, precision=args.precision)
+    if dens.mode != args.mode:
+        raise InputError(f"{dens.path}: weights were trained for mode {dens.mode!r}, not {args.mode!r}")
+    names = ("",) if args.mode == "pano" else tuple(f"{v}_" for v in VIEWS)
+    out = Path(args.out)
+    steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
+    written, t_net, poses = 0, [], []
+    with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
+        tmp.mkdir(parents=True)
+        fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
+        scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
+        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
+                                                                 steady=steady, vertical=vertical)):
+            poses.append(T)
+            if k % args.stride:
+                continue
+            imgs = project_images(fused, args.mode, args.pitch)
+            I = np.stack([imgs[f"{n}intensity"] for n in names])
+            D = np.stack([imgs[f"{n}depth"] for n in names])
+            t0 = time.perf_counter()
+            r = dens.densify(I, D)
+            t_net.append(time.perf_counter() - t0)
+            # ``pose`` holds at ``pose_stamp``, the instant the fused images show (mid newest sweep)
+            arrays = {"stamp": np.float64(scan.stamp), "pose_stamp": np.float64(fused_stamp(scan)),
+                      "pose": np.asarray(T, np.float64)}
+            for j, n in enumerate(names):
+                arrays.update({f"{n}sparse_intensity": I[j], f"{n}sparse_depth": D[j],
+                               f"{n}intensity": r.intensity[j], f"{n}raw_intensity": r.raw_intensity[j],
+                               f"{n}depth": r.depth[j]})
+            stem = f"frame_{i:06d}"
+            save_npz(tmp / f"{stem}.npz", **arrays)
+            if not args.no_previews:
+                for j, n in enumerate(names):
+                    _preview(tmp / f"{stem}_{n or 'pano_'}preview.png",
+                             [I[j], r.raw_intensity[j], r.intensity[j], r.depth[j] / 40.0])
+            viz.set_frame(rec, i, scan.stamp)
+            viz.log_pose(rec, f"{viz.WORLD}/sensor", T)
+            viz.log_trajectory(rec, f"{viz.WORLD}/trajectory", poses)
+            for j, n in enumerate(names):
+                ent = f"densify/{n[:-1] or 'pano'}"
+                viz.log_image(rec, f"{ent}/sparse", I[j])
+                viz.log_image(rec, f"{ent}/L2", r.raw_intensity[j])
+                viz.log_image(rec, f"{ent}/L3", r.intensity[j])
+                viz.log_depth(rec, f"{ent}/D2", r.depth[j])
+            written += 1
+            if args.max_frames is not None and written >= args.max_frames:
+                break
+        if written == 0:
+            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to densify")
+    ms = 1000 * float(np.median(t_net))
+    print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion; network median "
+          f"{ms:.0f} ms/frame, {dens.precision}) to {out}"
+          + (f"; recording {args.rrd}" if args.rrd else ""))
+    return 0
