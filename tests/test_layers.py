@@ -63,7 +63,7 @@ def imports(name: str, path: Path, known: dict[str, Path]) -> list[tuple[str, in
         for t in targets:
             while t and t not in known:
                 t = t.rpartition(".")[0]
-            if t and t != name:
+            if t and t != name and all(t != d for d, _ in found):
                 found.append((t, node.lineno))
     return found
 
@@ -122,12 +122,31 @@ def test_imports_point_down():
     assert not bad, "upward imports:\n  " + "\n  ".join(bad)
 
 
+def shortest_circle(g: dict, comp: list[str]) -> str:
+    """One shortest way round a circle through ``comp[0]``, each step with its line."""
+    start, inside = comp[0], set(comp)
+    prev, todo = {start: None}, [start]
+    while todo:
+        nxt = []
+        for v in todo:
+            for w, line in g[v]:
+                if w == start:
+                    steps, u = [f"{v} (line {line}) -> {start}"], v
+                    while prev[u] is not None:
+                        p, ln = prev[u]
+                        steps.insert(0, f"{p} (line {ln}) -> {u}")
+                        u = p
+                    return "; ".join(steps)
+                if w in inside and w not in prev:
+                    prev[w] = (v, line)
+                    nxt.append(w)
+        todo = nxt
+    return ", ".join(comp)
+
+
 def test_no_import_circles():
     g = graph()
-    found = []
-    for comp in circles(g):
-        edges = [f"{s} (line {line}) -> {d}" for s in comp for d, line in g[s] if d in comp]
-        found.append(" | ".join(edges))
+    found = [shortest_circle(g, comp) for comp in circles(g)]
     assert not found, "import circles:\n  " + "\n  ".join(found)
 
 
@@ -148,3 +167,5 @@ def test_the_walk_sees_function_local_and_relative_imports(tmp_path):
     assert any(b.startswith("apps.lanes.a (line 1) imports apps.loop_closure.b") for b in bad), bad
     assert len(bad) == 2
     assert circles(g) == [["densifier.x", "densifier.y"]]
+    assert shortest_circle(g, circles(g)[0]) == ("densifier.x (line 1) -> densifier.y; "
+                                                 "densifier.y (line 1) -> densifier.x")
