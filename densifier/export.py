@@ -56,7 +56,7 @@ def export_onnx(model, out: str | Path, height: int, width: int, batch: int = 1,
     largest absolute difference to torch per output."""
     import torch
 
-    from superlidar.io.atomic import atomic_path
+    from superlidar.io.atomic import atomic_path, native_path
 
     model = model.float().eval().to(memory_format=torch.contiguous_format)
     wrapped = _wrapper(model, height, width)
@@ -69,12 +69,12 @@ def export_onnx(model, out: str | Path, height: int, width: int, batch: int = 1,
             prog = torch.onnx.export(wrapped, (inten, depth), dynamo=True,
                                      input_names=["intensity", "depth"],
                                      output_names=["compensated", "raw_intensity", "depth_out"])
-            prog.save(str(tmp))
+            prog.save(native_path(tmp, "--out"))
         result = {"path": str(out)}
         if check:
             import onnxruntime as ort
 
-            sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+            sess = ort.InferenceSession(tmp.read_bytes(), providers=["CPUExecutionProvider"])
             got = sess.run(None, {"intensity": inten.numpy(), "depth": depth.numpy()})
             with torch.no_grad():
                 ref = [t.numpy() for t in wrapped(inten, depth)]

@@ -214,13 +214,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _preview(path: Path, rows: list[np.ndarray]) -> None:
-    import cv2
-
-    from superlidar.io.atomic import atomic_path
+    from superlidar.io.atomic import write_png
 
     img = np.concatenate([np.clip(r, 0, 1) for r in rows], 0)
-    with atomic_path(path, suffix=".png") as tmp:
-        cv2.imwrite(str(tmp), (img * 255 + 0.5).astype(np.uint8))
+    write_png(path, (img * 255 + 0.5).astype(np.uint8))
 
 
 def run(args) -> int:

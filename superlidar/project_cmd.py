@@ -186,13 +186,14 @@ def project_images(fused, mode: str, pitch_deg: float = 0.0) -> dict[str, np.nda
 
 
 def write_previews(folder: Path, stem: str, images: dict[str, np.ndarray]) -> None:
-    """16-bit PNGs: intensity scaled 0..1 -> 0..65535, depth in millimetres."""
-    import cv2
+    """16-bit PNGs: intensity scaled 0..1 -> 0..65535, depth in millimetres (encoded in memory,
+    written through Python: any path the OS takes)."""
+    from superlidar.io.atomic import png_bytes
 
     for key, img in images.items():
         scale = 65535.0 if key.endswith("intensity") else 1000.0
         png = np.clip(np.round(img * scale), 0, 65535).astype(np.uint16)
-        cv2.imwrite(str(folder / f"{stem}_{key}.png"), png)
+        (folder / f"{stem}_{key}.png").write_bytes(png_bytes(png))
 
 
 def run(args) -> int:

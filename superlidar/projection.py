@@ -76,12 +76,56 @@ def zbuffer(rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, intensity: np
     return Projection(inten_img.reshape(shape), depth_img.reshape(shape), index_img.reshape(shape))
 
 
-def _as_points(xyz, intensity):
-    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+MIN_RANGE = 0.1
+"""Metres: nearer returns are no return (the MID-360's blind zone, datasheet range 0.1 m..)."""
+
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _as_points(xyz, intensity) -> tuple[np.ndarray, np.ndarray]:
+    """``(xyz (N, 3) float64, intensity (N,) float32)``, or ValueError: xyz must be (N, 3) and
+    finite, intensity (N,), finite and within the raw 0..255."""
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"xyz must be an (N, 3) array of points, not shape {xyz.shape}")
+    if xyz.dtype.kind not in "fiub":
+        raise ValueError(f"xyz must be numeric, not {xyz.dtype}")
+    xyz = xyz.astype(np.float64, copy=False)
+    if not np.isfinite(xyz).all():
+        raise ValueError(f"xyz holds {int((~np.isfinite(xyz).all(axis=1)).sum())} non-finite "
+                         "point(s) (NaN/inf); drop them first (Scan.cleaned)")
     if intensity is None:
-        intensity = np.zeros(len(xyz), dtype=np.float32)
-    intensity = np.asarray(intensity, dtype=np.float32).reshape(len(xyz))
+        return xyz, np.zeros(len(xyz), dtype=np.float32)
+    intensity = np.asarray(intensity)
+    if intensity.shape != (len(xyz),):
+        raise ValueError(f"intensity must have shape ({len(xyz)},) like xyz, not {intensity.shape}")
+    if intensity.dtype.kind not in "fiub":
+        raise ValueError(f"intensity must be numeric, not {intensity.dtype}")
+    intensity = intensity.astype(np.float32)
+    bad = ~(np.isfinite(intensity) & (intensity >= 0) & (intensity <= 255))
+    if bad.any():
+        raise ValueError(f"intensity must be finite raw reflectivity in 0..255; "
+                         f"{int(bad.sum())} value(s) are not (e.g. {intensity[bad][0]!r})")
     return xyz, intensity
+
+
+def _returns(rng: np.ndarray, max_range: float | None = None) -> np.ndarray:
+    """Points that count as returns: range at least :data:`MIN_RANGE` (and below ``max_range``),
+    finite as float32 depth."""
+    keep = (rng >= MIN_RANGE) & (rng <= _F32_MAX)
+    if max_range is not None:
+        keep &= rng < max_range
+    return keep
+
+
+def _check_fov(width, height, fov_up_deg, fov_down_deg) -> None:
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} must be a positive integer, not {v!r}")
+    if not (np.isfinite(fov_up_deg) and np.isfinite(fov_down_deg)
+            and -90.0 <= fov_down_deg < fov_up_deg <= 90.0):
+        raise ValueError(f"vertical field of view must satisfy -90 <= fov_down < fov_up <= 90 "
+                         f"(deg), not {fov_down_deg!r}..{fov_up_deg!r}")
 
 
 @dataclass
@@ -96,6 +140,12 @@ class PanoramicProjection:
     clamp_rows: bool = False
     """Put points above/below the vertical field of view in the first/last row instead of
     dropping them (what OverlapNet and RangeNet++ do; off for the paper's projection)."""
+
+    def __post_init__(self):
+        _check_fov(self.width, self.height, self.fov_up_deg, self.fov_down_deg)
+        if self.max_range is not None and not (np.isfinite(self.max_range) and self.max_range > 0):
+            raise ValueError(f"max_range must be a positive finite number or None, "
+                             f"not {self.max_range!r}")
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -119,16 +169,18 @@ class PanoramicProjection:
         return row, col
 
     def project(self, xyz: np.ndarray, intensity: np.ndarray | None = None) -> Projection:
-        """Project sensor-frame points (intensity raw 0..255) to a panorama with a z-buffer."""
+        """Project sensor-frame points (intensity raw 0..255) to a panorama with a z-buffer.
+
+        ValueError on non-finite or wrongly shaped input; points nearer than :data:`MIN_RANGE`
+        are no return."""
         xyz, intensity = _as_points(xyz, intensity)
         rng = np.linalg.norm(xyz, axis=1)
         row, col = self.pixel_coords(xyz)
         r, c = np.floor(row).astype(np.int64), np.floor(col).astype(np.int64)
         if self.clamp_rows:
             r = np.clip(r, 0, self.height - 1)
-        keep = (rng > 0) & (r >= 0) & (r < self.height) & (c >= 0) & (c < self.width)
-        if self.max_range is not None:
-            keep &= rng < self.max_range
+        keep = _returns(rng, self.max_range) & (r >= 0) & (r < self.height) & (c >= 0) \
+            & (c < self.width)
         idx = np.flatnonzero(keep)
         return zbuffer(r[idx], c[idx], rng[idx].astype(np.float32), intensity[idx],
                        self.height, self.width, idx)
@@ -183,6 +235,16 @@ class VirtualCameraRig:
     fov_down_deg: float = -7.0
     pitch_deg: float = 0.0
 
+    def __post_init__(self):
+        _check_fov(self.width, self.height, self.fov_up_deg, self.fov_down_deg)
+        if not (np.isfinite(self.hfov_deg) and 0 < self.hfov_deg < 180):
+            raise ValueError(f"hfov_deg must lie in (0, 180), not {self.hfov_deg!r}")
+        if not (np.isfinite(self.pitch_deg) and -90 < self.pitch_deg < 90):
+            raise ValueError(f"pitch_deg must be finite and within (-90, 90), not {self.pitch_deg!r}")
+        yaws = np.asarray(self.yaws_deg, dtype=np.float64)
+        if yaws.ndim != 1 or not len(yaws) or not np.isfinite(yaws).all():
+            raise ValueError(f"yaws_deg must be finite angles, not {self.yaws_deg!r}")
+
     @property
     def names(self) -> list[str]:
         return [VIEW_NAMES.get(int(round(y)) % 360, f"yaw{int(round(y))}") for y in self.yaws_deg]
@@ -215,6 +277,7 @@ class VirtualCameraRig:
         return row, col, ahead
 
     def project_view(self, xyz: np.ndarray, intensity: np.ndarray | None, name: str) -> Projection:
+        """Project sensor-frame points to view ``name`` (checks as :meth:`project`)."""
         xyz, intensity = _as_points(xyz, intensity)
         # cheap pre-selection: in front of the view and inside its horizontal field of view
         # (|y| < x tan(hfov / 2), with a margin); the exact pixel test follows on those only
@@ -225,13 +288,18 @@ class VirtualCameraRig:
         with np.errstate(invalid="ignore"):
             r, c = np.floor(row), np.floor(col)
         keep = ahead & (r >= 0) & (r < self.height) & (c >= 0) & (c < self.width)
-        idx = idx[keep]
         rng = np.linalg.norm(xyz[idx], axis=1)
+        keep &= _returns(rng)
+        idx, rng = idx[keep], rng[keep]
         return zbuffer(r[keep].astype(np.int64), c[keep].astype(np.int64), rng.astype(np.float32),
                        intensity[idx], self.height, self.width, idx)
 
     def project(self, xyz: np.ndarray, intensity: np.ndarray | None = None) -> dict[str, Projection]:
-        """Project sensor-frame points to every view: ``{"front": Projection, ...}``."""
+        """Project sensor-frame points to every view: ``{"front": Projection, ...}``.
+
+        ValueError on non-finite or wrongly shaped input; points nearer than :data:`MIN_RANGE`
+        are no return."""
+        xyz, intensity = _as_points(xyz, intensity)
         return {name: self.project_view(xyz, intensity, name) for name in self.names}
 
     def bearings(self, rows: np.ndarray, cols: np.ndarray, name: str) -> np.ndarray:

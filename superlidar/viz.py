@@ -24,11 +24,12 @@ def recording(path: str | os.PathLike | None, app_id: str = "superlidar"):
         return
     import rerun as rr
 
-    from superlidar.io.atomic import atomic_path
+    from superlidar.io.atomic import atomic_path, native_path
 
+    native_path(path, "--rrd")
     with atomic_path(Path(path), suffix=".rrd") as tmp:
         rec = rr.RecordingStream(app_id)
-        rec.save(str(tmp))
+        rec.save(native_path(tmp, "--rrd"))
         rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         try:
             yield rec

@@ -131,7 +131,7 @@ def write_split_figures(out: Path, split: str, inputs, dets, recs, samples, n: i
 
     from apps.lanes.replay import draw_lanes
     from apps.lanes.tusimple import tusimple_to_points
-    from superlidar.io.atomic import atomic_path
+    from superlidar.io.atomic import write_png
 
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -153,8 +153,7 @@ def write_split_figures(out: Path, split: str, inputs, dets, recs, samples, n: i
             tiles.append(np.zeros_like(tiles[0]))
         grid = np.concatenate([np.concatenate(tiles[k:k + 2], 1) for k in range(0, len(tiles), 2)], 0)
         path = out / f"{split}_{cond}.png"
-        with atomic_path(path, suffix=".png") as tmp:
-            cv2.imwrite(str(tmp), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+        write_png(path, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
         written.append(path)
     return written
 

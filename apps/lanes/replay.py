@@ -475,13 +475,12 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         world_lanes.append({"raw_file": name, "stamp": float(scan.stamp),
                             "lanes_world": [np.round(l, 3).tolist() for l in l3d]})
         if previews and preview_dir is not None and n % previews == 0:
-            import cv2
-
             from apps.lanes.tusimple import tusimple_to_points
+            from superlidar.io.atomic import png_bytes
 
             gl = [{"points": tusimple_to_points(l, gt["h_samples"])} for l in gt["lanes"]] if gt else []
             pic = draw_lanes(fr.intensity, fr.lanes, labels=gl, gain=2.0)
-            cv2.imwrite(str(Path(preview_dir) / f"{name}.png"), pic[..., ::-1])
+            (Path(preview_dir) / f"{name}.png").write_bytes(png_bytes(pic[..., ::-1]))
         if rec is not None:
             t = time.perf_counter()
             viz.set_frame(rec, i, scan.stamp)

@@ -16,7 +16,6 @@ import heapq
 import os
 import shutil
 import struct
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.io.atomic import atomic_path
+from superlidar.io.atomic import atomic_path, tmp_name
 from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
 from superlidar.scan import Scan
@@ -610,7 +609,8 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
             stage, target = None, tmp
             writer = Writer1(target)
         else:  # name the folder's files after the final name, not the temporary one
-            stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+            stage = tmp_name(path)
+            stage.mkdir()
             target = stage / path.name
             writer = Writer2(target, version=9, storage_plugin=StoragePlugin.MCAP
                              if storage == "mcap" else StoragePlugin.SQLITE3)

@@ -114,6 +114,20 @@ def _pcd_header(raw: bytes, name: str):
             raise InputError(f"{name}: not a PCD file (no DATA line in the header)")
 
 
+def _pcd_points(hdr: dict, name: str) -> int:
+    """POINTS of a PCD header (else WIDTH x HEIGHT; real writers leave those 0)."""
+    try:
+        wh = int(hdr["WIDTH"][0]) * int(hdr.get("HEIGHT", ["1"])[0]) if "WIDTH" in hdr else None
+        npts = int(hdr["POINTS"][0]) if "POINTS" in hdr else wh
+    except (ValueError, IndexError):
+        raise InputError(f"{name}: PCD header POINTS/WIDTH/HEIGHT are not whole numbers") from None
+    if npts is None:
+        raise InputError(f"{name}: PCD header has neither POINTS nor WIDTH")
+    if npts < 0:
+        raise InputError(f"{name}: PCD header says POINTS {npts}")
+    return npts
+
+
 def read_pcd(path) -> Scan:
     """PCD v0.7 with ``DATA ascii``, ``binary`` or ``binary_compressed`` (LZF)."""
     p = Path(path)
@@ -129,8 +143,7 @@ def read_pcd(path) -> Scan:
     types = [t.upper() for t in hdr["TYPE"]]
     if not len(fields) == len(sizes) == len(types) == len(counts):
         raise InputError(f"{p.name}: PCD header FIELDS/SIZE/TYPE/COUNT lengths differ")
-    npts = int(hdr["POINTS"][0]) if "POINTS" in hdr else \
-        int(hdr["WIDTH"][0]) * int(hdr.get("HEIGHT", ["1"])[0])
+    npts = _pcd_points(hdr, p.name)
     kind = hdr["DATA"][0].lower()
     try:
         fmts = [_PCD_TYPES[(t, s)] for t, s in zip(types, sizes)]
@@ -141,9 +154,9 @@ def read_pcd(path) -> Scan:
     if kind == "ascii":
         text = raw[start:].decode("ascii", "replace").split()
         width = sum(counts)
-        if len(text) < npts * width:
-            raise InputError(f"{p.name}: PCD ascii data has {len(text)} values, "
-                             f"expected {npts * width}")
+        if len(text) != npts * width:
+            raise InputError(f"{p.name}: PCD ascii data has {len(text)} values, the header's "
+                             f"{npts} points of {width} make {npts * width}")
         vals = np.array(text[: npts * width], dtype=np.float64).reshape(npts, width)
         at = 0
         for name, c in zip(names, counts):
@@ -152,15 +165,24 @@ def read_pcd(path) -> Scan:
     elif kind == "binary":
         dt = np.dtype([(n, "<" + f, (c,)) if c > 1 else (n, "<" + f)
                        for n, f, c in zip(names, fmts, counts)])
-        if len(raw) - start < npts * dt.itemsize:
-            raise InputError(f"{p.name}: PCD binary data truncated ({len(raw) - start} bytes, "
-                             f"expected {npts * dt.itemsize})")
+        have, need = len(raw) - start, npts * dt.itemsize
+        if have != need:
+            raise InputError(f"{p.name}: PCD binary data {'truncated' if have < need else 'longer than its header says'} "
+                             f"({have} bytes; the header's {npts} points of {dt.itemsize} bytes "
+                             f"make {need})")
         arr = np.frombuffer(raw, dtype=dt, count=npts, offset=start)
         cols = {n: arr[n] if c == 1 else arr[n][:, 0] for n, c in zip(names, counts)}
     elif kind == "binary_compressed":
         if len(raw) - start < 8:
             raise InputError(f"{p.name}: PCD binary_compressed data truncated")
-        csize, usize = np.frombuffer(raw, "<u4", 2, start)
+        csize, usize = (int(v) for v in np.frombuffer(raw, "<u4", 2, start))
+        need = npts * sum(s * c for s, c in zip(sizes, counts))
+        if usize != need:
+            raise InputError(f"{p.name}: PCD binary_compressed data of {usize} bytes, the "
+                             f"header's {npts} points make {need}")
+        if len(raw) - start - 8 != csize:
+            raise InputError(f"{p.name}: PCD binary_compressed block of {len(raw) - start - 8} "
+                             f"bytes, its size field says {csize}")
         data = lzf_decompress(raw[start + 8:start + 8 + int(csize)], int(usize))
         at = 0
         for n, f, s, c in zip(names, fmts, sizes, counts):  # column-major: field by field
@@ -213,12 +235,17 @@ def read_livox_csv(path) -> Scan:
     rows = [r for r in text.splitlines() if r.strip()]
     if not rows:
         raise InputError(f"{p.name}: empty CSV")
-    ncol = len([c for c in rows[0].split(",") if c.strip()])
+    widths = np.array([r.rstrip().rstrip(",").count(",") + 1 for r in rows])
+    ncol = int(widths[0])
     if ncol < 4:
         raise InputError(f"{p.name}: {ncol} columns, expected x,y,z,reflectivity")
+    if (widths != ncol).any():
+        k = int(np.flatnonzero(widths != ncol)[0])
+        raise InputError(f"{p.name}: rows of different lengths (row 1 has {ncol} values, "
+                         f"row {k + 1} has {widths[k]})")
     flat = np.array(text.replace(",", " ").split(), dtype=np.float64)
-    if flat.size % ncol:
-        raise InputError(f"{p.name}: rows of different lengths")
+    if flat.size != len(rows) * ncol:
+        raise InputError(f"{p.name}: empty values among the rows")
     a = flat.reshape(-1, ncol)
     xyz, refl = a[:, :3].astype(np.float32), a[:, 3].astype(np.float32)
     keep = np.ones(len(a), bool)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from superlidar.intensity import IntensityModel, intensity_linear, quantize_livox
+from superlidar.projection import MIN_RANGE
 from superlidar.scan import Scan
 from superlidar.sim.pattern import ScanPattern
 
@@ -55,7 +56,7 @@ class SensorNoise:
     range_sigma_per_m: float = 0.0005  # m per m of range (2 cm at 10 m)
     angular_sigma_deg: float = 0.05    # per axis (datasheet: < 0.15 deg)
     intensity_rel_sigma: float = 0.03
-    min_range: float = 0.1
+    min_range: float = MIN_RANGE        # m (the blind zone; superlidar.projection)
     range_at_10pct: float = 40.0
     range_exponent: float = 0.269      # log(70/40) / log(8): 70 m at 80 %
     range_softness: float = 0.04       # relative width of the detection fall-off
