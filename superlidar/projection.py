@@ -101,12 +101,12 @@ def _as_points(xyz, intensity) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"intensity must have shape ({len(xyz)},) like xyz, not {intensity.shape}")
     if intensity.dtype.kind not in "fiub":
         raise ValueError(f"intensity must be numeric, not {intensity.dtype}")
-    intensity = intensity.astype(np.float32)
-    bad = ~(np.isfinite(intensity) & (intensity >= 0) & (intensity <= 255))
+    wide = intensity.astype(np.float64, copy=False)
+    bad = ~(np.isfinite(wide) & (wide >= 0) & (wide <= 255))
     if bad.any():
         raise ValueError(f"intensity must be finite raw reflectivity in 0..255; "
-                         f"{int(bad.sum())} value(s) are not (e.g. {intensity[bad][0]!r})")
-    return xyz, intensity
+                         f"{int(bad.sum())} value(s) are not (e.g. {float(wide[bad][0])!r})")
+    return xyz, intensity.astype(np.float32)
 
 
 def _returns(rng: np.ndarray, max_range: float | None = None) -> np.ndarray:

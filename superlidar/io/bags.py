@@ -147,11 +147,14 @@ _LINE_FIELDS = ("line", "ring")
 
 
 def _make_scan(xyz, intensity, time, stamp, extra) -> Scan:
-    """Scan without NaN/inf or zero-range points; their number goes to ``dropped``."""
+    """Scan without NaN/inf (position, intensity or time) or zero-range points; their number
+    goes to ``dropped``."""
     xyz = np.asarray(xyz, dtype=np.float32)
     intensity = np.asarray(intensity, dtype=np.float32)
-    keep = (np.isfinite(xyz).all(axis=1) & np.isfinite(intensity)
-            & (np.einsum("ij,ij->i", xyz, xyz) > 0))
+    time = np.asarray(time, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        keep = (np.isfinite(xyz).all(axis=1) & np.isfinite(intensity) & np.isfinite(time)
+                & (np.einsum("ij,ij->i", xyz, xyz) > 0))
     dropped = int(len(keep) - np.count_nonzero(keep))
     if dropped:
         xyz, intensity, time = xyz[keep], intensity[keep], time[keep]

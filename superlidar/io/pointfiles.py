@@ -180,9 +180,12 @@ def read_pcd(path) -> Scan:
         if usize != need:
             raise InputError(f"{p.name}: PCD binary_compressed data of {usize} bytes, the "
                              f"header's {npts} points make {need}")
-        if len(raw) - start - 8 != csize:
-            raise InputError(f"{p.name}: PCD binary_compressed block of {len(raw) - start - 8} "
-                             f"bytes, its size field says {csize}")
+        if usize > 90 * csize + 64:   # LZF cannot compress more than ~88:1
+            raise InputError(f"{p.name}: PCD binary_compressed sizes {csize} -> {usize} bytes "
+                             "are impossible for LZF")
+        if len(raw) - start - 8 < csize:
+            raise InputError(f"{p.name}: PCD binary_compressed data truncated "
+                             f"({len(raw) - start - 8} bytes, its size field says {csize})")
         data = lzf_decompress(raw[start + 8:start + 8 + int(csize)], int(usize))
         at = 0
         for n, f, s, c in zip(names, fmts, sizes, counts):  # column-major: field by field
@@ -212,9 +215,11 @@ def read_kitti_bin(path) -> Scan:
     if size % 16:
         raise InputError(f"{p.name}: {size} bytes is not a whole number of 16-byte KITTI points")
     a = np.fromfile(p, dtype="<f4").reshape(-1, 4)
-    if len(a) and np.nanmax(np.abs(a[:, 3])) > 1.0 + 1e-6:
+    refl = a[:, 3][np.isfinite(a[:, 3])]
+    if len(refl) and (refl.max() > 1.0 + 1e-6 or refl.min() < 0.0):
         raise InputError(f"{p.name}: reflectance outside 0..1, not a KITTI .bin")
-    return _make_scan(a[:, :3], a[:, 3] * np.float32(255.0), np.zeros(len(a)), 0.0, {})
+    return _make_scan(a[:, :3], np.clip(a[:, 3], 0, 1) * np.float32(255.0), np.zeros(len(a)),
+                      0.0, {})
 
 
 def read_livox_csv(path) -> Scan:
