@@ -33,7 +33,6 @@ LANE_PRECISION_HELP = ("auto: bf16 autocast where the CPU multiplies bf16 native
                        "else int8 where the lane weights have a calibration beside them (<weights "
                        "stem>.int8.pt; the views densifier's inner blocks too, where calibrated), "
                        "else fp32")
-LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -119,6 +118,7 @@ class FrameLanes:
     depth: np.ndarray                # its depth (m)
     lanes: list                      # decoded lanes (dicts with "points", "score")
     ms: dict = field(default_factory=dict)
+    sparse_depth: np.ndarray | None = None   # the projected view's depth before densifying (m)
 
 
 class LanePipeline:
@@ -270,7 +270,7 @@ class LanePipeline:
             depth, paint = d.depth, d.intensity
             ms["densify"] = 1000 * (time.perf_counter() - t)
         lanes, ms["lanes"] = self.detect(inten, depth, paint)
-        return FrameLanes(inten, depth, lanes, ms)
+        return FrameLanes(inten, depth, lanes, ms, sparse_depth=proj.depth)
 
     def lanes_3d(self, frame: FrameLanes, world_T_sensor: np.ndarray) -> list[np.ndarray]:
         """Each lane's pixels back-projected with the view's depth, in world coordinates."""
@@ -296,9 +296,12 @@ class LanePipeline:
 
 def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: list | None = None,
                gain: float = 1.0) -> np.ndarray:
-    """(H, W, 3) uint8 picture of the view (times ``gain``) with the lanes drawn on it in colour
-    and ``labels`` (lanes with "points") as thin white lines."""
+    """(H, W, 3) uint8 picture of the view (times ``gain``) with the lanes drawn on it in their
+    side's colour (:data:`apps.lanes.viz.PREDICTION_COLOURS`) and ``labels`` (lanes with
+    "points") as thin white lines."""
     import cv2
+
+    from apps.lanes.viz import PREDICTION_COLOURS, lane_side
 
     g = (np.clip(np.nan_to_num(intensity) * gain, 0, 1) * 255 + 0.5).astype(np.uint8)
     img = np.ascontiguousarray(np.repeat(g[..., None], 3, -1))
@@ -306,10 +309,11 @@ def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: l
         pts = np.round(np.asarray(lane["points"])).astype(np.int32)
         if len(pts) >= 2:
             cv2.polylines(img, [pts], False, (255, 255, 255), 1)
-    for i, lane in enumerate(lanes):
+    for lane in lanes:
         pts = np.round(np.asarray(lane["points"])).astype(np.int32)
         if len(pts) >= 2:
-            cv2.polylines(img, [pts], False, LANE_COLORS[i % len(LANE_COLORS)], thickness)
+            colour = PREDICTION_COLOURS[lane_side(lane["points"], img.shape[1])]
+            cv2.polylines(img, [pts], False, colour, thickness)
     return img
 
 

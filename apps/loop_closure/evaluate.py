@@ -139,7 +139,9 @@ def plot_pr(curves: dict[str, np.ndarray], path, title: str = "") -> None:
     from superlidar.io.atomic import atomic_path
 
     # one colour per method, one line style per condition ("method (condition)" labels)
-    colours = {"ours": "tab:red", "isc": "tab:blue", "iris": "tab:green", "sc": "tab:purple"}
+    from .viz import METHOD_COLOURS
+
+    colours = {m: tuple(c / 255 for c in rgb) for m, rgb in METHOD_COLOURS.items()}
     styles = ["-", "--", ":", "-."]
     conds: list[str] = []
     fig, ax = plt.subplots(figsize=(6.5, 4))

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .detect import DetectConfig, DetectionRun, detect_descriptor, detect_ours
-from .evaluate import ate_rmse, loop_metrics
+from .evaluate import ate_rmse, loop_metrics, umeyama_se3
 from .pose_graph import PoseGraph, PoseGraphConfig
 
 BASELINES = ("isc", "iris", "sc")
@@ -81,15 +81,33 @@ def optimize_sessions(kfset, loops, config: PoseGraphConfig | None = None) -> np
     return np.array(g.optimize())
 
 
-def session_ate(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray) -> float:
-    """ATE RMSE with one SE(3) alignment per session (odometry frames differ between bags)."""
-    sq, n = 0.0, 0
+def session_alignments(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray):
+    """Per session of at least 3 keyframes: (mask, R, t), the Umeyama SE(3) fit taking the
+    estimate's positions onto the ground truth's (``gt ~ R est + t``), the ATE's alignment."""
     for s in np.unique(sessions):
         m = sessions == s
         if m.sum() >= 3:
-            sq += ate_rmse(est[m], gt[m]) ** 2 * m.sum()
-            n += m.sum()
+            R, t = umeyama_se3(est[m, :3, 3], gt[m, :3, 3])
+            yield m, R, t
+
+
+def session_ate(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray) -> float:
+    """ATE RMSE with one SE(3) alignment per session (odometry frames differ between bags)."""
+    sq, n = 0.0, 0
+    for m, R, t in session_alignments(est, gt, sessions):
+        sq += float(np.sum((est[m, :3, 3] @ R.T + t - gt[m, :3, 3]) ** 2))
+        n += int(m.sum())
     return float(np.sqrt(sq / n)) if n else float("nan")
+
+
+def gt_in_estimate_frame(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray) -> np.ndarray:
+    """(K, 3) ground-truth positions moved into the estimate's frame by the inverse of the ATE's
+    alignment (:func:`session_alignments`), so the two can be compared by eye; a session too
+    short to align stays where it is."""
+    out = np.array(gt[:, :3, 3], dtype=np.float64)
+    for m, R, t in session_alignments(est, gt, sessions):
+        out[m] = (out[m] - t) @ R           # R^T (g - t), row by row
+    return out
 
 
 def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | None = None,

@@ -1,0 +1,146 @@
+"""The loop-closure run in Rerun: its layout and what goes in it.
+
+Under ``loops/``: the 3D world (odometry, ground truth moved into the odometry's frame the way
+the ATE aligns them, each method's optimised path, its true and false loop edges, all static; the
+sensor's axes per keyframe), the keyframe panorama and the matched pair with its PnP inliers per
+keyframe, the PR curve, and a text panel with the metrics table and the colour legend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from superlidar import viz
+
+ROOT = "loops"
+# one colour per method (the PR curve's too) and per kind; RGB 0..255
+METHOD_COLOURS = {"ours": (40, 150, 255), "isc": (235, 80, 235), "iris": (255, 215, 0), "sc": (150, 110, 255)}
+KIND_COLOURS = {"odometry": (255, 140, 0), "ground truth": (240, 240, 240),
+                "true loop": (40, 220, 90), "false loop": (255, 40, 40)}
+COLOUR_NAMES = {(40, 150, 255): "blue", (235, 80, 235): "magenta", (255, 215, 0): "yellow",
+                (150, 110, 255): "violet", (255, 140, 0): "orange", (240, 240, 240): "white",
+                (40, 220, 90): "green", (255, 40, 40): "red"}
+# line widths (UI points): the paths lie on each other where the estimate is good, so each is
+# drawn thinner than the one below it and all stay visible
+ODOMETRY_WIDTH, GT_WIDTH, METHOD_WIDTHS = 5.0, 3.5, (2.2, 1.2, 0.8, 0.5)
+
+
+def method_colour(method: str) -> tuple[int, int, int]:
+    return METHOD_COLOURS.get(method, (200, 200, 200))
+
+
+def _lines(rec, entity, strips, colour, width):
+    import rerun as rr
+
+    rec.log(entity, rr.LineStrips3D([np.asarray(s, np.float32) for s in strips], colors=[colour],
+                                    radii=rr.Radius.ui_points(width / 2)), static=True)
+
+
+def true_loop(r, d) -> bool:
+    """A detection of result ``r`` is true when the ground truth puts its two keyframes within the
+    run's revisit radius (without ground truth every loop counts as true)."""
+    return r.gt is None or bool(np.linalg.norm(r.gt[d.query, :3, 3] - r.gt[d.match, :3, 3])
+                                < r.row["radius_m"])
+
+
+def summary_markdown(results) -> str:
+    """The metrics table (one row per method) and the legend of the 3D world's colours."""
+    def f(v, fmt):
+        return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, fmt)
+
+    lines = ["### Loop closure", "",
+             "| method | detected | TP | FP | precision | recall | max F1 | ATE odometry (m) | "
+             "ATE optimised (m) | ms/query |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        w = r.row
+        lines.append(f"| {r.method} | {w['detected']} | {f(w['tp'], 'd')} | {f(w['fp'], 'd')} | "
+                     f"{f(w['precision'], '.3f')} | {f(w['recall'], '.3f')} | {f(w['max_f1'], '.3f')} | "
+                     f"{f(w['ate_odometry'], '.3f')} | {f(w['ate_optimized'], '.3f')} | "
+                     f"{f(w['ms_per_query'], '.1f')} |")
+    name = COLOUR_NAMES.get
+    lines += ["", "### Legend (3D world)", "",
+              f"- **odometry**: {name(KIND_COLOURS['odometry'])}, the widest line",
+              f"- **ground truth**: {name(KIND_COLOURS['ground truth'])}, moved into the odometry's "
+              "frame by the ATE's alignment (Umeyama SE(3), per session)"]
+    for i, r in enumerate(results):
+        lines.append(f"- **optimised, {r.method}**: {name(method_colour(r.method))}, "
+                     f"width {METHOD_WIDTHS[min(i, len(METHOD_WIDTHS) - 1)]}")
+    lines += [f"- **loop edges**: {name(KIND_COLOURS['true loop'])} true, "
+              f"{name(KIND_COLOURS['false loop'])} false (ground truth farther apart than the "
+              "revisit radius), between the method's optimised poses, as wide as its path",
+              "- **sensor**: axes at the keyframe (x red forward, y green left, z blue up)"]
+    return "\n".join(lines) + "\n"
+
+
+def log_loops(rec, kfset, results, pr_png: str | Path | None = None) -> None:
+    """Everything of one loop-closure run (``results``: one ``experiment.Result`` per method)."""
+    if rec is None:
+        return
+    import rerun as rr
+
+    from .experiment import gt_in_estimate_frame
+
+    W = viz.world(ROOT)
+    kfs = kfset.keyframes
+    odo, ses = kfset.poses(), kfset.sessions()
+    several = len(np.unique(ses)) > 1
+    ref = next((r for r in results if r.gt is not None), None)
+    gt = None if ref is None else gt_in_estimate_frame(odo, ref.gt, ses)
+    for s in np.unique(ses):
+        m = ses == s
+        tag = f"/session{s}" if several else ""
+        _lines(rec, f"{W}/odometry{tag}", [odo[m, :3, 3]], KIND_COLOURS["odometry"], ODOMETRY_WIDTH)
+        if gt is not None:
+            _lines(rec, f"{W}/ground_truth{tag}", [gt[m]], KIND_COLOURS["ground truth"], GT_WIDTH)
+    for i, r in enumerate(results):
+        width = METHOD_WIDTHS[min(i, len(METHOD_WIDTHS) - 1)]
+        _lines(rec, f"{W}/optimized/{r.method}", [r.optimized[:, :3, 3]], method_colour(r.method), width)
+        acc = [d for d in r.run.detections if d.accepted]
+        P = r.optimized[:, :3, 3]
+        for flag, kind in ((True, "true"), (False, "false")):
+            strips = [[P[d.match], P[d.query]] for d in acc if true_loop(r, d) == flag]
+            if strips:
+                _lines(rec, f"{W}/loops/{r.method}/{kind}", strips, KIND_COLOURS[f"{kind} loop"], width)
+    viz.log_text(rec, f"{ROOT}/summary", summary_markdown(results))
+    if pr_png is not None and Path(pr_png).is_file():
+        rec.log(f"{ROOT}/pr_curve", rr.EncodedImage(path=str(pr_png)), static=True)
+    ours = next((r for r in results if r.method == "ours"), None)
+    by_query = {d.query: d for d in ours.run.detections if d.accepted} if ours else {}
+    for k, kf in enumerate(kfs):
+        viz.set_frame(rec, k, kf.stamp)
+        viz.log_pose(rec, f"{W}/sensor", odo[k])
+        if kf.thumbnail is None:
+            continue
+        rec.log(f"{ROOT}/panorama", rr.Image(kf.thumbnail).compress(jpeg_quality=85))
+        d = by_query.get(k)
+        if d is not None and d.matches is not None and kfs[d.match].thumbnail is not None:
+            top, bot = kf.thumbnail, kfs[d.match].thumbnail
+            rec.log(f"{ROOT}/matches/image", rr.Image(np.vstack([top, bot])).compress(jpeg_quality=85))
+            s = float(1380 // kf.thumbnail.shape[1]) if kfs[0].features is not None else 1.0
+            uq, uc = d.matches
+            strips = [[[a[0] / s, a[1] / s], [b[0] / s, b[1] / s + top.shape[0]]] for a, b in zip(uq, uc)]
+            rec.log(f"{ROOT}/matches/inliers", rr.LineStrips2D(strips, colors=[KIND_COLOURS["true loop"]]))
+            rec.log(f"{ROOT}/matches/info", rr.TextLog(f"keyframe {k} -> {d.match}: {int(d.score)} PnP inliers"))
+
+
+def loops_layout(root: str = ROOT, eye=None):
+    """The loops run's views (a container, for :func:`superlidar.viz.blueprint`)."""
+    import rerun.blueprint as rrb
+
+    return rrb.Horizontal(
+        viz.world_view(root, "world: odometry, ground truth, optimised paths, loop edges", eye),
+        rrb.Vertical(
+            rrb.Spatial2DView(name="keyframe panorama", origin=f"{root}/panorama"),
+            rrb.Spatial2DView(name="matched panoramas, PnP inliers (ours)", origin=f"{root}/matches"),
+            rrb.Horizontal(rrb.Spatial2DView(name="PR curve", origin=f"{root}/pr_curve"),
+                           rrb.TextDocumentView(name="metrics and legend", origin=f"{root}/summary"),
+                           column_shares=[1, 1.4]),
+            row_shares=[1, 1.6, 2.4]),
+        column_shares=[1.15, 1], name="loops")
+
+
+def world_eye(kfset):
+    """An eye over the keyframe path (for :func:`superlidar.viz.world_view`)."""
+    return viz.eye_over(kfset.poses()[:, :3, 3])
