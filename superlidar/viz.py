@@ -130,15 +130,17 @@ def intensity_colours(values: np.ndarray) -> np.ndarray:
 
 
 def log_points(rec, entity: str, xyz: np.ndarray, values: np.ndarray | None = None,
-               static: bool = False) -> None:
-    """3D points, coloured by ``values`` in [0, 1] (e.g. intensity / 255) when given."""
+               radius: float | None = None, static: bool = False) -> None:
+    """3D points, coloured by ``values`` (e.g. intensity / 255) when given; ``radius`` in metres
+    (None: :data:`POINT_RADIUS_UI` UI points at any distance)."""
     if rec is None:
         return
     import rerun as rr
 
     colors = None if values is None else intensity_colours(values)
-    rec.log(entity, rr.Points3D(np.asarray(xyz, dtype=np.float32), colors=colors,
-                                radii=rr.Radius.ui_points(POINT_RADIUS_UI)), static=static)
+    radii = rr.Radius.ui_points(POINT_RADIUS_UI) if radius is None else radius
+    rec.log(entity, rr.Points3D(np.asarray(xyz, dtype=np.float32), colors=colors, radii=radii),
+            static=static)
 
 
 def log_trajectory(rec, entity: str, poses, color=(255, 160, 0), radius: float | None = None,

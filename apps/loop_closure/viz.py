@@ -22,19 +22,21 @@ KIND_COLOURS = {"odometry": (255, 140, 0), "ground truth": (240, 240, 240),
 COLOUR_NAMES = {(40, 150, 255): "blue", (235, 80, 235): "magenta", (255, 215, 0): "yellow",
                 (150, 110, 255): "violet", (255, 140, 0): "orange", (240, 240, 240): "white",
                 (40, 220, 90): "green", (255, 40, 40): "red"}
-# line widths (UI points): the paths lie on each other where the estimate is good, so each is
-# drawn thinner than the one below it and all stay visible
+# the paths lie on each other where the estimate is good: each is drawn LIFT metres above the
+# one before it (odometry lowest) and thinner (widths in UI points), so that all stay visible
 ODOMETRY_WIDTH, GT_WIDTH, METHOD_WIDTHS = 5.0, 3.5, (2.2, 1.2, 0.8, 0.5)
+LIFT = 0.08
 
 
 def method_colour(method: str) -> tuple[int, int, int]:
     return METHOD_COLOURS.get(method, (200, 200, 200))
 
 
-def _lines(rec, entity, strips, colour, width):
+def _lines(rec, entity, strips, colour, width, layer):
     import rerun as rr
 
-    rec.log(entity, rr.LineStrips3D([np.asarray(s, np.float32) for s in strips], colors=[colour],
+    up = np.array([0.0, 0.0, LIFT * layer])
+    rec.log(entity, rr.LineStrips3D([np.asarray(s, np.float64) + up for s in strips], colors=[colour],
                                     radii=rr.Radius.ui_points(width / 2)), static=True)
 
 
@@ -51,25 +53,25 @@ def summary_markdown(results) -> str:
         return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, fmt)
 
     lines = ["### Loop closure", "",
-             "| method | detected | TP | FP | precision | recall | max F1 | ATE odometry (m) | "
-             "ATE optimised (m) | ms/query |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| method | found | TP | FP | precision | recall | ATE odo (m) | ATE opt (m) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in results:
         w = r.row
         lines.append(f"| {r.method} | {w['detected']} | {f(w['tp'], 'd')} | {f(w['fp'], 'd')} | "
-                     f"{f(w['precision'], '.3f')} | {f(w['recall'], '.3f')} | {f(w['max_f1'], '.3f')} | "
-                     f"{f(w['ate_odometry'], '.3f')} | {f(w['ate_optimized'], '.3f')} | "
-                     f"{f(w['ms_per_query'], '.1f')} |")
+                     f"{f(w['precision'], '.3f')} | {f(w['recall'], '.3f')} | "
+                     f"{f(w['ate_odometry'], '.3f')} | {f(w['ate_optimized'], '.3f')} |")
     name = COLOUR_NAMES.get
     lines += ["", "### Legend (3D world)", "",
               f"- **odometry**: {name(KIND_COLOURS['odometry'])}, the widest line",
               f"- **ground truth**: {name(KIND_COLOURS['ground truth'])}, moved into the odometry's "
-              "frame by the ATE's alignment (Umeyama SE(3), per session)"]
+              "frame by the ATE's alignment (Umeyama SE(3), per session)",
+              f"- each path is drawn {LIFT * 100:.0f} cm above the one before it (odometry lowest) "
+              "and thinner, so that paths lying on each other all show"]
     for i, r in enumerate(results):
-        lines.append(f"- **optimised, {r.method}**: {name(method_colour(r.method))}, "
-                     f"width {METHOD_WIDTHS[min(i, len(METHOD_WIDTHS) - 1)]}")
+        lines.append(f"- **optimised, {r.method}**: {name(method_colour(r.method))}")
     lines += [f"- **loop edges**: {name(KIND_COLOURS['true loop'])} true, "
               f"{name(KIND_COLOURS['false loop'])} false (ground truth farther apart than the "
-              "revisit radius), between the method's optimised poses, as wide as its path",
+              "revisit radius), between the method's optimised poses, at its path's height",
               "- **sensor**: axes at the keyframe (x red forward, y green left, z blue up)"]
     return "\n".join(lines) + "\n"
 
@@ -91,18 +93,18 @@ def log_loops(rec, kfset, results, pr_png: str | Path | None = None) -> None:
     for s in np.unique(ses):
         m = ses == s
         tag = f"/session{s}" if several else ""
-        _lines(rec, f"{W}/odometry{tag}", [odo[m, :3, 3]], KIND_COLOURS["odometry"], ODOMETRY_WIDTH)
+        _lines(rec, f"{W}/odometry{tag}", [odo[m, :3, 3]], KIND_COLOURS["odometry"], ODOMETRY_WIDTH, 0)
         if gt is not None:
-            _lines(rec, f"{W}/ground_truth{tag}", [gt[m]], KIND_COLOURS["ground truth"], GT_WIDTH)
+            _lines(rec, f"{W}/ground_truth{tag}", [gt[m]], KIND_COLOURS["ground truth"], GT_WIDTH, 1)
     for i, r in enumerate(results):
         width = METHOD_WIDTHS[min(i, len(METHOD_WIDTHS) - 1)]
-        _lines(rec, f"{W}/optimized/{r.method}", [r.optimized[:, :3, 3]], method_colour(r.method), width)
+        _lines(rec, f"{W}/optimized/{r.method}", [r.optimized[:, :3, 3]], method_colour(r.method), width, 2 + i)
         acc = [d for d in r.run.detections if d.accepted]
         P = r.optimized[:, :3, 3]
         for flag, kind in ((True, "true"), (False, "false")):
             strips = [[P[d.match], P[d.query]] for d in acc if true_loop(r, d) == flag]
             if strips:
-                _lines(rec, f"{W}/loops/{r.method}/{kind}", strips, KIND_COLOURS[f"{kind} loop"], width)
+                _lines(rec, f"{W}/loops/{r.method}/{kind}", strips, KIND_COLOURS[f"{kind} loop"], width, 2 + i)
     viz.log_text(rec, f"{ROOT}/summary", summary_markdown(results))
     if pr_png is not None and Path(pr_png).is_file():
         rec.log(f"{ROOT}/pr_curve", rr.EncodedImage(path=str(pr_png)), static=True)
@@ -121,7 +123,8 @@ def log_loops(rec, kfset, results, pr_png: str | Path | None = None) -> None:
             s = float(1380 // kf.thumbnail.shape[1]) if kfs[0].features is not None else 1.0
             uq, uc = d.matches
             strips = [[[a[0] / s, a[1] / s], [b[0] / s, b[1] / s + top.shape[0]]] for a, b in zip(uq, uc)]
-            rec.log(f"{ROOT}/matches/inliers", rr.LineStrips2D(strips, colors=[KIND_COLOURS["true loop"]]))
+            rec.log(f"{ROOT}/matches/inliers", rr.LineStrips2D(strips, colors=[KIND_COLOURS["true loop"]],
+                                                                      radii=rr.Radius.ui_points(0.5)))
             rec.log(f"{ROOT}/matches/info", rr.TextLog(f"keyframe {k} -> {d.match}: {int(d.score)} PnP inliers"))
 
 
@@ -136,9 +139,9 @@ def loops_layout(root: str = ROOT, eye=None):
             rrb.Spatial2DView(name="matched panoramas, PnP inliers (ours)", origin=f"{root}/matches"),
             rrb.Horizontal(rrb.Spatial2DView(name="PR curve", origin=f"{root}/pr_curve"),
                            rrb.TextDocumentView(name="metrics and legend", origin=f"{root}/summary"),
-                           column_shares=[1, 1.4]),
+                           column_shares=[1, 1.7]),
             row_shares=[1, 1.6, 2.4]),
-        column_shares=[1.15, 1], name="loops")
+        column_shares=[1, 1], name="loops")
 
 
 def world_eye(kfset):
