@@ -40,11 +40,12 @@ def recording(path: str | os.PathLike | None, app_id: str = "superlidar", root: 
         return
     import rerun as rr
 
-    from superlidar.io.atomic import atomic_path
+    from superlidar.io.atomic import atomic_path, native_path
 
+    native_path(path, "--rrd")
     with atomic_path(Path(path), suffix=".rrd") as tmp:
         rec = rr.RecordingStream(app_id)
-        rec.save(str(tmp))
+        rec.save(native_path(tmp, "--rrd"))
         rec.set_log_time_enabled(False)     # only ``frame`` and ``sensor_time``: no wall-clock axis
         rec.set_log_tick_enabled(False)
         if name or root:
@@ -235,11 +236,11 @@ def join_recordings(parts: list[str | os.PathLike], out: str | os.PathLike, layo
     import rerun as rr
     from rerun.chunk import RrdReader
 
-    from superlidar.io.atomic import atomic_path
+    from superlidar.io.atomic import atomic_path, native_path
 
     with atomic_path(Path(out), suffix=".rrd") as tmp:
         rec = rr.RecordingStream(app_id)
-        rec.save(str(tmp))
+        rec.save(native_path(tmp, "--rrd"))
         rec.send_recording_name(name)
         for p in parts:
             rec.send_chunks([c for c in RrdReader(str(p)).stream()
