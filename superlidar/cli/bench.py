@@ -363,7 +363,7 @@ def run_loops(args) -> int:
     from apps.loop_closure.bench import cached_keyframes, table
 
     from apps.loop_closure.detect import DetectConfig
-    from apps.loop_closure.evaluate import plot_pr
+    from apps.loop_closure.viz import plot_pr
     from apps.loop_closure.experiment import make_baselines, run_method
     from apps.loop_closure.keyframes import KeyframeConfig
     from apps.loop_closure.vocabulary import Vocabulary

@@ -139,7 +139,7 @@ def _write(args, kfset, results, gts):
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import write_tum
 
-    from apps.loop_closure.evaluate import plot_pr
+    from apps.loop_closure.viz import plot_pr
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
