@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError
+from superlidar.errors import InputError, one_line
 from superlidar.precision import add_precision_argument, use_bf16
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
@@ -50,7 +50,7 @@ def load_checkpoint(path: str | Path) -> dict:
     except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError,
             zipfile.BadZipFile, AttributeError, KeyError, IndexError, TypeError) as exc:
         raise InputError(f"{path}: not a readable densifier checkpoint "
-                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''})") from None
+                         f"({type(exc).__name__}: {one_line(exc, 120)})") from None
     if not isinstance(ckpt, dict) or not {"arch", "kwargs", "state_dict"} <= set(ckpt):
         raise InputError(f"{path}: not a densifier checkpoint (needs arch, kwargs, state_dict)")
     return ckpt

@@ -9,3 +9,12 @@ shape. Programming errors stay ordinary exceptions (a traceback is the right ans
 
 class InputError(Exception):
     """Bad user input: shown as one line, exit status 2."""
+
+
+def one_line(text: object, limit: int = 160) -> str:
+    """``text`` on one line, at most ``limit`` characters, cut at a word boundary ("...")."""
+    text = " ".join(str(text).split())
+    if len(text) <= limit:
+        return text
+    cut = text[:limit - 3].rsplit(" ", 1)[0].rstrip(" ,;:")
+    return cut + "..."

@@ -58,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.io.atomic import clean_stale_tree
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 SPLITS = ("train", "val", "test")
@@ -401,8 +402,7 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
     dens = _densifier_id()
     _check_same_build(out, cfg, dens)
     shutil.rmtree(out / ".work", ignore_errors=True)
-    for p in out.rglob(".*.tmp*"):
-        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    clean_stale_tree(out)
 
     total = sum(cfg.target(s) for s in SPLITS)
     bar = tqdm(total=total, desc="lane dataset", unit="view", disable=None if progress else True)

@@ -10,7 +10,8 @@ sweeps (paper Eq. 4, :func:`superlidar.accumulate.fuse_with_poses`) projected wi
   and its D2 depth;
 * ``"ip_basic"``: the classical IP-basic fill (``densifier.baselines.ip_basic``);
 * ``"none"``: the raw sparse fused panorama (the comparison the issue asks for);
-* ``"auto"``: ``model`` when the shipped weights load, else ``ip_basic``; which one ran is recorded
+* ``"auto"``: ``model`` when the shipped weights load, else ``ip_basic`` (weights the user names
+  must load: no fallback for those); which one ran is recorded
   in :attr:`KeyframeSet.densifier` and printed by the CLI.
 
 Each keyframe keeps what the detectors need (ORB features, ISC/IRIS/SC descriptors of the fused
@@ -93,7 +94,7 @@ def select_keyframes(poses, distance: float = 1.0, angle_deg: float = 20.0, firs
 
 def make_densify(kind: str = "auto", weights: str | None = None):
     """``(fn(intensity, depth) -> (intensity, depth), description)`` for a densifier choice."""
-    from superlidar.errors import InputError
+    from superlidar.errors import InputError, one_line
 
     if kind not in ("auto", "model", "ip_basic", "none"):
         raise InputError(f"unknown densifier '{kind}'; choose auto, model, ip_basic or none")
@@ -103,7 +104,10 @@ def make_densify(kind: str = "auto", weights: str | None = None):
         try:
             from densifier import Densifier
 
-            model = Densifier.load(weights, mode="pano") if weights is None else Densifier.load(weights)
+            model = Densifier.load(weights, mode="pano")
+            if model.mode != "pano":
+                raise InputError(f"{weights}: densifier weights for {model.mode!r}, loop closure "
+                                 "needs panorama ('pano') weights")
 
             def fn(i, d):
                 out = model.densify(i, d)
@@ -111,11 +115,11 @@ def make_densify(kind: str = "auto", weights: str | None = None):
 
             return fn, f"model ({weights or 'shipped weights'})"
         except Exception as exc:  # missing module, missing or bad weights
-            if kind == "model":
+            if kind == "model" or weights is not None:   # weights the user named must load
                 if isinstance(exc, InputError):
                     raise
                 raise InputError(f"the densifier model cannot be loaded: {exc}") from None
-            reason = f"densifier model unavailable: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+            reason = f"densifier model unavailable: {type(exc).__name__}: {one_line(exc)}"
     else:
         reason = ""
     from densifier.baselines import ip_basic

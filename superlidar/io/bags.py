@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError
+from superlidar.errors import InputError, one_line
 from superlidar.io.atomic import atomic_path, tmp_name
 from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
@@ -57,8 +57,7 @@ def _one_line(exc: BaseException) -> str:
     if isinstance(exc, UnicodeError):
         return "binary garbage where text was expected"
     text = " ".join(str(a) for a in exc.args) if exc.args else type(exc).__name__
-    text = " ".join(text.split()) or type(exc).__name__
-    return text if len(text) <= 160 else text[:157] + "..."
+    return one_line(text) or type(exc).__name__
 
 
 def _open(path) -> "AnyReader":  # noqa: F821

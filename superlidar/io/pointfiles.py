@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError
+from superlidar.errors import InputError, one_line
 from superlidar.io.bags import _make_scan
 from superlidar.scan import Scan
 
@@ -41,7 +41,7 @@ def read_point_file(path) -> Scan:
     except InputError:
         raise
     except Exception as exc:  # anything a corrupt file makes numpy/laspy raise
-        msg = " ".join(str(exc).split())[:160] or type(exc).__name__
+        msg = one_line(exc) or type(exc).__name__
         raise InputError(f"cannot read {p.name} as {p.suffix[1:].upper()}: {msg}") from None
 
 
@@ -275,7 +275,7 @@ def read_las(path) -> Scan:
     try:
         las = laspy.read(p)
     except Exception as exc:
-        msg = " ".join(str(exc).split())[:160] or type(exc).__name__
+        msg = one_line(exc) or type(exc).__name__
         raise InputError(f"cannot read {p.name} as LAS/LAZ: {msg}") from None
     xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=1)
     # exact zeros come back as offset + scale * X, a few 1e-8 m off 0: allow 0.1 mm

@@ -567,13 +567,11 @@ def _run_task(args) -> dict:
 
 def _clean_temporaries(out: Path) -> None:
     """Remove what a killed build left half-written (atomic writes' temporaries, work dirs)."""
+    from superlidar.io.atomic import clean_stale_tree
+
     if (out / ".work").exists():
         shutil.rmtree(out / ".work", ignore_errors=True)
-    for p in out.rglob(".*.tmp*"):
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+    clean_stale_tree(out)
 
 
 def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -> dict:
