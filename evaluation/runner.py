@@ -152,8 +152,8 @@ class Dataset:
 
 def open_dataset(args, motion: bool = False) -> Dataset:
     """``--data DIR``, or ``--seed S``: build fresh test data from that seed (cached); a seed-built
-    set is all test data (the test-split scenes, with stops and noise drawn from S), so every
-    sample of it is scored whatever its split label."""
+    set is all test data (fresh layouts of the test-split scenes drawn from world S, with stops
+    and noise drawn from S), so every sample of it is scored whatever its split label."""
     if args.data is not None and args.seed is not None:
         raise InputError("give --data or --seed, not both")
     if args.data is not None:
@@ -161,7 +161,7 @@ def open_dataset(args, motion: bool = False) -> Dataset:
     if args.seed is None:
         raise InputError("give --data DIR or --seed S")
     out = Path(args.cache or Path.home() / ".cache" / "superlidar" / "bench" /
-               f"seed_{args.seed}_gt{args.seed_sweeps_gt}_{'motion' if motion else 'static'}")
+               f"world_{args.seed}_gt{args.seed_sweeps_gt}_{'motion' if motion else 'static'}")
     build_test_data(args.seed, out, args.seed_scenes, args.seed_sweeps_gt, motion)
     args.split = "any"
     return Dataset(out)
@@ -169,9 +169,10 @@ def open_dataset(args, motion: bool = False) -> Dataset:
 
 def build_test_data(seed: int, out: Path, scenes: list[str] | None = None, sweeps_gt: int = 500,
                     motion: bool = False) -> None:
-    """Build (or finish) a test-only dataset from ``seed`` with the dataset builder: by default
-    the scenes of the builder's test split, one static stop each, and (``motion``) one moving
-    sequence at each of 0.7 and 1.5 m/s."""
+    """Build (or finish) a test-only dataset from ``seed`` with the dataset builder: fresh layouts
+    (world ``seed``, :func:`superlidar.sim.scenes.make_world`) of, by default, the scenes of the
+    builder's test split, one static stop each, and (``motion``) one moving sequence at each of
+    0.7 and 1.5 m/s."""
     from superlidar.sim import dataset as ds
     from superlidar.sim import scenes as sc
 
@@ -179,8 +180,8 @@ def build_test_data(seed: int, out: Path, scenes: list[str] | None = None, sweep
         names = list(sc.DEFAULT_SCENES)
         street = {n for n in names if ds.scene_setup(n, 0)["street"]}
         scenes = [n for n, split in ds.split_scenes(names, street).items() if split == "test"]
-    cfg = ds.BuildConfig(scenes=list(scenes), seed=int(seed), stops_per_scene=1, sweeps_gt=int(sweeps_gt),
-                         motion_seqs=2 if motion else 0)
+    cfg = ds.BuildConfig(scenes=list(scenes), seed=int(seed), world=int(seed), stops_per_scene=1,
+                         sweeps_gt=int(sweeps_gt), motion_seqs=2 if motion else 0)
     ds.build_dataset(out, cfg, progress=True)
 
 

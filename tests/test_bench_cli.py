@@ -248,6 +248,7 @@ def test_bench_frames_from_seed_builds_fresh_test_data(tmp_path, capsys):
     assert code == 0, err
     res = json.loads(js.read_text())
     man = json.loads((cache / "manifest.json").read_text())
+    assert man["build"]["world"] == 3                  # fresh layouts of the scenes (world 3)
     assert man["seed"] == 3 and res["header"]["manifest_sha256"] == \
         hashlib.sha256((cache / "manifest.json").read_bytes()).hexdigest()
     rows = [r for r in res["rows"] if r["protocol"] == "masked"]

@@ -37,7 +37,7 @@ def test_tiny_build_layout_and_labels(tiny):
     assert [r["raw_file"] for r in recs] == [s["id"] for s in man["samples"]]
     assert all(r["h_samples"] == H_SAMPLES for r in recs)
     # the labels are those the replay scores with: the lanes at the stored true pose, visibility
-    # on the stored densified depth
+    # on the stored ray-cast depth (geometry, not the densifier's)
     from superlidar.sim import scenes
     from superlidar.sim.cli import scene_lanes
 
@@ -47,7 +47,7 @@ def test_tiny_build_layout_and_labels(tiny):
         with np.load(tiny / s["path"]) as z:
             assert (z["fused_5_depth"] > 0).mean() < 0.3 < (z["dense_depth"] > 0).mean()
             again = lane_labels(world, np.array(s["pose"]), VirtualCameraRig(), "front",
-                                depth=z["densified_depth"])
+                                depth=z["dense_depth"])
         # the same lanes (the stored pose is rounded to 1e-6: x within 0.02 px)
         assert len(again) == len(r["lanes"])
         for a, b in zip(again, r["lanes"]):
@@ -168,8 +168,9 @@ def test_a_set_built_before_a_setting_was_added_is_read_as_it_was_built(tmp_path
 
 def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_path, monkeypatch):
     """After the shipped views densifier changes, --redensify rewrites every densified view from
-    the stored 5-sweep view, judges the labels again on the new depth and re-keys the manifest;
-    the inputs and the ground truth stay as they were, and a second run changes nothing."""
+    the stored 5-sweep view, judges the labels again on the stored ray-cast depth and re-keys the
+    manifest; the inputs, the ground truth and the labels stay as they were (a densifier whose
+    depth is far too near changes no label), and a second run changes nothing."""
     import hashlib
     import shutil
 
@@ -182,7 +183,8 @@ def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_pat
     out = tmp_path / "lanes"
     shutil.copytree(tiny, out)
     ck = torch.load(infer.SHIPPED["views"], map_location="cpu", weights_only=False)
-    ck["state_dict"]["head.bias"][0] += 1.0          # another densifier: brighter L2
+    ck["state_dict"]["head.bias"][0] += 1.0          # another densifier: brighter L2,
+    ck["state_dict"]["head.bias"][1] -= 4.0          # and its depth far too near
     new = tmp_path / "densifier_views.pt"
     torch.save(ck, new)
     monkeypatch.setitem(infer.SHIPPED, "views", new)
@@ -208,9 +210,24 @@ def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_pat
             np.testing.assert_allclose(z["densified_raw_intensity"], want.raw_intensity, atol=1e-6)
             np.testing.assert_allclose(z["densified_depth"], want.depth, atol=1e-5)
             assert z["densified_raw_intensity"].mean() > z0["densified_raw_intensity"].mean()
+            assert np.median(z["densified_depth"]) < 0.7 * np.median(z0["densified_depth"])
             labels = lane_labels(world, np.array(s["pose"]), VirtualCameraRig(), "front",
-                                 depth=z["densified_depth"])
+                                 depth=z["dense_depth"])
+            on_densified = lane_labels(world, np.array(s["pose"]), VirtualCameraRig(), "front",
+                                       depth=z["densified_depth"])
         assert [list(map(float, l)) for l in labels] == [list(map(float, l)) for l in r["lanes"]]
+        # judged on this densifier's depth, points would go: the labels did not follow it
+        seen = lambda lanes: sum(int((np.array(l) >= 0).sum()) for l in lanes)  # noqa: E731
+        assert seen(on_densified) < 0.8 * seen(labels)
+    # another densifier, the same labels as the build's: they come from the ray-cast geometry
+    # (the stored pose is rounded to 1e-6: x within 0.02 px)
+    _, _, recs0 = load_split(tiny, "train", "sparse", progress=False)
+    for r, r0 in zip(recs, recs0):
+        assert len(r["lanes"]) == len(r0["lanes"])
+        for a, b in zip(r["lanes"], r0["lanes"]):
+            a, b = np.array(a), np.array(b)
+            np.testing.assert_array_equal(a >= 0, b >= 0)
+            assert np.abs(a[a >= 0] - b[b >= 0]).max() < 0.02
     stamp = (out / "manifest.json").stat().st_mtime_ns, (out / man["samples"][0]["path"]).stat().st_mtime_ns
     redensify_lane_dataset(out, cfg, progress=False)
     assert (out / man["samples"][0]["path"]).stat().st_mtime_ns == stamp[1]   # nothing redone

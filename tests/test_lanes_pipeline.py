@@ -192,8 +192,8 @@ def test_replay_a_simulated_street_bag(tmp_path):
         for x, y in zip(a, b):
             x.pop("run_time", None), y.pop("run_time", None)
         assert a == b
-    # fused point by point with the bag's gyro: the same frames, scored (the labels' visible
-    # points follow the input's depth, so they may differ a little)
+    # fused point by point with the bag's gyro: the same frames, scored, and the same labels (their
+    # visibility comes from the scene's ray-cast geometry, not from the input's depth)
     out3 = tmp_path / "out3"
     assert main(["lanes", str(res.bag), "--out", str(out3), "--weights", str(tmp_path / "lanes.pt"),
                  "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
@@ -201,7 +201,12 @@ def test_replay_a_simulated_street_bag(tmp_path):
     p3 = [json.loads(l) for l in (out3 / "predictions.json").read_text().splitlines()]
     assert [p["raw_file"] for p in p3] == [p["raw_file"] for p in preds]
     l3 = [json.loads(l) for l in (out3 / "labels.json").read_text().splitlines()]
-    assert [l["raw_file"] for l in l3] == [l["raw_file"] for l in labels]
+    assert l3 == labels
+    # the lane model fed the densified view: the densifier's depth changes no label
+    out4 = tmp_path / "out4"
+    assert main(["lanes", str(res.bag), "--out", str(out4), "--weights", str(tmp_path / "lanes.pt"),
+                 "--source", "densified", "--labels", str(res.lanes_json), "--threads", "1"]) == 0
+    assert [json.loads(l) for l in (out4 / "labels.json").read_text().splitlines()] == labels
     assert set(json.loads((out3 / "metrics.json").read_text())) >= {"accuracy", "fdr", "fnr"}
 
 

@@ -84,13 +84,18 @@ def scenario_seed(seed: int, name: str) -> int:
 def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
                  mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None,
                  fuse: str = "odometry", steady: int = STEADY_HISTORY,
-                 vertical: int = VERTICAL_HISTORY) -> dict:
+                 vertical: int = VERTICAL_HISTORY, world: int | None = None) -> dict:
+    """One scenario's drive simulated, replayed and scored: street ``scenario_seed(seed, name)``,
+    its fixed layout or with ``world`` a fresh one (the same lane count and shape)."""
     from apps.lanes.replay import replay_bag
     from superlidar.sim.cli import simulate_bag
+    from superlidar.sim.scenes import make_world
 
     s = scenario_seed(seed, name)
-    bag = work / f"{name}_{s}"
-    res = simulate_bag("street", seed=s, duration=duration, out=bag, condition=SCENARIOS[name][1],
+    bag = work / (f"{name}_{s}" if world is None else f"{name}_w{world}_{s}")
+    scene = "street" if world is None else make_world("street", world, seed=s)
+    res = simulate_bag(scene, seed=s, duration=duration, out=bag,
+                       condition=SCENARIOS[name][1],
                        kind="car", speed=speed, n_stops=0, mount_height=mount_height,
                        mount_pitch_deg=mount_pitch, progress=False)
     if res.lanes_json is None:
@@ -105,7 +110,7 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
     sc = r.scores
     return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
             "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "steady_hz": r.steady_hz, "frames": r.frames,
-            "street_seed": s, "condition": SCENARIOS[name][1],
+            "street_seed": s, "world": world, "condition": SCENARIOS[name][1],
             "median_ms": {k: round(v, 2) for k, v in r.ms.items()}}
 
 

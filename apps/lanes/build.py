@@ -24,9 +24,10 @@ its drives and replayed the way ``superlidar lanes`` replays a bag:
 5. the labels are the scene's 3D lanes (a double centre line counts as one lane, its centre:
    ``apps.lanes.replay.merge_double_lines``, as the replay's labels do) projected at the true pose (the newest sweep's mid-time,
    ``GT_TIME_OFFSET``) with ``superlidar.sim.dataset.lane_labels``, visibility judged on the
-   densified depth: exactly the rule ``superlidar lanes --labels <bag>.lanes.json`` (and so
-   ``superlidar bench lanes``) scores with, so training targets and benchmark labels agree.
-   Frames with no visible lane are left out.
+   ray-cast ``dense_depth`` of step 4 (:func:`geometry_labels`): the scene's geometry, never the
+   densifier under test, and exactly the rule ``superlidar lanes --labels <bag>.lanes.json``
+   (and so ``superlidar bench lanes``) scores with, so training targets and benchmark labels
+   agree. Frames with no visible lane are left out.
 
 Street seeds: train 100 + j, val 500 + j, test 700 + j (j = 0, 1, ...): no street in two splits,
 none shared with the default dataset (0..7) or the bench (1000 + 16 seed + offset); within a
@@ -39,9 +40,11 @@ counts as done once its record is in ``DIR/.progress/``, so a killed build resum
 stopped (rerun the same command).
 
 After the shipped views densifier changes, ``--redensify`` refreshes a built dataset without
-simulating it again: every stored ``fused_5`` view goes through the new densifier, its labels are
-judged again on the new densified depth (the rule of step 5), frames left with no visible lane
-are dropped, and streets are added if a split falls short (:func:`redensify_lane_dataset`).
+simulating it again: every stored ``fused_5`` view goes through the new densifier and its labels
+are judged again on the stored ray-cast depth (the rule of step 5: a densifier never changes
+them; a dataset built before the rule gets its labels from geometry this way), frames left with
+no visible lane are dropped, and streets are added if a split falls short
+(:func:`redensify_lane_dataset`).
 """
 
 from __future__ import annotations
@@ -84,6 +87,7 @@ class LaneBuildConfig:
     fuse: str = "imu"               # point by point with the gyro (fuse_deskewed), or "odometry"
     steady: int = STEADY_HISTORY    # imu: KISS-ICP's positions refit over this many sweeps (0: off)
     vertical: int = VERTICAL_HISTORY  # imu + steady: the accelerometer's height over this many (0: off)
+    world: int | None = None        # fresh street layouts from this world seed (None: the fixed ones)
 
     def validate(self) -> None:
         for s in SPLITS:
@@ -110,6 +114,14 @@ class LaneBuildConfig:
 
 def street_seed(split: str, j: int) -> int:
     return SEED_BASE[split] + j
+
+
+def street_scene(s: int, world: int | None = None):
+    """Street ``s`` of the lane dataset: its fixed layout, or a fresh one of world ``world``
+    (the same lane count and shape, :func:`superlidar.sim.scenes.make_world`)."""
+    from superlidar.sim import scenes
+
+    return scenes.make_world("street", world, seed=s)
 
 
 def street_condition(j: int) -> str:
@@ -158,6 +170,17 @@ def dense_view(sim, world_T_sensor: np.ndarray, rig, t: float, view: str = "fron
     return (raw / 255.0).reshape(shape), R.reshape(shape), refl.reshape(shape)
 
 
+def geometry_labels(sim, lanes_world, world_T_sensor, rig, t: float, seed: int = 0):
+    """``(labels, (intensity, depth, reflectance))``: the TuSimple lanes of the front view at a
+    true pose, a lane point kept only where the scene's ray-cast depth (:func:`dense_view`,
+    agents at time ``t``) shows it, and that dense view: labels from geometry, whatever a
+    densifier makes of the view."""
+    from superlidar.sim.dataset import lane_labels
+
+    view = dense_view(sim, world_T_sensor, rig, t, seed=seed)
+    return lane_labels(lanes_world, world_T_sensor, rig, "front", depth=view[1]), view
+
+
 # --------------------------------------------------------------------------- one street
 
 
@@ -182,9 +205,8 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     from superlidar.odometry import interpolate_poses, read_tum
     from superlidar.project_cmd import fused_frames, resolve_fusion
     from superlidar.projection import VirtualCameraRig
-    from superlidar.sim import scenes
-    from superlidar.sim.cli import EPOCH, drive_for, simulate_bag
-    from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP, lane_labels
+    from superlidar.sim.cli import EPOCH, clear_agents, drive_for, simulate_bag
+    from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP
     from superlidar.sim.lidar import LidarSimulator
 
     s = st.seed
@@ -194,7 +216,7 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     speed = float(rng.uniform(*cfg.speed))
     n_sweeps = cfg.fused_sweeps + cfg.stride * (cfg.frames_per_street - 1)
     duration = n_sweeps * SWEEP
-    scene = scenes.make_scene("street", seed=s)
+    scene = street_scene(s, cfg.world)
     lanes_world = label_lanes(scene)
     if not lanes_world:
         raise RuntimeError(f"street {s} has no lanes")
@@ -212,7 +234,8 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
         res = simulate_bag(scene, seed=drive_seed, duration=duration, out=work / "bag",
                            condition=cond, drive=drive, start=start, progress=False)
         stamps, poses = read_tum(res.gt_tum)
-        sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
+        seen = clear_agents(scene, lambda t: drive.pose_at(t)[:, :2, 3], start, start + duration)
+        sim = LidarSimulator(seen, condition=cond, seed=drive_seed, noise=False)   # as in the bag
         fuse, gyro = resolve_fusion(res.bag, cfg.fuse, cfg.fused_sweeps)
         for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
                                                               fuse, gyro=gyro, steady=cfg.steady,
@@ -221,12 +244,11 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
                 continue
             t_abs = scan.stamp + GT_TIME_OFFSET
             pose = interpolate_poses(stamps, poses, np.array([t_abs]))[0]
-            sp = rig.project_view(fused.xyz, fused.intensity, "front")
-            dn = densifier.densify(sp.intensity, sp.depth)
-            lanes = lane_labels(lanes_world, pose, rig, "front", depth=dn.depth)
+            lanes, (di, dd, dr) = geometry_labels(sim, lanes_world, pose, rig, t_abs - EPOCH, seed=i)
             if len(lanes) < cfg.min_lanes:
                 continue
-            di, dd, dr = dense_view(sim, pose, rig, t_abs - EPOCH, seed=i)
+            sp = rig.project_view(fused.xyz, fused.intensity, "front")
+            dn = densifier.densify(sp.intensity, sp.depth)
             sid = f"{st.id}-f{i:04d}"
             rel = Path("samples") / st.id / f"{sid}.npz"
             from superlidar.io.atomic import save_npz
@@ -247,7 +269,7 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
             lines.append({"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": sid})
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines}
+    return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines, "labels": LABELS}
 
 
 def label_lanes(scene) -> list:
@@ -260,34 +282,34 @@ def label_lanes(scene) -> list:
 
 def redensify_street(out: Path, cfg: LaneBuildConfig, rec: dict, densifier) -> dict:
     """One built street through another densifier: its samples' ``densified_*`` arrays rewritten
-    (atomically) from their stored ``fused_5`` views and their labels judged again on the new
-    depth; frames left with fewer than ``cfg.min_lanes`` lanes drop out of the returned record
-    (their files are removed by the caller once the record is saved)."""
+    (atomically) from their stored ``fused_5`` views and their labels judged again on the stored
+    ray-cast depth (geometry, whatever the densifier); frames left with fewer than
+    ``cfg.min_lanes`` lanes drop out of the returned record (their files are removed by the
+    caller once the record is saved)."""
     from superlidar.io.atomic import save_npz
     from superlidar.projection import VirtualCameraRig
     from superlidar.sim.dataset import H_SAMPLES, lane_labels
 
     rig = VirtualCameraRig()
-    from superlidar.sim import scenes
-
     seed = int(rec["samples"][0]["street_seed"]) if rec["samples"] else None
-    lanes_world = label_lanes(scenes.make_scene("street", seed=seed)) if seed is not None else []
+    lanes_world = label_lanes(street_scene(seed, cfg.world)) if seed is not None else []
     samples, lines, dropped = [], [], []
     for smp in rec["samples"]:
         path = out / smp["path"]
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files}
-        dn = densifier.densify(arrays["fused_5_intensity"], arrays["fused_5_depth"])
-        lanes = lane_labels(lanes_world, np.asarray(smp["pose"]), rig, "front", depth=dn.depth)
+        lanes = lane_labels(lanes_world, np.asarray(smp["pose"]), rig, "front",
+                            depth=arrays["dense_depth"])
         if len(lanes) < cfg.min_lanes:
             dropped.append(smp["path"])
             continue
+        dn = densifier.densify(arrays["fused_5_intensity"], arrays["fused_5_depth"])
         arrays.update(densified_intensity=dn.intensity, densified_raw_intensity=dn.raw_intensity,
                       densified_depth=dn.depth)
         save_npz(path, compressed=cfg.compress, **arrays)
         samples.append({**smp, "labelled_lanes": len(lanes)})
         lines.append({"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": smp["id"]})
-    return {**rec, "samples": samples, "lanes": lines, "dropped": dropped}
+    return {**rec, "samples": samples, "lanes": lines, "dropped": dropped, "labels": LABELS}
 
 
 _WORKER: dict = {}
@@ -328,7 +350,7 @@ def _redensify_record(args) -> int:
 
     torch.set_num_threads(1)
     rec = redensify_street(out, cfg, json.loads(rec_path.read_text()), _shipped_densifier())
-    dropped = rec.pop("dropped")
+    dropped = rec.pop("dropped")   # the record now carries labels from geometry (LABELS)
     write_json(rec_path, {**rec, "densifier_sha256": sha}, indent=None)  # done only now
     for rel in dropped:
         (out / rel).unlink(missing_ok=True)
@@ -355,15 +377,21 @@ def _densifier_id() -> dict:
     return {"weights": p.name, "sha256": h}
 
 
-LATER_SETTINGS = {"fuse": "odometry", "steady": 0, "vertical": 0}
+LABELS = "geometry"
+"""How the labels' visibility is judged: on the ray-cast depth (since 2026-12-25; the sets built
+before judged it on the densified depth, ``"densified"``: ``--redensify`` relabels them)."""
+
+LATER_SETTINGS = {"fuse": "odometry", "steady": 0, "vertical": 0, "labels": "densified"}
 """Build settings added after the first sets were built, with what those sets did."""
 
 
 def _build_settings(cfg: LaneBuildConfig) -> dict:
-    """What decides a street's content (the split sizes do not), as stored in config.json."""
-    build = dataclasses.asdict(cfg)
+    """What decides a street's content (the split sizes do not), as stored in config.json
+    (``world`` only when given: a fixed-layout build's settings are what they were)."""
+    build = {k: v for k, v in dataclasses.asdict(cfg).items() if not (k == "world" and v is None)}
     for split in SPLITS:
         build.pop(split)
+    build["labels"] = LABELS
     return json.loads(json.dumps(build))
 
 
@@ -469,15 +497,17 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
     header.update({
         "format": FORMAT, "source": "simulator (street drives replayed through KISS-ICP fusion)",
         "seed": cfg.seed, "build": {**{k: (list(v) if isinstance(v, tuple) else v)
-                                      for k, v in dataclasses.asdict(cfg).items()},
-                                   "command": "superlidar dataset lanes"},
+                                      for k, v in dataclasses.asdict(cfg).items()
+                                      if not (k == "world" and v is None)},
+                                   "labels": LABELS, "command": "superlidar dataset lanes"},
         "scenes": [n for s in SPLITS for n in streets[s]],
         "splits": streets,
         "densifier": dens,
         "ground_truth": "dense_*: one ray per pixel centre cast at the true pose (noise-free, the "
                         "sensor's range limit); densified_*: the fused_5 view through the shipped "
                         "views densifier (L3, L2, D2); lanes: scene lanes at the true pose, "
-                        "visibility judged on densified_depth (as `superlidar lanes --labels`)",
+                        "visibility judged on the ray-cast dense_depth (as `superlidar lanes "
+                        "--labels`): geometry, never a model output",
     })
     header["projection"]["views"]["note"] = ("views in the sensor frame (pitch_deg 0); the sensor "
                                              f"is mounted {cfg.mount_pitch_deg} deg forward-down")
@@ -506,10 +536,12 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
     dens = _densifier_id()
     conf_path = out / ".progress" / "config.json"
     conf = json.loads(conf_path.read_text())
-    if _build_settings(cfg) != _stored_settings(conf):
+    same = lambda b: {k: v for k, v in b.items() if k != "labels"}  # noqa: E731  (relabelled here)
+    if same(_build_settings(cfg)) != same(_stored_settings(conf)):
         raise InputError(f"{out} was built with other settings; pass the build's own options")
     recs = sorted(p for p in (out / ".progress").glob("*.json") if p.name != "config.json")
-    todo = [p for p in recs if json.loads(p.read_text()).get("densifier_sha256") != dens["sha256"]]
+    todo = [p for p in recs if (lambda r: r.get("densifier_sha256") != dens["sha256"]
+                                or r.get("labels", "densified") != LABELS)(json.loads(p.read_text()))]
     bar = tqdm(total=len(todo), desc="redensify streets", unit="street",
                disable=None if progress else True)
     tasks = [(str(out), cfg, str(p), dens["sha256"]) for p in todo]
@@ -528,7 +560,7 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
                 bar.update(1)
     finally:
         bar.close()
-    write_json(conf_path, {**conf, "densifier": dens})
+    write_json(conf_path, {**conf, "densifier": dens, "build": _build_settings(cfg)})
     return build_lane_dataset(out, cfg, workers=workers, progress=progress)
 
 

@@ -9,7 +9,8 @@ with the densified depth and moved by the odometry pose), ``replay.json`` (timin
 ``--labels``, ``metrics.json`` (TuSimple accuracy, FDR, FNR). ``--labels`` is either TuSimple
 json lines with the same ``raw_file`` names, or the simulator's ``<bag>.lanes.json`` (3D world
 lanes; ground-truth poses from ``<bag>.gt.tum``; each frame's labels are projected as the
-dataset builder does, visibility judged on the densified depth). ``--rrd`` records the dense
+dataset builder does, visibility judged on the scene's own ray-cast depth at the true pose, never
+on the densifier's: :class:`WorldLaneLabels`). ``--rrd`` records the dense
 view with the detected lanes drawn on it, the lanes in 3D, the fused points and the trajectory.
 """
 
@@ -336,28 +337,52 @@ def merge_double_lines(lanes: list, styles: list | None) -> list[np.ndarray]:
 
 
 class WorldLaneLabels:
-    """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory."""
+    """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory; a lane
+    point is visible where the simulated scene's ray-cast front view (the scene rebuilt from the
+    file's ``truth``, agents where they were) shows it, the rule of the lane dataset's labels:
+    ground truth from geometry, never from the densifier under test."""
 
     def __init__(self, lanes_json: Path, gt_tum: Path, rig):
         from superlidar.odometry import read_tum
+        from superlidar.sim.cli import EPOCH
+        from superlidar.sim.scenes import scene_from_truth
 
         try:
             doc = json.loads(Path(lanes_json).read_text())
             self.lanes = merge_double_lines(doc["lanes"], doc.get("styles"))
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise InputError(f"cannot read world lanes {lanes_json}: {exc}") from None
+        if "truth" not in doc:
+            raise InputError(f"{lanes_json}: no scene to judge the labels' visibility on (written "
+                             f"by an older simulator); simulate the bag again")
         if not Path(gt_tum).exists():
             raise InputError(f"world lanes need the ground-truth trajectory {gt_tum}")
+        self.scene = scene_from_truth(doc["truth"])
+        self.condition = doc.get("condition", "night")
+        self.t_offset = float(doc.get("t_offset", EPOCH))
         self.stamps, self.poses = read_tum(gt_tum)
         self.rig = rig
+        self._sim = None
+        self._done: dict = {}
 
-    def record(self, raw_file: str, stamp: float, depth: np.ndarray) -> dict:
+    def record(self, raw_file: str, stamp: float, seed: int = 0) -> dict:
+        """The labels of the frame whose newest sweep has header ``stamp`` (cached by name;
+        ``seed``: of the ray cast's draws through leaves, the frame's sweep index as the lane
+        dataset's builder has it)."""
+        from apps.lanes.build import geometry_labels
         from superlidar.odometry import interpolate_poses
-        from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, lane_labels
+        from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES
 
-        pose = interpolate_poses(self.stamps, self.poses, np.array([stamp + GT_TIME_OFFSET]))[0]
-        lanes = lane_labels(self.lanes, pose, self.rig, "front", depth=depth)
-        return {"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": raw_file}
+        if raw_file not in self._done:
+            if self._sim is None:
+                from superlidar.sim.lidar import LidarSimulator
+
+                self._sim = LidarSimulator(self.scene, condition=self.condition, noise=False)
+            t = stamp + GT_TIME_OFFSET
+            pose = interpolate_poses(self.stamps, self.poses, np.array([t]))[0]
+            lanes, _ = geometry_labels(self._sim, self.lanes, pose, self.rig, t - self.t_offset, seed)
+            self._done[raw_file] = {"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": raw_file}
+        return self._done[raw_file]
 
 
 def _labels_for(path: str, bag: str, rig):
@@ -420,7 +445,6 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     :func:`superlidar.project_cmd.resolve_fusion`); ``steady``: the imu fusion's
     :func:`superlidar.odometry.steady_positions` history (0: KISS-ICP's positions), ``vertical``
     its accelerometer height's (0: off)."""
-    from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
     from apps.lanes.tusimple import detection_to_tusimple, evaluate
@@ -436,7 +460,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     from superlidar.sim.dataset import H_SAMPLES
 
     W = pipeline.model.cfg.img_w
-    preds, gts, world_lanes, poses = [], [], [], []
+    preds, gts, world_lanes, poses, stamps = [], [], [], [], []
     ms_all: dict = {}
     n, first_frame_s = 0, 0.0
     warm_up_s = pipeline.warm_up()   # like the model loading, before the stream starts
@@ -461,15 +485,16 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         gt = None
         if by_file is not None:
             gt = by_file.get(name)
-        elif world is not None:  # visibility judged on the dense depth (sparse: dilated 5x5)
-            vis = fr.depth if pipeline.densifier is not None else grey_dilation(fr.depth, size=(5, 5))
-            gt = world.record(name, scan.stamp, vis)
+        elif world is not None and (rec is not None or (previews and preview_dir is not None
+                                                        and n % previews == 0)):
+            gt = world.record(name, scan.stamp, i)   # drawn now (labels are scored after the loop)
+        stamps.append((name, float(scan.stamp), i))
         hs = gt["h_samples"] if gt is not None else list(H_SAMPLES)
         lanes_ts = [l for l in (detection_to_tusimple(d, hs, W) for d in fr.lanes)
                     if any(v >= 0 for v in l)]
         preds.append({"lanes": lanes_ts, "h_samples": hs, "raw_file": name,
                       "run_time": round(fr.ms["lanes"], 3)})
-        if gt is not None:
+        if gt is not None and by_file is not None:
             gts.append(gt)
         l3d = pipeline.lanes_3d(fr, T)
         world_lanes.append({"raw_file": name, "stamp": float(scan.stamp),
@@ -510,6 +535,8 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     seconds = time.perf_counter() - t_start
     if n == 0:
         raise InputError(f"{bag}: fewer than {frames} sweeps, no frame to detect lanes on")
+    if world is not None:   # ray cast after the timed loop: the labels cost the replay nothing
+        gts = [world.record(*frame) for frame in stamps]
     res = ReplayResult(preds, gts, world_lanes, n, seconds,
                        {k: float(np.median(v)) for k, v in ms_all.items()}, first_frame_s=first_frame_s,
                        warm_up_s=warm_up_s)

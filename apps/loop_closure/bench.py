@@ -95,20 +95,22 @@ def closed_path(scene, offset: float = 1.0, max_length: float | None = None) -> 
 
 
 def simulate(kind: str, seed: int, speed: float, condition: str, duration: float, cache: Path,
-             whole_lap: bool = True):
+             whole_lap: bool = True, world: int | None = None):
     """(bag path, gt path) of one drive, simulated unless already in ``cache``. An out-and-back
     drive fits in ``duration``; a closed path is driven for one whole lap, however long
-    (``whole_lap=False``: for ``duration`` at most)."""
+    (``whole_lap=False``: for ``duration`` at most). The scene is the kind's seed ``1000 +
+    seed``, its fixed plan or with ``world`` a fresh layout (:func:`make_world`)."""
     from superlidar.sim.cli import simulate_bag
     from superlidar.sim.drives import make_drive
-    from superlidar.sim.scenes import make_scene
+    from superlidar.sim.scenes import make_world
 
-    name = f"{kind}_s{seed}_{speed:.2f}_{condition}_{duration:.0f}_back{'' if whole_lap else '_cut'}"
+    tag = f"s{seed}" if world is None else f"w{world}_s{seed}"
+    name = f"{kind}_{tag}_{speed:.2f}_{condition}_{duration:.0f}_back{'' if whole_lap else '_cut'}"
     bag = cache / name
     gt = Path(str(bag) + ".gt.tum")
     if bag.exists() and gt.exists():
         return bag, gt
-    scene = make_scene(kind, seed=1000 + seed)
+    scene = make_world(kind, world, seed=1000 + seed)
     drive_seed = seed if condition == "day" else seed + 1     # the two drives differ a little
     # 0.85: the turns and the start and stop are slower than the cruise speed
     path = closed_path(scene, max_length=0.85 * speed * duration)

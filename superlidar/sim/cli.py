@@ -4,7 +4,9 @@ The bag holds Livox ``CustomMsg`` sweeps on ``/livox/lidar`` (10 Hz; ``livox_ros
 ROS2, ``livox_ros_driver`` for ROS1) and the built-in IMU on ``/livox/imu``
 (``sensor_msgs/Imu``, 200 Hz, noise and random-walk bias). Beside the bag: ``<bag>.gt.tum``, the
 true sensor pose (world_T_sensor) at every sweep's header stamp, and for street scenes
-``<bag>.lanes.json``, the lane polylines in 3D world coordinates.
+``<bag>.lanes.json``, the lane polylines in 3D world coordinates with what rebuilds the scene as
+simulated (``truth``: :func:`superlidar.sim.scenes.scene_truth`; the ``condition`` and the
+stamps' ``t_offset``), so labels can judge visibility on the scene's own geometry.
 """
 
 from __future__ import annotations
@@ -204,10 +206,15 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
     lanes = scene_lanes(scene)
     write_tum(gt_path, stamps, poses)
     if lanes:
+        from superlidar.sim.scenes import SCENE_KINDS, scene_truth
+
         styles = list(getattr(scene, "lane_styles", None) or [])
-        write_json(lanes_path, {"frame": "world", "scene": getattr(scene, "name", scene_name),
-                                "styles": styles if len(styles) == len(lanes) else [],
-                                "lanes": [np.round(l, 4).tolist() for l in lanes]}, indent=None)
+        doc = {"frame": "world", "scene": getattr(scene, "name", scene_name),
+               "styles": styles if len(styles) == len(lanes) else [],
+               "lanes": [np.round(l, 4).tolist() for l in lanes]}
+        if getattr(scene, "kind", None) in SCENE_KINDS:
+            doc.update(truth=scene_truth(scene), condition=condition, t_offset=EPOCH)
+        write_json(lanes_path, doc, indent=None)
     elif lanes_path.exists():
         lanes_path.unlink()
     imu = drive.imu(rate=200.0, seed=seed, t_offset=EPOCH, t0=start, t1=start + n * SWEEP)

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.sim.seeds import sub_seed as _sub_seed
 
 FORMAT = "superlidar-dataset/1"
 SPARSE = (1, 5, 10)
@@ -50,6 +51,7 @@ class BuildConfig:
 
     scenes: list = field(default_factory=list)
     seed: int = 0
+    world: int | None = None      # fresh layouts of the scenes from this world seed (None: fixed)
     stops_per_scene: int = 3
     sweeps_gt: int = 500
     sweeps_raw: int = 20
@@ -73,6 +75,12 @@ class BuildConfig:
         if not self.scenes:
             raise InputError("no scenes to build")
 
+    def record(self) -> dict:
+        """The settings as the manifest and the resume check store them (``world`` only when
+        given, so a fixed-layout build's records are what they were before worlds existed)."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()
+                if not (k == "world" and v is None)}
+
 
 def projections(views_pitch_deg: float = 0.0):
     from superlidar.projection import PanoramicProjection, VirtualCameraRig
@@ -80,10 +88,6 @@ def projections(views_pitch_deg: float = 0.0):
     return PanoramicProjection(), VirtualCameraRig(pitch_deg=views_pitch_deg)
 
 
-def _sub_seed(*parts) -> int:
-    """A 32-bit seed from ints and strings (stable across processes and Python runs)."""
-    ints = [p if isinstance(p, int) else zlib.crc32(str(p).encode()) for p in parts]
-    return int(np.random.SeedSequence([int(i) & 0xFFFFFFFF for i in ints]).generate_state(1)[0])
 
 
 # --------------------------------------------------------------------------- splits
@@ -267,13 +271,17 @@ def _reflectance_of(scan):
 _SCENE_CACHE: dict = {}
 
 
-def _scene(name: str):
+def _scene(name: str, world: int | None = None):
+    """The dataset scene ``name``: its fixed layout, or with ``world`` a fresh one
+    (:func:`superlidar.sim.scenes.make_world`)."""
+    from superlidar.sim import scenes as sc
     from superlidar.sim.cli import resolve_scene
 
-    if name not in _SCENE_CACHE:
+    key = (name, world)
+    if key not in _SCENE_CACHE:
         _SCENE_CACHE.clear()                         # one scene at a time per process (memory)
-        _SCENE_CACHE[name] = resolve_scene(name)
-    return _SCENE_CACHE[name]
+        _SCENE_CACHE[key] = resolve_scene(name) if world is None else sc.make_world(name, world)
+    return _SCENE_CACHE[key]
 
 
 CAR_KINDS = ("street", "campus_road")
@@ -304,7 +312,7 @@ def stop_drive(name: str, cfg: BuildConfig):
     from superlidar.sim.cli import drive_for
 
     setup = scene_setup(name, cfg.seed)
-    scene = _scene(name)
+    scene = _scene(name, cfg.world)
     return drive_for(scene, 0.0, kind=setup["kind"], seed=_sub_seed(cfg.seed, name, "drive"),
                      n_stops=max(cfg.stops_per_scene, 1),
                      stop_seconds=max(cfg.sweeps_gt, cfg.sweeps_raw) * SWEEP + 1.0,
@@ -347,7 +355,7 @@ def static_stop(cfg: BuildConfig, task: Task):
     drive = stop_drive(task.scene, cfg)
     t0, _ = drive.stops[task.index]
     pose = drive.pose_at(t0 + 0.5)
-    scene = clear_agents(_scene(task.scene), pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
+    scene = clear_agents(_scene(task.scene, cfg.world), pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
     sim = LidarSimulator(scene, condition=_condition(cfg, task),
                          seed=_sub_seed(cfg.seed, task.scene, "static", task.index))
     return sim, pose, t0 + 0.5
@@ -475,7 +483,7 @@ def motion_seq(cfg: BuildConfig, task: Task) -> MotionSeq:
     """The :class:`MotionSeq` of a motion task, drawn as the dataset builder draws it."""
     from superlidar.sim.cli import clear_agents, drive_for
 
-    scene = _scene(task.scene)
+    scene = _scene(task.scene, cfg.world)
     setup = scene_setup(task.scene, cfg.seed)
     speed = motion_speed(cfg, task)
     seed = _sub_seed(cfg.seed, task.scene, "motion", task.index)
@@ -596,8 +604,7 @@ def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -
                         "agents as the input window saw them (static: the first 10 sweeps; "
                         "motion: the newest sweep's time); reflectance: true surface reflectance "
                         "of each dense pixel's z-buffer winner (0 = none/unknown)",
-        "build": {k: (list(v) if isinstance(v, tuple) else v)
-                  for k, v in dataclasses.asdict(cfg).items() if k not in ("scenes",)},
+        "build": {k: v for k, v in cfg.record().items() if k not in ("scenes",)},
         "scenes": list(cfg.scenes),
         "splits": {s: [n for n in cfg.scenes if splits[n] == s] for s in ("train", "val", "test")},
         "lanes": {"format": "tusimple", "view": "front", "h_samples": H_SAMPLES,
@@ -687,8 +694,7 @@ def _check_same_build(out: Path, cfg: BuildConfig, source: str = "simulator") ->
     """Refuse to resume into a folder built with other settings (it would mix datasets)."""
     from superlidar.io.atomic import write_json
 
-    stamp = {"source": source, **{k: (list(v) if isinstance(v, tuple) else v)
-                                  for k, v in dataclasses.asdict(cfg).items()}}
+    stamp = {"source": source, **cfg.record()}
     p = out / ".progress" / "config.json"
     if p.exists():
         old = json.loads(p.read_text())

@@ -8,7 +8,9 @@ paint), facades have bricks, windows, doors and posters. Scenes also give the la
 (world frame, street-like scenes) and a ``drive_path`` of (x, y) waypoints on free ground.
 
 ``make_scene("street", seed=3)`` builds a kind with a seed; ``make_scene("street_4lane_curved")``
-builds one of the 20 :data:`DEFAULT_SCENES`. The ground is the plane z = 0.
+builds one of the 20 :data:`DEFAULT_SCENES`. ``make_world(name_or_kind, world)`` draws a fresh
+layout of that scene's kind from the world seed ``world`` (the plan's sizes, counts and places as
+well as the objects; ``world=None`` is ``make_scene`` exactly). The ground is the plane z = 0.
 """
 
 from __future__ import annotations
@@ -223,6 +225,13 @@ class Scene:
     ground_origin: tuple = (0.0, 0.0)
     ground_pixel: float = 0.04
     indoor: bool = False
+    world: int | None = None    # the world seed of a fresh layout (None: the fixed plan)
+
+    @property
+    def spec(self) -> dict:
+        """What rebuilds this scene exactly: ``scene_from_spec(scene.spec)``."""
+        return {"name": self.name, "kind": self.kind, "seed": int(self.seed),
+                "world": None if self.world is None else int(self.world)}
 
     @property
     def bounds(self) -> np.ndarray:
@@ -270,11 +279,44 @@ class Scene:
 # scene assembly helpers
 
 
+class Layout:
+    """The constants of a kind's plan (sizes, counts, places): today's values for the fixed
+    scenes (:data:`FIXED`), or drawn afresh from a world seed (:func:`make_world`). Every call
+    gives the fixed value untouched when fixed, so the fixed scenes stay byte for byte."""
+
+    def __init__(self, world: int | None = None, seed: int | None = None):
+        self.world = world
+        self.rng = None if world is None else np.random.default_rng(seed)
+
+    @property
+    def fresh(self) -> bool:
+        return self.rng is not None
+
+    def uniform(self, fixed, lo, hi):
+        """``fixed``, or a draw from U(lo, hi) in a fresh layout."""
+        return fixed if self.rng is None else float(self.rng.uniform(lo, hi))
+
+    def integers(self, fixed, lo, hi):
+        """``fixed``, or an integer of [lo, hi] in a fresh layout."""
+        return fixed if self.rng is None else int(self.rng.integers(lo, hi + 1))
+
+    def choice(self, fixed, options):
+        return fixed if self.rng is None else options[int(self.rng.integers(len(options)))]
+
+    def either(self, fixed, fresh):
+        """``fixed`` in the fixed plan, ``fresh`` (worked out from drawn constants) otherwise."""
+        return fixed if self.rng is None else fresh
+
+
+FIXED = Layout()
+
+
 class Kit:
     """Shared vocabulary of urban objects, writing into one builder, atlas and ground map."""
 
-    def __init__(self, name, kind, seed, extent, fill="grass", ground_pixel=0.04):
+    def __init__(self, name, kind, seed, extent, fill="grass", ground_pixel=0.04, layout=None):
         self.name, self.kind, self.seed = name, kind, seed
+        self.layout = layout or FIXED
         self.rng = np.random.default_rng(seed)
         self.atlas = tx.Atlas()
         self.b = Builder(self.atlas)
@@ -525,7 +567,7 @@ class Kit:
         mesh, mat, o, u, v = self.b.build()
         return Scene(self.name, self.kind, self.seed, mesh, mat, o, u, v, self.atlas, self.agents,
                      self.lanes, self.lane_styles, [tuple(map(float, p)) for p in self.drive_path],
-                     self.ground.label, (x0, y0), self.ground.pixel, indoor)
+                     self.ground.label, (x0, y0), self.ground.pixel, indoor, self.layout.world)
 
 
 def resample(P, step):
@@ -562,19 +604,21 @@ def arc_path(length, curvature, start=(0.0, 0.0), heading=0.0, step=1.0):
 # the kinds
 
 
-def _street(name, seed):
+def _street(name, seed, lay=FIXED):
     rng0 = np.random.default_rng(seed)
     n_lanes = 1 + seed % 4
     curved = (seed // 4) % 2 == 1
-    k = Kit(name, "street", seed, (-45, -45, 45, 45), fill="paving")
+    k = Kit(name, "street", seed, (-45, -45, 45, 45), fill="paving", layout=lay)
     curv = (rng0.choice([-1, 1]) * rng0.uniform(1 / 110, 1 / 55)) if curved else 0.0
     L = 110.0
-    C = arc_path(L, curv, start=(0, 0), heading=0.0)
+    C = arc_path(L, curv, start=(0, 0), heading=lay.uniform(0.0, -0.6, 0.6))
     C -= C[len(C) // 2]
     C = C[np.all(np.abs(C) < 44, axis=1)]
-    lane_w = 3.3
-    park = 2.4 if n_lanes >= 2 else 0.0
-    centres = k.road(C, n_lanes, lane_w, two_way=n_lanes >= 2, sidewalk_w=2.5, parking_w=park)
+    lane_w = lay.uniform(3.3, 2.9, 3.8)
+    park = lay.uniform(2.4, 2.0, 2.9) if n_lanes >= 2 else 0.0
+    walk = lay.uniform(2.5, 1.8, 4.0)
+    setback = lay.uniform(0.3, 0.2, 3.0)
+    centres = k.road(C, n_lanes, lane_w, two_way=n_lanes >= 2, sidewalk_w=walk, parking_w=park)
     half = n_lanes * lane_w / 2
     k.keep_path_free(C, half + 0.6)
     # drive path: the rightmost lane (robot/car drives on the right)
@@ -588,13 +632,14 @@ def _street(name, seed):
             p = C[j] + w * np.array([-t[1], t[0]])
             k.ground.paint_rect(p[0], p[1], 3.0, 0.5, np.arctan2(t[1], t[0]), "paint")
     # facades both sides
+    wide = (8, 22) if not lay.fresh else (lay.uniform(0, 5, 10), lay.uniform(0, 14, 30))
     for side in (-1, 1):
-        off = half + 0.6 + 2.5 + 0.3 + (park if side < 0 else 0.0)
+        off = half + 0.6 + walk + setback + (park if side < 0 else 0.0)
         line = offset_polyline(C, side * off)
         s = 0.0
         cum = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
         while s < cum[-1] - 8:
-            w = k.rng.uniform(8, 22)
+            w = k.rng.uniform(*wide)
             depth = k.rng.uniform(8, 14)
             a = np.array([np.interp(s, cum, line[:, 0]), np.interp(s, cum, line[:, 1])])
             bpt = np.array([np.interp(min(s + w, cum[-1]), cum, line[:, 0]), np.interp(min(s + w, cum[-1]), cum, line[:, 1])])
@@ -606,8 +651,9 @@ def _street(name, seed):
                            yaw=float(np.arctan2(t[1], t[0])))
             s += w + k.rng.uniform(0.5, 4)
         # street furniture on the sidewalk
+        furniture = (9, 14) if not lay.fresh else (lay.integers(0, 5, 9), lay.integers(0, 12, 18))
         fl = offset_polyline(C, side * (half + 1.3 + (park if side < 0 else 0.0)))
-        for i in range(3, len(fl) - 3, int(k.rng.integers(9, 14))):
+        for i in range(3, len(fl) - 3, int(k.rng.integers(*furniture))):
             r = k.rng.random()
             x, y = fl[i]
             if r < 0.35:
@@ -641,32 +687,36 @@ def _street(name, seed):
     return k.finish()
 
 
-def _campus_road(name, seed):
-    k = Kit(name, "campus_road", seed, (-45, -45, 45, 45), fill="grass")
+def _campus_road(name, seed, lay=FIXED):
+    k = Kit(name, "campus_road", seed, (-45, -45, 45, 45), fill="grass", layout=lay)
     curv = k.rng.choice([-1, 1]) * k.rng.uniform(1 / 80, 1 / 40)
-    C = arc_path(100, curv, heading=k.rng.uniform(-0.3, 0.3))
+    C = arc_path(100, curv, heading=k.rng.uniform(-0.3, 0.3) + lay.uniform(0.0, -1.2, 1.2))
     C -= C[len(C) // 2]
     C = C[np.all(np.abs(C) < 43, axis=1)]
-    centres = k.road(C, 2, 3.2, two_way=True, kerb=True, sidewalk_w=0.0)
-    k.keep_path_free(C, 6.0)
+    lane_w = lay.uniform(3.2, 2.8, 3.6)
+    centres = k.road(C, 2, lane_w, two_way=True, kerb=True, sidewalk_w=0.0)
+    k.keep_path_free(C, lay.either(6.0, lane_w + 2.8))
     # a footpath beside the road (paving, flush with the grass)
-    fp = offset_polyline(C, 7.5)
-    k.ground.paint_band(fp, 1.2, "paving")
+    fp = offset_polyline(C, lay.choice(1, (-1, 1)) * lay.uniform(7.5, 6.5, 11.0))
+    k.ground.paint_band(fp, lay.uniform(1.2, 0.8, 1.8), "paving")
     k.keep_path_free(fp, 1.5)
     k.drive_path = list(centres[0][:, :2][::4])
-    for fn_off in (-11, 11, -20, 20):
+    rows = (-11, 11, -20, 20) if not lay.fresh else tuple(
+        side * lay.uniform(0, a, b) for side, (a, b) in
+        list(zip((-1, 1, -1, 1), ((9, 14), (9, 14), (17, 26), (17, 26))))[:lay.integers(0, 2, 4)])
+    for fn_off in rows:
         line = offset_polyline(C, fn_off + k.rng.uniform(-1, 1))
         for i in range(2, len(line) - 2, int(k.rng.integers(6, 11))):
             if k.free(*line[i], 2.0):
                 k.tree(*line[i])
-    for _ in range(3):
+    for _ in range(lay.integers(3, 1, 5)):
         k.scatter(1, lambda x, y: k.building(x, y, k.rng.uniform(15, 30), k.rng.uniform(10, 18),
                                              k.rng.uniform(8, 18), yaw=k.rng.uniform(-0.2, 0.2)), margin=10, r=14)
-    for i in range(4, len(C) - 4, 18):
-        p = offset_polyline(C, -4.2)[i]
+    for i in range(4, len(C) - 4, lay.integers(18, 12, 26)):
+        p = offset_polyline(C, lay.either(-4.2, -(lane_w + 1.0)))[i]
         k.pole(*p, 7.0)
     for i in range(10, len(C) - 10, 35):
-        p = offset_polyline(C, 4.4)[i]
+        p = offset_polyline(C, lay.either(4.4, lane_w + 1.2))[i]
         t = C[i + 1] - C[i - 1]
         k.sign(*p, float(np.arctan2(t[1], t[0])) + np.pi)
     k.car_agent(centres[0][:, :2], 6.0, t_offset=-3)
@@ -676,78 +726,103 @@ def _campus_road(name, seed):
     return k.finish()
 
 
-def _parking_lot(name, seed):
-    k = Kit(name, "parking_lot", seed, (-40, -40, 40, 40), fill="grass")
+def _parking_lot(name, seed, lay=FIXED):
+    k = Kit(name, "parking_lot", seed, (-40, -40, 40, 40), fill="grass", layout=lay)
     g = k.ground
-    g.paint_rect(0, 0, 60, 44, 0.0, "asphalt")
-    rows = [-15, -5, 5, 15]
-    bay_w, bay_d = 2.6, 5.0
+    n_rows, pitch = lay.integers(4, 3, 4), lay.uniform(10, 9.5, 12.0)
+    bay_w, bay_d = lay.uniform(2.6, 2.3, 3.0), lay.uniform(5.0, 4.5, 5.5)
+    half = lay.uniform(26, 16, 28)                    # the bays' half-length along x
+    rows = lay.either([-15, -5, 5, 15], [pitch * (i - (n_rows - 1) / 2) for i in range(n_rows)])
+    aisles = lay.either((-10, 0, 10), tuple((a + b) / 2 for a, b in zip(rows[:-1], rows[1:])))
+    edge = rows[-1] + bay_d / 2                       # the outer bays' far end
+    g.paint_rect(0, 0, lay.either(60, 2 * half + 8), lay.either(44, 2 * edge + 9), 0.0, "asphalt")
     for ry in rows:
         for side in (-1, 1):
-            y_line = ry + side * bay_d / 2
-            for x in np.arange(-26, 26.01, bay_w):
+            for x in np.arange(-half, half + 0.01, bay_w):
                 g.paint_rect(x, ry + side * bay_d / 4, 0.1, bay_d / 2, 0.0, "paint")
-            del y_line
-        g.paint_rect(0, ry, 52, 0.1, 0.0, "paint")
-    # aisles between the rows (y = -10, 0, 10): arrows
-    for ay in (-10, 0, 10):
-        for ax in (-15, 5):
+        g.paint_rect(0, ry, 2 * half, 0.1, 0.0, "paint")
+    # aisles between the rows (fixed plan: y = -10, 0, 10): arrows
+    for ay in aisles:
+        for ax in lay.either((-15, 5), (-0.6 * half, 0.2 * half)):
             g.paint_rect(ax, ay, 3.0, 0.3, 0.0, "paint")
             g.paint_band(np.array([[ax + 1.0, ay + 0.8], [ax + 2.0, ay], [ax + 1.0, ay - 0.8]]), 0.12, "paint")
-    k.keep_path_free(np.array([[-28, -10], [28, -10], [28, 10], [-28, 10], [-28, 0], [28, 0]]), 2.0)
+    snake = [(x, ay) for i, ay in enumerate(aisles) for x in ((-1, 1) if i % 2 == 0 else (1, -1))]
+    k.keep_path_free(lay.either(np.array([[-28, -10], [28, -10], [28, 10], [-28, 10], [-28, 0], [28, 0]]),
+                                np.array([(x * (half + 2), y) for x, y in snake])), 2.0)
+    occupancy = lay.uniform(0.6, 0.3, 0.9)
     for ry in rows:
         for side in (-1, 1):
-            for x in np.arange(-26 + bay_w / 2, 26, bay_w):
-                if k.rng.random() < 0.6:
+            for x in np.arange(-half + bay_w / 2, half, bay_w):
+                if k.rng.random() < occupancy:
                     k.parked_car(x + k.rng.normal(0, 0.1), ry + side * bay_d / 4 + k.rng.normal(0, 0.1),
                                  np.pi / 2 * side + k.rng.normal(0, 0.04))
-    for x in (-20, 0, 20):
-        for y in (-20, 20):
-            k.pole(x, y, 8.0)
-    k.building(0, 32, 50, 12, 10, 0.0)
-    for x in np.arange(-34, 35, 6):
-        k.tree(x, -28 + k.rng.normal(0, 0.8))
-    k.sign(-30, -8, 0.0, kind="retro_blue")
-    k.sign(30, 8, np.pi, kind="retro_white")
-    k.hedge(-33, 0, 1.2, 40, 1.1)
-    k.drive_path = [(-27, -10), (27, -10), (27, 0), (-27, 0), (-27, 10), (27, 10)]
-    k.car_agent(np.array([[-27, 0], [27, 0]]), 3.0, t_offset=-4)
-    k.pedestrian_agent(np.array([[-25, -12.4], [25, -12.4]]), t_offset=-10)
-    k.pedestrian_agent(np.array([[-20, 12.5], [10, 7.5]]), t_offset=-2)
+    pole_y = lay.uniform(20, edge + 1.5, edge + 4.0)
+    for x in lay.either((-20, 0, 20), (-(half - 6), 0, half - 6)):
+        for y in (-pole_y, pole_y):
+            k.pole(x, y, lay.uniform(8.0, 5.0, 10.0))
+    if not lay.fresh:
+        k.building(0, 32, 50, 12, 10, 0.0)
+    else:
+        depth = lay.uniform(0, 8, 12)
+        k.building(lay.uniform(0, -10, 10), min(edge + 5.5 + depth / 2, 39 - depth / 2),
+                   lay.uniform(0, 24, 56), depth, lay.uniform(0, 5, 16), 0.0)
+    tree_y = lay.either(-28, -min(edge + lay.uniform(0, 6, 10), 37))
+    for x in np.arange(-34, 35, lay.uniform(6, 5, 10)):
+        k.tree(x, tree_y + k.rng.normal(0, 0.8))
+    k.sign(lay.either(-30, -(half + 4)), lay.either(-8, aisles[0] + 2), 0.0, kind="retro_blue")
+    k.sign(lay.either(30, half + 4), lay.either(8, aisles[-1] - 2), np.pi, kind="retro_white")
+    k.hedge(lay.either(-33, -(half + 7)), 0, 1.2, lay.uniform(40, 16, 50), 1.1)
+    k.drive_path = lay.either([(-27, -10), (27, -10), (27, 0), (-27, 0), (-27, 10), (27, 10)],
+                              [(x * (half + 1), y) for x, y in snake])
+    mid = aisles[len(aisles) // 2]
+    k.car_agent(lay.either(np.array([[-27, 0], [27, 0]]), np.array([[-half - 1, mid], [half + 1, mid]])),
+                3.0, t_offset=-4)
+    walk = lay.either(-12.4, aisles[0] - (pitch - bay_d) / 2 + 0.1)
+    k.pedestrian_agent(np.array([[-25, walk], [25, walk]]) * lay.either(1, [half / 26, 1]), t_offset=-10)
+    k.pedestrian_agent(lay.either(np.array([[-20, 12.5], [10, 7.5]]),
+                                  np.array([[-0.8 * half, aisles[-1] + 2.5], [0.4 * half, aisles[-1] - 2.5]])),
+                       t_offset=-2)
     return k.finish()
 
 
-def _plaza(name, seed):
-    k = Kit(name, "plaza", seed, (-40, -40, 40, 40), fill="paving")
+def _plaza(name, seed, lay=FIXED):
+    k = Kit(name, "plaza", seed, (-40, -40, 40, 40), fill="paving", layout=lay)
     g = k.ground
-    g.paint_disc(0, 0, 9, "paving", value=0.4)
-    g.paint_disc(0, 0, 4.2, "gravel")
+    f = lay.uniform(1.0, 0.7, 1.25)                   # the fountain's scale
+    g.paint_disc(0, 0, 9 * f, "paving", value=0.4)
+    g.paint_disc(0, 0, 4.2 * f, "gravel")
     # fountain
-    basin = trimesh.creation.annulus(r_min=3.3, r_max=3.6, height=0.5, sections=20)
+    basin = trimesh.creation.annulus(r_min=3.3 * f, r_max=3.6 * f, height=0.5, sections=20)
     basin.apply_translation((0, 0, 0.25))
     k.b.mesh(basin, k.m["concrete"])
-    k.b.mesh(trimesh.creation.cylinder(radius=3.3, height=0.3, sections=20).apply_translation((0, 0, 0.15)), k.m["water"])
+    k.b.mesh(trimesh.creation.cylinder(radius=3.3 * f, height=0.3, sections=20).apply_translation((0, 0, 0.15)), k.m["water"])
     k.b.mesh(trimesh.creation.cylinder(radius=0.35, height=2.2, sections=10).apply_translation((0, 0, 1.1)), k.m["concrete"])
-    k.occupy(0, 0, 4.5)
+    k.occupy(0, 0, 4.5 * f)
     # buildings around
-    L = 60
+    L = lay.uniform(60, 40, 66)
     for yaw, (cx, cy) in zip((0, np.pi / 2, 0, np.pi / 2), ((0, 30), (30, 0), (0, -30), (-30, 0))):
-        lx, ly = (L * k.rng.uniform(0.6, 0.95), 12) if yaw == 0 else (12, L * k.rng.uniform(0.6, 0.95))
-        k.building(cx, cy, lx, ly, k.rng.uniform(10, 24), 0.0)
-    ring = [(7.0 * np.cos(a), 7.0 * np.sin(a)) for a in np.linspace(0, 2 * np.pi, 13)[:-1]]
-    k.drive_path = [(12, -12), (12, 12), (-12, 12), (-12, -12), (12, -12)]
+        d, w = lay.uniform(1, 0.88, 1.12), lay.uniform(12, 8, 14)
+        lx, ly = (L * k.rng.uniform(0.6, 0.95), w) if yaw == 0 else (w, L * k.rng.uniform(0.6, 0.95))
+        k.building(cx * d, cy * d, lx, ly, k.rng.uniform(10, 24), 0.0)
+    ring_r = lay.uniform(7.0, 3.6 * f + 2.0, 3.6 * f + 3.5)
+    n_ring = lay.integers(13, 9, 17)
+    ring = [(ring_r * np.cos(a), ring_r * np.sin(a)) for a in np.linspace(0, 2 * np.pi, n_ring)[:-1]]
+    h = lay.either(12, max(ring_r + 3.2, lay.uniform(0, 10, 15)))   # the drive's square
+    k.drive_path = [(h, -h), (h, h), (-h, h), (-h, -h), (h, -h)]
     k.keep_path_free(np.array(k.drive_path), 1.6)
+    every = lay.integers(3, 2, 4)
     for i, (x, y) in enumerate(ring):
-        if i % 3 == 0:
+        if i % every == 0:
             k.bench(x, y, np.arctan2(y, x) + np.pi / 2)
-    for a in np.linspace(0, 2 * np.pi, 9)[:-1] + k.rng.uniform(0, 0.3):
-        if k.free(17 * np.cos(a), 17 * np.sin(a), 1.0):
-            k.tree(17 * np.cos(a), 17 * np.sin(a))
-    k.scatter(6, lambda x, y: k.pole(x, y, 5.0), margin=6, region=(-22, -22, 22, 22), r=1.0)
-    k.scatter(2, lambda x, y: k.b.box((x, y, 1.3), (3.0, 2.0, 2.6), k.rng.uniform(0, 3), k.m["wood"]),
+    tree_r = lay.uniform(17, h + 3.0, 21)
+    for a in np.linspace(0, 2 * np.pi, lay.integers(9, 6, 14))[:-1] + k.rng.uniform(0, 0.3):
+        if k.free(tree_r * np.cos(a), tree_r * np.sin(a), 1.0):
+            k.tree(tree_r * np.cos(a), tree_r * np.sin(a))
+    k.scatter(lay.integers(6, 2, 10), lambda x, y: k.pole(x, y, 5.0), margin=6, region=(-22, -22, 22, 22), r=1.0)
+    k.scatter(lay.integers(2, 0, 4), lambda x, y: k.b.box((x, y, 1.3), (3.0, 2.0, 2.6), k.rng.uniform(0, 3), k.m["wood"]),
               margin=4, region=(-20, -20, 20, 20), r=2.5)  # kiosks
-    k.sign(-9, 9, -np.pi / 4)
-    for j in range(6):
+    k.sign(-(h - 3), h - 3, -np.pi / 4)
+    for j in range(lay.integers(6, 3, 9)):
         a0 = k.rng.uniform(0, 2 * np.pi)
         rr = k.rng.uniform(6, 20)
         path = np.array([[rr * np.cos(a0 + s), rr * np.sin(a0 + s)] for s in np.linspace(0, 2, 12)])
@@ -755,161 +830,199 @@ def _plaza(name, seed):
     return k.finish()
 
 
-def _garden(name, seed):
-    k = Kit(name, "garden", seed, (-35, -35, 35, 35), fill="grass")
-    # winding gravel paths
-    P = np.array([[-32, -5], [-15, -8], [0, 0], [12, 8], [32, 4]], float)
+def _garden(name, seed, lay=FIXED):
+    k = Kit(name, "garden", seed, (-35, -35, 35, 35), fill="grass", layout=lay)
+    # winding gravel paths (a fresh plan moves their bends, sways and width)
+    bend = lambda fixed, sd: lay.either(fixed, fixed + (lay.uniform(0, -sd, sd) if abs(fixed) < 30 else 0))  # noqa: E731
+    P = np.array([[-32, bend(-5, 6)], [-15, bend(-8, 6)], [0, bend(0, 6)], [12, bend(8, 6)], [32, bend(4, 6)]], float)
     P = resample(P, 1.0)
-    P[:, 1] += 2.0 * np.sin(P[:, 0] / 6.0 + k.rng.uniform(0, 6))
-    Q = resample(np.array([[0, -32], [-3, -12], [0, 0], [6, 15], [2, 32]], float), 1.0)
+    P[:, 1] += lay.uniform(2.0, 0.5, 3.5) * np.sin(P[:, 0] / lay.uniform(6.0, 4.0, 10.0) + k.rng.uniform(0, 6))
+    Q = resample(np.array([[bend(0, 6), -32], [bend(-3, 6), -12], [bend(0, 6), 0], [bend(6, 6), 15],
+                           [bend(2, 6), 32]], float), 1.0)
+    width = lay.uniform(1.4, 1.0, 2.2)
     for path in (P, Q):
-        k.ground.paint_band(path, 1.4, "gravel")
-        k.keep_path_free(path, 1.9)
+        k.ground.paint_band(path, width, "gravel")
+        k.keep_path_free(path, lay.either(1.9, 0.5 + width))
     k.drive_path = [tuple(p) for p in P[::3]]
     # hedges lining the paths, flower beds, a pavilion, trees
+    hedge_off, hedge_p = lay.either(2.6, width + 1.2), lay.uniform(0.5, 0.2, 0.8)
     for path in (P, Q):
         for side in (-1, 1):
-            line = offset_polyline(path, side * 2.6)
+            line = offset_polyline(path, side * hedge_off)
             for i in range(0, len(line) - 4, 6):
-                if k.rng.random() < 0.5 and k.free(*line[i + 2], 0.6):
+                if k.rng.random() < hedge_p and k.free(*line[i + 2], 0.6):
                     a, b = line[i], line[i + 4]
                     c = (a + b) / 2
                     k.hedge(c[0], c[1], np.linalg.norm(b - a), 0.8, k.rng.uniform(0.6, 1.3),
                             float(np.arctan2(*(b - a)[::-1])))
-    k.scatter(int(k.rng.integers(18, 30)), lambda x, y: k.tree(x, y), margin=2, r=3.0)
-    for _ in range(4):
+    k.scatter(int(k.rng.integers(*lay.either((18, 30), (8, 40)))), lambda x, y: k.tree(x, y), margin=2, r=3.0)
+    for _ in range(lay.integers(4, 0, 8)):
         x, y = k.rng.uniform(-25, 25, 2)
         if k.free(x, y, 3):
             k.ground.paint_disc(x, y, 2.2, value=0.25)  # flower bed soil
             k.b.mesh(trimesh.creation.annulus(r_min=2.2, r_max=2.45, height=0.35, sections=14)
                      .apply_translation((x, y, 0.175)), k.m["concrete"])
             k.occupy(x, y, 2.6)
-    x, y = 12, -14
-    for dx in (-3, 3):
-        for dy in (-3, 3):
-            k.b.mesh(trimesh.creation.cylinder(radius=0.15, height=3.0, sections=8).apply_translation((x + dx, y + dy, 1.5)), k.m["wood"])
-    k.b.box((x, y, 3.15), (7.0, 7.0, 0.3), 0.3, k.m["roof"])
-    k.occupy(x, y, 5)
-    k.wall((-34, -34), (-34, 34), 2.2, style="brick")
-    k.wall((-34, 34), (34, 34), 2.2, style="brick")
-    k.building(26, 26, 14, 10, 7, 0.0)
-    for i in range(0, len(P), 12):
-        p = offset_polyline(P, 1.9)[i]
+    def pavilion(x, y):
+        for dx in (-3, 3):
+            for dy in (-3, 3):
+                k.b.mesh(trimesh.creation.cylinder(radius=0.15, height=3.0, sections=8).apply_translation((x + dx, y + dy, 1.5)), k.m["wood"])
+        k.b.box((x, y, 3.15), (7.0, 7.0, 0.3), 0.3, k.m["roof"])
+        k.occupy(x, y, 5)
+
+    if lay.fresh:
+        k.scatter(lay.integers(0, 0, 2), pavilion, margin=6, r=5.0)
+    else:
+        pavilion(12, -14)
+    # two brick walls on adjacent sides (fixed plan: west and north) and a house in their corner
+    turn = lay.integers(0, 0, 3)
+    c, s_ = np.cos(turn * np.pi / 2), np.sin(turn * np.pi / 2)
+    at = lambda x, y: lay.either((x, y), (float(np.rint(c * x - s_ * y)), float(np.rint(s_ * x + c * y))))  # noqa: E731
+    k.wall(at(-34, -34), at(-34, 34), 2.2, style="brick")
+    k.wall(at(-34, 34), at(34, 34), 2.2, style="brick")
+    hx, hy = at(26, 26)
+    k.building(hx, hy, lay.uniform(14, 8, 18), lay.uniform(10, 7, 14), lay.uniform(7, 4, 10), 0.0)
+    for i in range(0, len(P), lay.integers(12, 8, 20)):
+        p = offset_polyline(P, lay.either(1.9, width + 0.5))[i]
         if k.free(*p, 0.8):
             k.bench(p[0], p[1], float(np.arctan2(*(P[min(i + 1, len(P) - 1)] - P[max(i - 1, 0)])[::-1])))
-    k.pole(-10, 2, 4.0)
-    k.pole(8, 10, 4.0)
+    if lay.fresh:
+        k.scatter(lay.integers(0, 0, 4), lambda x, y: k.pole(x, y, 4.0), margin=4, r=1.0)
+    else:
+        k.pole(-10, 2, 4.0)
+        k.pole(8, 10, 4.0)
     k.pedestrian_agent(P, t_offset=-20)
     k.pedestrian_agent(Q[::-1], t_offset=-5)
     return k.finish()
 
 
-def _library(name, seed):
-    k = Kit(name, "library", seed, (-45, -40, 45, 40), fill="grass")
+def _library(name, seed, lay=FIXED):
+    k = Kit(name, "library", seed, (-45, -40, 45, 40), fill="grass", layout=lay)
     g = k.ground
-    g.paint_rect(0, 2, 70, 26, 0.0, "paving")
+    dy = lay.uniform(0, -1.5, 4)                      # the library's front moves back or forth
+    g.paint_rect(0, 2 + dy / 2, 70, 26 + dy, 0.0, "paving")
     # the library: a long building with a colonnade and stairs in front
-    k.building(0, 24, 64, 18, k.rng.uniform(14, 20), 0.0, style=str(k.rng.choice(["brick", "panel", "glass"])))
-    for x in np.arange(-24, 24.1, 4.0):
-        k.b.mesh(trimesh.creation.cylinder(radius=0.4, height=8.0, sections=10).apply_translation((x, 13.8, 4.0)), k.m["concrete"])
-        k.occupy(x, 13.8, 0.6)
+    L = lay.uniform(64, 40, 72)
+    k.building(0, 24 + dy, L, 18, k.rng.uniform(14, 20), 0.0, style=str(k.rng.choice(["brick", "panel", "glass"])))
+    span, step = lay.either(24, 4.0 * ((L / 2 - 6) // 4)), lay.uniform(4.0, 3.0, 5.0)
+    for x in np.arange(-span, lay.either(24.1, span + 0.1), step):
+        k.b.mesh(trimesh.creation.cylinder(radius=0.4, height=8.0, sections=10).apply_translation((x, 13.8 + dy, 4.0)), k.m["concrete"])
+        k.occupy(x, 13.8 + dy, 0.6)
     for i in range(4):
-        k.b.box((0, 14.6 - i * 0.4, 0.08 + i * 0.16), (40, 0.4 + 0.0, 0.16), 0.0, k.m["concrete"])
-    k.b.box((0, 14.8, 8.3), (52, 3.0, 0.6), 0.0, k.m["concrete"])  # portico roof
+        k.b.box((0, 14.6 - i * 0.4 + dy, 0.08 + i * 0.16), (lay.either(40, L * 0.6), 0.4 + 0.0, 0.16), 0.0, k.m["concrete"])
+    k.b.box((0, 14.8 + dy, 8.3), (lay.either(52, 2 * span + 4), 3.0, 0.6), 0.0, k.m["concrete"])  # portico roof
     # bike racks, benches, poster boards, trees
-    for x in np.arange(-30, -18, 1.0):
-        k.b.box((x, 8, 0.45), (0.05, 0.7, 0.9), 0.0, k.m["metal"])
-    k.occupy(-24, 8, 6)
-    for x in (-12, 12):
+    rack = lay.uniform(-30, -34, 14)
+    for x in np.arange(rack, rack + 12, 1.0):
+        k.b.box((x, 8 + dy, 0.45), (0.05, 0.7, 0.9), 0.0, k.m["metal"])
+    k.occupy(rack + 6, 8 + dy, 6)
+    for x in lay.either((-12, 12), (-lay.uniform(0, 8, 18), lay.uniform(0, 8, 18))):
         m = k.atlas.add(tx.Material(f"board_{x}", tx._text_block(k.rng, 60, 40), pixel=0.03, wrap=False, label="wall"))
-        k.b.box((x, 6, 1.0), (1.2, 0.1, 2.0), 0.0, k.m["metal"], side_materials=[k.m["metal"], k.m["metal"], k.m["metal"], m])
-        k.occupy(x, 6, 1.0)
-    for x in np.arange(-30, 31, 10):
-        k.bench(x + 5, -4, 0.0)
-    for x in np.arange(-40, 41, 8):
-        k.tree(x + k.rng.normal(0, 1), -16 + k.rng.normal(0, 1))
-    k.road(np.array([[-45, -25], [45, -25]]), 2, 3.3, two_way=True, sidewalk_w=2.0)
-    k.keep_path_free(np.array([[-45, -25], [45, -25]]), 6)
-    k.building(-38, -2, 10, 14, 9, 0.0)
-    k.building(38, -2, 10, 14, 12, 0.0)
-    k.drive_path = [(-28, 2), (28, 2), (28, -6), (-28, -6)]
+        k.b.box((x, 6 + dy, 1.0), (1.2, 0.1, 2.0), 0.0, k.m["metal"], side_materials=[k.m["metal"], k.m["metal"], k.m["metal"], m])
+        k.occupy(x, 6 + dy, 1.0)
+    # the two wings (x, width, depth, height) and the drive's loop between them
+    wings = [(lay.uniform(38, 34, 41), lay.uniform(10, 6, 12), lay.uniform(14, 8, 18),
+              lay.either(h, lay.uniform(0, 5, 16))) for h in (9, 12)]
+    xd = lay.either(28, min(lay.uniform(0, 18, 30), min(bx - bw / 2 for bx, bw, _, _ in wings) - 2.5))
+    for x in np.arange(-30, 31, lay.uniform(10, 6, 15)):
+        if not lay.fresh or abs(x + 5) < xd - 2.0:
+            k.bench(x + 5, -4, 0.0)
+    road = lay.uniform(-25, -30, -23)
+    for x in np.arange(-40, 41, lay.uniform(8, 5, 12)):
+        k.tree(x + k.rng.normal(0, 1), road + 9 + k.rng.normal(0, 1))
+    k.road(np.array([[-45, road], [45, road]]), 2, lay.uniform(3.3, 3.0, 3.7), two_way=True,
+           sidewalk_w=lay.uniform(2.0, 1.5, 3.0))
+    k.keep_path_free(np.array([[-45, road], [45, road]]), 6)
+    for side, (bx, bw, bd, bh) in zip((-1, 1), wings):
+        k.building(side * bx, -2, bw, bd, bh, 0.0)
+    k.drive_path = [(-xd, 2), (xd, 2), (xd, -6), (-xd, -6)]
     k.keep_path_free(np.array(k.drive_path), 1.5)
-    k.pole(-20, -8, 5.0)
-    k.pole(20, -8, 5.0)
-    k.sign(30, -21.5, np.pi / 2)
-    for j in range(5):
+    xp = lay.uniform(20, 8, 26)
+    k.pole(-xp, -8, 5.0)
+    k.pole(xp, -8, 5.0)
+    k.sign(lay.uniform(30, -35, 35), road + 3.5, np.pi / 2)
+    for j in range(lay.integers(5, 2, 9)):
         x0 = k.rng.uniform(-25, 25)
-        k.pedestrian_agent(np.array([[x0, 0], [x0 + k.rng.uniform(-10, 10), 12]]), t_offset=-k.rng.uniform(0, 20))
-    k.car_agent(np.array([[-45, -26.6], [45, -26.6]]), 8.0, t_offset=-2)
+        k.pedestrian_agent(np.array([[x0, 0], [x0 + k.rng.uniform(-10, 10), 12 + dy]]), t_offset=-k.rng.uniform(0, 20))
+    lane = lay.either(-26.6, road - 1.6)
+    k.car_agent(np.array([[-45, lane], [45, lane]]), 8.0, t_offset=-2)
     return k.finish()
 
 
-def _courtyard(name, seed):
-    k = Kit(name, "courtyard", seed, (-30, -30, 30, 30), fill="grass")
+def _courtyard(name, seed, lay=FIXED):
+    k = Kit(name, "courtyard", seed, (-30, -30, 30, 30), fill="grass", layout=lay)
     g = k.ground
-    a = k.rng.uniform(18, 24)
+    a = k.rng.uniform(*lay.either((18, 24), (13, 26)))
     g.paint_rect(0, 0, 2 * a - 2, 3.0, 0.0, "paving")
     g.paint_rect(0, 0, 3.0, 2 * a - 2, 0.0, "paving")
     g.paint_band(np.array([[-a + 2, -a + 2], [a - 2, -a + 2], [a - 2, a - 2], [-a + 2, a - 2], [-a + 2, -a + 2]]), 1.0, "paving")
     h = k.rng.uniform(9, 18)
-    for (cx, cy, lx, ly) in ((0, a + 5, 2 * a + 20, 10), (0, -a - 5, 2 * a + 20, 10), (a + 5, 0, 10, 2 * a), (-a - 5, 0, 10, 2 * a)):
+    dep = lay.uniform(10, 6, 14)                      # the surrounding wings' depth
+    for (cx, cy, lx, ly) in ((0, a + dep / 2, 2 * a + 2 * dep, dep), (0, -a - dep / 2, 2 * a + 2 * dep, dep),
+                             (a + dep / 2, 0, dep, 2 * a), (-a - dep / 2, 0, dep, 2 * a)):
         k.building(cx, cy, lx, ly, h + k.rng.uniform(-2, 2), 0.0)
     k.drive_path = [(-a + 2, -a + 2), (a - 2, -a + 2), (a - 2, a - 2), (-a + 2, a - 2), (-a + 2, -a + 2)]
     k.keep_path_free(np.array(k.drive_path), 1.6)
     k.keep_path_free(np.array([[0, -a], [0, a]]), 2.0)
     k.keep_path_free(np.array([[-a, 0], [a, 0]]), 2.0)
+    spot = lay.uniform(2, 1.6, 2.6)                   # trees at a / spot from the centre lines
     for q in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-        k.tree(q[0] * a / 2, q[1] * a / 2, k.rng.uniform(5, 8), k.rng.uniform(1.8, 2.8))
-        k.bench(q[0] * (a / 2 - 3.5), q[1] * a / 2, np.pi / 2)
-    k.scatter(4, lambda x, y: k.hedge(x, y, k.rng.uniform(2, 5), 0.9, 1.0, k.rng.choice([0, np.pi / 2])),
+        if lay.fresh and lay.uniform(0, 0, 1) < 0.25:
+            continue
+        k.tree(q[0] * a / spot, q[1] * a / spot, k.rng.uniform(5, 8), k.rng.uniform(1.8, 2.8))
+        k.bench(q[0] * (a / spot - 3.5), q[1] * a / spot, np.pi / 2)
+    k.scatter(lay.integers(4, 1, 9), lambda x, y: k.hedge(x, y, k.rng.uniform(2, 5), 0.9, 1.0, k.rng.choice([0, np.pi / 2])),
               margin=4, region=(-a, -a, a, a), r=2.5)
-    k.pole(3, 3, 4.5)
-    k.pole(-3, -3, 4.5)
+    p = lay.uniform(3, 2.5, 7.0)
+    k.pole(p, p, 4.5)
+    k.pole(-p, -p, 4.5)
     k.pedestrian_agent(np.array([[0, -a + 1], [0, a - 1]]), t_offset=-7)
     k.pedestrian_agent(np.array([[-a + 1, 0], [a - 1, 0]]), t_offset=-3)
     return k.finish()
 
 
-def _alley(name, seed):
-    k = Kit(name, "alley", seed, (-40, -15, 40, 15), fill="asphalt")
-    w = k.rng.uniform(4.5, 7.0)
+def _alley(name, seed, lay=FIXED):
+    k = Kit(name, "alley", seed, (-40, -15, 40, 15), fill="asphalt", layout=lay)
+    w = k.rng.uniform(*lay.either((4.5, 7.0), (3.6, 9.0)))
     # worn centre gutter (paint-free), manholes
     k.ground.paint_rect(0, 0, 80, 0.3, 0.0, value=0.06)
-    for x in k.rng.uniform(-30, 30, 3):
+    for x in k.rng.uniform(-30, 30, lay.integers(3, 0, 6)):
         k.ground.paint_disc(x, k.rng.uniform(-1, 1), 0.35, value=0.22)
     x = -40.0
+    dep = lay.uniform(10, 6, 12)
+    lots = lay.either((6, 16), (lay.uniform(0, 3, 8), lay.uniform(0, 10, 24)))
     for side in (-1, 1):
         x = -40.0
         while x < 40:
-            L = k.rng.uniform(6, 16)
-            k.building(x + L / 2, side * (w / 2 + 5), L, 10, k.rng.uniform(9, 25), 0.0)
-            x += L + k.rng.uniform(0, 0.5)
+            L = k.rng.uniform(*lots)
+            k.building(x + L / 2, side * (w / 2 + dep / 2), L, dep, k.rng.uniform(9, 25), 0.0)
+            x += L + k.rng.uniform(0, lay.uniform(0.5, 0.2, 3.0))
     k.keep_path_free(np.array([[-38, 0], [38, 0]]), 1.6)
     k.drive_path = [(-36, 0), (36, 0)]
-    for _ in range(int(k.rng.integers(4, 8))):  # dumpsters, crates, pipes
+    for _ in range(int(k.rng.integers(*lay.either((4, 8), (1, 12))))):  # dumpsters, crates, pipes
         xx = k.rng.uniform(-34, 34)
         side = k.rng.choice([-1, 1])
         y = side * (w / 2 - 0.8)
         if k.free(xx, y, 1.0):
             k.b.box((xx, y, 0.65), (1.8, 1.1, 1.3), 0.0, k.m["dark_metal"] if k.rng.random() < 0.5 else k.m["metal"])
             k.occupy(xx, y, 1.0)
-    for xx in np.arange(-35, 35, 9):
+    for xx in np.arange(-35, 35, lay.uniform(9, 5, 15)):
         side = k.rng.choice([-1, 1])
         k.b.mesh(trimesh.creation.cylinder(radius=0.06, height=8, sections=6).apply_translation((xx, side * (w / 2 - 0.1), 4)), k.m["metal"])
-    k.sign(-20, w / 2 - 0.3, -np.pi / 2, h=2.5, kind="retro_red")
-    k.pole(10, -w / 2 + 0.3, 5.0)
+    k.sign(lay.uniform(-20, -34, 34), w / 2 - 0.3, -np.pi / 2, h=2.5, kind="retro_red")
+    k.pole(lay.uniform(10, -34, 34), -w / 2 + 0.3, 5.0)
     k.pedestrian_agent(np.array([[-35, 0.8], [35, -0.8]]), t_offset=-9)
-    if k.rng.random() < 0.5:
+    if k.rng.random() < lay.uniform(0.5, 0.2, 0.9):
         k.parked_car(k.rng.uniform(-25, 25), -w / 2 + 1.1, 0.0)
     return k.finish()
 
 
-def _atrium(name, seed):
+def _atrium(name, seed, lay=FIXED):
     """An indoor hall: a closed room (floor, walls with posters and doors, ceiling), columns,
     shelves and tables. Every direction sees geometry (used for the coverage test)."""
-    k = Kit(name, "atrium", seed, (-16, -11, 16, 11), fill=0.3)
+    k = Kit(name, "atrium", seed, (-16, -11, 16, 11), fill=0.3, layout=lay)
     k.ground._set(*np.mgrid[0:k.ground.H, 0:k.ground.W].reshape(2, -1), "paving", 0.35)
-    lx, ly, h = 30.0, 20.0, k.rng.uniform(6, 9)
+    lx, ly, h = lay.uniform(30.0, 20.0, 31.0), lay.uniform(20.0, 13.0, 21.0), k.rng.uniform(6, 9)
     # walls as inward-facing quads with their own facade textures
     corners = [(-lx / 2, -ly / 2), (lx / 2, -ly / 2), (lx / 2, ly / 2), (-lx / 2, ly / 2)]
     for i in range(4):
@@ -920,18 +1033,23 @@ def _atrium(name, seed):
         k.b.quad((b[0], b[1], 0), (a[0], a[1], 0), (a[0], a[1], h), (b[0], b[1], h), m)
     k.b.quad((-lx / 2, -ly / 2, h), (-lx / 2, ly / 2, h), (lx / 2, ly / 2, h), (lx / 2, -ly / 2, h),
              k.m["concrete"], origin=(0, 0, h), u=(1, 0, 0), v=(0, 1, 0))
-    for x in (-7.5, 0.0, 7.5):
-        for y in (-5, 5):
+    col_y = lay.either(5, ly * lay.uniform(0, 0.25, 0.32))
+    cols = lay.either((-7.5, 0.0, 7.5), tuple(np.linspace(-lx / 4, lx / 4, lay.integers(0, 2, 4))))
+    for x in cols:
+        for y in (-col_y, col_y):
             k.b.box((x, y, h / 2), (0.6, 0.6, h), 0.0, k.m["concrete"])
             k.occupy(x, y, 0.8)
-    for x in (-12, 12):
-        k.b.box((x, 0, 1.0), (0.6, 8.0, 2.0), 0.0, k.m["wood"])
+    shelf_x = lay.either(12, lx / 2 - lay.uniform(0, 2.5, 4.0))
+    for x in (-shelf_x, shelf_x):
+        k.b.box((x, 0, 1.0), (0.6, lay.uniform(8.0, 3.0, ly * 0.5), 2.0), 0.0, k.m["wood"])
         k.occupy(x, 0, 4.0)
-    k.drive_path = [(-10, -2.5), (10, -2.5), (10, 2.5), (-10, 2.5)]
+    px, py = lay.either(10, shelf_x - 2), lay.either(2.5, col_y / 2)
+    k.drive_path = [(-px, -py), (px, -py), (px, py), (-px, py)]
     k.keep_path_free(np.array(k.drive_path), 1.2)
-    k.scatter(5, lambda x, y: k.b.box((x, y, 0.38), (1.6, 0.8, 0.76), 0.0, k.m["wood"]), margin=2,
-              region=(-14, -9, 14, 9), r=1.5)
-    k.pedestrian_agent(np.array([[-10, 7.5], [10, 7.5]]), t_offset=-4)
+    k.scatter(lay.integers(5, 2, 9), lambda x, y: k.b.box((x, y, 0.38), (1.6, 0.8, 0.76), 0.0, k.m["wood"]), margin=2,
+              region=lay.either((-14, -9, 14, 9), (-lx / 2 + 1, -ly / 2 + 1, lx / 2 - 1, ly / 2 - 1)), r=1.5)
+    walk = lay.either(7.5, ly / 2 - 2.5)
+    k.pedestrian_agent(np.array([[-px, walk], [px, walk]]), t_offset=-4)
     return k.finish(indoor=True)
 
 
@@ -973,19 +1091,98 @@ DEFAULT_SCENES: dict[str, tuple[str, int]] = {
 }
 
 
-def make_scene(name_or_kind: str, seed: int | None = None) -> Scene:
-    """A scene by its default name (``DEFAULT_SCENES``) or by kind and seed."""
+def scene_identity(name_or_kind: str, seed: int | None = None) -> tuple[str, int, str]:
+    """``(kind, seed, name)`` of a default scene name (its own seed unless ``seed``) or a kind
+    (seed 0 unless ``seed``; named ``<kind>_<seed>``)."""
     if name_or_kind in DEFAULT_SCENES:
         kind, s = DEFAULT_SCENES[name_or_kind]
-        seed = s if seed is None else seed
-        name = name_or_kind
-    elif name_or_kind in SCENE_KINDS:
-        kind, seed = name_or_kind, 0 if seed is None else seed
-        name = f"{kind}_{seed}"
-    else:
-        raise InputError(f"unknown scene '{name_or_kind}'; choose a kind ({', '.join(SCENE_KINDS)}) "
-                         f"or a default scene ({', '.join(DEFAULT_SCENES)})")
-    return SCENE_KINDS[kind](name, int(seed))
+        return kind, int(s if seed is None else seed), name_or_kind
+    if name_or_kind in SCENE_KINDS:
+        s = 0 if seed is None else int(seed)
+        return name_or_kind, s, f"{name_or_kind}_{s}"
+    raise InputError(f"unknown scene '{name_or_kind}'; choose a kind ({', '.join(SCENE_KINDS)}) "
+                     f"or a default scene ({', '.join(DEFAULT_SCENES)})")
+
+
+def make_scene(name_or_kind: str, seed: int | None = None) -> Scene:
+    """A scene by its default name (``DEFAULT_SCENES``) or by kind and seed (the fixed plan)."""
+    kind, seed, name = scene_identity(name_or_kind, seed)
+    return SCENE_KINDS[kind](name, seed, FIXED)
+
+
+def make_world(name_or_kind: str, world: int | None = None, seed: int | None = None) -> Scene:
+    """A fresh layout of a scene's kind drawn from the world seed ``world``.
+
+    ``name_or_kind``: a default scene name or a kind; ``seed`` the kind seed (default: the named
+    scene's, or 0). ``world=None`` is :func:`make_scene` exactly. Otherwise the plan's constants
+    (:class:`Layout`) and every object are drawn from (world, kind, seed): new sizes, counts,
+    places and curvature, never one of the fixed scenes. The kind seed's lowest three bits are
+    kept, so a street keeps its lane count (1 + seed % 4) and its shape (curved if
+    (seed // 4) % 2). The scene is named ``<name>-w<world>``.
+    """
+    from superlidar.sim.seeds import sub_seed
+
+    if world is None:
+        return make_scene(name_or_kind, seed)
+    kind, s, name = scene_identity(name_or_kind, seed)
+    fresh = (sub_seed("world", int(world), kind, s) & ~7) | (s & 7)
+    return scene_from_spec({"name": f"{name}-w{int(world)}", "kind": kind, "seed": fresh,
+                            "world": int(world)})
+
+
+def scene_from_spec(spec: dict) -> Scene:
+    """The scene a :attr:`Scene.spec` describes (a fixed or a fresh layout)."""
+    from superlidar.sim.seeds import sub_seed
+
+    kind, seed, world = spec["kind"], int(spec["seed"]), spec.get("world")
+    if kind not in SCENE_KINDS:
+        raise InputError(f"unknown scene kind '{kind}'; choose one of {', '.join(SCENE_KINDS)}")
+    layout = FIXED if world is None else Layout(int(world), sub_seed("layout", int(world), kind, seed))
+    return SCENE_KINDS[kind](spec.get("name") or f"{kind}_{seed}", seed, layout)
+
+
+def _agent_key(agent) -> list:
+    return [agent.kind, round(float(agent.speed), 6), round(float(agent.t_offset), 6), bool(agent.loop),
+            len(agent.path), [round(float(v), 4) for v in np.asarray(agent.path)[0]]]
+
+
+def _mesh_sha256(scene) -> str:
+    import hashlib
+
+    h = hashlib.sha256(np.ascontiguousarray(np.asarray(scene.mesh.vertices, np.float64)).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(scene.mesh.faces, np.int64)).tobytes())
+    return h.hexdigest()
+
+
+def scene_truth(scene: Scene) -> dict:
+    """What rebuilds ``scene`` as simulated, agents as kept (a :func:`clear_agents` copy keeps
+    fewer): its spec, its static mesh's sha256 and its agents' keys (JSON-ready)."""
+    return {"spec": scene.spec, "mesh_sha256": _mesh_sha256(scene),
+            "agents": [_agent_key(a) for a in scene.agents]}
+
+
+def scene_from_truth(truth: dict) -> Scene:
+    """The scene a :func:`scene_truth` record describes, checked: the same static mesh and the
+    same agents, or :class:`InputError`."""
+    import copy
+
+    try:
+        scene = scene_from_spec(truth["spec"])
+        keys = [list(k) for k in truth["agents"]]
+        want = truth["mesh_sha256"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"cannot rebuild the scene: bad record ({exc})") from None
+    if _mesh_sha256(scene) != want:
+        raise InputError(f"scene {truth['spec'].get('name')}: this code builds another static mesh "
+                         f"than the one simulated (simulate it again)")
+    have = [_agent_key(a) for a in scene.agents]
+    kept = [a for a, k in zip(scene.agents, have) if k in keys]
+    if len(kept) != len(keys):
+        raise InputError(f"scene {truth['spec'].get('name')}: {len(keys) - len(kept)} of its "
+                         f"simulated agents are not in the rebuilt scene (simulate it again)")
+    out = copy.copy(scene)
+    out.agents = kept
+    return out
 
 
 def wall_scene(rho: float = 0.2, width: float = 40.0, height: float = 30.0, name: str = "wall") -> Scene:
