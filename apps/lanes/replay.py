@@ -34,7 +34,6 @@ LANE_PRECISION_HELP = ("auto: bf16 autocast where the CPU multiplies bf16 native
                        "else int8 where the lane weights have a calibration beside them (<weights "
                        "stem>.int8.pt; the views densifier's inner blocks too, where calibrated), "
                        "else fp32")
-LANE_COLORS = [(255, 64, 64), (64, 255, 64), (64, 160, 255), (255, 220, 0), (255, 0, 255), (0, 255, 255)]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -120,6 +119,7 @@ class FrameLanes:
     depth: np.ndarray                # its depth (m)
     lanes: list                      # decoded lanes (dicts with "points", "score")
     ms: dict = field(default_factory=dict)
+    sparse_depth: np.ndarray | None = None   # the projected view's depth before densifying (m)
 
 
 class LanePipeline:
@@ -271,7 +271,7 @@ class LanePipeline:
             depth, paint = d.depth, d.intensity
             ms["densify"] = 1000 * (time.perf_counter() - t)
         lanes, ms["lanes"] = self.detect(inten, depth, paint)
-        return FrameLanes(inten, depth, lanes, ms)
+        return FrameLanes(inten, depth, lanes, ms, sparse_depth=proj.depth)
 
     def lanes_3d(self, frame: FrameLanes, world_T_sensor: np.ndarray) -> list[np.ndarray]:
         """Each lane's pixels back-projected with the view's depth, in world coordinates."""
@@ -297,9 +297,12 @@ class LanePipeline:
 
 def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: list | None = None,
                gain: float = 1.0) -> np.ndarray:
-    """(H, W, 3) uint8 picture of the view (times ``gain``) with the lanes drawn on it in colour
-    and ``labels`` (lanes with "points") as thin white lines."""
+    """(H, W, 3) uint8 picture of the view (times ``gain``) with the lanes drawn on it in their
+    side's colour (:data:`apps.lanes.viz.PREDICTION_COLOURS`) and ``labels`` (lanes with
+    "points") as thin white lines."""
     import cv2
+
+    from apps.lanes.viz import PREDICTION_COLOURS, lane_side
 
     g = (np.clip(np.nan_to_num(intensity) * gain, 0, 1) * 255 + 0.5).astype(np.uint8)
     img = np.ascontiguousarray(np.repeat(g[..., None], 3, -1))
@@ -307,10 +310,11 @@ def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: l
         pts = np.round(np.asarray(lane["points"])).astype(np.int32)
         if len(pts) >= 2:
             cv2.polylines(img, [pts], False, (255, 255, 255), 1)
-    for i, lane in enumerate(lanes):
+    for lane in lanes:
         pts = np.round(np.asarray(lane["points"])).astype(np.int32)
         if len(pts) >= 2:
-            cv2.polylines(img, [pts], False, LANE_COLORS[i % len(LANE_COLORS)], thickness)
+            colour = PREDICTION_COLOURS[lane_side(lane["points"], img.shape[1])]
+            cv2.polylines(img, [pts], False, colour, thickness)
     return img
 
 
@@ -500,13 +504,12 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         world_lanes.append({"raw_file": name, "stamp": float(scan.stamp),
                             "lanes_world": [np.round(l, 3).tolist() for l in l3d]})
         if previews and preview_dir is not None and n % previews == 0:
-            import cv2
-
             from apps.lanes.tusimple import tusimple_to_points
+            from superlidar.io.atomic import png_bytes
 
             gl = [{"points": tusimple_to_points(l, gt["h_samples"])} for l in gt["lanes"]] if gt else []
             pic = draw_lanes(fr.intensity, fr.lanes, labels=gl, gain=2.0)
-            cv2.imwrite(str(Path(preview_dir) / f"{name}.png"), pic[..., ::-1])
+            (Path(preview_dir) / f"{name}.png").write_bytes(png_bytes(pic[..., ::-1]))
         if rec is not None:
             t = time.perf_counter()
             viz.set_frame(rec, i, scan.stamp)
