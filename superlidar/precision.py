@@ -7,7 +7,8 @@ emulates it and it is several times *slower*: the ResNet-34 lane model, 2 thread
 AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python benchmarks/bench_lanes.py
 --threads 2 --iters 10``).
 ``superlidar densify``, ``lanes``, ``bench lanes`` and ``train densifier|lanes`` take
-``--precision auto|bf16|fp32`` (``superlidar.cli.options.add_precision_argument``); everything else runs ``auto``.
+``--precision auto|bf16|fp32`` (``superlidar.cli.options.add_precision_argument``); everything
+else runs ``auto``.
 The lane commands also take ``int8``: the lane model's backbone quantized with a calibration
 shipped beside its weights (``apps/lanes/quantize.py``), and the views densifier's inner blocks
 where they have one (``densifier/int8.py``), which their ``auto`` picks on a CPU without native

@@ -1,8 +1,7 @@
 """What a ROS1/ROS2 bag holds: topics, message types, counts, duration, points per sweep.
 
 Every point-cloud topic (PointCloud2 or Livox CustomMsg) is decoded once to count points per
-sweep (min/median/max) and the invalid (NaN/inf, zero-range) points dropped; ``--topic`` limits
-that to one topic. ``--json FILE`` also writes the figures as JSON (atomically).
+sweep (min/median/max) and the invalid (NaN/inf, zero-range) points dropped (``superlidar info``).
 """
 
 from __future__ import annotations
