@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from apps.lanes.build import geometry_labels
+from apps.lanes.labels import geometry_labels
 from superlidar.projection import VirtualCameraRig
 from superlidar.sim import textures as tx
 from superlidar.sim.dataset import H_SAMPLES, lane_labels

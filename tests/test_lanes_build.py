@@ -8,7 +8,7 @@ import pytest
 
 from apps.lanes.build import LaneBuildConfig, build_lane_dataset
 from apps.lanes.data import load_split, read_manifest, stored_densified_ok
-from apps.lanes.replay import merge_double_lines
+from apps.lanes.labels import merge_double_lines
 from superlidar.cli import main
 from superlidar.projection import VirtualCameraRig
 from superlidar.sim.dataset import H_SAMPLES, lane_labels

@@ -22,9 +22,9 @@ its drives and replayed the way ``superlidar lanes`` replays a bag:
    day range factor applied; moving agents where they are at that time): ``dense_intensity``
    (Eq. 6-7, quantised like the sensor), ``dense_depth`` (range, m) and ``reflectance``;
 5. the labels are the scene's 3D lanes (a double centre line counts as one lane, its centre:
-   ``apps.lanes.replay.merge_double_lines``, as the replay's labels do) projected at the true pose (the newest sweep's mid-time,
+   ``apps.lanes.labels.merge_double_lines``, as the replay's labels do) projected at the true pose (the newest sweep's mid-time,
    ``GT_TIME_OFFSET``) with ``superlidar.sim.dataset.lane_labels``, visibility judged on the
-   ray-cast ``dense_depth`` of step 4 (:func:`geometry_labels`): the scene's geometry, never the
+   ray-cast ``dense_depth`` of step 4 (``apps.lanes.labels.geometry_labels``): the scene's geometry, never the
    densifier under test, and exactly the rule ``superlidar lanes --labels <bag>.lanes.json``
    (and so ``superlidar bench lanes``) scores with, so training targets and benchmark labels
    agree. Frames with no visible lane are left out.
@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from apps.lanes.labels import geometry_labels, label_lanes
 from superlidar.errors import InputError
 from superlidar.io.atomic import clean_stale_tree
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
@@ -135,50 +136,6 @@ def _drive_rng(cfg: LaneBuildConfig, s: int) -> np.random.Generator:
 
 
 # --------------------------------------------------------------------------- one frame
-
-
-def dense_view(sim, world_T_sensor: np.ndarray, rig, t: float, view: str = "front",
-               seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The exact dense view at a pose: one ray per pixel centre (H * W rays).
-
-    Returns float32 (intensity [0, 1], range m, reflectance [0, 1]) images, 0 where no return.
-    Noise-free: a return counts where the sensor's reflectivity-dependent maximum range
-    (``R_max = 40 m (rho sqrt(cos a) / 0.1)^0.269``, x 0.9 by day) reaches it; intensity is
-    Eq. 6-7 quantised to Livox counts, like a sweep's points. Moving agents stand at time ``t``.
-    """
-    from superlidar.intensity import intensity_linear, quantize_livox
-
-    T = np.asarray(world_T_sensor, np.float64)
-    b = rig.pixel_bearings(view).reshape(-1, 3)
-    d = np.ascontiguousarray((b @ T[:3, :3].T).astype(np.float32))
-    o = np.ascontiguousarray(np.broadcast_to(T[:3, 3].astype(np.float32), d.shape))
-    res = sim.trace(o, d, np.full(len(d), t), np.random.default_rng(seed), sim._agents_at(t))
-    dist, rho, cos_a = res["dist"], res["rho"], res["cos"]
-    sn = sim.sensor
-    ok = np.isfinite(dist) & (dist >= sn.min_range)
-    rho_eff = np.maximum(rho, 1e-4) * np.sqrt(np.clip(cos_a, 1e-4, 1.0))
-    r_max = np.minimum(sn.range_at_10pct * (rho_eff * 10.0) ** sn.range_exponent, sn.max_range_cap)
-    if sim.condition == "day":
-        r_max = r_max * sn.day_range_factor
-    ok &= dist <= r_max
-    R = np.where(ok, dist, 0.0).astype(np.float32)
-    raw = np.zeros(len(R), np.float32)
-    if ok.any():
-        raw[ok] = quantize_livox(intensity_linear(R[ok], cos_a[ok], rho[ok], sim.model), rho[ok] > 1.0)
-    refl = np.where(ok, np.minimum(rho, 1.0), 0.0).astype(np.float32)
-    shape = (rig.height, rig.width)
-    return (raw / 255.0).reshape(shape), R.reshape(shape), refl.reshape(shape)
-
-
-def geometry_labels(sim, lanes_world, world_T_sensor, rig, t: float, seed: int = 0):
-    """``(labels, (intensity, depth, reflectance))``: the TuSimple lanes of the front view at a
-    true pose, a lane point kept only where the scene's ray-cast depth (:func:`dense_view`,
-    agents at time ``t``) shows it, and that dense view: labels from geometry, whatever a
-    densifier makes of the view."""
-    from superlidar.sim.dataset import lane_labels
-
-    view = dense_view(sim, world_T_sensor, rig, t, seed=seed)
-    return lane_labels(lanes_world, world_T_sensor, rig, "front", depth=view[1]), view
 
 
 # --------------------------------------------------------------------------- one street
@@ -270,14 +227,6 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines, "labels": LABELS}
-
-
-def label_lanes(scene) -> list:
-    """The 3D lanes of a street scene as the labels use them (double centre lines merged)."""
-    from apps.lanes.replay import merge_double_lines
-    from superlidar.sim.simulate import scene_lanes
-
-    return merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
 
 
 def redensify_street(out: Path, cfg: LaneBuildConfig, rec: dict, densifier) -> dict:

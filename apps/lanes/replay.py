@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from apps.lanes.labels import merge_double_lines
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 from superlidar.precision import PRECISIONS_INT8, bf16_supported
@@ -269,28 +270,6 @@ def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: l
     return img
 
 
-# -- labels ------------------------------------------------------------------------------------
-def merge_double_lines(lanes: list, styles: list | None) -> list[np.ndarray]:
-    """The scene's lane polylines with each double line (two strands 0.24 m apart, style
-    ``"double"``, consecutive) replaced by its centre line: one lane boundary is one label, as
-    in TuSimple (whose annotators draw a double line as one lane). Without styles (or with a
-    style list of another length) the lanes are returned as they are."""
-    lanes = [np.asarray(l, dtype=np.float64) for l in lanes]
-    if not styles or len(styles) != len(lanes):
-        return lanes
-    out, i = [], 0
-    while i < len(lanes):
-        a = lanes[i]
-        if (styles[i] == "double" and i + 1 < len(lanes) and styles[i + 1] == "double"
-                and lanes[i + 1].shape == a.shape):
-            out.append(0.5 * (a + lanes[i + 1]))
-            i += 2
-        else:
-            out.append(a)
-            i += 1
-    return out
-
-
 class WorldLaneLabels:
     """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory; a lane
     point is visible where the simulated scene's ray-cast front view (the scene rebuilt from the
@@ -324,7 +303,7 @@ class WorldLaneLabels:
         """The labels of the frame whose newest sweep has header ``stamp`` (cached by name;
         ``seed``: of the ray cast's draws through leaves, the frame's sweep index as the lane
         dataset's builder has it)."""
-        from apps.lanes.build import geometry_labels
+        from apps.lanes.labels import geometry_labels
         from superlidar.odometry import interpolate_poses
         from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES
 
