@@ -571,7 +571,8 @@ def _imu_msg(store, s: ImuSample, seq: int, frame_id: str, ros: int):
 
 def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg: str = "custom",
                 ros: int = 2, storage: str = "mcap", imu: Iterable[ImuSample] | None = None,
-                imu_topic: str = "/livox/imu", frame_id: str = "livox_frame") -> Path:
+                imu_topic: str = "/livox/imu", frame_id: str = "livox_frame",
+                overwrite: bool = False) -> Path:
     """Write ``scans`` (and ``imu``) to a real ROS bag at ``path``, atomically; returns ``path``.
 
     ``msg="custom"``: Livox CustomMsg (``livox_ros_driver`` for ROS1, ``livox_ros_driver2`` for
@@ -581,7 +582,7 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
     ``ros=1`` writes a ``.bag`` file (the path must end in .bag); ``ros=2`` a bag folder with
     ``storage`` "mcap" or "sqlite3". Each input must be in time order; messages are interleaved
     by stamp (the log time of every message is its header stamp). A topic appears only if it
-    gets at least one message.
+    gets at least one message. An existing bag folder is replaced only with ``overwrite``.
     """
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
@@ -606,7 +607,7 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
     stream = heapq.merge(((_ns(s.stamp), 0, i, s) for i, s in enumerate(scans)),
                          ((_ns(s.stamp), 1, i, s) for i, s in enumerate(imu or ())),
                          key=lambda item: item[:3])
-    with atomic_path(path) as tmp:
+    with atomic_path(path, overwrite=overwrite) as tmp:
         if ros == 1:
             stage, target = None, tmp
             writer = Writer1(target)
