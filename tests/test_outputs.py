@@ -285,3 +285,25 @@ def test_livox_csv_rows_of_different_lengths_refused(tmp_path):
         read_point_file(tmp_path / "p.csv")
     (tmp_path / "q.csv").write_text("1,2,3,40,\n5,6,7,80,\n")   # trailing commas are fine
     assert read_point_file(tmp_path / "q.csv").intensity.tolist() == [40, 80]
+
+
+def test_failed_first_build_leaves_no_folder_a_resumed_one_keeps_its_work(tmp_path):
+    from superlidar.io.atomic import resumable_build
+
+    @resumable_build()
+    def build(out, fail_after_piece: bool):
+        (out / ".progress").mkdir(parents=True, exist_ok=True)
+        (out / ".progress" / "config.json").write_text("{}")
+        if fail_after_piece:
+            (out / ".progress" / "stop00.json").write_text("{}")
+        raise InputError("no stationary span")
+
+    with pytest.raises(InputError):
+        build(tmp_path / "ds", False)
+    assert not (tmp_path / "ds").exists()                 # was: .progress/config.json left
+    with pytest.raises(InputError):
+        build(tmp_path / "ds", True)
+    assert (tmp_path / "ds" / ".progress" / "stop00.json").exists()   # complete work is kept
+    with pytest.raises(InputError):
+        build(tmp_path / "ds", False)                     # a resumed folder is never removed
+    assert (tmp_path / "ds" / ".progress" / "stop00.json").exists()

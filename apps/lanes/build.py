@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.io.atomic import clean_stale_tree
+from superlidar.io.atomic import clean_stale_tree, resumable_build
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 SPLITS = ("train", "val", "test")
@@ -415,6 +415,7 @@ def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
         write_json(p, key)
 
 
+@resumable_build()
 def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish) the lane dataset in ``out``; returns the manifest."""
     from tqdm import tqdm

@@ -25,7 +25,7 @@ import os
 import re
 import secrets
 import shutil
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -308,6 +308,43 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None, overwrite: b
     finally:
         if os.path.lexists(tmp):
             _remove(tmp)
+
+
+def has_progress(path: Path) -> bool:
+    """Does a build folder hold a completed piece (a ``.progress/*.json`` record besides the
+    build's ``config.json``)?"""
+    return any(p.name != "config.json" for p in (path / ".progress").glob("*.json"))
+
+
+@contextlib.contextmanager
+def resumable_dir(path: str | os.PathLike, has_work: Callable[[Path], bool] = has_progress):
+    """A folder a build fills piece by piece and a rerun resumes: if the block fails while
+    ``has_work(path)`` is False (nothing complete in it) and the folder did not exist before,
+    it is removed again, so a refused or failed first build leaves nothing behind."""
+    path = Path(path)
+    fresh = not os.path.lexists(path)
+    try:
+        yield path
+    except BaseException:
+        if fresh and path.is_dir() and not path.is_symlink() and not has_work(path):
+            shutil.rmtree(path, ignore_errors=True)
+        raise
+
+
+def resumable_build(arg: str = "out", has_work: Callable[[Path], bool] = has_progress):
+    """Decorator: run a builder inside :func:`resumable_dir` of its argument ``arg``."""
+    import functools
+    import inspect
+
+    def wrap(fn):
+        sig = inspect.signature(fn)
+
+        @functools.wraps(fn)
+        def build(*args, **kwargs):
+            with resumable_dir(sig.bind(*args, **kwargs).arguments[arg], has_work):
+                return fn(*args, **kwargs)
+        return build
+    return wrap
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.io.atomic import resumable_build
 from superlidar.sim.seeds import sub_seed as _sub_seed
 
 FORMAT = "superlidar-dataset/1"
@@ -664,6 +665,7 @@ def _execute(out: Path, cfg: BuildConfig, todo: list[Task], workers: int, progre
     return timings
 
 
+@resumable_build()
 def build_dataset(out, cfg: BuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish building) the simulated dataset in ``out``; returns the manifest."""
     from superlidar.sim import scenes as sc
@@ -763,6 +765,7 @@ def stationary_spans(stamps, poses, max_translation: float = STILL_TRANSLATION,
     return spans
 
 
+@resumable_build()
 def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
                     split: str | None = None, progress: bool = True,
                     still: tuple = (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS)) -> dict:
