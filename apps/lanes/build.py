@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.io.atomic import clean_stale_tree, resumable_build
+from superlidar.io.atomic import clean_stale_tree, dumps_json, resumable_build
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 SPLITS = ("train", "val", "test")
@@ -493,7 +493,7 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
                 streets[split].append(rec["street"])
         samples += keep
         write_text(out / "lanes" / f"{split}.json",
-                   "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+                   "".join(dumps_json(l, separators=(",", ":")) + "\n" for l in lines))
     header = manifest_header(BuildConfig(scenes=["street"]), {"street": "train"})
     header.update({
         "format": FORMAT, "source": "simulator (street drives replayed through KISS-ICP fusion)",

@@ -63,9 +63,9 @@ def read_json_lines(path: str | os.PathLike) -> list[dict]:
 
 def write_json_lines(path: str | os.PathLike, records: list[dict]) -> None:
     """Write records as json lines, atomically."""
-    from superlidar.io.atomic import write_text
+    from superlidar.io.atomic import dumps_json, write_text
 
-    write_text(path, "".join(json.dumps(r, separators=(", ", ": ")) + "\n" for r in records))
+    write_text(path, "".join(dumps_json(r, separators=(", ", ": ")) + "\n" for r in records))
 
 
 def points_to_tusimple(points: np.ndarray, h_samples, image_width: int, end_tol: float = 0.5,

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.io.atomic import resumable_build
+from superlidar.io.atomic import dumps_json, resumable_build
 from superlidar.sim.seeds import sub_seed as _sub_seed
 
 FORMAT = "superlidar-dataset/1"
@@ -626,7 +626,7 @@ def _assemble(out: Path, header: dict, tasks: list[Task], splits: dict) -> dict:
     for split, lines in lanes.items():
         if lines or any(splits[t.scene] == split for t in tasks):
             write_text(out / "lanes" / f"{split}.json",
-                       "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+                       "".join(dumps_json(l, separators=(",", ":")) + "\n" for l in lines))
     manifest = {**header, "samples": samples}
     write_json(out / "manifest.json", manifest)
     return manifest
