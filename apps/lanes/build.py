@@ -61,7 +61,7 @@ import numpy as np
 
 from apps.lanes.labels import geometry_labels, label_lanes
 from superlidar.errors import InputError
-from superlidar.io.atomic import clean_stale_tree
+from superlidar.io.atomic import clean_stale_tree, dumps_json, resumable_build
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 SPLITS = ("train", "val", "test")
@@ -363,6 +363,7 @@ def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
         write_json(p, key)
 
 
+@resumable_build()
 def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish) the lane dataset in ``out``; returns the manifest."""
     from tqdm import tqdm
@@ -440,7 +441,7 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
                 streets[split].append(rec["street"])
         samples += keep
         write_text(out / "lanes" / f"{split}.json",
-                   "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+                   "".join(dumps_json(l, separators=(",", ":")) + "\n" for l in lines))
     header = manifest_header(BuildConfig(scenes=["street"]), {"street": "train"})
     header.update({
         "format": FORMAT, "source": "simulator (street drives replayed through KISS-ICP fusion)",

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.io.atomic import dumps_json, resumable_build
 from superlidar.sim.seeds import sub_seed as _sub_seed
 
 FORMAT = "superlidar-dataset/1"
@@ -624,7 +625,7 @@ def _assemble(out: Path, header: dict, tasks: list[Task], splits: dict) -> dict:
     for split, lines in lanes.items():
         if lines or any(splits[t.scene] == split for t in tasks):
             write_text(out / "lanes" / f"{split}.json",
-                       "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+                       "".join(dumps_json(l, separators=(",", ":")) + "\n" for l in lines))
     manifest = {**header, "samples": samples}
     write_json(out / "manifest.json", manifest)
     return manifest
@@ -663,6 +664,7 @@ def _execute(out: Path, cfg: BuildConfig, todo: list[Task], workers: int, progre
     return timings
 
 
+@resumable_build()
 def build_dataset(out, cfg: BuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish building) the simulated dataset in ``out``; returns the manifest."""
     from superlidar.sim import scenes as sc
@@ -762,6 +764,7 @@ def stationary_spans(stamps, poses, max_translation: float = STILL_TRANSLATION,
     return spans
 
 
+@resumable_build()
 def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
                     split: str | None = None, progress: bool = True,
                     still: tuple = (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS)) -> dict:
