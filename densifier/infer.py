@@ -42,8 +42,10 @@ def load_checkpoint(path: str | Path) -> dict:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError,
             zipfile.BadZipFile, AttributeError, KeyError, IndexError, TypeError) as exc:
-        raise InputError(f"{path}: not a readable densifier checkpoint "
-                         f"({type(exc).__name__}: {one_line(exc, 120)})") from None
+        why = ("not a torch file of tensors: random or corrupt bytes, or pickled code"
+               if isinstance(exc, (pickle.UnpicklingError, zipfile.BadZipFile, EOFError))
+               else f"{type(exc).__name__}: {one_line(exc, 120)}")
+        raise InputError(f"{path}: not a readable densifier checkpoint ({why})") from None
     if not isinstance(ckpt, dict) or not {"arch", "kwargs", "state_dict"} <= set(ckpt):
         raise InputError(f"{path}: not a densifier checkpoint (needs arch, kwargs, state_dict)")
     return ckpt
@@ -122,14 +124,17 @@ class Densifier:
         return apply_calibration(self.model, path, say_stale=precision == "auto")
 
     @classmethod
-    def load(cls, path: str | Path | None = None, mode: str = "pano", device: str = "cpu",
+    def load(cls, path: str | Path | None = None, mode: str | None = None, device: str = "cpu",
              precision: str = "auto", threads: int | None = None) -> "Densifier":
-        """Load ``path`` (None = the shipped ``weights/densifier_{mode}.pt``)."""
+        """Load ``path`` (None = the shipped ``weights/densifier_{mode}.pt``, pano when ``mode``
+        is None). A ``mode`` given must be the weights' own (InputError: panorama weights are
+        no views densifier)."""
         import torch
 
-        if mode not in SHIPPED:
+        if mode is not None and mode not in SHIPPED:
             raise InputError(f"mode {mode!r}: choose pano or views")
         if path is None:
+            mode = mode or "pano"
             path = SHIPPED[mode]
             if not path.is_file():
                 raise InputError(f"no shipped weights at {path}; train them with "
@@ -137,6 +142,9 @@ class Densifier:
         if threads:
             torch.set_num_threads(int(threads))
         ckpt = load_checkpoint(path)
+        if mode is not None and ckpt.get("mode", "pano") != mode:
+            raise InputError(f"{path}: densifier weights trained for mode "
+                             f"'{ckpt.get('mode', 'pano')}', not '{mode}'")
         return cls(build_from_checkpoint(ckpt, path), ckpt, device, precision, path)
 
     def forward(self, intensity: np.ndarray, depth: np.ndarray) -> dict:

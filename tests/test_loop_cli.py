@@ -92,7 +92,8 @@ def test_loops_cli_bad_input(tmp_path, capsys):
     capsys.readouterr()
     code = main(["loops", str(tmp_path / "missing_bag"), "--yaw-window", "-5", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and err == ["superlidar: error: --yaw-window -5.0: expected 0 (off) to 180 degrees"]
+    assert code == 2 and err == ["superlidar: error: argument --yaw-window: -5 is below 0 "
+                                 "(see superlidar loops --help)"]
 
 
 def test_loops_cli_multi_session(drive_bag):

@@ -187,7 +187,7 @@ def load_densifier(path: str | None = None, int8: bool = False):
     weights = SHIPPED["views"] if path is None else Path(path)
     precision = "int8" if int8 and weights.is_file() and load_calibration(weights, say_stale=True) \
         is not None else ("bf16" if use_bf16("auto") else "fp32")
-    return Densifier.load(weights, precision=precision)
+    return Densifier.load(weights, mode="views", precision=precision)
 
 
 def stored_densified_ok(manifest: dict, densifier=None) -> bool:

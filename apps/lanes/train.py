@@ -16,7 +16,6 @@ confidence threshold is tuned on val. Writes ``RUN/last.pt`` (resumable with ``-
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.io.atomic import dumps_json, write_text
 from superlidar.precision import bf16_or_auto, use_bf16
 
 SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
@@ -342,8 +342,7 @@ def train(args) -> int:
                     if step % args.val_every == 0 or over:
                         save("last.pt")
                         _plot(log, out / "curve.png")
-                        with open(out / "log.jsonl", "w") as f:
-                            f.writelines(json.dumps(r) + "\n" for r in log)
+                        write_text(out / "log.jsonl", "".join(dumps_json(r) + "\n" for r in log))
                 if over:
                     finished = True
                     break

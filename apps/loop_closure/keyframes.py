@@ -104,10 +104,7 @@ def make_densify(kind: str = "auto", weights: str | None = None):
         try:
             from densifier import Densifier
 
-            model = Densifier.load(weights, mode="pano")
-            if model.mode != "pano":
-                raise InputError(f"{weights}: densifier weights for {model.mode!r}, loop closure "
-                                 "needs panorama ('pano') weights")
+            model = Densifier.load(weights, mode="pano")       # loop closure: panoramas
 
             def fn(i, d):
                 out = model.densify(i, d)

@@ -8,7 +8,9 @@ the first paragraph of ``run_<word>``'s docstring is the command's ``--help`` de
 the chosen command's module is imported, so ``superlidar --help`` and light commands start fast
 and never load torch.
 
-Bad input anywhere ends as one line on stderr and exit status 2 (:class:`InputError`).
+Bad input anywhere (an option argparse refuses too) ends as one line on stderr and exit status 2
+(:class:`InputError`); every command's outputs are checked against the one output policy
+(:mod:`superlidar.cli.checks`) after parsing, before its ``run`` does any work.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import importlib
 import os
 import sys
 
+from superlidar.cli.checks import check_args
 from superlidar.errors import InputError
 
 # command words -> (module, one-line help). Two-word commands ("train densifier") are groups.
@@ -81,8 +84,18 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors as :class:`InputError`: one line, exit status 2, like every
+    other bad input."""
+
+    def error(self, message: str):
+        raise InputError(f"{message} (see {self.prog} --help)")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if hasattr(sys.stdout, "reconfigure"):   # a non-UTF-8 path prints as the bytes it is
+        sys.stdout.reconfigure(errors="surrogateescape")
     if not sys.stderr.isatty():
         # progress bars are for people at a terminal; logs and pipes get only the results
         os.environ.setdefault("TQDM_DISABLE", "1")
@@ -95,11 +108,12 @@ def main(argv: list[str] | None = None) -> int:
         module = importlib.import_module(module_name)
         word = name.split()[-1].replace("-", "_")
         run = getattr(module, f"run_{word}")
-        parser = argparse.ArgumentParser(
+        parser = Parser(
             prog=f"superlidar {name}", description=(run.__doc__ or help_).strip().split("\n\n")[0],
             formatter_class=HelpFormatter)
         getattr(module, f"add_{word}_arguments")(parser)
         args = parser.parse_args(rest)
+        check_args(args)          # every output refused or cleared before any work
         code = run(args)
         return int(code or 0)
     except InputError as exc:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from superlidar.cli.checks import (PITCH, add_inputs, add_output, float_in, fraction, nonneg_float,
+                                   nonneg_int, positive_float, positive_int)
 from superlidar.cli.options import LANE_PRECISION_HELP, add_decoding_arguments, add_precision_argument
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
@@ -25,31 +27,33 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
 
     if data_required:
         p.add_argument("--data", type=Path, default=None, help="dataset folder (with manifest.json)")
-        p.add_argument("--seed", type=int, default=None,
+        p.add_argument("--seed", type=nonneg_int, default=None,
                        help="build fresh test data from this seed instead of --data")
-        p.add_argument("--cache", type=Path, default=None,
+        add_output(p, "--cache", kind="resume", type=Path, default=None,
                        help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
         p.add_argument("--seed-scenes", nargs="+", default=None,
                        help="--seed: scenes to build (default: the builder's test-split scenes)")
-        p.add_argument("--seed-sweeps-gt", type=int, default=500,
+        p.add_argument("--seed-sweeps-gt", type=positive_int, default=500,
                        help="--seed: sweeps accumulated for the dense ground truth")
         p.add_argument("--split", default="test", help="which split to score ('any': all)")
+        add_inputs(p, "data")
     p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="folder of checkpoints")
     p.add_argument("--mode", choices=("pano", "views"), default="pano", help="panoramas or virtual views")
-    p.add_argument("--limit", type=int, default=None, help="score at most N samples")
+    p.add_argument("--limit", type=positive_int, default=None, help="score at most N samples")
     p.add_argument("--methods", default=methods_default,
                    help=f"comma list of: {', '.join(METHODS)}")
     p.add_argument("--device", default="cpu", help="torch device for learned methods (cpu, cuda)")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
+    p.add_argument("--threads", type=positive_int, default=2, help="CPU threads (torch and OpenCV)")
     p.add_argument("--bf16", action="store_true",
                    help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
     p.add_argument("--int8", action="store_true",
                    help="run our rows' calibrated blocks in int8 (CPU), from the calibration beside "
                         "their weights (superlidar quantize densifier)")
-    p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
-    p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
-    p.add_argument("--rrd", type=Path, default=None,
-                   help="Rerun recording of every scored image: input, each method, ground truth")
+    add_output(p, "--md", kind="file", type=Path, default=None, help="also write the markdown table here")
+    add_output(p, "--json", kind="file", type=Path, default=None, help="write the results as JSON here")
+    add_output(p, "--rrd", kind="native", type=Path, default=None,
+               help="Rerun recording of every scored image: input, each method, ground truth")
+    add_inputs(p, "weights")
 
 
 def add_densify_arguments(p) -> None:
@@ -57,7 +61,7 @@ def add_densify_arguments(p) -> None:
 
     add_common(p, ",".join(TABLE1))
     p.add_argument("--frames", type=int, choices=(1, 5, 10), default=5, help="sweeps in the sparse input")
-    p.add_argument("--fig", type=Path, default=None,
+    add_output(p, "--fig", kind="dir", type=Path, default=None,
                    help="also draw Fig. 8 / Fig. 7 style PNGs of the first sample into this folder")
 
 
@@ -122,7 +126,7 @@ def run_frames(args) -> int:
 
 def add_motion_arguments(p) -> None:
     add_common(p, "sparse,ip_fast,ours_noaug,ours")
-    p.add_argument("--speeds", type=float, nargs="+", default=[0.7, 1.5], help="speeds (m/s) to report")
+    p.add_argument("--speeds", type=positive_float, nargs="+", default=[0.7, 1.5], help="speeds (m/s) to report")
     p.add_argument("--fusion", choices=("stored", "imu"), default="stored",
                    help="the moving input: the dataset's (whole sweeps moved by KISS-ICP's poses), or "
                         "each sequence recorded again from its bag and fused as superlidar densify "
@@ -214,10 +218,12 @@ def add_real_arguments(p) -> None:
 
     add_common(p, "ip_fast,ip_multi,ours", data_required=False)
     p.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of the real sample data")
+    add_inputs(p, "real")
     p.add_argument("--files", nargs="+", default=list(REAL_FILES), help="point files under --real")
-    p.add_argument("--hide", type=float, default=0.2, help="share of the returned pixels hidden")
-    p.add_argument("--seed", type=int, default=0, help="seed of the hidden-pixel draw")
-    p.add_argument("--max-range", type=float, default=100.0, help="drop returns farther than this (m)")
+    p.add_argument("--hide", type=float_in(0.0, 1.0, low_open=True, high_open=True), default=0.2,
+                   help="share of the returned pixels hidden")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the hidden-pixel draw")
+    p.add_argument("--max-range", type=positive_float, default=100.0, help="drop returns farther than this (m)")
 
 
 def run_real(args) -> int:
@@ -297,23 +303,24 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
     from apps.loop_closure.bench import DEFAULT_ENVS
     from apps.loop_closure.detect import DetectConfig
 
-    parser.add_argument("--seed", type=int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
-    parser.add_argument("--json", default=None, metavar="FILE", help="results, machine-readable")
-    parser.add_argument("--out", default="bench_loops", metavar="DIR", help="tables and PR curves")
-    parser.add_argument("--cache", default=None, metavar="DIR",
+    parser.add_argument("--seed", type=nonneg_int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
+    add_output(parser, "--json", kind="file", default=None, metavar="FILE", help="results, machine-readable")
+    add_output(parser, "--out", kind="resume", default="bench_loops", metavar="DIR",
+               help="tables and PR curves (and the simulated bags without --cache)")
+    add_output(parser, "--cache", kind="resume", default=None, metavar="DIR",
                         help="where simulated bags are kept and reused (default: OUT/bags)")
     parser.add_argument("--envs", default=DEFAULT_ENVS, help="scene kinds (comma list)")
     parser.add_argument("--speeds", default="0.73,1.52", help="robot speeds in m/s (comma list)")
     parser.add_argument("--conditions", default="day,night,day-night", help="comma list")
     parser.add_argument("--methods", default="all", help="ours, isc, iris, sc (comma list) or all")
-    parser.add_argument("--duration", type=float, default=90.0, help="out-and-back drives last at most this long (s); "
+    parser.add_argument("--duration", type=positive_float, default=90.0, help="out-and-back drives last at most this long (s); "
                         "closed paths are driven one whole lap")
     parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"))
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary (default: shipped)")
-    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther "
+    parser.add_argument("--radius", type=positive_float, default=3.0, help="revisit radius (m): loops estimated farther "
                         "apart are rejected; a detection is true within it of the ground truth")
-    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--exclusion", type=nonneg_float, default=30.0, help="time-exclusion window (s)")
+    parser.add_argument("--kf-distance", type=positive_float, default=1.0, help="keyframe every d metres")
     parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
                         help="ours: rank the bag-of-words candidates by the query's and its predecessor's "
                         "scores (apps.loop_closure.database.sequence_scores)")
@@ -327,7 +334,8 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
                         "settings are the same: detection settings can then be compared without "
                         "densifying again; the ORB and descriptor times are those of the run that "
                         "made them")
-    parser.add_argument("--rrd", default=None, metavar="FILE",
+    add_inputs(parser, "vocabulary")
+    add_output(parser, "--rrd", kind="native", default=None, metavar="FILE",
                         help="Rerun recording of the first environment's night run")
 
 
@@ -464,10 +472,10 @@ def run_loops(args) -> int:
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     from apps.lanes.bench import SCENARIOS
 
-    p.add_argument("--seed", type=int, default=0, help="builds fresh drives from this seed")
-    p.add_argument("--json", default=None, help="write the results here")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="builds fresh drives from this seed")
+    add_output(p, "--json", kind="file", default=None, help="write the results here")
     p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
-    p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
+    p.add_argument("--duration", type=positive_float, default=6.0, help="seconds of driving per scenario")
     p.add_argument("--fuse", choices=("imu", "odometry"), default=None,
                    help="fresh drives' fusion: point by point with the IMU's gyro (the default, as "
                         "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
@@ -478,19 +486,20 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vertical", type=int, default=None, metavar="N",
                    help="fresh drives, imu fusion: the height from the accelerometer over the last N "
                         "sweeps (default: 15, as superlidar lanes; 0: the steady refit's)")
-    p.add_argument("--speed", type=float, default=1.5, help="m/s")
-    p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
-    p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
+    p.add_argument("--speed", type=positive_float, default=1.5, help="m/s")
+    p.add_argument("--mount-height", type=positive_float, default=1.7, help="sensor height (m)")
+    p.add_argument("--mount-pitch", type=PITCH, default=15.0, help="sensor pitch (deg, forward-down)")
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
-    p.add_argument("--conf", type=float, default=None,
+    p.add_argument("--conf", type=fraction, default=None,
                    help="the lane model's confidence threshold (default: the one stored with its weights)")
     add_decoding_arguments(p)
     p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
                    help="the lane model's input (default: what it was fine-tuned on)")
-    p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
-    p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
-    p.add_argument("--figures", default=None,
+    add_output(p, "--work", kind="resume", default=None,
+               help="keep the simulated bags here (default: a temp dir)")
+    add_output(p, "--rrd", kind="native", default=None, help="Rerun recording of the replays")
+    add_output(p, "--figures", kind="dir", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
     add_precision_argument(p, LANE_PRECISION_HELP)
@@ -499,7 +508,8 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-visibility", action="store_true",
                    help="score every detected point, without apps/lanes/visible.py (default: points "
                         "hidden from the sensor left out, as the labels leave them)")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=positive_int, default=2)
+    add_inputs(p, "weights", "densifier", "data")
     p.add_argument("--data", default=None,
                    help="score a split of a lane dataset (superlidar dataset lanes) instead of "
                         "simulating drives: rows per condition, road and lane count")

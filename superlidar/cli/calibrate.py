@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from superlidar.cli.checks import (add_derived_outputs, add_inputs, add_output, float_in,
+                                   nonneg_int, positive_int)
 from superlidar.errors import InputError
 from superlidar.intensity import fit_intensity_model, plot_calibration, wall_samples
 
@@ -12,16 +14,20 @@ from superlidar.intensity import fit_intensity_model, plot_calibration, wall_sam
 def add_calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="bag of a calibration session (one planar material at several "
                         "distances and angles); 'sim' makes one with the simulator")
-    parser.add_argument("--out", required=True, help="output parameters (json)")
-    parser.add_argument("--rho", type=float, default=0.2,
+    add_output(parser, "--out", kind="file", required=True, help="output parameters (json)")
+    parser.add_argument("--rho", type=float_in(0.0, 1.0, low_open=True), default=0.2,
                         help="reflectance of the calibration material")
     parser.add_argument("--topic", default=None, help="point cloud topic (default: the only one)")
-    parser.add_argument("--plot", default=None,
-                        help="plot path (default: PARAMS with .png)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated session ('sim')")
-    parser.add_argument("--sweeps-per-station", type=int, default=2,
+    add_output(parser, "--plot", kind="file", default=None,
+               help="plot path (default: PARAMS with .png)")
+    add_derived_outputs(parser, lambda a: {"--plot": (a.plot or Path(a.out).with_suffix(".png"),
+                                                      "file")})
+    parser.add_argument("--seed", type=nonneg_int, default=0, help="seed of the simulated session ('sim')")
+    parser.add_argument("--sweeps-per-station", type=positive_int, default=2,
                         help="sweeps per wall station of the simulated session ('sim')")
-    parser.add_argument("--rrd", default=None, help="write a Rerun recording of the wall points")
+    add_output(parser, "--rrd", kind="native", default=None,
+               help="write a Rerun recording of the wall points")
+    add_inputs(parser, "bag")
 
 
 def run_calibrate(args) -> int:
@@ -30,8 +36,6 @@ def run_calibrate(args) -> int:
     from tqdm import tqdm
     from superlidar.io.atomic import write_json
 
-    if not (0.0 < args.rho <= 1.0):
-        raise InputError(f"--rho must be in (0, 1], got {args.rho}")
     if args.bag == "sim":
         from superlidar.sim.calibration import simulate_calibration_session
 

@@ -7,29 +7,30 @@ import argparse
 import time
 from pathlib import Path
 
-from superlidar.errors import InputError
+from superlidar.cli.checks import add_inputs, add_output, nonneg_int, positive_float, positive_int
 from superlidar.sim.dataset import (DEFAULT_MOTION, DEFAULT_STOPS, SMALL, STILL_ROTATION_DEG, STILL_SECONDS,
                                     STILL_TRANSLATION, BuildConfig, build_dataset, build_from_bags,
                                     small_scenes)
 
 
 def add_build_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
+    add_output(p, "--out", kind="resume", required=True,
+               help="dataset folder (created; rerun to resume)")
     p.add_argument("--scenes", nargs="+", default=None,
                    help="default scene names (default: all 20 DEFAULT_SCENES)")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (every stop seeded from "
-                                                       "(seed, scene, stop))")
-    p.add_argument("--stops-per-scene", type=int, default=DEFAULT_STOPS, help="static stops")
-    p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
-    p.add_argument("--sweeps-raw", type=int, default=20,
+    p.add_argument("--seed", type=nonneg_int, default=0, help="dataset seed (every stop seeded from "
+                                                            "(seed, scene, stop))")
+    p.add_argument("--stops-per-scene", type=nonneg_int, default=DEFAULT_STOPS, help="static stops")
+    p.add_argument("--sweeps-gt", type=positive_int, default=500, help="sweeps of the dense ground truth")
+    p.add_argument("--sweeps-raw", type=positive_int, default=20,
                    help="consecutive raw sweeps kept per stop (>= 20)")
-    p.add_argument("--motion-seqs", type=int, default=DEFAULT_MOTION,
+    p.add_argument("--motion-seqs", type=nonneg_int, default=DEFAULT_MOTION,
                    help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
-    p.add_argument("--motion-sweeps", type=int, default=15,
+    p.add_argument("--motion-sweeps", type=positive_int, default=15,
                    help="sweeps simulated per motion sequence (odometry warm-up + the 5 fused)")
     p.add_argument("--no-compress", action="store_true",
                    help="store the npz files uncompressed (faster, about 3x larger)")
-    p.add_argument("--workers", type=int, default=1, help="processes")
+    p.add_argument("--workers", type=positive_int, default=1, help="processes")
     p.add_argument("--small", action="store_true",
                    help="a tiny dataset in seconds: 2 scenes (one street), 1 stop, 50-sweep GT, "
                         "1 motion sequence each (explicit flags still win)")
@@ -37,7 +38,7 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
                    help="build from your own bags (stationary spans >= 5 s) instead of the "
                         "simulator; no reflectance (zeros)")
     p.add_argument("--topic", default=None, help="point-cloud topic of --from-bags")
-    p.add_argument("--still", nargs=3, type=float, default=None,
+    p.add_argument("--still", nargs=3, type=positive_float, default=None,
                    metavar=("METRES", "DEGREES", "SECONDS"),
                    help="--from-bags: a span is still when the (1 s median-filtered) odometry "
                         f"stays within METRES and DEGREES of its median for SECONDS (default "
@@ -45,6 +46,7 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", choices=["train", "val", "test"], default=None,
                    help="--from-bags: put every bag in this split (default: split by bag)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_inputs(p, "from_bags")
 
 
 def _given(args, name: str, default) -> bool:
@@ -72,8 +74,6 @@ def config_from_args(args) -> BuildConfig:
 
 def run_build(args) -> int:
     """Build the Super LiDAR Intensity dataset: sparse inputs, dense ground truth, reflectance, lanes."""
-    if args.workers < 1:
-        raise InputError("--workers must be >= 1")
     cfg = config_from_args(args)
     t = time.perf_counter()
     if args.from_bags:
@@ -95,15 +95,16 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     from apps.lanes.build import LaneBuildConfig
 
     d = LaneBuildConfig()
-    p.add_argument("--out", required=True, help="dataset folder (resumes a build there)")
-    p.add_argument("--train", type=int, default=d.train, help="train views")
-    p.add_argument("--val", type=int, default=d.val, help="val views")
-    p.add_argument("--test", type=int, default=d.test, help="test views")
-    p.add_argument("--seed", type=int, default=d.seed, help="seeds the drives (not the streets)")
-    p.add_argument("--frames-per-street", type=int, default=d.frames_per_street,
+    add_output(p, "--out", kind="resume", required=True,
+               help="dataset folder (resumes a build there)")
+    p.add_argument("--train", type=nonneg_int, default=d.train, help="train views")
+    p.add_argument("--val", type=nonneg_int, default=d.val, help="val views")
+    p.add_argument("--test", type=nonneg_int, default=d.test, help="test views")
+    p.add_argument("--seed", type=nonneg_int, default=d.seed, help="seeds the drives (not the streets)")
+    p.add_argument("--frames-per-street", type=positive_int, default=d.frames_per_street,
                    help="fused frames kept per street drive")
-    p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
-    p.add_argument("--speed", type=float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
+    p.add_argument("--stride", type=positive_int, default=d.stride, help="keep every k-th fused frame")
+    p.add_argument("--speed", type=positive_float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
                    help="drive speed range (m/s)")
     p.add_argument("--fuse", choices=("imu", "odometry"), default=d.fuse,
                    help="the 5-sweep views' fusion: point by point with the IMU's gyro, as "
@@ -117,7 +118,7 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
                    help="--fuse imu with --steady: the height from the accelerometer over the last N "
                         "sweeps, as superlidar lanes fuses (0: the steady refit's, as the sets built "
                         "before 2026-12-24 17:00 UTC)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
     p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
     p.add_argument("--redensify", action="store_true",
                    help="refresh a built dataset in --out to the shipped views densifier: "
@@ -132,8 +133,6 @@ def run_lanes(args) -> int:
                           frames_per_street=args.frames_per_street, stride=args.stride,
                           speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
                           fuse=args.fuse, steady=args.steady, vertical=args.vertical)
-    if args.workers < 1:
-        raise InputError("--workers must be >= 1")
     t = time.perf_counter()
     build = redensify_lane_dataset if args.redensify else build_lane_dataset
     man = build(args.out, cfg, workers=args.workers)

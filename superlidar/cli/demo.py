@@ -21,15 +21,17 @@ import sys
 import time
 from pathlib import Path
 
+from superlidar.cli.checks import add_output, positive_float
 from superlidar.errors import InputError
 
 STREET = "street_2lane_curved"
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="demo_out", help="output folder")
-    p.add_argument("--street-seconds", type=float, default=6.0, help="length of the street drive")
-    p.add_argument("--loop-seconds", type=float, default=90.0, help="length of the loop drive")
+    add_output(p, "--out", kind="resume", default="demo_out",
+               help="output folder (a rerun reuses its simulated drives and replaces the rest)")
+    p.add_argument("--street-seconds", type=positive_float, default=6.0, help="length of the street drive")
+    p.add_argument("--loop-seconds", type=positive_float, default=90.0, help="length of the loop drive")
     p.add_argument("--quick", action="store_true", help="shorter drives (a smoke test, ~1-2 min)")
 
 
@@ -50,13 +52,14 @@ def _merge_recordings(parts: list[Path], out: Path) -> bool:
     parts = [p for p in parts if p.exists()]
     if not parts or not Path(exe).exists():
         return False
-    tmp = out.with_suffix(".rrd.tmp")
-    with open(tmp, "wb") as fh:
-        r = subprocess.run([exe, "rrd", "merge", *map(str, parts)], stdout=fh, stderr=subprocess.PIPE)
-    if r.returncode != 0:
-        tmp.unlink(missing_ok=True)
+    from superlidar.io.atomic import atomic_path
+
+    try:
+        with atomic_path(out) as tmp, open(tmp, "wb") as fh:
+            subprocess.run([exe, "rrd", "merge", *map(str, parts)], stdout=fh,
+                           stderr=subprocess.PIPE, check=True)
+    except subprocess.CalledProcessError:
         return False
-    tmp.replace(out)
     return True
 
 
@@ -93,13 +96,13 @@ def run_demo(args) -> int:
 
     timings["densify"] = _stage("densify the street drive (panorama)", [
         "densify", str(street), "--mode", "pano", "--out", str(out / "densified"),
-        "--stride", "5", "--rrd", str(out / "densify.rrd")])
+        "--stride", "5", "--rrd", str(out / "densify.rrd"), "--overwrite"])
     timings["lanes"] = _stage("lane detection on the densified front view", [
         "lanes", str(street), "--labels", str(street) + ".lanes.json", "--out", str(out / "lanes"),
-        "--rrd", str(out / "lanes.rrd")])
+        "--rrd", str(out / "lanes.rrd"), "--overwrite"])
     timings["loops"] = _stage("loop closure on the garden drive", [
         "loops", str(loop_bag), "--gt", str(loop_gt), "--method", "ours,isc",
-        "--out", str(out / "loops"), "--rrd", str(out / "loops.rrd")])
+        "--out", str(out / "loops"), "--rrd", str(out / "loops.rrd"), "--overwrite"])
 
     rrd = out / "demo.rrd"
     merged = _merge_recordings([out / "densify.rrd", out / "lanes.rrd", out / "loops.rrd"], rrd)

@@ -15,27 +15,29 @@ from pathlib import Path
 
 import numpy as np
 
+from superlidar.cli.checks import PITCH, add_inputs, add_output, positive_int
 from superlidar.cli.options import add_fuse_arguments, add_precision_argument
 from superlidar.errors import InputError
 
 
 def add_densify_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one input (N)")
+    add_output(p, "--out", kind="dir", required=True, help="output folder")
+    p.add_argument("--frames", type=positive_int, default=5, help="sweeps fused into one input (N)")
     p.add_argument("--mode", choices=("pano", "views"), default="pano")
     p.add_argument("--weights", default=None, help="checkpoint (default: weights/densifier_<mode>.pt)")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
-    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
+    p.add_argument("--stride", type=positive_int, default=1, help="densify every k-th frame")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many output frames")
+    p.add_argument("--pitch", type=PITCH, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
     add_fuse_arguments(p)
     add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
                            "natively, else int8 where the weights have a calibration beside them, "
                            "else fp32; int8: the densifier's calibrated blocks in int8, "
                            "from the calibration beside the weights (superlidar quantize densifier)")
     p.add_argument("--no-previews", action="store_true", help="skip the PNG previews")
-    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
+    add_output(p, "--rrd", kind="native", default=None, help="write a Rerun recording here")
+    add_inputs(p, "bag", "weights")
 
 
 def _preview(path: Path, rows: list[np.ndarray]) -> None:
@@ -57,27 +59,22 @@ def run_densify(args) -> int:
 
     from densifier.infer import VIEWS, Densifier
 
-    if args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
-    if args.stride < 1:
-        raise InputError(f"--stride must be at least 1, got {args.stride}")
     if not Path(args.bag).exists():
         raise InputError(f"{args.bag}: no such bag")
     dens = Densifier.load(args.weights, mode=args.mode, precision=args.precision)
-    if dens.mode != args.mode:
-        raise InputError(f"{dens.path}: weights were trained for mode {dens.mode!r}, not {args.mode!r}")
     names = ("",) if args.mode == "pano" else tuple(f"{v}_" for v in VIEWS)
     out = Path(args.out)
     steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
     written, t_net, poses = 0, [], []
-    with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
+    with viz.recording(args.rrd, "superlidar-densify") as rec, \
+            atomic_path(out, suffix="", overwrite=args.overwrite) as tmp:
         tmp.mkdir(parents=True)
         fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
         for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
                                                                  steady=steady, vertical=vertical)):
             poses.append(T)
-            if k % args.stride:
+            if k % args.stride or not len(fused):     # a window of empty sweeps shows nothing
                 continue
             imgs = project_images(fused, args.mode, args.pitch)
             I = np.stack([imgs[f"{n}intensity"] for n in names])
@@ -111,7 +108,8 @@ def run_densify(args) -> int:
             if args.max_frames is not None and written >= args.max_frames:
                 break
         if written == 0:
-            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to densify")
+            raise InputError(f"{args.bag}: no frame to densify (fewer than {args.frames} sweeps, "
+                             "or sweeps with no points)")
     ms = 1000 * float(np.median(t_net))
     print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion; network median "
           f"{ms:.0f} ms/frame, {dens.precision}) to {out}"

@@ -5,16 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from superlidar.cli.checks import add_inputs, add_output, positive_int
 from superlidar.errors import InputError
 
 
 def add_export_onnx_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=None, help="checkpoint (default: weights/densifier_<mode>.pt)")
     p.add_argument("--mode", choices=("pano", "views"), default="pano")
-    p.add_argument("--out", required=True, help="output .onnx file")
-    p.add_argument("--height", type=int, default=240)
-    p.add_argument("--width", type=int, default=None, help="default 1380 (pano) or 480 (views)")
-    p.add_argument("--batch", type=int, default=None, help="default 1 (pano) or 4 (views)")
+    add_output(p, "--out", kind="native", required=True, help="output .onnx file")
+    add_inputs(p, "weights")
+    p.add_argument("--height", type=positive_int, default=240)
+    p.add_argument("--width", type=positive_int, default=None, help="default 1380 (pano) or 480 (views)")
+    p.add_argument("--batch", type=positive_int, default=None, help="default 1 (pano) or 4 (views)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 
+from superlidar.cli.checks import add_inputs, add_output
 from superlidar.io.info import bag_info
 
 
@@ -16,7 +17,8 @@ def add_info_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="ROS1 .bag file, ROS2 bag folder, or .mcap/.db3 file")
     parser.add_argument("--topic", default=None,
                         help="the one point-cloud topic to measure; none given: every point-cloud topic")
-    parser.add_argument("--json", default=None, metavar="FILE",
+    add_inputs(parser, "bag")
+    add_output(parser, "--json", kind="file", default=None, metavar="FILE",
                         help="also write the results as JSON to FILE")
 
 

@@ -6,29 +6,31 @@ import argparse
 from pathlib import Path
 
 from apps.lanes.replay import WEIGHTS, LanePipeline, replay_bag
+from superlidar.cli.checks import (add_inputs, add_output, fraction, nonneg_int,
+                                   positive_int)
 from superlidar.cli.options import (LANE_PRECISION_HELP, add_decoding_arguments, add_fuse_arguments,
                                     add_precision_argument)
 
 
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
-    p.add_argument("--out", required=True, help="output folder")
+    add_output(p, "--out", kind="dir", required=True, help="output folder")
     p.add_argument("--labels", default=None,
                    help="TuSimple json lines for the frames, or the simulator's <bag>.lanes.json")
-    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
+    add_output(p, "--rrd", kind="native", default=None, help="write a Rerun recording here")
     p.add_argument("--weights", default=None, help=f"lane model (default: {WEIGHTS.name} shipped)")
     p.add_argument("--densifier", default=None, help="views densifier weights (default: shipped)")
     p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
                    help="what the lane model sees: the densified view (L3 or L2) or the sparse "
                         "fused view (default: what the model was fine-tuned on)")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one view")
+    p.add_argument("--frames", type=positive_int, default=5, help="sweeps fused into one view")
     add_fuse_arguments(p)
-    p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
+    p.add_argument("--stride", type=positive_int, default=1, help="detect lanes on every k-th frame")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many frames")
+    p.add_argument("--conf", type=fraction, default=None, help="confidence threshold (default: the model's)")
     add_decoding_arguments(p)
-    p.add_argument("--previews", type=int, default=0,
+    p.add_argument("--previews", type=nonneg_int, default=0,
                    help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
     p.add_argument("--no-refine", action="store_true",
                    help="keep the lanes as the model drew them (default: moved onto the paint "
@@ -38,9 +40,10 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
                         "the view's depth shows something nearer than the road are left out, "
                         "apps/lanes/visible.py)")
     add_precision_argument(p, LANE_PRECISION_HELP)
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--threads", type=positive_int, default=2, help="torch threads")
     p.add_argument("--no-prefetch", action="store_true",
                    help="read, register and fuse the sweeps in the main thread, one frame at a time")
+    add_inputs(p, "bag", "labels", "weights", "densifier")
 
 
 def run_lanes(args) -> int:
@@ -56,7 +59,8 @@ def run_lanes(args) -> int:
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
                         nms=args.nms, far_end=args.far_end)
     out = Path(args.out)
-    with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
+    with viz.recording(args.rrd, "superlidar-lanes") as rec, \
+            atomic_path(out, suffix="", overwrite=args.overwrite) as tmp:
         tmp.mkdir(parents=True)
         res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
                          args.max_frames, rec, previews=args.previews, preview_dir=tmp,

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
+
+from superlidar.cli.checks import (add_inputs, add_output, float_in, nonneg_float, positive_float,
+                                   positive_int)
 
 METHODS = ("ours", "isc", "iris", "sc")
 
@@ -19,28 +21,29 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
     parser.add_argument("--gt", nargs="*", default=None, metavar="GT.tum",
                         help="ground-truth TUM per bag (default: <bag>.gt.tum when it exists)")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--rrd", default=None, metavar="FILE", help="write a Rerun recording")
+    add_output(parser, "--out", kind="dir", required=True, metavar="DIR", help="output folder")
+    add_output(parser, "--rrd", kind="native", default=None, metavar="FILE",
+               help="write a Rerun recording")
     parser.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
     parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"),
                         help="panorama densification (auto: shipped model, else ip_basic, noted)")
     parser.add_argument("--weights", default=None, help="densifier checkpoint (default: shipped)")
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary npz (default: shipped)")
-    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
-    parser.add_argument("--kf-angle", type=float, default=20.0, help="... or every theta degrees")
-    parser.add_argument("--sweeps", type=int, default=5, help="sweeps fused per keyframe")
-    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther apart "
+    parser.add_argument("--kf-distance", type=positive_float, default=1.0, help="keyframe every d metres")
+    parser.add_argument("--kf-angle", type=positive_float, default=20.0, help="... or every theta degrees")
+    parser.add_argument("--sweeps", type=positive_int, default=5, help="sweeps fused per keyframe")
+    parser.add_argument("--radius", type=positive_float, default=3.0, help="revisit radius (m): loops estimated farther apart "
                         "are rejected, and a detection is true within it of the ground truth")
-    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--min-inliers", type=int, default=VerifyConfig().min_inliers,
+    parser.add_argument("--exclusion", type=nonneg_float, default=30.0, help="time-exclusion window (s)")
+    parser.add_argument("--min-inliers", type=positive_int, default=VerifyConfig().min_inliers,
                         help="PnP inliers to accept a loop")
-    parser.add_argument("--yaw-window", type=float, default=round(float(np.degrees(VerifyConfig().yaw_window)), 6),
+    parser.add_argument("--yaw-window", type=float_in(0.0, 180.0), default=round(float(np.degrees(VerifyConfig().yaw_window)), 6),
                         metavar="DEG",
                         help="verify only candidates whose matches agree on one yaw within this many "
                         "degrees (an upright sensor); 0 for a sensor carried tilted")
-    parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
+    parser.add_argument("--verify-k", type=positive_int, default=DetectConfig().verify_k,
                         help="BoW candidates verified per query (best scores first, until one passes)")
-    parser.add_argument("--verify-threads", type=int, default=DetectConfig().verify_threads,
+    parser.add_argument("--verify-threads", type=positive_int, default=DetectConfig().verify_threads,
                         help="candidates verified at once, one per thread (the same loops; 1: one by one)")
     parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
                         help="rank the BoW candidates by the query's and its predecessor's scores "
@@ -51,7 +54,8 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
                         "next keyframe (apps.loop_closure.detect.continuation), then the BoW candidates")
     parser.add_argument("--cross-session-only", action="store_true",
                         help="with several bags: a keyframe queries only the other sessions")
-    parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
+    parser.add_argument("--max-sweeps", type=positive_int, default=None, help="read at most N sweeps per bag")
+    add_inputs(parser, "bags", "gt", "weights", "vocabulary")
 
 
 def _methods(text: str) -> list[str]:
@@ -91,8 +95,6 @@ def run_loops(args) -> int:
     """
     from superlidar.errors import InputError
 
-    if not 0.0 <= args.yaw_window <= 180.0:
-        raise InputError(f"--yaw-window {args.yaw_window}: expected 0 (off) to 180 degrees")
     from superlidar.odometry import read_tum
 
     from apps.loop_closure.detect import DetectConfig
@@ -136,13 +138,28 @@ def run_loops(args) -> int:
 
 
 def _write(args, kfset, results, gts):
+    """The results folder (whole, or not at all), then the recording."""
+    from superlidar.io.atomic import atomic_path, dumps_json
+
+    out = Path(args.out)
+    with atomic_path(out, suffix="", overwrite=args.overwrite) as tmp:
+        tmp.mkdir()
+        rows = _write_folder(tmp, args, kfset, results, gts)
+    for row in rows:
+        print(dumps_json({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}))
+    print(f"results in {out}/summary.json")
+    if args.rrd:
+        log_rerun(args.rrd, kfset, results)
+        print(f"recording: {args.rrd} (open with: rerun {args.rrd})")
+
+
+def _write_folder(out: Path, args, kfset, results, gts) -> list[dict]:
+    """Every result file into ``out`` (the temporary folder); the summary rows."""
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import write_tum
 
     from apps.loop_closure.viz import plot_pr
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     st = kfset.stamps()
     write_tum(out / "odometry.tum", st, kfset.poses())
     rows = []
@@ -163,12 +180,7 @@ def _write(args, kfset, results, gts):
     summary = {"bags": [str(b) for b in args.bags], "densifier": kfset.densifier,
                "keyframes": len(kfset.keyframes), "runs": rows}
     write_json(out / "summary.json", summary)
-    for row in rows:
-        print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}))
-    print(f"results in {out}/summary.json")
-    if args.rrd:
-        log_rerun(args.rrd, kfset, results)
-        print(f"recording: {args.rrd} (open with: rerun {args.rrd})")
+    return rows
 
 
 def log_rerun(path, kfset, results, stride: int | None = None) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from superlidar.cli.checks import PITCH, add_inputs, add_output, positive_int
 from superlidar.cli.options import add_fuse_arguments
 from superlidar.errors import InputError
 from superlidar.fusion import check_steady, fused_frames, project_images, resolve_fusion
@@ -25,14 +26,15 @@ from superlidar.fusion import check_steady, fused_frames, project_images, resolv
 def add_project_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one image")
+    p.add_argument("--frames", type=positive_int, default=5, help="sweeps fused into one image")
     add_fuse_arguments(p, static=True)
     p.add_argument("--mode", choices=["pano", "views"], default="pano")
-    p.add_argument("--stride", type=int, default=1, help="write every k-th output frame")
-    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' mount pitch (deg, down > 0)")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
+    p.add_argument("--stride", type=positive_int, default=1, help="write every k-th output frame")
+    p.add_argument("--pitch", type=PITCH, default=0.0, help="virtual cameras' mount pitch (deg, down > 0)")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many output frames")
     p.add_argument("--no-previews", action="store_true", help="skip the 16-bit PNG previews")
-    p.add_argument("--out", required=True, help="output folder")
+    add_output(p, "--out", kind="dir", required=True, help="output folder")
+    add_inputs(p, "bag")
 
 
 def write_previews(folder: Path, stem: str, images: dict[str, np.ndarray]) -> None:
@@ -53,20 +55,16 @@ def run_project(args) -> int:
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
 
-    if args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
-    if args.stride < 1:
-        raise InputError(f"--stride must be at least 1, got {args.stride}")
     steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
     out = Path(args.out)
     written = 0
-    with atomic_path(out, suffix="") as tmp:
+    with atomic_path(out, suffix="", overwrite=args.overwrite) as tmp:
         tmp.mkdir(parents=True)
         fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
         for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
                                                               steady=steady, vertical=vertical)):
-            if k % args.stride:
+            if k % args.stride or not len(fused):     # a window of empty sweeps shows nothing
                 continue
             images = project_images(fused, args.mode, args.pitch)
             stem = f"frame_{i:06d}"
@@ -77,6 +75,7 @@ def run_project(args) -> int:
             if args.max_frames is not None and written >= args.max_frames:
                 break
         if written == 0:
-            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to write")
+            raise InputError(f"{args.bag}: no frame to write (fewer than {args.frames} sweeps, or "
+                             "sweeps with no points)")
     print(f"wrote {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion) to {out}")
     return 0

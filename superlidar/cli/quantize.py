@@ -8,28 +8,33 @@ from pathlib import Path
 import numpy as np
 
 from densifier.int8 import ALL_BLOCKS, INT8_BLOCKS, calibrate_densifier, save_calibration, train_views
+from superlidar.cli.checks import add_derived_outputs, add_inputs, add_output, nonneg_int, positive_int
 from superlidar.errors import InputError
 
 
 def add_calibration_arguments(p: argparse.ArgumentParser, data_help: str, weights_help: str,
-                              views: int) -> None:
-    """The options of ``superlidar quantize lanes|densifier`` (``views``: the default count)."""
+                              views: int, default_weights) -> None:
+    """The options of ``superlidar quantize lanes|densifier`` (``views``: the default count;
+    ``default_weights(args)``: the weights calibrated when ``--weights`` is not given)."""
+    from densifier.int8 import calibration_path
+
     p.add_argument("--data", required=True, help=data_help)
     p.add_argument("--weights", default=None, help=weights_help)
-    p.add_argument("--out", default=None,
-                   help="calibration file (default: <weights stem>.int8.pt beside the weights, "
-                        "where --precision int8 and auto look for it)")
-    p.add_argument("--views", type=int, default=views, help="train views the observers see")
-    p.add_argument("--seed", type=int, default=0, help="which train views (a seeded sample)")
-    p.add_argument("--threads", type=int, default=2)
+    add_output(p, "--out", kind="file", default=None,
+               help="calibration file (default: <weights stem>.int8.pt beside the weights, "
+                    "where --precision int8 and auto look for it)")
+    add_derived_outputs(p, lambda a: {"--out": (a.out or calibration_path(
+        a.weights or default_weights(a)), "file")})
+    add_inputs(p, "data", "weights")
+    p.add_argument("--views", type=positive_int, default=views, help="train views the observers see")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="which train views (a seeded sample)")
+    p.add_argument("--threads", type=positive_int, default=2)
 
 
 def calibration_setup(args, default_weights: Path) -> Path:
     """Check the calibration options, set the threads; the weights' path."""
     import torch
 
-    if args.views < 1:
-        raise InputError(f"--views must be at least 1, got {args.views}")
     weights = Path(args.weights) if args.weights else default_weights
     if not weights.is_file():
         raise InputError(f"no weights at {weights}")
@@ -37,11 +42,24 @@ def calibration_setup(args, default_weights: Path) -> Path:
     return weights
 
 
+def _shipped_densifier(mode: str) -> Path:
+    from densifier.infer import SHIPPED
+
+    return SHIPPED[mode]
+
+
+def _shipped_lanes() -> Path:
+    from apps.lanes.replay import WEIGHTS
+
+    return WEIGHTS
+
+
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     add_calibration_arguments(p, "a dataset with sparse 5-sweep images in its train split "
                                  "(superlidar dataset lanes or dataset build for views, "
                                  "dataset build for the panorama)",
-                              "densifier weights (default: the shipped one of --mode)", views=32)
+                              "densifier weights (default: the shipped one of --mode)", views=32,
+                              default_weights=lambda a: _shipped_densifier(a.mode))
     p.add_argument("--mode", choices=("views", "pano"), default="views",
                    help="which shipped densifier (and which train images) when --weights is not given")
     p.add_argument("--blocks", nargs="+", default=None, metavar="BLOCK",
@@ -68,7 +86,8 @@ def run_densifier(args) -> int:
 
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     add_calibration_arguments(p, "lane dataset (superlidar dataset lanes)",
-                              "lane weights (default: the shipped ones)", views=128)
+                              "lane weights (default: the shipped ones)", views=128,
+                              default_weights=lambda a: _shipped_lanes())
 
 
 def run_lanes(args) -> int:

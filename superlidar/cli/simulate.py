@@ -8,13 +8,19 @@ from pathlib import Path
 
 import numpy as np
 
+from superlidar.cli.checks import (PITCH, add_derived_outputs, add_output, nonneg_int,
+                                   positive_float)
+
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", required=True,
                    help="a default scene name (see the error for the list) or a scene kind")
-    p.add_argument("--seed", type=int, default=0, help="drive, sensor-noise and IMU seed")
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of driving to simulate")
-    p.add_argument("--out", required=True, help="bag to write (ROS2 folder; *.bag with --ros1)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="drive, sensor-noise and IMU seed")
+    p.add_argument("--duration", type=positive_float, default=20.0, help="seconds of driving to simulate")
+    add_output(p, "--out", kind=lambda a: "file" if a.ros1 else "dir", required=True,
+               help="bag to write (ROS2 folder; *.bag with --ros1)")
+    add_derived_outputs(p, lambda a: {"--out's ground truth": (str(a.out) + ".gt.tum", "file"),
+                                      "--out's lanes": (str(a.out) + ".lanes.json", "file")})
     cond = p.add_mutually_exclusive_group()
     cond.add_argument("--night", dest="condition", action="store_const", const="night",
                       help="no solar background")
@@ -24,11 +30,11 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=["robot", "car"], default="robot",
                    help="ground robot (0.7 m/s, sensor 0.45 m up) or a car following a street "
                         "lane (6 m/s, sensor 1.7 m up pitched 15 deg forward)")
-    p.add_argument("--speed", type=float, default=None, help="cruise speed m/s (None: 0.7 robot, 6 car)")
-    p.add_argument("--stops", type=int, default=None, help="stops along the path (None: robot 2, car 1)")
-    p.add_argument("--stop-seconds", type=float, default=None, help="seconds per stop (None: 60)")
-    p.add_argument("--mount-height", type=float, default=None, help="sensor height above ground m (None: robot 0.45, car 1.7)")
-    p.add_argument("--mount-pitch", type=float, default=None,
+    p.add_argument("--speed", type=positive_float, default=None, help="cruise speed m/s (None: 0.7 robot, 6 car)")
+    p.add_argument("--stops", type=nonneg_int, default=None, help="stops along the path (None: robot 2, car 1)")
+    p.add_argument("--stop-seconds", type=positive_float, default=None, help="seconds per stop (None: 60)")
+    p.add_argument("--mount-height", type=positive_float, default=None, help="sensor height above ground m (None: robot 0.45, car 1.7)")
+    p.add_argument("--mount-pitch", type=PITCH, default=None,
                    help="sensor pitch deg, forward-down positive (None: robot 0, car 15)")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="ROS2 storage")
     p.add_argument("--ros1", action="store_true", help="write a ROS1 .bag (livox_ros_driver)")
@@ -36,7 +42,7 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
                    help="sensor_msgs/PointCloud2 instead of Livox CustomMsg")
     p.add_argument("--imu-si", action="store_true",
                    help="IMU acceleration in m/s^2 (default: in g, as livox_ros_driver2 does)")
-    p.add_argument("--rrd", default=None, help="write a Rerun recording of the drive")
+    add_output(p, "--rrd", kind="native", default=None, help="write a Rerun recording of the drive")
 
 
 def run_simulate(args) -> int:
@@ -56,7 +62,8 @@ def run_simulate(args) -> int:
                        msg="pointcloud2" if args.pointcloud2 else "custom",
                        n_stops=args.stops, stop_seconds=args.stop_seconds,
                        mount_height=args.mount_height, mount_pitch_deg=args.mount_pitch,
-                       imu_units="si" if args.imu_si else "g", keep_scans=bool(args.rrd))
+                       imu_units="si" if args.imu_si else "g", keep_scans=bool(args.rrd),
+                       overwrite=args.overwrite)
     if args.rrd:
         from superlidar import viz
 

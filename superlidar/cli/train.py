@@ -8,21 +8,24 @@ Multi-process: ``torchrun --nproc_per_node N -m superlidar.cli train densifier|l
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from superlidar.cli.checks import (add_inputs, add_output, float_in, fraction, int_at_least,
+                                   nonneg_float, nonneg_int, positive_float, positive_int)
 from superlidar.cli.options import add_precision_argument
 
 
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset folder (manifest.json)")
-    p.add_argument("--out", required=True, help="run folder (checkpoints, curve)")
+    add_output(p, "--out", kind=_run_kind, required=True, help="run folder (checkpoints, curve)")
     p.add_argument("--arch", default="ours", help="ours | s2d | pncnn | lidarnet | released")
     p.add_argument("--mode", default="pano", choices=("pano", "views"))
-    p.add_argument("--width", type=int, default=None, help="channels of the first block (ours: 16)")
+    p.add_argument("--width", type=positive_int, default=None, help="channels of the first block (ours: 16)")
     p.add_argument("--no-afm", action="store_true", help="ablation: no Adaptive Fusion Module")
     p.add_argument("--no-dcm", action="store_true", help="ablation: no Dynamic Compensation Module")
     p.add_argument("--passthrough", action="store_true",
                    help="ours: gate the measured returns through to L2/D2 (keeps thin lane paint)")
-    p.add_argument("--prefill", type=int, nargs="*", default=[], metavar="K",
+    p.add_argument("--prefill", type=positive_int, nargs="*", default=[], metavar="K",
                    help="ours: also feed a fixed normalized convolution of the input at these box "
                         "sizes (e.g. 5 11 23)")
     p.add_argument("--no-augment", action="store_true",
@@ -30,27 +33,27 @@ def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--augment-off", default="",
                    help="comma list of augmentation parts to switch off: "
                         "sample,motion,nonlinear,noise,flip_roll")
-    p.add_argument("--augment-scale", type=float, default=1.0,
+    p.add_argument("--augment-scale", type=nonneg_float, default=1.0,
                    help="multiply the augmentation's pose errors (odometry velocity and yaw-rate "
                         "errors, bumps, jitter, jumps, sharp turns) by this; 1 = the shipped weights")
-    p.add_argument("--sweeps", type=int, default=5, help="N sweeps fused into one input")
-    p.add_argument("--steps", type=int, default=None,
+    p.add_argument("--sweeps", type=positive_int, default=5, help="N sweeps fused into one input")
+    p.add_argument("--steps", type=positive_int, default=None,
                    help="optimizer steps (default 3000, or unlimited with --minutes)")
-    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget; stops cleanly")
-    p.add_argument("--stop-at", type=int, default=None,
+    p.add_argument("--minutes", type=positive_float, default=None, help="wall-clock budget; stops cleanly")
+    p.add_argument("--stop-at", type=positive_int, default=None,
                    help="stop after this step (with a checkpoint), keeping the --steps learning-rate "
                         "schedule: equal-training comparisons, or a run split over sessions (--resume)")
-    p.add_argument("--batch", type=int, default=2, help="samples per step and process")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
-    p.add_argument("--w-comp", type=float, default=1.0, help="weight of the L3 loss")
+    p.add_argument("--batch", type=positive_int, default=2, help="samples per step and process")
+    p.add_argument("--lr", type=positive_float, default=1e-3)
+    p.add_argument("--w-depth", type=nonneg_float, default=1.0, help="weight of the D2 loss")
+    p.add_argument("--w-comp", type=nonneg_float, default=1.0, help="weight of the L3 loss")
     p.add_argument("--intensity-loss", default="l1", choices=("l1", "rmse"),
                    help="loss of L2 against the dense ground truth: l1 (masked L1, the shipped "
                         "weights) or rmse (masked root mean square, the error PSNR scores)")
-    p.add_argument("--w-empty", type=float, default=0.0,
+    p.add_argument("--w-empty", type=nonneg_float, default=0.0,
                    help="weight of an L2 -> 0 loss where the ground truth has no return (sky, beyond "
                         "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--resume", action="store_true",
                    help="continue from RUN/last.pt with that run's seed, batch, learning rate, "
                         "augmentation and losses (--steps may change the schedule's length)")
@@ -60,80 +63,106 @@ def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
                         "values in their leading slice: the new input channels start at zero")
     add_precision_argument(p)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per process")
-    p.add_argument("--ckpt-every", type=int, default=100, help="steps between checkpoints")
-    p.add_argument("--val-samples", type=int, default=12, help="validation samples per check")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads per process")
+    p.add_argument("--ckpt-every", type=positive_int, default=100, help="steps between checkpoints")
+    p.add_argument("--val-samples", type=positive_int, default=12, help="validation samples per check")
     p.add_argument("--no-progress", action="store_true")
+    add_inputs(p, "data", "init")
+
+
+def _run_kind(args) -> str:
+    """A run folder: resumed with --resume, else written as a new one."""
+    return "resume" if args.resume else "dir"
+
+
+def _train_into(args, train) -> int:
+    """``train(args)``; with ``--overwrite`` of an existing run, the new run trains in a
+    temporary folder beside it, which replaces the old one only when training ends."""
+    import os
+
+    from superlidar.errors import InputError
+    from superlidar.io.atomic import atomic_path
+
+    out = Path(args.out)
+    if args.resume or not (args.overwrite and out.is_dir() and any(out.iterdir())):
+        return train(args)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise InputError(f"--overwrite of the run {out} with several processes: give a new --out")
+    with atomic_path(out, suffix="", overwrite=True) as tmp:
+        code = train(argparse.Namespace(**{**vars(args), "out": str(tmp)}))
+    return code
 
 
 def run_densifier(args) -> int:
     """Train a densifier (ours or a learned baseline) on a superlidar dataset."""
     from densifier.train import train
 
-    return train(args)
+    return _train_into(args, train)
 
 
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     from apps.lanes.train import SOURCES
 
     p.add_argument("--data", required=True, help="dataset folder (manifest.json, lanes/<split>.json)")
-    p.add_argument("--out", required=True, help="run folder for checkpoints and logs")
+    add_output(p, "--out", kind=_run_kind, required=True, help="run folder for checkpoints and logs")
     p.add_argument("--backbone", choices=["resnet34", "resnet18"], default="resnet34")
-    p.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget of both stages")
-    p.add_argument("--pretrain-share", type=float, default=0.35,
+    p.add_argument("--minutes", type=positive_float, default=20.0, help="wall-clock budget of both stages")
+    p.add_argument("--pretrain-share", type=fraction, default=0.35,
                    help="share of --steps (or --minutes) spent pretraining (0 skips it)")
     p.add_argument("--pretrain-source", choices=SOURCES, default="dense")
     p.add_argument("--finetune-source", choices=SOURCES, default="densified")
     p.add_argument("--densifier", default=None,
                    help="views densifier weights for the densified source (default: shipped)")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (LaneATT's)")
-    p.add_argument("--warmup", type=int, default=0, metavar="STEPS",
+    p.add_argument("--batch", type=positive_int, default=8)
+    p.add_argument("--lr", type=positive_float, default=3e-4, help="Adam learning rate (LaneATT's)")
+    p.add_argument("--warmup", type=nonneg_int, default=0, metavar="STEPS",
                    help="raise the learning rate linearly over the first STEPS steps of each stage "
                         "(a fresh Adam's first updates are about --lr for every weight)")
-    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+    p.add_argument("--ema", type=float_in(0.0, 1.0, high_open=True), default=0.0, metavar="DECAY",
                    help="validate and keep an exponential moving average of the weights and "
                         "batch-norm statistics (0 = off): best.pt holds the average; the shipped "
                         "weights' last fine-tune used 0.998 with --warmup 100")
-    p.add_argument("--topk-anchors", type=int, default=1000)
-    p.add_argument("--steps", type=int, default=None, help="stop after this many steps in all")
-    p.add_argument("--val-every", type=int, default=150, help="steps between val scores")
-    p.add_argument("--val-limit", type=int, default=150, help="val images scored (0 = all)")
-    p.add_argument("--train-limit", type=int, default=None, help="use only the first N train images")
+    p.add_argument("--topk-anchors", type=positive_int, default=1000)
+    p.add_argument("--steps", type=positive_int, default=None, help="stop after this many steps in all")
+    p.add_argument("--val-every", type=positive_int, default=150, help="steps between val scores")
+    p.add_argument("--val-limit", type=nonneg_int, default=150, help="val images scored (0 = all)")
+    p.add_argument("--train-limit", type=positive_int, default=None, help="use only the first N train images")
     p.add_argument("--no-augment", action="store_true", help="no affine/flip augmentation")
     add_precision_argument(p)
-    p.add_argument("--threads", type=int, default=2, help="torch threads per process")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=positive_int, default=2, help="torch threads per process")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
     p.add_argument("--init", default=None, metavar="WEIGHTS",
                    help="start from these lane weights (e.g. weights/lanes_laneatt.pt: their backbone, "
                         "anchors and image size) with a fresh optimiser and schedule, to fine-tune")
     p.add_argument("--no-progress", action="store_true")
+    add_inputs(p, "data", "init", "densifier")
 
 
 def run_lanes(args) -> int:
     """Train the LaneATT-style lane detector: pretrain on raw views, fine-tune on densified views."""
     from apps.lanes.train import train
 
-    return train(args)
+    return _train_into(args, train)
 
 
 def add_vocabulary_arguments(ap: argparse.ArgumentParser) -> None:
     from apps.loop_closure.train_vocab import EXTRA_SEED0
     from apps.loop_closure.vocabulary import SHIPPED
 
-    ap.add_argument("--out", default=str(SHIPPED))
-    ap.add_argument("--k", type=int, default=10, help="branching of the vocabulary tree")
-    ap.add_argument("--depth", type=int, default=3, help="levels (words <= k^depth)")
-    ap.add_argument("--per-scene", type=int, default=12, help="images per training scene")
-    ap.add_argument("--scene-seeds", type=int, default=0,
+    add_output(ap, "--out", kind="file", default=str(SHIPPED),
+               help="the vocabulary (.npz); the shipped one is replaced only with --overwrite")
+    ap.add_argument("--k", type=int_at_least(2), default=10, help="branching of the vocabulary tree")
+    ap.add_argument("--depth", type=positive_int, default=3, help="levels (words <= k^depth)")
+    ap.add_argument("--per-scene", type=positive_int, default=12, help="images per training scene")
+    ap.add_argument("--scene-seeds", type=nonneg_int, default=0,
                     help=f"more scenes of each training kind (seeds {EXTRA_SEED0}, {EXTRA_SEED0 + 1}, ...)")
     ap.add_argument("--conditions", default="night", help="simulated conditions, taken in turn: night,day")
     ap.add_argument("--densifier", default="auto")
     ap.add_argument("--descriptors", default=None,
                     help="an .npz of the training descriptors: read if it exists, else made and written")
-    ap.add_argument("--max-descriptors", type=int, default=200_000, help="clustered at most (a random subset)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-descriptors", type=positive_int, default=200_000, help="clustered at most (a random subset)")
+    ap.add_argument("--seed", type=nonneg_int, default=0)
 
 
 def run_vocabulary(args) -> int:

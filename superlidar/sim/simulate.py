@@ -148,7 +148,7 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
                  mount_height: float | None = None, mount_pitch_deg: float | None = None,
                  start: float = 0.0, drive=None, pattern=None, imu_units: str = "g",
                  progress: bool = True, keep_scans: bool = False, clear_path: bool = True,
-                 **drive_kwargs) -> SimResult:
+                 overwrite: bool = False, **drive_kwargs) -> SimResult:
     """Simulate ``duration`` s of a drive through ``scene`` into a ROS bag at ``out``.
 
     ``scene``: a DEFAULT_SCENES name, a scene kind (built with ``seed``) or a Scene object.
@@ -157,11 +157,14 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
     ``imu_units="g"`` writes linear acceleration in units of g as the real ``livox_ros_driver2``
     does; ``"si"`` writes m/s^2. Writes ``out`` (ROS2 folder, or ROS1 ``.bag`` with ``ros=1``),
     ``<out>.gt.tum`` and, when the scene has lanes, ``<out>.lanes.json``; each file atomically,
-    the bag last. ``clear_path``: leave out the agents that would drive through the sensor
+    the side files renamed into place right after the bag (an existing bag folder is replaced
+    only with ``overwrite``, and only once the new one is complete). ``clear_path``: leave out the agents that would drive through the sensor
     (:func:`clear_agents`).
     """
+    import contextlib
+
     from superlidar.io import write_scans
-    from superlidar.io.atomic import write_json
+    from superlidar.io.atomic import atomic_path, write_json
     from superlidar.odometry import write_tum
     from superlidar.sim.drives import GRAVITY
     from superlidar.sim.lidar import LidarSimulator
@@ -202,7 +205,12 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
     gt_path = Path(str(out) + ".gt.tum")
     lanes_path = Path(str(out) + ".lanes.json")
     lanes = scene_lanes(scene)
-    write_tum(gt_path, stamps, poses)
+    # the side files go to temporaries first and into place right after the bag: a failed or
+    # killed run leaves the earlier run's bag, ground truth and lanes as they were
+    side = contextlib.ExitStack()
+    gt_tmp = side.enter_context(atomic_path(gt_path))
+    lanes_tmp = side.enter_context(atomic_path(lanes_path)) if lanes else None
+    write_tum(gt_tmp, stamps, poses)
     if lanes:
         from superlidar.sim.scenes import SCENE_KINDS, scene_truth
 
@@ -212,9 +220,7 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
                "lanes": [np.round(l, 4).tolist() for l in lanes]}
         if getattr(scene, "kind", None) in SCENE_KINDS:
             doc.update(truth=scene_truth(scene), condition=condition, t_offset=EPOCH)
-        write_json(lanes_path, doc, indent=None)
-    elif lanes_path.exists():
-        lanes_path.unlink()
+        write_json(lanes_tmp, doc, indent=None)
     imu = drive.imu(rate=200.0, seed=seed, t_offset=EPOCH, t0=start, t1=start + n * SWEEP)
     if imu_units == "g":
         for s in imu:
@@ -227,15 +233,12 @@ def simulate_bag(scene, seed: int = 0, duration: float = 20.0, out="sim_drive",
             counter["points"] += len(s)
             yield s
 
-    try:
+    with side:
         write_scans(out, counted(_sweeps(sim, drive, start, n, EPOCH, progress, keep,
                                          f"simulate {getattr(scene, 'name', scene_name)}")),
-                    msg=msg, ros=ros, storage=storage, imu=imu)
-    except BaseException:
-        gt_path.unlink(missing_ok=True)
-        if lanes:
-            lanes_path.unlink(missing_ok=True)
-        raise
+                    msg=msg, ros=ros, storage=storage, imu=imu, overwrite=overwrite)
+    if not lanes and lanes_path.exists():   # an earlier run's lanes do not belong to this bag
+        lanes_path.unlink()
     return SimResult(out, gt_path, lanes_path if lanes else None,
                      getattr(scene, "name", scene_name), n, counter["points"], stamps, poses,
                      drive, EPOCH, keep or [])
