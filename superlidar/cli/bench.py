@@ -53,7 +53,7 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
     add_output(p, "--json", kind="file", type=Path, default=None, help="write the results as JSON here")
     add_output(p, "--rrd", kind="native", type=Path, default=None,
                help="Rerun recording of every scored image: input, each method, ground truth")
-    add_inputs(p, "weights")
+    add_inputs(p, lambda a: sorted(Path(a.weights).glob("*.pt")))   # a folder of checkpoints
 
 
 def add_densify_arguments(p) -> None:
@@ -218,7 +218,7 @@ def add_real_arguments(p) -> None:
 
     add_common(p, "ip_fast,ip_multi,ours", data_required=False)
     p.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of the real sample data")
-    add_inputs(p, "real")
+    add_inputs(p, lambda a: [a.real / f for f in a.files])
     p.add_argument("--files", nargs="+", default=list(REAL_FILES), help="point files under --real")
     p.add_argument("--hide", type=float_in(0.0, 1.0, low_open=True, high_open=True), default=0.2,
                    help="share of the returned pixels hidden")

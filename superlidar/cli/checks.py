@@ -99,7 +99,8 @@ def add_derived_outputs(p: argparse.ArgumentParser, fn: Callable) -> None:
 
 
 def add_inputs(p: argparse.ArgumentParser, *dests: str) -> None:
-    """Name the options (dests) that hold paths the command reads."""
+    """Name the options (dests) that hold paths the command reads (or a function of the parsed
+    args giving those paths)."""
     for d in dests:
         _append(p, "_inputs", d)
 
@@ -131,5 +132,6 @@ def command_outputs(args) -> dict:
 
 def check_args(args) -> None:
     """Refuse bad outputs of the parsed ``args`` before any work (InputError, one line)."""
-    inputs = [p for d in getattr(args, "_inputs", None) or [] for p in _paths(getattr(args, d))]
+    inputs = [p for d in getattr(args, "_inputs", None) or []
+              for p in _paths(d(args) if callable(d) else getattr(args, d))]
     check_outputs(command_outputs(args), inputs, overwrite=bool(getattr(args, "overwrite", False)))

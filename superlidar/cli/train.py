@@ -44,7 +44,7 @@ def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop after this step (with a checkpoint), keeping the --steps learning-rate "
                         "schedule: equal-training comparisons, or a run split over sessions (--resume)")
     p.add_argument("--batch", type=positive_int, default=2, help="samples per step and process")
-    p.add_argument("--lr", type=positive_float, default=1e-3)
+    p.add_argument("--lr", type=nonneg_float, default=1e-3)
     p.add_argument("--w-depth", type=nonneg_float, default=1.0, help="weight of the D2 loss")
     p.add_argument("--w-comp", type=nonneg_float, default=1.0, help="weight of the L3 loss")
     p.add_argument("--intensity-loss", default="l1", choices=("l1", "rmse"),
@@ -114,7 +114,7 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None,
                    help="views densifier weights for the densified source (default: shipped)")
     p.add_argument("--batch", type=positive_int, default=8)
-    p.add_argument("--lr", type=positive_float, default=3e-4, help="Adam learning rate (LaneATT's)")
+    p.add_argument("--lr", type=nonneg_float, default=3e-4, help="Adam learning rate (LaneATT's)")
     p.add_argument("--warmup", type=nonneg_int, default=0, metavar="STEPS",
                    help="raise the learning rate linearly over the first STEPS steps of each stage "
                         "(a fresh Adam's first updates are about --lr for every weight)")
