@@ -184,6 +184,7 @@ def tiny(tmp_path_factory):
 def test_manifest_and_samples_follow_the_contract(tiny):
     man = json.loads((tiny / "manifest.json").read_text())
     assert man["format"] == "superlidar-dataset/1" and man["seed"] == 5
+    assert man["build"]["world"] == 5                    # --seed 5: fresh layouts of world 5
     assert man["projection"]["pano"]["width"] == 1380 and man["projection"]["views"]["width"] == 480
     assert {"sensor", "splits", "samples"} <= set(man)
     s = man["samples"]

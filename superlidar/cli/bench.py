@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.cli.options import LANE_PRECISION_HELP, add_decoding_arguments, add_precision_argument
+from superlidar.cli.options import (LANE_PRECISION_HELP, add_decoding_arguments, add_precision_argument,
+                                    add_world_seed, seed_and_world)
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
@@ -26,9 +27,10 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
     if data_required:
         p.add_argument("--data", type=Path, default=None, help="dataset folder (with manifest.json)")
         p.add_argument("--seed", type=int, default=None,
-                       help="build fresh test data from this seed instead of --data")
+                       help="build fresh test data from this seed instead of --data: new layouts "
+                            "of the scenes (world S), stops and noise drawn from S")
         p.add_argument("--cache", type=Path, default=None,
-                       help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
+                       help="where --seed builds its data (default ~/.cache/superlidar/bench/world_S_...)")
         p.add_argument("--seed-scenes", nargs="+", default=None,
                        help="--seed: scenes to build (default: the builder's test-split scenes)")
         p.add_argument("--seed-sweeps-gt", type=int, default=500,
@@ -297,7 +299,7 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
     from apps.loop_closure.bench import DEFAULT_ENVS
     from apps.loop_closure.detect import DetectConfig
 
-    parser.add_argument("--seed", type=int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
+    add_world_seed(parser, "the drives")
     parser.add_argument("--json", default=None, metavar="FILE", help="results, machine-readable")
     parser.add_argument("--out", default="bench_loops", metavar="DIR", help="tables and PR curves")
     parser.add_argument("--cache", default=None, metavar="DIR",
@@ -348,8 +350,9 @@ def run_loops(args) -> int:
     closed), so every place is revisited, in the opposite direction on the way back (a 360 deg
     panorama must still recognise it). ``day`` and ``night`` are separate single-session runs; ``day-night`` queries
     the night drive's keyframes against the day drive's (multi-session, the other session only).
-    Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes) and
-    the drives with seed ``S``. Bags are cached in ``--cache`` and reused.
+    Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes),
+    with ``--seed S`` as fresh layouts of world S (without it: the fixed plans and S = 0), and the
+    drives with seed ``S``. Bags are cached in ``--cache`` and reused.
 
     Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
     "precision", "recall", "max_f1", "ms_per_query", "ms_check_per_query", "ate_odometry",
@@ -368,6 +371,7 @@ def run_loops(args) -> int:
     from apps.loop_closure.keyframes import KeyframeConfig
     from apps.loop_closure.vocabulary import Vocabulary
 
+    seed, world = seed_and_world(args.seed)
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
     bad = [e for e in envs if e not in SCENE_KINDS]
     if bad:
@@ -395,7 +399,7 @@ def run_loops(args) -> int:
                 need |= {"day", "night"} if c == "day-night" else {c}
             kf, gts = {}, {}
             for cond in sorted(need):
-                bag, gt = simulate_loop_drive(env, args.seed, speed, cond, args.duration, cache)
+                bag, gt = simulate_loop_drive(env, seed, speed, cond, args.duration, cache, world=world)
                 kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
             curves = {}
@@ -452,7 +456,7 @@ def run_loops(args) -> int:
                             k.index = i
             plot_pr(curves, out / f"pr_{env}_{speed:.2f}.png", f"{env}, {speed} m/s")
     write_text(out / "loops.md", table(rows))
-    result = {"runs": rows, "seed": args.seed, "radius_m": args.radius, "exclusion_s": args.exclusion,
+    result = {"runs": rows, "seed": seed, "world": world, "radius_m": args.radius, "exclusion_s": args.exclusion,
               "keyframe_distance_m": args.kf_distance, "wall_s": time.time() - t_start}
     if args.json:
         write_json(args.json, result)
@@ -464,7 +468,7 @@ def run_loops(args) -> int:
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     from apps.lanes.bench import SCENARIOS
 
-    p.add_argument("--seed", type=int, default=0, help="builds fresh drives from this seed")
+    add_world_seed(p, "the drives")
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
@@ -555,8 +559,10 @@ def _run_lanes_split(args) -> int:
 def run_lanes(args) -> int:
     """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
 
-    Four scenarios, each a fresh simulated street drive built from ``--seed`` (street seeds
-    ``1000 + 16 seed + offset``, never used by the dataset, whose street scenes use seeds 0..7):
+    Four scenarios, each a simulated street drive built from ``--seed`` (street seeds
+    ``1000 + 16 seed + offset``, never used by the dataset, whose street scenes use seeds 0..7;
+    with ``--seed S`` fresh layouts of world S, the same lane count and shape; without it the
+    fixed plans and S = 0):
     ``day`` (2 lanes, straight, sunlight), ``night`` (2 lanes, straight, no sunlight), ``curved``
     (2 lanes, curved, night) and ``multi-lane`` (4 lanes, straight, night). Each drive is written to a
     real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
@@ -570,9 +576,9 @@ def run_lanes(args) -> int:
     import torch
 
     if args.data is not None and (args.fuse is not None or args.steady is not None
-                                  or args.vertical is not None):
-        raise InputError("--fuse, --steady and --vertical apply to the fresh drives: the --data "
-                         "split's views are fused already")
+                                  or args.vertical is not None or args.seed is not None):
+        raise InputError("--seed, --fuse, --steady and --vertical apply to the fresh drives: the "
+                         "--data split's views are built and fused already")
     if args.data is not None:
         return _run_lanes_split(args)
 
@@ -581,6 +587,7 @@ def run_lanes(args) -> int:
     from superlidar import viz
     from superlidar.io.atomic import write_json
 
+    seed, world = seed_and_world(args.seed)
     torch.set_num_threads(max(1, args.threads))
     pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
@@ -593,11 +600,12 @@ def run_lanes(args) -> int:
         from tqdm import tqdm
 
         for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
-            runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
+            runs.append(run_scenario(name, seed, work, pipe, args.duration, args.speed,
                                      args.mount_height, args.mount_pitch, rec, args.figures,
                                      args.fuse or "imu",
                                      STEADY_HISTORY if args.steady is None else args.steady,
-                                     VERTICAL_HISTORY if args.vertical is None else args.vertical))
+                                     VERTICAL_HISTORY if args.vertical is None else args.vertical,
+                                     world=world))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
           f"{'after 1st':>9} frames")
     for r in runs:
@@ -605,5 +613,5 @@ def run_lanes(args) -> int:
               f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
               f"{r['frames']:>6}")
     if args.json:
-        write_json(args.json, {"seed": args.seed, "runs": runs})
+        write_json(args.json, {"seed": seed, "world": world, "runs": runs})
     return 0

@@ -7,6 +7,7 @@ import argparse
 import time
 from pathlib import Path
 
+from superlidar.cli.options import add_world_seed, seed_and_world
 from superlidar.errors import InputError
 from superlidar.sim.dataset import (DEFAULT_MOTION, DEFAULT_STOPS, SMALL, STILL_ROTATION_DEG, STILL_SECONDS,
                                     STILL_TRANSLATION, BuildConfig, build_dataset, build_from_bags,
@@ -17,8 +18,7 @@ def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
     p.add_argument("--scenes", nargs="+", default=None,
                    help="default scene names (default: all 20 DEFAULT_SCENES)")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (every stop seeded from "
-                                                       "(seed, scene, stop))")
+    add_world_seed(p, "every stop (seeded from (seed, scene, stop))")
     p.add_argument("--stops-per-scene", type=int, default=DEFAULT_STOPS, help="static stops")
     p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
     p.add_argument("--sweeps-raw", type=int, default=20,
@@ -55,7 +55,9 @@ def config_from_args(args) -> BuildConfig:
     from superlidar.sim import scenes as sc
 
     scenes = args.scenes
-    kw = dict(seed=args.seed, stops_per_scene=args.stops_per_scene, sweeps_gt=args.sweeps_gt,
+    seed, world = seed_and_world(args.seed)
+    kw = dict(seed=seed, world=None if args.from_bags else world,
+              stops_per_scene=args.stops_per_scene, sweeps_gt=args.sweeps_gt,
               sweeps_raw=args.sweeps_raw, motion_seqs=args.motion_seqs,
               motion_sweeps=args.motion_sweeps, compress=not args.no_compress)
     if args.small:
@@ -99,7 +101,7 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train", type=int, default=d.train, help="train views")
     p.add_argument("--val", type=int, default=d.val, help="val views")
     p.add_argument("--test", type=int, default=d.test, help="test views")
-    p.add_argument("--seed", type=int, default=d.seed, help="seeds the drives (not the streets)")
+    add_world_seed(p, "the drives (speed, start, sensor noise)")
     p.add_argument("--frames-per-street", type=int, default=d.frames_per_street,
                    help="fused frames kept per street drive")
     p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
@@ -128,7 +130,8 @@ def run_lanes(args) -> int:
     """Build the lane dataset: front views of simulated street drives with TuSimple labels."""
     from apps.lanes.build import SPLITS, LaneBuildConfig, build_lane_dataset, redensify_lane_dataset
 
-    cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
+    seed, world = seed_and_world(args.seed)
+    cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=seed, world=world,
                           frames_per_street=args.frames_per_street, stride=args.stride,
                           speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
                           fuse=args.fuse, steady=args.steady, vertical=args.vertical)

@@ -15,6 +15,19 @@ FUSE_HELP = ("auto (the default): imu where the bag has one IMU topic (or --imu-
              "refit (--steady) with the height from the accelerometer where the IMU has one")
 
 
+def add_world_seed(p: argparse.ArgumentParser, what: str) -> None:
+    """``--seed S``: fresh scene layouts of world S (:func:`superlidar.sim.scenes.make_world`) and
+    ``what`` drawn from S; without it the fixed scenes, as before worlds existed."""
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help=f"fresh worlds: new layouts of the scenes (world S) and {what} drawn "
+                        f"from S (default: the fixed scenes and seed 0)")
+
+
+def seed_and_world(seed: int | None) -> tuple[int, int | None]:
+    """``(seed, world)`` of a ``--seed`` option: ``(0, None)`` when not given, else ``(S, S)``."""
+    return (0, None) if seed is None else (int(seed), int(seed))
+
+
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
     """``--fuse`` (auto | odometry | imu [| static]), ``--imu-topic``, ``--steady`` and
     ``--vertical``."""
