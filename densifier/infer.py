@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError, one_line
+from superlidar.errors import InputError
 from superlidar.precision import use_bf16
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
@@ -28,25 +28,11 @@ class DensifyResult:
 
 
 def load_checkpoint(path: str | Path) -> dict:
-    """A checkpoint dict (``arch``, ``kwargs``, ``state_dict``, ``mode``...); InputError if it is
-    not one."""
-    import pickle
-    import zipfile
+    """A densifier checkpoint dict (``arch``, ``kwargs``, ``state_dict``, ``mode``...), read
+    safely (:func:`superlidar.checkpoint.load_checkpoint`); InputError if it is not one."""
+    from superlidar.checkpoint import load_checkpoint as load
 
-    import torch
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such weights file")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError,
-            zipfile.BadZipFile, AttributeError, KeyError, IndexError, TypeError) as exc:
-        raise InputError(f"{path}: not a readable densifier checkpoint "
-                         f"({type(exc).__name__}: {one_line(exc, 120)})") from None
-    if not isinstance(ckpt, dict) or not {"arch", "kwargs", "state_dict"} <= set(ckpt):
-        raise InputError(f"{path}: not a densifier checkpoint (needs arch, kwargs, state_dict)")
-    return ckpt
+    return load(path, "densifier")
 
 
 def build_from_checkpoint(ckpt: dict, path: str | Path = "checkpoint"):
@@ -72,14 +58,10 @@ def build_from_checkpoint(ckpt: dict, path: str | Path = "checkpoint"):
 
 def ship_weights(src: str | Path, dst: str | Path) -> None:
     """Copy a training checkpoint without its optimizer state (for ``weights/``)."""
-    import torch
-
-    from superlidar.io.atomic import atomic_path
+    from superlidar.checkpoint import save_checkpoint
 
     ckpt = load_checkpoint(src)
-    keep = {k: v for k, v in ckpt.items() if k not in ("optimizer", "torch_rng")}
-    with atomic_path(dst, suffix=".pt") as tmp:
-        torch.save(keep, tmp)
+    save_checkpoint(dst, "densifier", {k: v for k, v in ckpt.items() if k not in ("optimizer", "torch_rng")})
 
 
 class Densifier:

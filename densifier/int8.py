@@ -81,18 +81,18 @@ def convert(prepared, observers: dict):
         return convert_fx(prepared)
 
 
-def save_calibration(weights: str | Path, observers: dict, out: str | Path | None = None, **meta) -> Path:
+def save_calibration(weights: str | Path, observers: dict, out: str | Path | None = None,
+                     kind: str = "densifier-int8", **meta) -> Path:
     """Write ``observers`` for ``weights`` (atomically) to ``out`` (default
-    :func:`calibration_path`); ``meta`` (JSON-like) is stored beside them."""
+    :func:`calibration_path`) as a ``kind`` checkpoint (densifier-int8 | lanes-int8); ``meta``
+    (JSON-like) is stored beside them."""
     import torch
 
-    from superlidar.io.atomic import atomic_path
+    from superlidar.checkpoint import save_checkpoint
 
     out = Path(out) if out else calibration_path(weights)
-    payload = {"weights_sha256": sha256(weights), "engine": ENGINE, "torch": str(torch.__version__),
-               **meta, "observers": observers}
-    with atomic_path(out, suffix=".pt") as tmp:
-        torch.save(payload, tmp)
+    save_checkpoint(out, kind, {"weights_sha256": sha256(weights), "engine": ENGINE,
+                                "torch": str(torch.__version__), **meta, "observers": observers})
     return out
 
 
@@ -101,12 +101,12 @@ def load_calibration(weights: str | Path, say_stale: bool = False) -> dict | Non
     other weights; ``say_stale``: then say so on stderr, with the command that makes a new one)."""
     import sys
 
-    import torch
+    from superlidar.checkpoint import load_checkpoint
 
     path = calibration_path(weights)
     if not path.is_file():
         return None
-    data = torch.load(path, map_location="cpu", weights_only=True)
+    data = load_checkpoint(path, ("densifier-int8", "lanes-int8"))
     if data.get("weights_sha256") != sha256(weights):
         if say_stale:
             print(f"superlidar: note: {path.name} was made for other weights than {Path(weights).name}; "

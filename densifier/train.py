@@ -23,9 +23,6 @@ import numpy as np
 from superlidar.errors import InputError
 from superlidar.precision import bf16_supported, use_bf16
 
-CKPT_FORMAT = "superlidar-densifier/1"
-
-
 def masked_l1(pred, target, mask):
     import torch
 
@@ -111,12 +108,10 @@ def plot_curve(path: Path, history: list[dict]) -> None:
 
 
 def save_checkpoint(path: Path, ckpt: dict) -> None:
-    import torch
+    """A densifier checkpoint (:mod:`superlidar.checkpoint`): weights, optimizer state, step."""
+    from superlidar.checkpoint import save_checkpoint as save
 
-    from superlidar.io.atomic import atomic_path
-
-    with atomic_path(path, suffix=".pt") as tmp:
-        torch.save(ckpt, tmp)
+    save(path, "densifier", ckpt)
 
 
 RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty", "intensity_loss",
@@ -257,7 +252,9 @@ def train(args) -> int:
     if args.resume:
         if not last_path.is_file():
             raise InputError(f"--resume: {last_path} does not exist")
-        resume_ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
+        from densifier.infer import load_checkpoint
+
+        resume_ckpt = load_checkpoint(last_path)
         resume_settings(args, resume_ckpt)
     off = {s.strip() for s in args.augment_off.split(",") if s.strip()}
     bad = off - {"sample", "motion", "nonlinear", "noise", "flip_roll"}
@@ -336,7 +333,7 @@ def train(args) -> int:
                 "lr": args.lr,
                 "w_depth": args.w_depth, "w_comp": args.w_comp, "w_empty": args.w_empty,
                 "intensity_loss": args.intensity_loss, "minutes": args.minutes, "init": init_path}
-        ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,
+        ckpt = {"model_version": model_version, "arch": arch,
                 "kwargs": kwargs, "mode": args.mode,
                 "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
                 "step": step, "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(),

@@ -185,17 +185,9 @@ def _build(arch: str, kwargs: dict):
 
 def load_checkpoint(path: Path, device: str = "cpu"):
     """Rebuild a model from a training checkpoint; InputError if it is not one or does not fit."""
-    import torch
+    from densifier.infer import load_checkpoint as load
 
-    try:
-        try:
-            ck = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:
-            ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise InputError(f"cannot read checkpoint {path}: {' '.join(str(exc).split())[:120]}") from None
-    if not isinstance(ck, dict) or "state_dict" not in ck or "arch" not in ck:
-        raise InputError(f"{path}: not a densifier checkpoint (needs 'arch' and 'state_dict')")
+    ck = load(path)
     try:
         model = _build(ck["arch"], dict(ck.get("kwargs") or {}))
         model.load_state_dict(ck["state_dict"])

@@ -192,8 +192,8 @@ def test_train_killed_then_resumed_gives_the_same_weights(tmp_path):
         assert main([*map(str, argv), "--out", str(out), "--resume"]) == 0
     finally:
         torch.set_num_threads(threads)
-    a = torch.load(tmp_path / "ref" / "last.pt", map_location="cpu", weights_only=False)
-    b = torch.load(out / "last.pt", map_location="cpu", weights_only=False)
+    a = torch.load(tmp_path / "ref" / "last.pt", map_location="cpu", weights_only=True)
+    b = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
     assert a["step"] == b["step"] == 24
     for k in a["state_dict"]:
         assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k

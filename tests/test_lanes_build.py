@@ -182,7 +182,7 @@ def test_redensify_remakes_views_and_labels_with_the_new_densifier(tiny, tmp_pat
 
     out = tmp_path / "lanes"
     shutil.copytree(tiny, out)
-    ck = torch.load(infer.SHIPPED["views"], map_location="cpu", weights_only=False)
+    ck = torch.load(infer.SHIPPED["views"], map_location="cpu", weights_only=True)
     ck["state_dict"]["head.bias"][0] += 1.0          # another densifier: brighter L2,
     ck["state_dict"]["head.bias"][1] -= 4.0          # and its depth far too near
     new = tmp_path / "densifier_views.pt"

@@ -63,26 +63,26 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     assert main(base + ["--steps", "4"]) == 0
     import torch
 
-    last = torch.load(run / "last.pt", weights_only=False)
+    last = torch.load(run / "last.pt", weights_only=True)
     assert last["step"] == 4 and last["stage"] == 2
     assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 2
     assert (run / "best.pt").exists() and (run / "curve.png").exists()
-    best = torch.load(run / "best.pt", weights_only=False)
+    best = torch.load(run / "best.pt", weights_only=True)
     assert 0.1 <= best["config"]["conf_threshold"] <= 0.8 and "val_tuned" in best
     # resume: the finished stages are not repeated, a longer run continues the finetune stage
     assert main(base + ["--steps", "6", "--resume"]) == 0
-    last = torch.load(run / "last.pt", weights_only=False)
+    last = torch.load(run / "last.pt", weights_only=True)
     assert last["step"] == 5
     assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 3
     assert main(base + ["--steps", "6", "--resume"]) == 0          # nothing left: no more steps
-    assert torch.load(run / "last.pt", weights_only=False)["step"] == 5
+    assert torch.load(run / "last.pt", weights_only=True)["step"] == 5
     # --init: a new run starts from those weights and anchors (at lr 0 they stay as loaded; the
     # batch-norm statistics move with the one training batch)
     init_run = tmp_path / "init"
     args = base[:5] + [str(init_run)] + base[6:]
     assert main(args + ["--init", str(run / "best.pt"), "--pretrain-share", "0", "--steps", "1",
                         "--lr", "0"]) == 0
-    started = torch.load(init_run / "last.pt", weights_only=False)
+    started = torch.load(init_run / "last.pt", weights_only=True)
     assert started["step"] == 1 and started["init"] == str(run / "best.pt")
     assert started["state_dict"].keys() == best["state_dict"].keys()
     for k, v in best["state_dict"].items():
@@ -94,8 +94,8 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     assert main(base[:5] + [str(ema_run)] + base[6:] + [
         "--init", str(run / "best.pt"), "--pretrain-share", "0", "--steps", "1", "--lr", "0",
         "--ema", "0.9", "--warmup", "3"]) == 0
-    raw = torch.load(ema_run / "last.pt", weights_only=False)
-    avg = torch.load(ema_run / "best.pt", weights_only=False)["state_dict"]
+    raw = torch.load(ema_run / "last.pt", weights_only=True)
+    avg = torch.load(ema_run / "best.pt", weights_only=True)["state_dict"]
     assert raw["ema_state_dict"].keys() == avg.keys()
     n_stats = 0
     for k, v in best["state_dict"].items():

@@ -343,25 +343,20 @@ def build_model(backbone: str = "resnet34", img_h: int = 240, img_w: int = 480, 
 
 
 def save_checkpoint(path, model: LaneATT, **extra) -> None:
-    from superlidar.io.atomic import atomic_path
+    """A lane-model checkpoint (:mod:`superlidar.checkpoint`): config, weights and ``extra``."""
+    from superlidar.checkpoint import save_checkpoint as save
 
-    with atomic_path(path, suffix=".pt") as tmp:
-        torch.save({"arch": "laneatt", "config": model.config_dict(),
-                    "state_dict": model.state_dict(), **extra}, tmp)
+    save(path, "lanes", {"arch": "laneatt", "config": model.config_dict(),
+                         "state_dict": model.state_dict(), **extra})
 
 
-def load_checkpoint(path, map_location="cpu") -> tuple[LaneATT, dict]:
-    """(model in eval mode, the checkpoint dict). Raises InputError on a bad file."""
+def load_checkpoint(path) -> tuple[LaneATT, dict]:
+    """(model in eval mode, the checkpoint dict), read safely
+    (:func:`superlidar.checkpoint.load_checkpoint`). Raises InputError on a bad file."""
+    from superlidar.checkpoint import load_checkpoint as load
     from superlidar.errors import InputError
 
-    try:
-        ck = torch.load(path, map_location=map_location, weights_only=False)
-    except FileNotFoundError:
-        raise InputError(f"lane weights not found: {path}") from None
-    except Exception as exc:  # corrupt or not a torch file
-        raise InputError(f"cannot read lane weights {path}: {exc.__class__.__name__}") from None
-    if not isinstance(ck, dict) or ck.get("arch") != "laneatt" or "state_dict" not in ck:
-        raise InputError(f"{path} is not a lane-model checkpoint")
+    ck = load(path, "lanes")
     cfg = LaneATTConfig(**ck["config"])
     model = LaneATT(cfg)
     try:

@@ -387,21 +387,17 @@ def ship_weights(src, dst, notes: str = "", half: bool = True) -> None:
     """Copy a lane checkpoint without optimizer state and log to ``dst`` and write its model card
     (``dst`` with ``.md``) from what the checkpoint records. ``half``: floating-point tensors
     stored as float16 (half the size in the repository; they load into the float32 model)."""
-    import torch
+    from superlidar.checkpoint import load_checkpoint, save_checkpoint
+    from superlidar.io.atomic import write_text
 
-    from superlidar.io.atomic import atomic_path, write_text
-
-    ck = torch.load(src, map_location="cpu", weights_only=False)
-    if ck.get("arch") != "laneatt":
-        raise InputError(f"{src} is not a lane-model checkpoint")
+    ck = load_checkpoint(src, "lanes")
     log = ck.get("log", [])
     keep = {k: ck[k] for k in ("arch", "config", "state_dict", "projection", "sources", "stage_names",
                                "step", "val", "val_tuned", "data", "init", "ema") if k in ck}
     if half:
         keep["state_dict"] = {k: (v.half() if v.is_floating_point() else v)
                               for k, v in keep["state_dict"].items()}
-    with atomic_path(dst, suffix=".pt") as tmp:
-        torch.save(keep, tmp)
+    save_checkpoint(dst, "lanes", keep)
     cfg = ck["config"]
     v = ck.get("val_tuned") or ck.get("val") or {}
     lines = [f"# Lane model `{Path(dst).name}`", "",

@@ -88,7 +88,7 @@ def run_lanes(args) -> int:
     pick = np.sort(np.random.default_rng(args.seed).choice(len(inputs), min(args.views, len(inputs)),
                                                            replace=False))
     observers = calibrate(model, [inputs[i] for i in pick])
-    out = save_calibration(weights, observers, args.out, source=source, seed=args.seed,
+    out = save_calibration(weights, observers, args.out, kind="lanes-int8", source=source, seed=args.seed,
                            views=[recs[i]["raw_file"] for i in pick])
     print(f"int8 calibration of {weights.name} on {len(pick)} {source} train views -> {out}")
     return 0
