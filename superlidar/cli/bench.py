@@ -16,7 +16,6 @@ import numpy as np
 
 from superlidar.cli.options import LANE_PRECISION_HELP, add_decoding_arguments, add_precision_argument
 from superlidar.errors import InputError
-from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 
 def add_common(p, methods_default: str, data_required: bool = True) -> None:
@@ -577,6 +576,7 @@ def run_lanes(args) -> int:
         return _run_lanes_split(args)
 
     from apps.lanes.bench import run_scenario
+    from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
     from apps.lanes.replay import LanePipeline
     from superlidar import viz
     from superlidar.io.atomic import write_json

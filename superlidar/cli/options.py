@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 from superlidar.precision import PRECISIONS, PRECISIONS_INT8
 
 
@@ -18,6 +17,8 @@ FUSE_HELP = ("auto (the default): imu where the bag has one IMU topic (or --imu-
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
     """``--fuse`` (auto | odometry | imu [| static]), ``--imu-topic``, ``--steady`` and
     ``--vertical``."""
+    from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
+
     choices = ["auto", "odometry", "imu"] + (["static"] if static else [])
     p.add_argument("--fuse", choices=choices, default="auto",
                    help=FUSE_HELP + ("; static: merge as recorded" if static else ""))
