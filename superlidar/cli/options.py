@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 from superlidar.precision import PRECISIONS, PRECISIONS_INT8
 
 
@@ -31,6 +30,8 @@ def seed_and_world(seed: int | None) -> tuple[int, int | None]:
 def add_fuse_arguments(p: argparse.ArgumentParser, static: bool = False) -> None:
     """``--fuse`` (auto | odometry | imu [| static]), ``--imu-topic``, ``--steady`` and
     ``--vertical``."""
+    from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
+
     choices = ["auto", "odometry", "imu"] + (["static"] if static else [])
     p.add_argument("--fuse", choices=choices, default="auto",
                    help=FUSE_HELP + ("; static: merge as recorded" if static else ""))
