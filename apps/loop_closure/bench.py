@@ -53,23 +53,20 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
             if f.is_file():
                 h.update(f.read_bytes())
         h.update(repr(bf16_supported("cpu")).encode())
-    return bag.parent / f"{bag.name}.keyframes-{h.hexdigest()[:12]}.pkl"
+    return bag.parent / f"{bag.name}.keyframes-{h.hexdigest()[:12]}.npz"
 
 
 def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
     """The drive's :class:`KeyframeSet`, built from the bag, or with ``reuse`` loaded from (or
     saved to) :func:`keyframe_cache_path`."""
-    import pickle
-
     from superlidar.io import read_scans
 
     from .keyframes import add_descriptors, build_keyframes
 
     path = keyframe_cache_path(bag, kcfg, methods) if reuse else None
-    if path is not None and path.is_file():
-        with open(path, "rb") as f:
-            ks = pickle.load(f)
-        have = set(getattr(ks, "methods", ()))
+    ks = _load(path) if path is not None and path.is_file() else None
+    if ks is not None:
+        have = set(ks.methods)
         if set(methods) <= have:
             print(f"keyframes reused from {path}")
             return ks
@@ -86,14 +83,88 @@ def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
     return ks
 
 
+# The cache is data, never code: the arrays in an ``.npz`` read with ``allow_pickle=False``, the
+# structure around them as JSON in its ``__tree__`` entry, rebuilt only into the classes named here.
+def _cache_classes() -> dict:
+    from .keyframes import Keyframe, KeyframeSet
+    from .orb import Features
+
+    return {"KeyframeSet": KeyframeSet, "Keyframe": Keyframe, "Features": Features}
+
+
+def _encode(obj, arrays: list):
+    """``obj`` as JSON-able data, each array replaced by its index in ``arrays``."""
+    from dataclasses import fields, is_dataclass
+
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.hasobject:
+            raise TypeError("an object array cannot be cached without pickle")
+        arrays.append(obj)
+        return {"__array__": len(arrays) - 1}
+    if isinstance(obj, np.generic):
+        return {"__scalar__": obj.dtype.str, "v": obj.item()}
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    if isinstance(obj, (list, tuple)):
+        items = [_encode(v, arrays) for v in obj]
+        return {"__tuple__": items} if isinstance(obj, tuple) else items
+    if isinstance(obj, dict) and all(isinstance(k, str) for k in obj):
+        return {"__dict__": {k: _encode(v, arrays) for k, v in obj.items()}}
+    if is_dataclass(obj) and type(obj).__name__ in _cache_classes():
+        return {"__class__": type(obj).__name__,
+                "fields": {f.name: _encode(getattr(obj, f.name), arrays) for f in fields(obj)}}
+    raise TypeError(f"a {type(obj).__name__} cannot be cached")
+
+
+def _decode(data, z, classes: dict):
+    import numpy as np
+
+    if isinstance(data, list):
+        return [_decode(v, z, classes) for v in data]
+    if not isinstance(data, dict):
+        return data
+    if "__array__" in data:
+        return z[f"a{int(data['__array__'])}"]
+    if "__scalar__" in data:
+        return np.dtype(data["__scalar__"]).type(data["v"])
+    if "__tuple__" in data:
+        return tuple(_decode(v, z, classes) for v in data["__tuple__"])
+    if "__dict__" in data:
+        return {k: _decode(v, z, classes) for k, v in data["__dict__"].items()}
+    return classes[data["__class__"]](**{k: _decode(v, z, classes) for k, v in data["fields"].items()})
+
+
+def _load(path: Path):
+    """The :class:`KeyframeSet` kept in ``path``, or None (said) where the file is not one."""
+    import json
+
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            ks = _decode(json.loads(z["__tree__"].tobytes().decode()), z, _cache_classes())
+        if type(ks).__name__ != "KeyframeSet":
+            raise ValueError("it holds no keyframe set")
+        return ks
+    except Exception as exc:   # not a zip, an object array, bad JSON, a class not ours: rebuilt
+        print(f"keyframe cache {path} not read ({type(exc).__name__}: {exc}); building again")
+        return None
+
+
 def _save(ks, path: Path) -> None:
-    import pickle
+    import json
+
+    import numpy as np
 
     from superlidar.io.atomic import atomic_path
 
+    arrays: list = []
+    tree = json.dumps(_encode(ks, arrays)).encode()
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            pickle.dump(ks, f, protocol=pickle.HIGHEST_PROTOCOL)
+            np.savez(f, __tree__=np.frombuffer(tree, np.uint8), **{f"a{i}": a for i, a in enumerate(arrays)})
 
 
 def table(rows) -> str:
