@@ -239,3 +239,27 @@ def test_redensify_refuses_a_folder_without_a_build(tmp_path):
 
     with pytest.raises(InputError, match="no lane build"):
         redensify_lane_dataset(tmp_path, LaneBuildConfig(), progress=False)
+
+
+def test_a_world_seed_builds_fresh_streets(tmp_path):
+    """``LaneBuildConfig(world=3)`` (``dataset lanes --seed 3``): the streets are fresh layouts of
+    world 3, and the labels are theirs (the fixed street's lanes do not fit them)."""
+    from apps.lanes.build import label_lanes, street_scene
+
+    cfg = LaneBuildConfig(train=1, val=0, test=0, frames_per_street=1, stride=1, compress=False,
+                          world=3)
+    man = build_lane_dataset(tmp_path, cfg, progress=False)
+    assert man["build"]["world"] == 3 and man["build"]["labels"] == "geometry"
+    _, _, recs = load_split(tmp_path, "train", "sparse", progress=False)
+    s, r = man["samples"][0], recs[0]
+    with np.load(tmp_path / s["path"]) as z:
+        depth = z["dense_depth"]
+    fresh = lane_labels(label_lanes(street_scene(100, 3)), np.array(s["pose"]), VirtualCameraRig(),
+                        "front", depth=depth)
+    fixed = lane_labels(label_lanes(street_scene(100)), np.array(s["pose"]), VirtualCameraRig(),
+                        "front", depth=depth)
+    close = lambda a, b: len(a) == len(b) and all(  # noqa: E731
+        np.array_equal(np.array(x) >= 0, np.array(y) >= 0)
+        and np.abs(np.array(x)[np.array(x) >= 0] - np.array(y)[np.array(y) >= 0]).max() < 0.02
+        for x, y in zip(a, b))
+    assert close(fresh, r["lanes"]) and not close(fixed, r["lanes"])
