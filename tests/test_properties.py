@@ -102,8 +102,6 @@ def test_projections_refuse_intensity_outside_0_255(v):
 # --------------------------------------------------------------------------- point files
 
 def _pcd(kind: str, pts: np.ndarray) -> bytes:
-    from superlidar.io.pointfiles import lzf_decompress  # noqa: F401  (the reader's codec)
-
     n = len(pts)
     head = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\n"
             f"COUNT 1 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\n"
