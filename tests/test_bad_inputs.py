@@ -210,7 +210,8 @@ def test_bad_input(case, ctx, work, capfd):
     cls, what, argv, code, words, kept = case
     before = {"bag": tree(ctx["bag"]), "mine": tree(work / "mine"), "note": tree(work / "note.txt")}
     got, err = _run(argv, ctx, work, capfd, own_process="SIGSEGV" in what)
-    lines = err.strip().splitlines()
+    # progress bars of a tqdm imported before main() could switch them off are not messages
+    lines = [ln for ln in err.strip().splitlines() if not re.search(r"\[\d\d:\d\d", ln)]
     assert got == code, err[-2000:]
     if code == 2:
         assert len(lines) == 1 and lines[0].startswith("superlidar: error: "), err[-2000:]
