@@ -46,15 +46,16 @@ def log_frame(rec, views: dict[str, dict[str, np.ndarray]], T, poses, fused) -> 
         viz.log_depth(rec, f"{e}/D2", imgs["D2"])
     W = viz.world(ROOT)
     viz.log_pose(rec, f"{W}/sensor", T)
-    viz.log_trajectory(rec, f"{W}/trajectory", poses, radius=0.05)
+    viz.log_trajectory(rec, f"{W}/trajectory", poses)
     step = max(1, len(fused) // MAX_POINTS)
     viz.log_points(rec, f"{W}/points", fused.xyz[::step] @ T[:3, :3].T + T[:3, 3],
                    fused.intensity[::step] / 255.0)
 
 
-def densify_layout(root: str = ROOT, views=("pano",)):
+def densify_layout(root: str = ROOT, views=("pano",), eye=None):
     """The densify run's views (a container, for :func:`superlidar.viz.blueprint`): a panorama's
-    four images one above the other beside the world; four virtual cameras as tabs of 2 x 2."""
+    four images one above the other beside the world; four virtual cameras as tabs of 2 x 2.
+    ``eye``: the world view's (:func:`superlidar.viz.eye_behind` the sensor path)."""
     import rerun.blueprint as rrb
 
     def images(v, box):
@@ -62,7 +63,7 @@ def densify_layout(root: str = ROOT, views=("pano",)):
                                        origin=f"{root}/{v}/{k}") for k, title in IMAGES.items()],
                    name=v)
 
-    world = viz.world_view(root, "world: sweep, sensor path")
+    world = viz.world_view(root, "world: sweep, sensor path", eye)
     if tuple(views) == ("pano",):
         return rrb.Horizontal(images("pano", rrb.Vertical), world, column_shares=[2.2, 1], name="densify")
     return rrb.Horizontal(rrb.Tabs(*[images(v, lambda *a, name: rrb.Grid(*a, grid_columns=2, name=name))

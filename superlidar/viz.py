@@ -27,6 +27,7 @@ TIME = "sensor_time"          # the sweep's stamp, a timestamp (seconds since 19
 NO_RETURN_RADIUS = 4          # px: a pixel farther than this from every return had none to show
 DEPTH_COLORMAP = "turbo"
 POINT_RADIUS_UI = 1.5         # 3D points drawn this many UI points wide, at any distance
+LINE_WIDTH_UI = 3.0           # 3D lines (paths) likewise
 
 
 @contextlib.contextmanager
@@ -147,7 +148,7 @@ def log_points(rec, entity: str, xyz: np.ndarray, values: np.ndarray | None = No
 def log_trajectory(rec, entity: str, poses, color=(255, 160, 0), radius: float | None = None,
                    static: bool = False) -> None:
     """A trajectory (sequence of 4x4 world_T_sensor, or (N, 3) positions) as a 3D line strip;
-    ``radius`` in metres (None: the viewer's default width)."""
+    ``radius`` in metres (None: :data:`LINE_WIDTH_UI` UI points wide at any distance)."""
     if rec is None or len(poses) == 0:
         return
     xyz = np.asarray(poses, dtype=np.float64)
@@ -161,8 +162,9 @@ def log_lines3d(rec, entity: str, strips, color=(0, 200, 255), radius: float | N
         return
     import rerun as rr
 
+    radii = rr.Radius.ui_points(LINE_WIDTH_UI / 2) if radius is None else radius
     rec.log(entity, rr.LineStrips3D([np.asarray(s, dtype=np.float32) for s in strips],
-                                    colors=[color], radii=radius), static=static)
+                                    colors=[color], radii=radii), static=static)
 
 
 def log_pose(rec, entity: str, world_T_sensor: np.ndarray, axis_length: float = 1.0) -> None:
@@ -220,6 +222,29 @@ def eye_over(points: np.ndarray, from_dir=(-0.45, -0.75, 0.9)) -> tuple[np.ndarr
     d = np.asarray(from_dir, np.float64)
     dist = max(float(np.linalg.norm(hi - lo)) * 0.85, 5.0)
     return centre + d / np.linalg.norm(d) * dist, centre
+
+
+def eye_behind(positions: np.ndarray, back: float = 16.0, up: float = 10.0, ahead: float = 8.0):
+    """An eye (position, target) behind and above the last of a path's ``positions`` (N, 3),
+    looking ahead along its last heading; None for no position."""
+    p = np.asarray(positions, np.float64).reshape(-1, 3)
+    if not len(p):
+        return None
+    d = p[-1] - p[max(0, len(p) - 6)]
+    d[2] = 0.0
+    n = float(np.linalg.norm(d))
+    d = d / n if n > 1e-6 else np.array([1.0, 0.0, 0.0])
+    return p[-1] - back * d + (0.0, 0.0, up), p[-1] + ahead * d
+
+
+def logged_path(path: str | os.PathLike, entity: str) -> np.ndarray:
+    """(N, 3) points of the last line strip logged at ``entity`` in a ``.rrd`` (a trajectory), or
+    (0, 3) when there is none."""
+    from rerun.chunk import RrdReader
+
+    strips = [v for c in RrdReader(str(path)).stream() if c.entity_path == "/" + entity.strip("/")
+              for v in c.to_record_batch().to_pydict().get("LineStrips3D:strips", []) if v]
+    return np.asarray(strips[-1][0], np.float64).reshape(-1, 3) if strips else np.zeros((0, 3))
 
 
 def send_layout(rec, layout) -> None:

@@ -71,7 +71,7 @@ def log_frame(rec, pipeline, fr, fused, T, poses, labels: list | None = None) ->
         l3d = pipeline.lanes_3d(dataclasses.replace(fr, lanes=pred[s]), T)
         viz.log_lines3d(rec, f"{W}/lanes/{s}", l3d, PREDICTION_COLOURS[s], radius=0.08)
     viz.log_pose(rec, f"{W}/sensor", T)
-    viz.log_trajectory(rec, f"{W}/trajectory", poses, radius=0.05)
+    viz.log_trajectory(rec, f"{W}/trajectory", poses)
     step = max(1, len(fused) // MAX_POINTS)
     viz.log_points(rec, f"{W}/points", fused.xyz[::step] @ T[:3, :3].T + T[:3, 3],
                    fused.intensity[::step] / 255.0)
@@ -98,8 +98,9 @@ def log_summary(rec, scores=None, frames: int | None = None) -> None:
     viz.log_text(rec, f"{ROOT}/summary", summary_markdown(scores, frames))
 
 
-def lanes_layout(root: str = ROOT, labels: bool = True):
-    """The lane replay's views (a container, for :func:`superlidar.viz.blueprint`)."""
+def lanes_layout(root: str = ROOT, labels: bool = True, eye=None):
+    """The lane replay's views (a container, for :func:`superlidar.viz.blueprint`); ``eye``:
+    the world view's (:func:`superlidar.viz.eye_behind` the sensor path)."""
     import rerun.blueprint as rrb
 
     F = f"{root}/front"
@@ -111,7 +112,7 @@ def lanes_layout(root: str = ROOT, labels: bool = True):
     front.append(rrb.Spatial2DView(name="front view: depth", origin=f"{F}/depth"))
     return rrb.Horizontal(
         rrb.Vertical(*front),
-        rrb.Vertical(viz.world_view(root, "world: sweep, path, predicted lanes"),
+        rrb.Vertical(viz.world_view(root, "world: sweep, path, predicted lanes", eye),
                      rrb.TextDocumentView(name="legend and scores", origin=f"{root}/summary"),
                      row_shares=[3, 1.2]),
         column_shares=[1, 1], name="lanes")
