@@ -16,7 +16,8 @@ out from the blueprint read back from the file (``superlidar.viz.describe``):
 * ``demo.rrd`` is shown once per part, each part's tab made the active one by a blueprint file
   opened beside it, and each part must pass the same checks.
 
-The screenshots are written to ``--out`` as ``rerun_<name>.png`` (palette PNGs, 1200 px wide).
+The screenshots are written to ``--out`` as ``rerun_<part>.png`` (palette PNGs, 1200 px wide;
+where ``demo.rrd`` is checked too, its tabs' pictures are the ones kept).
 Needs ``xvfb-run`` and Vulkan software rendering (Debian: ``apt-get install xvfb
 mesa-vulkan-drivers``); where the viewer cannot start it says so and exits 0 without checking.
 Exit status 1 when a check fails.
@@ -223,7 +224,7 @@ def main(argv=None) -> int:
             info = viz.describe(f)
             shots = [(f.stem, [])]
             if f.stem == "demo":
-                shots = [(f"demo_{name}", [rbl]) for name, rbl in demo_tabs(f, work)] or shots
+                shots = [(name, [rbl]) for name, rbl in demo_tabs(f, work)] or shots
             for name, extra in shots:
                 png = work / f"{name}.png"
                 try:
@@ -232,7 +233,7 @@ def main(argv=None) -> int:
                     print(f"skipped: {exc}; no screenshot checked")
                     return 0
                 if extra:                   # the part the tab shows: the layout below the tabs
-                    tab = next(t for t in info["layout"]["children"] if f"demo_{t['name']}" == name)
+                    tab = next(t for t in info["layout"]["children"] if t["name"] == name)
                     info_tab = dict(info, layout={**info["layout"], "active": tab["key"]})
                 else:
                     info_tab = info

@@ -393,6 +393,7 @@ class ReplayResult:
     scores: object = None
     first_frame_s: float = 0.0      # from the start to the first frame's lanes (N sweeps read)
     warm_up_s: float = 0.0          # before the start: the networks' first call (LanePipeline.warm_up)
+    positions: np.ndarray | None = None   # (N, 3) the sensor's path, every fused sweep's position
 
     @property
     def hz(self) -> float:
@@ -486,21 +487,13 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
             pic = draw_lanes(fr.intensity, fr.lanes, labels=gl, gain=2.0)
             (Path(preview_dir) / f"{name}.png").write_bytes(png_bytes(pic[..., ::-1]))
         if rec is not None:
+            from apps.lanes.tusimple import tusimple_to_points
+            from apps.lanes.viz import log_frame
+
             t = time.perf_counter()
             viz.set_frame(rec, i, scan.stamp)
-            viz.log_pose(rec, f"{viz.WORLD}/sensor", T)
-            viz.log_trajectory(rec, f"{viz.WORLD}/trajectory", poses)
-            viz.log_image(rec, "lanes/front/detections", draw_lanes(fr.intensity, fr.lanes))
-            viz.log_depth(rec, "lanes/front/depth", fr.depth)
-            if gt is not None:
-                from apps.lanes.tusimple import tusimple_to_points
-
-                gl = [{"points": tusimple_to_points(l, gt["h_samples"])} for l in gt["lanes"]]
-                viz.log_image(rec, "lanes/front/labels", draw_lanes(fr.intensity, gl))
-            viz.log_lines3d(rec, f"{viz.WORLD}/lanes", l3d, color=(255, 64, 64), radius=0.08)
-            sub = fused.xyz[:: max(1, len(fused) // 20000)] @ T[:3, :3].T + T[:3, 3]
-            viz.log_points(rec, f"{viz.WORLD}/points", sub,
-                           fused.intensity[:: max(1, len(fused) // 20000)] / 255.0, radius=0.03)
+            gl = None if gt is None else [{"points": tusimple_to_points(l, gt["h_samples"])} for l in gt["lanes"]]
+            log_frame(rec, pipeline, fr, fused, T, poses, gl)
             ms["rerun"] = 1000 * (time.perf_counter() - t)
         for key, v in ms.items():
             ms_all.setdefault(key, []).append(v)
@@ -515,12 +508,18 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         raise InputError(f"{bag}: fewer than {frames} sweeps, no frame to detect lanes on")
     res = ReplayResult(preds, gts, world_lanes, n, seconds,
                        {k: float(np.median(v)) for k, v in ms_all.items()}, first_frame_s=first_frame_s,
-                       warm_up_s=warm_up_s)
+                       warm_up_s=warm_up_s, positions=np.array([p[:3, 3] for p in poses]))
     if labels is not None:
         if not gts:
             raise InputError(f"{labels}: no label matches a replayed frame (raw_file frame_NNNNNN)")
         scored = [p for p in preds if p["raw_file"] in {g["raw_file"] for g in gts}]
         res.scores = evaluate(scored, gts, W)
+    if rec is not None:
+        from apps.lanes.viz import lanes_layout, log_summary
+
+        log_summary(rec, res.scores, res.frames)
+        viz.send_layout(rec, viz.blueprint(lanes_layout(labels=labels is not None,
+                                                        eye=viz.eye_behind(res.positions))))
     return res
 
 

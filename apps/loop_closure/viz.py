@@ -147,3 +147,10 @@ def loops_layout(root: str = ROOT, eye=None):
 def world_eye(kfset):
     """An eye over the keyframe path (for :func:`superlidar.viz.world_view`)."""
     return viz.eye_over(kfset.poses()[:, :3, 3])
+
+
+def record(path, kfset, results, pr_png: str | Path | None = None) -> None:
+    """The recording of one loop-closure run at ``path`` (its layout with it)."""
+    with viz.recording(path, "superlidar-loops", ROOT) as rec:
+        log_loops(rec, kfset, results, pr_png)
+        viz.send_layout(rec, viz.blueprint(loops_layout(eye=world_eye(kfset))))
