@@ -84,13 +84,10 @@ def summary_markdown(scores=None, frames: int | None = None) -> str:
         lines += ["| accuracy | FDR | FNR | frames |", "|---|---|---|---|",
                   f"| {scores.accuracy:.3f} | {scores.fdr:.3f} | {scores.fnr:.3f} | {frames or '-'} |", ""]
     lines += ["### Legend", "",
-              "- **prediction**: left of the ego blue, right orange (thick)",
-              "- **label**: left pale blue, right pale orange (thin), in their own view",
-              "- **front view**: the image the lane model saw; black where the sensor had no "
-              "return within 4 px (nothing to show)",
-              "- **depth**: the view's depth (turbo, metres); dark where there is none",
-              "- **world**: the fused sweep (intensity), the sensor path and axes, the predicted "
-              "lanes in 3D"]
+              "- **prediction**: left of the ego blue, right orange (thick; also in 3D)",
+              "- **label**: left pale blue, right pale orange (thin)",
+              "- **front view**: what the lane model saw; black: no return within 4 px",
+              "- **depth**: turbo, metres; dark where there is none"]
     return "\n".join(lines) + "\n"
 
 
@@ -114,5 +111,5 @@ def lanes_layout(root: str = ROOT, labels: bool = True, eye=None):
         rrb.Vertical(*front),
         rrb.Vertical(viz.world_view(root, "world: sweep, path, predicted lanes", eye),
                      rrb.TextDocumentView(name="legend and scores", origin=f"{root}/summary"),
-                     row_shares=[3, 1.2]),
+                     row_shares=[2.4, 1.3]),
         column_shares=[1, 1], name="lanes")
