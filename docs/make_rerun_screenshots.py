@@ -190,12 +190,12 @@ def demo_tabs(rrd: Path, work: Path) -> list[tuple[str, Path]]:
     lay = info["layout"]
     if lay is None or lay["kind"] != "tabs":
         return []
-    from superlidar.demo import demo_layout
+    from superlidar.cli.demo import demo_layout
 
     out = []
     for i, tab in enumerate(lay["children"]):
         p = work / f"tab{i}.rbl"
-        demo_layout(active_tab=i).save(info["recordings"][0][0], str(p))
+        demo_layout([rrd], active_tab=i).save(info["recordings"][0][0], str(p))
         out.append((tab["name"] or str(i), p))
     return out
 

@@ -80,8 +80,6 @@ def test_no_recording_without_a_path():
 
 
 def test_densified_images_are_empty_where_the_sensor_had_no_return(tmp_path):
-    import rerun.blueprint  # noqa: F401  (the layout needs it)
-
     from densifier.viz import densify_layout, log_frame, preview_rows, shown
     from superlidar.scan import Scan
 

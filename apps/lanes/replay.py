@@ -9,13 +9,13 @@ with the densified depth and moved by the odometry pose), ``replay.json`` (timin
 ``--labels``, ``metrics.json`` (TuSimple accuracy, FDR, FNR). ``--labels`` is either TuSimple
 json lines with the same ``raw_file`` names, or the simulator's ``<bag>.lanes.json`` (3D world
 lanes; ground-truth poses from ``<bag>.gt.tum``; each frame's labels are projected as the
-dataset builder does, visibility judged on the densified depth). ``--rrd`` records the dense
+dataset builder does, visibility judged on the scene's own ray-cast depth at the true pose, never
+on the densifier's: :class:`WorldLaneLabels`). ``--rrd`` records the dense
 view with the detected lanes drawn on it, the lanes in 3D, the fused points and the trajectory.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
@@ -24,50 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from apps.lanes.labels import merge_double_lines
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
-from superlidar.precision import PRECISIONS_INT8, add_precision_argument, bf16_supported
+from superlidar.precision import PRECISIONS_INT8, bf16_supported
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "lanes_laneatt.pt"
-LANE_PRECISION_HELP = ("auto: bf16 autocast where the CPU multiplies bf16 natively (AMX, AVX512-BF16), "
-                       "else int8 where the lane weights have a calibration beside them (<weights "
-                       "stem>.int8.pt; the views densifier's inner blocks too, where calibrated), "
-                       "else fp32")
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--labels", default=None,
-                   help="TuSimple json lines for the frames, or the simulator's <bag>.lanes.json")
-    p.add_argument("--rrd", default=None, help="write a Rerun recording here")
-    p.add_argument("--weights", default=None, help=f"lane model (default: {WEIGHTS.name} shipped)")
-    p.add_argument("--densifier", default=None, help="views densifier weights (default: shipped)")
-    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
-                   help="what the lane model sees: the densified view (L3 or L2) or the sparse "
-                        "fused view (default: what the model was fine-tuned on)")
-    p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one view")
-    from superlidar.project_cmd import add_fuse_arguments
-
-    add_fuse_arguments(p)
-    p.add_argument("--stride", type=int, default=1, help="detect lanes on every k-th frame")
-    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--conf", type=float, default=None, help="confidence threshold (default: the model's)")
-    add_decoding_arguments(p)
-    p.add_argument("--previews", type=int, default=0,
-                   help="write a PNG of every k-th frame (view, labels in white, detections in colour)")
-    p.add_argument("--no-refine", action="store_true",
-                   help="keep the lanes as the model drew them (default: moved onto the paint "
-                        "ridge of the view, apps/lanes/refine.py)")
-    p.add_argument("--no-visibility", action="store_true",
-                   help="keep every detected point in the TuSimple output (default: the points where "
-                        "the view's depth shows something nearer than the road are left out, "
-                        "apps/lanes/visible.py)")
-    add_precision_argument(p, LANE_PRECISION_HELP)
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
-    p.add_argument("--no-prefetch", action="store_true",
-                   help="read, register and fuse the sweeps in the main thread, one frame at a time")
 
 
 PIPELINE_NMS = 55.0
@@ -88,15 +50,6 @@ sensor cannot see. On the validation split (``benchmarks/lanes_postprocess.py``)
 accuracy 94.05 % with none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows; the
 fourteenth (shipped): 94.06 / 94.33 / 94.38 / 94.35 / 94.30 % at 0 / 1 / 1.5 / 2 / 3 rows
 (EVALUATION.md, Lanes)."""
-
-
-def add_decoding_arguments(p: argparse.ArgumentParser) -> None:
-    """``--nms`` and ``--far-end``: how the lane model's outputs become lanes."""
-    p.add_argument("--nms", type=float, default=PIPELINE_NMS,
-                   help="non-maximum suppression threshold: mean lane distance in px at 640 wide")
-    p.add_argument("--far-end", type=float, default=PIPELINE_FAR_END, metavar="ROWS",
-                   help="pixel rows added to each lane's far end (chosen on val for the shipped "
-                        "weights; `python benchmarks/lanes_postprocess.py` scores others)")
 
 
 # -- the per-frame pipeline ------------------------------------------------------------------
@@ -317,51 +270,53 @@ def draw_lanes(intensity: np.ndarray, lanes: list, thickness: int = 2, labels: l
     return img
 
 
-# -- labels ------------------------------------------------------------------------------------
-def merge_double_lines(lanes: list, styles: list | None) -> list[np.ndarray]:
-    """The scene's lane polylines with each double line (two strands 0.24 m apart, style
-    ``"double"``, consecutive) replaced by its centre line: one lane boundary is one label, as
-    in TuSimple (whose annotators draw a double line as one lane). Without styles (or with a
-    style list of another length) the lanes are returned as they are."""
-    lanes = [np.asarray(l, dtype=np.float64) for l in lanes]
-    if not styles or len(styles) != len(lanes):
-        return lanes
-    out, i = [], 0
-    while i < len(lanes):
-        a = lanes[i]
-        if (styles[i] == "double" and i + 1 < len(lanes) and styles[i + 1] == "double"
-                and lanes[i + 1].shape == a.shape):
-            out.append(0.5 * (a + lanes[i + 1]))
-            i += 2
-        else:
-            out.append(a)
-            i += 1
-    return out
-
-
 class WorldLaneLabels:
-    """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory."""
+    """Per-frame TuSimple labels from 3D world lanes and the ground-truth trajectory; a lane
+    point is visible where the simulated scene's ray-cast front view (the scene rebuilt from the
+    file's ``truth``, agents where they were) shows it, the rule of the lane dataset's labels:
+    ground truth from geometry, never from the densifier under test."""
 
     def __init__(self, lanes_json: Path, gt_tum: Path, rig):
         from superlidar.odometry import read_tum
+        from superlidar.sim.simulate import EPOCH
+        from superlidar.sim.scenes import scene_from_truth
 
         try:
             doc = json.loads(Path(lanes_json).read_text())
             self.lanes = merge_double_lines(doc["lanes"], doc.get("styles"))
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise InputError(f"cannot read world lanes {lanes_json}: {exc}") from None
+        if "truth" not in doc:
+            raise InputError(f"{lanes_json}: no scene to judge the labels' visibility on (written "
+                             f"by an older simulator); simulate the bag again")
         if not Path(gt_tum).exists():
             raise InputError(f"world lanes need the ground-truth trajectory {gt_tum}")
+        self.scene = scene_from_truth(doc["truth"])
+        self.condition = doc.get("condition", "night")
+        self.t_offset = float(doc.get("t_offset", EPOCH))
         self.stamps, self.poses = read_tum(gt_tum)
         self.rig = rig
+        self._sim = None
+        self._done: dict = {}
 
-    def record(self, raw_file: str, stamp: float, depth: np.ndarray) -> dict:
+    def record(self, raw_file: str, stamp: float, seed: int = 0) -> dict:
+        """The labels of the frame whose newest sweep has header ``stamp`` (cached by name;
+        ``seed``: of the ray cast's draws through leaves, the frame's sweep index as the lane
+        dataset's builder has it)."""
+        from apps.lanes.labels import geometry_labels
         from superlidar.odometry import interpolate_poses
-        from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, lane_labels
+        from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES
 
-        pose = interpolate_poses(self.stamps, self.poses, np.array([stamp + GT_TIME_OFFSET]))[0]
-        lanes = lane_labels(self.lanes, pose, self.rig, "front", depth=depth)
-        return {"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": raw_file}
+        if raw_file not in self._done:
+            if self._sim is None:
+                from superlidar.sim.lidar import LidarSimulator
+
+                self._sim = LidarSimulator(self.scene, condition=self.condition, noise=False)
+            t = stamp + GT_TIME_OFFSET
+            pose = interpolate_poses(self.stamps, self.poses, np.array([t]))[0]
+            lanes, _ = geometry_labels(self._sim, self.lanes, pose, self.rig, t - self.t_offset, seed)
+            self._done[raw_file] = {"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": raw_file}
+        return self._done[raw_file]
 
 
 def _labels_for(path: str, bag: str, rig):
@@ -422,16 +377,15 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     read, registered and fused on a second thread while the networks run (the same frames).
     ``fuse``: ``odometry`` (whole sweeps), ``imu`` (point by point with the bag's gyro,
     :func:`superlidar.accumulate.fuse_deskewed`) or ``auto`` (imu where the bag has an IMU:
-    :func:`superlidar.project_cmd.resolve_fusion`); ``steady``: the imu fusion's
+    :func:`superlidar.fusion.resolve_fusion`); ``steady``: the imu fusion's
     :func:`superlidar.odometry.steady_positions` history (0: KISS-ICP's positions), ``vertical``
     its accelerometer height's (0: off)."""
-    from scipy.ndimage import grey_dilation
     from tqdm import tqdm
 
     from apps.lanes.tusimple import detection_to_tusimple, evaluate
     from superlidar import viz
     from superlidar.io import read_scans
-    from superlidar.project_cmd import check_steady, fused_frames, prefetched, resolve_fusion
+    from superlidar.fusion import check_steady, fused_frames, prefetched, resolve_fusion
 
     if frames < 1 or stride < 1:
         raise InputError("--frames and --stride must be at least 1")
@@ -441,7 +395,7 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     from superlidar.sim.dataset import H_SAMPLES
 
     W = pipeline.model.cfg.img_w
-    preds, gts, world_lanes, poses = [], [], [], []
+    preds, gts, world_lanes, poses, stamps = [], [], [], [], []
     ms_all: dict = {}
     n, first_frame_s = 0, 0.0
     warm_up_s = pipeline.warm_up()   # like the model loading, before the stream starts
@@ -466,15 +420,16 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         gt = None
         if by_file is not None:
             gt = by_file.get(name)
-        elif world is not None:  # visibility judged on the dense depth (sparse: dilated 5x5)
-            vis = fr.depth if pipeline.densifier is not None else grey_dilation(fr.depth, size=(5, 5))
-            gt = world.record(name, scan.stamp, vis)
+        elif world is not None and (rec is not None or (previews and preview_dir is not None
+                                                        and n % previews == 0)):
+            gt = world.record(name, scan.stamp, i)   # drawn now (labels are scored after the loop)
+        stamps.append((name, float(scan.stamp), i))
         hs = gt["h_samples"] if gt is not None else list(H_SAMPLES)
         lanes_ts = [l for l in (detection_to_tusimple(d, hs, W) for d in fr.lanes)
                     if any(v >= 0 for v in l)]
         preds.append({"lanes": lanes_ts, "h_samples": hs, "raw_file": name,
                       "run_time": round(fr.ms["lanes"], 3)})
-        if gt is not None:
+        if gt is not None and by_file is not None:
             gts.append(gt)
         l3d = pipeline.lanes_3d(fr, T)
         world_lanes.append({"raw_file": name, "stamp": float(scan.stamp),
@@ -506,6 +461,8 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
     seconds = time.perf_counter() - t_start
     if n == 0:
         raise InputError(f"{bag}: fewer than {frames} sweeps, no frame to detect lanes on")
+    if world is not None:   # ray cast after the timed loop: the labels cost the replay nothing
+        gts = [world.record(*frame) for frame in stamps]
     res = ReplayResult(preds, gts, world_lanes, n, seconds,
                        {k: float(np.median(v)) for k, v in ms_all.items()}, first_frame_s=first_frame_s,
                        warm_up_s=warm_up_s, positions=np.array([p[:3, 3] for p in poses]))
@@ -521,48 +478,3 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         viz.send_layout(rec, viz.blueprint(lanes_layout(labels=labels is not None,
                                                         eye=viz.eye_behind(res.positions))))
     return res
-
-
-def run(args) -> int:
-    import torch
-
-    from apps.lanes.tusimple import write_json_lines
-    from superlidar import viz
-    from superlidar.io.atomic import atomic_path, write_json
-
-    torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms, far_end=args.far_end)
-    out = Path(args.out)
-    with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
-        tmp.mkdir(parents=True)
-        res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
-                         args.max_frames, rec, previews=args.previews, preview_dir=tmp,
-                         prefetch=not args.no_prefetch, fuse=args.fuse, imu_topic=args.imu_topic,
-                         steady=args.steady, vertical=args.vertical)
-        write_json_lines(tmp / "predictions.json", res.predictions)
-        write_json_lines(tmp / "lanes_world.json", res.lanes_world)
-        if res.labels:
-            write_json_lines(tmp / "labels.json", res.labels)
-        summary = {"bag": str(args.bag), "frames": res.frames, "seconds": round(res.seconds, 3),
-                   "replay_hz": round(res.hz, 3), "steady_hz": round(res.steady_hz, 3),
-                   "first_frame_s": round(res.first_frame_s, 3), "warm_up_s": round(res.warm_up_s, 3),
-                   "lane_model_fps": round(res.lane_fps, 2),
-                   "median_ms": {k: round(v, 2) for k, v in res.ms.items()},
-                   "source": pipe.source, "precision": pipe.precision,
-                   "densifier_precision": getattr(pipe.densifier, "precision", None)}
-        write_json(tmp / "replay.json", summary)
-        if res.scores is not None:
-            write_json(tmp / "metrics.json", {**res.scores.as_dict(), "frames": res.frames,
-                                              "replay_hz": round(res.hz, 3),
-                                              "lane_model_fps": round(res.lane_fps, 2)})
-    msg = (f"lanes: {res.frames} frames at {res.hz:.1f} Hz ({res.steady_hz:.1f} Hz after the first; "
-           f"lane model {res.lane_fps:.0f} FPS in {pipe.precision}) -> {out}")
-    if res.scores is not None:
-        s = res.scores
-        msg += f"; accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} FNR {s.fnr:.4f}"
-    if args.rrd:
-        msg += f"; recording {args.rrd}"
-    print(msg)
-    return 0

@@ -154,3 +154,41 @@ def record(path, kfset, results, pr_png: str | Path | None = None) -> None:
     with viz.recording(path, "superlidar-loops", ROOT) as rec:
         log_loops(rec, kfset, results, pr_png)
         viz.send_layout(rec, viz.blueprint(loops_layout(eye=world_eye(kfset))))
+
+
+def plot_pr(curves: dict[str, np.ndarray], path, title: str = "") -> None:
+    """PR curves {label: (M,3) [threshold, precision, recall]} to a PNG (atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from superlidar.io.atomic import atomic_path
+
+    # one colour per method, one line style per condition ("method (condition)" labels)
+    colours = {m: tuple(c / 255 for c in rgb) for m, rgb in METHOD_COLOURS.items()}
+    styles = ["-", "--", ":", "-."]
+    conds: list[str] = []
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for label, c in curves.items():
+        if not len(c):
+            continue
+        method, _, cond = label.partition(" (")
+        if cond not in conds:
+            conds.append(cond)
+        ax.plot(c[:, 2], c[:, 1], label=label, color=colours.get(method),
+                ls=styles[conds.index(cond) % len(styles)], lw=1.6, alpha=0.85)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.05)
+    ax.grid(alpha=0.3)
+    if conds:
+        ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8)
+    else:   # no method had a candidate pair to sweep a threshold over
+        ax.text(0.5, 0.5, "no candidate pairs", ha="center", va="center", transform=ax.transAxes)
+    ax.set_title(title)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError
+from superlidar.errors import InputError, one_line
 from superlidar.io.atomic import atomic_path, tmp_name
 from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
@@ -57,8 +57,7 @@ def _one_line(exc: BaseException) -> str:
     if isinstance(exc, UnicodeError):
         return "binary garbage where text was expected"
     text = " ".join(str(a) for a in exc.args) if exc.args else type(exc).__name__
-    text = " ".join(text.split()) or type(exc).__name__
-    return text if len(text) <= 160 else text[:157] + "..."
+    return one_line(text) or type(exc).__name__
 
 
 def _open(path) -> "AnyReader":  # noqa: F821
@@ -572,7 +571,8 @@ def _imu_msg(store, s: ImuSample, seq: int, frame_id: str, ros: int):
 
 def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg: str = "custom",
                 ros: int = 2, storage: str = "mcap", imu: Iterable[ImuSample] | None = None,
-                imu_topic: str = "/livox/imu", frame_id: str = "livox_frame") -> Path:
+                imu_topic: str = "/livox/imu", frame_id: str = "livox_frame",
+                overwrite: bool = False) -> Path:
     """Write ``scans`` (and ``imu``) to a real ROS bag at ``path``, atomically; returns ``path``.
 
     ``msg="custom"``: Livox CustomMsg (``livox_ros_driver`` for ROS1, ``livox_ros_driver2`` for
@@ -582,7 +582,7 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
     ``ros=1`` writes a ``.bag`` file (the path must end in .bag); ``ros=2`` a bag folder with
     ``storage`` "mcap" or "sqlite3". Each input must be in time order; messages are interleaved
     by stamp (the log time of every message is its header stamp). A topic appears only if it
-    gets at least one message.
+    gets at least one message. An existing bag folder is replaced only with ``overwrite``.
     """
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
@@ -607,7 +607,7 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
     stream = heapq.merge(((_ns(s.stamp), 0, i, s) for i, s in enumerate(scans)),
                          ((_ns(s.stamp), 1, i, s) for i, s in enumerate(imu or ())),
                          key=lambda item: item[:3])
-    with atomic_path(path) as tmp:
+    with atomic_path(path, overwrite=overwrite) as tmp:
         if ros == 1:
             stage, target = None, tmp
             writer = Writer1(target)

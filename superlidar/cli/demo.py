@@ -15,9 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -26,7 +23,7 @@ from superlidar.errors import InputError
 STREET = "street_2lane_curved"
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="demo_out", help="output folder")
     p.add_argument("--street-seconds", type=float, default=6.0, help="length of the street drive")
     p.add_argument("--loop-seconds", type=float, default=90.0, help="length of the loop drive")
@@ -44,20 +41,26 @@ def _stage(title: str, argv: list[str]) -> float:
     return time.perf_counter() - t
 
 
-def _merge_recordings(parts: list[Path], out: Path) -> bool:
-    """One .rrd from several with the bundled ``rerun rrd merge``; False if unavailable."""
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    parts = [p for p in parts if p.exists()]
-    if not parts or not Path(exe).exists():
-        return False
-    tmp = out.with_suffix(".rrd.tmp")
-    with open(tmp, "wb") as fh:
-        r = subprocess.run([exe, "rrd", "merge", *map(str, parts)], stdout=fh, stderr=subprocess.PIPE)
-    if r.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        return False
-    tmp.replace(out)
-    return True
+PARTS = ("densify", "lanes", "loops")
+
+
+def demo_layout(sources, active_tab: int | str | None = None):
+    """The demo recording's layout: one tab per part, each its command's own layout; the world
+    views' eyes from the sensor paths logged in ``sources`` (the parts' .rrd files, or demo.rrd)."""
+    import numpy as np
+
+    from apps.lanes.viz import lanes_layout
+    from apps.loop_closure.viz import loops_layout
+    from densifier.viz import densify_layout
+    from superlidar import viz
+
+    def path(entity):
+        return next((p for p in (viz.logged_path(s, entity) for s in sources) if len(p)), np.zeros((0, 3)))
+
+    return viz.blueprint(densify_layout(eye=viz.eye_behind(path("densify/world/trajectory"))),
+                         lanes_layout(eye=viz.eye_behind(path("lanes/world/trajectory"))),
+                         loops_layout(eye=viz.eye_over(path("loops/world/odometry"))),
+                         active_tab=active_tab)
 
 
 def _read_json(path: Path):
@@ -67,8 +70,9 @@ def _read_json(path: Path):
         return None
 
 
-def run(args) -> int:
-    from apps.loop_closure.bench import simulate as simulate_loop
+def run_demo(args) -> int:
+    """Run the whole chain on a built-in simulated drive: no argument, no download."""
+    from superlidar.sim.loop_drive import simulate_loop_drive as simulate_loop
     from superlidar.io.atomic import write_text
 
     out = Path(args.out)
@@ -100,18 +104,20 @@ def run(args) -> int:
         "loops", str(loop_bag), "--gt", str(loop_gt), "--method", "ours,isc",
         "--out", str(out / "loops"), "--rrd", str(out / "loops.rrd")])
 
-    rrd = out / "demo.rrd"
-    merged = _merge_recordings([out / "densify.rrd", out / "lanes.rrd", out / "loops.rrd"], rrd)
-    report = _report(out, street, timings, merged)
+    from superlidar import viz
+
+    rrd = out / "demo.rrd"        # one recording, one layout: a tab per part
+    parts = [out / f"{p}.rrd" for p in PARTS]
+    viz.join_recordings(parts, rrd, demo_layout(parts))
+    report = _report(out, street, timings)
     write_text(out / "report.md", report)
     print("\n" + report)
     print(f"report:    {out / 'report.md'}")
-    print(f"recording: {rrd if merged else ', '.join(str(out / n) for n in ('densify.rrd', 'lanes.rrd', 'loops.rrd'))}"
-          f"   (open with: rerun {rrd if merged else out / '*.rrd'})")
+    print(f"recording: {rrd}   (open with: rerun {rrd})")
     return 0
 
 
-def _report(out: Path, street: Path, timings: dict, merged: bool) -> str:
+def _report(out: Path, street: Path, timings: dict) -> str:
     lines = ["# SuperLiDAR demo", "",
              f"Simulated drives: `{street}` (night street, {STREET}) and the garden loop "
              "bag in this folder; both are real ROS2 MCAP bags (Livox CustomMsg + IMU).", ""]
@@ -144,8 +150,8 @@ def _report(out: Path, street: Path, timings: dict, merged: bool) -> str:
               f"- densified panoramas (npz + PNG previews): `{out / 'densified'}`",
               f"- lane predictions (TuSimple json lines) and metrics: `{out / 'lanes'}`",
               f"- loop closures, PR curve, optimised trajectory (TUM): `{out / 'loops'}`",
-              f"- Rerun recording: `{out / 'demo.rrd'}`" if merged else
-              f"- Rerun recordings: `{out}/*.rrd`", "",
+              f"- Rerun recording: `{out / 'demo.rrd'}` (a tab per part; the parts alone: "
+              f"{', '.join(f'`{p}.rrd`' for p in PARTS)})", "",
               "## Time per stage (s, this machine)", ""]
     lines += [f"- {k}: {v:.1f}" for k, v in timings.items()]
     return "\n".join(lines) + "\n"
