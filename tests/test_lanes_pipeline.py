@@ -180,6 +180,15 @@ def test_replay_a_simulated_street_bag(tmp_path):
     assert summary["frames"] == 3 and summary["warm_up_s"] > 0   # the networks ran before the stream
     assert summary["seconds"] >= summary["first_frame_s"] > 0
     assert (tmp_path / "lanes.rrd").stat().st_size > 10_000
+    from superlidar.viz import describe
+
+    rec = describe(tmp_path / "lanes.rrd")
+    assert rec["recordings"] == [("superlidar-lanes", "lanes")] and rec["timeline"] == "frame"
+    assert rec["timelines"] == {"frame": "int64", "sensor_time": "timestamp[ns]"}
+    assert rec["entities"]["/lanes/front/image"] == ["Image"] and rec["entities"]["/lanes/world"] == ["ViewCoordinates"]
+    assert {"/lanes/front/labels/left", "/lanes/front/labels/right", "/lanes/world/sensor",
+            "/lanes/world/points", "/lanes/summary"} <= set(rec["entities"])
+    assert {v[1] for v in rec["views"]} >= {"front view: predicted lanes", "front view: labels"}
     assert len((out / "lanes_world.json").read_text().splitlines()) == 3
     # without the prefetching thread: the same frames, lanes and 3D lanes
     out2 = tmp_path / "out2"

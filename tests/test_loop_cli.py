@@ -57,6 +57,14 @@ def test_loops_cli_single_session(drive_bag, capsys):
                  "loops_isc.csv", "ground_truth.tum"):
         assert (out / name).stat().st_size > 0
     assert (d / "loops.rrd").stat().st_size > 10_000
+    from superlidar.viz import describe
+
+    rec = describe(d / "loops.rrd")       # its layout, the run-level results static, the PR curve
+    assert rec["recordings"] == [("superlidar-loops", "loops")] and rec["timeline"] == "frame"
+    for e in ("/loops/world/odometry", "/loops/world/ground_truth", "/loops/world/optimized/ours",
+              "/loops/world/optimized/isc", "/loops/world/loops/ours/true", "/loops/summary", "/loops/pr_curve"):
+        assert rec["static"][e], e
+    assert ("3D", "world: odometry, ground truth, optimised paths, loop edges", "loops/world") in rec["views"]
     lines = (out / "loops_ours.csv").read_text().splitlines()
     accepted = [ln.split(",") for ln in lines[1:] if ln.split(",")[5] == "1"]
     assert len(accepted) == ours["detected"]

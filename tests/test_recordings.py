@@ -250,3 +250,33 @@ def test_the_demo_joins_its_parts_into_one_recording_with_one_layout(tmp_path):
     assert {"/a/img", "/b/img", "/a/world", "/b/world"} <= set(d["entities"])
     assert d["layout"]["kind"] == "tabs" and [c["name"] for c in d["layout"]["children"]] == ["a", "b"]
     assert d["timeline"] == "frame"
+
+
+def test_densify_command_records_its_layout_and_previews_empty_sky(tmp_path):
+    """`superlidar densify --rrd` on a short simulated street drive: one frame, recorded under
+    ``densify/`` with its layout, and its PNG preview black where the sparse input had no return."""
+    from PIL import Image
+
+    from superlidar.cli import main
+    from superlidar.sim.simulate import simulate_bag
+
+    res = simulate_bag("street", seed=1001, duration=0.4, out=tmp_path / "bag", condition="night",
+                       kind="car", n_stops=0, progress=False)
+    out, rrd = tmp_path / "dense", tmp_path / "densify.rrd"
+    assert main(["densify", str(res.bag), "--out", str(out), "--frames", "3", "--max-frames", "1",
+                 "--rrd", str(rrd)]) == 0
+    npz = next(out.glob("frame_*.npz"))
+    a = np.load(npz)
+    empty = viz.no_return(a["sparse_depth"])
+    assert 0.05 < empty.mean() < 0.95          # the street's sky and side gaps had no return
+    png = np.asarray(Image.open(next(out.glob("frame_*_preview.png"))))
+    H = a["sparse_depth"].shape[0]
+    for row in (1, 2, 3):                      # L2, L3, D2 rows of the preview
+        assert (png[row * H:(row + 1) * H][empty] == 0).all()
+        assert (png[row * H:(row + 1) * H][~empty] > 0).mean() > 0.9
+    d = viz.describe(rrd)
+    assert d["recordings"] == [("superlidar-densify", "densify")] and d["timeline"] == "frame"
+    assert [v[2] for v in d["views"]] == ["densify/pano/sparse", "densify/pano/L2", "densify/pano/L3",
+                                          "densify/pano/D2", "densify/world"]
+    assert (_image(rrd, "/densify/pano/L3")[empty] == 0).all()
+    assert d["static"]["/densify/world"] and not d["static"]["/densify/world/points"]
