@@ -13,8 +13,8 @@ out from the blueprint read back from the file (``superlidar.viz.describe``):
 * the colours that must be there are there: in the loops world the odometry, the ground truth,
   each method's optimised path and the true loop edges; in the lanes' prediction view both
   sides' colours; in a densify D2 view the depth colour map;
-* ``demo.rrd`` is shown once per part, each part's tab made the active one by a blueprint file
-  opened beside it, and each part must pass the same checks.
+* ``demo.rrd`` is shown once per part (a copy of it whose layout opens on that part's tab), and
+  each part must pass the same checks.
 
 The screenshots are written to ``--out`` as ``rerun_<part>.png`` (palette PNGs, 1200 px wide;
 where ``demo.rrd`` is checked too, its tabs' pictures are the ones kept).
@@ -47,7 +47,7 @@ class ViewerUnavailable(RuntimeError):
     pass
 
 
-def screenshot(rrd: Path, png: Path, extra: list[Path] = ()) -> np.ndarray:
+def screenshot(rrd: Path, png: Path) -> np.ndarray:
     """The viewer's picture of ``rrd`` (RGB uint8) written to ``png``."""
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     if not shutil.which("xvfb-run") or not Path(rerun).exists():
@@ -55,7 +55,7 @@ def screenshot(rrd: Path, png: Path, extra: list[Path] = ()) -> np.ndarray:
     env = dict(os.environ, CI="true")
     cmd = ["xvfb-run", "-a", "-s", f"-screen 0 {SCREEN}", rerun, "--screenshot-to", str(png),
            "--window-size", f"{WINDOW[0]}x{WINDOW[1]}", "--bind", "127.0.0.1", "--port", "auto",
-           "--hide-welcome-screen", str(rrd), *map(str, extra)]
+           "--hide-welcome-screen", str(rrd)]
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S, env=env)
     except subprocess.TimeoutExpired:
@@ -183,19 +183,21 @@ def save_small(img: np.ndarray, path: Path, width: int = 1200) -> None:
 
 
 def demo_tabs(rrd: Path, work: Path) -> list[tuple[str, Path]]:
-    """For each tab of ``demo.rrd``'s layout: (tab name, a blueprint file making it active)."""
+    """For each tab of ``demo.rrd``'s layout: (tab name, a copy of the recording whose layout
+    opens on that tab). (A blueprint file opened beside the recording does not reliably win
+    over the one inside it.)"""
     from superlidar import viz
+    from superlidar.cli.demo import demo_layout
 
     info = viz.describe(rrd)
     lay = info["layout"]
     if lay is None or lay["kind"] != "tabs":
         return []
-    from superlidar.cli.demo import demo_layout
-
     out = []
     for i, tab in enumerate(lay["children"]):
-        p = work / f"tab{i}.rbl"
-        demo_layout([rrd], active_tab=i).save(info["recordings"][0][0], str(p))
+        p = work / f"demo_tab{i}.rrd"
+        viz.join_recordings([rrd], p, demo_layout([rrd], active_tab=i), app_id=info["recordings"][0][0],
+                            name=f"demo ({tab['name']})")
         out.append((tab["name"] or str(i), p))
     return out
 
@@ -222,23 +224,18 @@ def main(argv=None) -> int:
         work = Path(work)
         for f in files:
             info = viz.describe(f)
-            shots = [(f.stem, [])]
+            shots = [(f.stem, f)]
             if f.stem == "demo":
-                shots = [(name, [rbl]) for name, rbl in demo_tabs(f, work)] or shots
-            for name, extra in shots:
+                shots = demo_tabs(f, work) or shots
+            for name, shown in shots:
                 png = work / f"{name}.png"
                 try:
-                    img = screenshot(f, png, extra)
+                    img = screenshot(shown, png)
                 except ViewerUnavailable as exc:
                     print(f"skipped: {exc}; no screenshot checked")
                     return 0
-                if extra:                   # the part the tab shows: the layout below the tabs
-                    tab = next(t for t in info["layout"]["children"] if t["name"] == name)
-                    info_tab = dict(info, layout={**info["layout"], "active": tab["key"]})
-                else:
-                    info_tab = info
-                print(f"{f.name}{' (' + name + ')' if extra else ''}: {img.shape[1]} x {img.shape[0]} px")
-                failures += [f"{name}: {b}" for b in check(img, info_tab)]
+                print(f"{f.name}{' (' + name + ')' if shown != f else ''}: {img.shape[1]} x {img.shape[0]} px")
+                failures += [f"{name}: {b}" for b in check(img, viz.describe(shown) if shown != f else info)]
                 if not args.no_save:
                     out.mkdir(parents=True, exist_ok=True)
                     save_small(img, out / f"rerun_{name}.png")

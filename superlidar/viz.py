@@ -220,7 +220,7 @@ def eye_over(points: np.ndarray, from_dir=(-0.45, -0.75, 0.9)) -> tuple[np.ndarr
     lo, hi = p.min(0), p.max(0)
     centre = 0.5 * (lo + hi)
     d = np.asarray(from_dir, np.float64)
-    dist = max(float(np.linalg.norm(hi - lo)) * 0.85, 5.0)
+    dist = max(float(np.linalg.norm(hi - lo)) * 1.25, 5.0)    # the bounding sphere in a ~50 deg view
     return centre + d / np.linalg.norm(d) * dist, centre
 
 
