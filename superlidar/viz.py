@@ -210,18 +210,23 @@ def world_view(root: str | None, name: str = "world", eye=None, contents=None):
     return rrb.Spatial3DView(name=name, origin=world(root), **kw)
 
 
-def eye_over(points: np.ndarray, from_dir=(-0.45, -0.75, 0.9)) -> tuple[np.ndarray, np.ndarray] | None:
-    """An eye (position, target) that sees every one of ``points`` (N, 3), looking down at their
-    centre from ``from_dir``; None for no point."""
+def eye_over(points: np.ndarray, elevation_deg: float = 60.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """An eye (position, target) that sees all of ``points`` (N, 3): above their centre, drawn
+    back along their longest horizontal direction, so a long path runs up the view; None for no
+    point."""
     p = np.asarray(points, np.float64).reshape(-1, 3)
     p = p[np.isfinite(p).all(1)]
     if not len(p):
         return None
     lo, hi = p.min(0), p.max(0)
     centre = 0.5 * (lo + hi)
-    d = np.asarray(from_dir, np.float64)
-    dist = max(float(np.linalg.norm(hi - lo)) * 1.25, 5.0)    # the bounding sphere in a ~50 deg view
-    return centre + d / np.linalg.norm(d) * dist, centre
+    xy = p[:, :2] - p[:, :2].mean(0)
+    axis = np.linalg.svd(xy, full_matrices=False)[2][0] if len(p) > 1 and np.ptp(xy, 0).max() > 0 \
+        else np.array([1.0, 0.0])
+    e = np.radians(elevation_deg)
+    d = np.array([-axis[0] * np.cos(e), -axis[1] * np.cos(e), np.sin(e)])
+    dist = max(float(np.linalg.norm(hi - lo)), 5.0)      # the path's length fills a ~50 deg view
+    return centre + d * dist, centre
 
 
 def eye_behind(positions: np.ndarray, back: float = 16.0, up: float = 10.0, ahead: float = 8.0):

@@ -24,7 +24,8 @@ COLOUR_NAMES = {(40, 150, 255): "blue", (235, 80, 235): "magenta", (255, 215, 0)
                 (40, 220, 90): "green", (255, 40, 40): "red"}
 # the paths lie on each other where the estimate is good: each is drawn LIFT metres above the
 # one before it (odometry lowest) and thinner (widths in UI points), so that all stay visible
-ODOMETRY_WIDTH, GT_WIDTH, METHOD_WIDTHS = 5.0, 3.5, (2.2, 1.2, 0.8, 0.5)
+ODOMETRY_WIDTH, GT_WIDTH, METHOD_WIDTHS = 8.0, 5.5, (3.2, 1.6, 1.0, 0.6)
+EDGE_WIDTH = 2.5
 LIFT = 0.08
 
 
@@ -104,7 +105,7 @@ def log_loops(rec, kfset, results, pr_png: str | Path | None = None) -> None:
         for flag, kind in ((True, "true"), (False, "false")):
             strips = [[P[d.match], P[d.query]] for d in acc if true_loop(r, d) == flag]
             if strips:
-                _lines(rec, f"{W}/loops/{r.method}/{kind}", strips, KIND_COLOURS[f"{kind} loop"], width, 2 + i)
+                _lines(rec, f"{W}/loops/{r.method}/{kind}", strips, KIND_COLOURS[f"{kind} loop"], EDGE_WIDTH, 2 + i)
     viz.log_text(rec, f"{ROOT}/summary", summary_markdown(results))
     if pr_png is not None and Path(pr_png).is_file():
         rec.log(f"{ROOT}/pr_curve", rr.EncodedImage(path=str(pr_png)), static=True)
