@@ -71,7 +71,7 @@ def log_frame(rec, pipeline, fr, fused, T, poses, labels: list | None = None) ->
         l3d = pipeline.lanes_3d(dataclasses.replace(fr, lanes=pred[s]), T)
         viz.log_lines3d(rec, f"{W}/lanes/{s}", l3d, PREDICTION_COLOURS[s], radius=0.08)
     viz.log_pose(rec, f"{W}/sensor", T)
-    viz.log_trajectory(rec, f"{W}/trajectory", poses, radius=0.05)
+    viz.log_trajectory(rec, f"{W}/trajectory", poses)
     step = max(1, len(fused) // MAX_POINTS)
     viz.log_points(rec, f"{W}/points", fused.xyz[::step] @ T[:3, :3].T + T[:3, 3],
                    fused.intensity[::step] / 255.0)
@@ -84,13 +84,10 @@ def summary_markdown(scores=None, frames: int | None = None) -> str:
         lines += ["| accuracy | FDR | FNR | frames |", "|---|---|---|---|",
                   f"| {scores.accuracy:.3f} | {scores.fdr:.3f} | {scores.fnr:.3f} | {frames or '-'} |", ""]
     lines += ["### Legend", "",
-              "- **prediction**: left of the ego blue, right orange (thick)",
-              "- **label**: left pale blue, right pale orange (thin), in their own view",
-              "- **front view**: the image the lane model saw; black where the sensor had no "
-              "return within 4 px (nothing to show)",
-              "- **depth**: the view's depth (turbo, metres); dark where there is none",
-              "- **world**: the fused sweep (intensity), the sensor path and axes, the predicted "
-              "lanes in 3D"]
+              "- **prediction**: left of the ego blue, right orange (thick; also in 3D)",
+              "- **label**: left pale blue, right pale orange (thin)",
+              "- **front view**: what the lane model saw; black: no return within 4 px",
+              "- **depth**: turbo, metres; dark where there is none"]
     return "\n".join(lines) + "\n"
 
 
@@ -98,8 +95,9 @@ def log_summary(rec, scores=None, frames: int | None = None) -> None:
     viz.log_text(rec, f"{ROOT}/summary", summary_markdown(scores, frames))
 
 
-def lanes_layout(root: str = ROOT, labels: bool = True):
-    """The lane replay's views (a container, for :func:`superlidar.viz.blueprint`)."""
+def lanes_layout(root: str = ROOT, labels: bool = True, eye=None):
+    """The lane replay's views (a container, for :func:`superlidar.viz.blueprint`); ``eye``:
+    the world view's (:func:`superlidar.viz.eye_behind` the sensor path)."""
     import rerun.blueprint as rrb
 
     F = f"{root}/front"
@@ -111,7 +109,7 @@ def lanes_layout(root: str = ROOT, labels: bool = True):
     front.append(rrb.Spatial2DView(name="front view: depth", origin=f"{F}/depth"))
     return rrb.Horizontal(
         rrb.Vertical(*front),
-        rrb.Vertical(viz.world_view(root, "world: sweep, path, predicted lanes"),
+        rrb.Vertical(viz.world_view(root, "world: sweep, path, predicted lanes", eye),
                      rrb.TextDocumentView(name="legend and scores", origin=f"{root}/summary"),
-                     row_shares=[3, 1.2]),
+                     row_shares=[2.4, 1.3]),
         column_shares=[1, 1], name="lanes")

@@ -451,9 +451,9 @@ def run_loops(args) -> int:
                           f"(+ check {row['ms_check_per_query']:.1f}) "
                           f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
                 if args.rrd and not rrd_done and cond == "night":
-                    from superlidar.cli.loops import log_rerun
+                    from apps.loop_closure.viz import record
 
-                    log_rerun(args.rrd, ks, results)
+                    record(args.rrd, ks, results)
                     rrd_done = True
                 for k in ks.keyframes:      # restore for the next condition
                     k.session = 0
@@ -604,7 +604,7 @@ def run_lanes(args) -> int:
                         nms=args.nms, far_end=args.far_end)
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
-            viz.recording(args.rrd, "superlidar-bench-lanes") as rec:
+            viz.recording(args.rrd, "superlidar-bench-lanes", "lanes") as rec:
         work = Path(args.work) if args.work else Path(tmpdir)
         work.mkdir(parents=True, exist_ok=True)
         from tqdm import tqdm

@@ -50,6 +50,7 @@ def run_lanes(args) -> int:
     """Lane detection on a drive bag: odometry fusion -> front view -> densifier -> LaneATT."""
     import torch
 
+    from apps.lanes import viz as lanes_viz
     from apps.lanes.tusimple import write_json_lines
     from superlidar import viz
     from superlidar.io.atomic import atomic_path, write_json
@@ -59,7 +60,7 @@ def run_lanes(args) -> int:
                         conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
                         nms=args.nms, far_end=args.far_end)
     out = Path(args.out)
-    with viz.recording(args.rrd, "superlidar-lanes") as rec, \
+    with viz.recording(args.rrd, "superlidar-lanes", lanes_viz.ROOT) as rec, \
             atomic_path(out, suffix="", overwrite=args.overwrite) as tmp:
         tmp.mkdir(parents=True)
         res = replay_bag(args.bag, pipe, args.labels, args.topic, args.frames, args.stride,
