@@ -41,6 +41,8 @@ def to_dict(cfg) -> dict:
 
 
 def _plain(v):
+    if type(v).__module__ == "numpy" and hasattr(v, "item"):   # a numpy scalar default
+        return v.item()
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return to_dict(v)
     if isinstance(v, (list, tuple)):
@@ -195,7 +197,7 @@ def _rows(cfg, prefix: str):
 
 
 def _flow(v) -> str:
-    text = yaml.safe_dump(_plain(v), default_flow_style=True, width=10 ** 6).strip()
+    text = yaml.safe_dump(_plain(v), default_flow_style=True, width=10 ** 6, sort_keys=False).strip()
     return text[:-4].strip() if text.endswith("\n...") else text.removesuffix("...").strip()
 
 
@@ -249,17 +251,25 @@ def _coerce(value, tp, key: str, current=None):
                 raise InputError(f"config key {key!r}: expected {len(args)} values, got {_show(value)}")
             items = [_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args))]
         else:
-            elem = args[0] if args else typing.Any
+            elem = args[0] if args else _element_type(current)
             items = [_coerce(v, elem, f"{key}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if (origin or tp) is tuple else list(items)
     if origin is dict or tp is dict:
         if not isinstance(value, dict):
             raise _bad(key, tp, value)
-        kt, vt = args if args else (typing.Any, typing.Any)
+        kt, vt = args if args else (typing.Any, _element_type(list(current.values())
+                                                            if isinstance(current, dict) else None))
         return {_coerce(k, kt, key): _coerce(v, vt, f"{key}.{k}") for k, v in value.items()}
     if isinstance(tp, type) and isinstance(value, tp):
         return value
     raise _bad(key, tp, value)
+
+
+def _element_type(current):
+    """The one scalar type of a bare ``tuple``/``list``/``dict`` field's default items (so that
+    ``(2.0, 1.0)`` keeps floats), else ``Any``."""
+    kinds = {type(v) for v in (current or ())}
+    return kinds.pop() if len(kinds) == 1 and kinds <= {bool, int, float, str} else typing.Any
 
 
 def _bad(key, tp, value) -> InputError:

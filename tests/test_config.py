@@ -123,3 +123,19 @@ def test_to_dict_dump_and_describe():
     assert rows["inner.radius"].strip() == "inner.radius = 3.0"
     assert rows["speed"].strip() == "speed = [1.0, 3.5]"
     assert rows["inner.thresholds"].strip() == "inner.thresholds = {isc: 0.91, sc: 0.87}"
+
+
+@dataclass
+class Bare:
+    gates: tuple = (2.0, 1.0, 0.5)
+    weights: dict = field(default_factory=lambda: {"a": 0.5})
+
+
+def test_bare_tuple_and_dict_keep_their_defaults_item_type(tmp_path):
+    cfg = override(Bare(), ["gates=[1, 0.5]", "weights.b=2"])
+    assert cfg.gates == (1.0, 0.5) and all(type(g) is float for g in cfg.gates)
+    assert cfg.weights == {"a": 0.5, "b": 2.0} and type(cfg.weights["b"]) is float
+    save(cfg, tmp_path / "b.yaml")
+    assert load(tmp_path / "b.yaml", Bare) == cfg
+    with pytest.raises(InputError, match=r"config key 'gates\[0\]': expected float, got 'x'"):
+        override(Bare(), ["gates=x,1"])
