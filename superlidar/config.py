@@ -69,8 +69,9 @@ def from_dict(cls, data, base=None, where: str = ""):
     return dataclasses.replace(cfg, **changes)
 
 
-def load(path, cls):
-    """``cls``'s defaults with the values of the YAML file ``path`` (which may set only some)."""
+def load(path, cls, base=None):
+    """``cls``'s defaults (or ``base``) with the values of the YAML file ``path``, which may set
+    only some keys."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"config file not found: {path}")
@@ -79,7 +80,7 @@ def load(path, cls):
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not a YAML config ({str(exc).splitlines()[0]})") from None
     try:
-        return from_dict(cls, {} if data is None else data)
+        return from_dict(cls, {} if data is None else data, base=base)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
 
@@ -163,10 +164,22 @@ def dump(cfg) -> str:
     return yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None, width=100)
 
 
-def resolve(cls, path=None, items=None):
-    """What a command runs with: ``cls``'s defaults, then the file ``path``, then ``items``."""
-    cfg = cls() if path is None else load(path, cls)
+def resolve(cls, path=None, items=None, base=None):
+    """What a command runs with: ``cls``'s defaults (or ``base``, a preset), then the file
+    ``path``, then the ``KEY=VALUE`` ``items``."""
+    cfg = (cls() if base is None else base) if path is None else load(path, cls, base)
     return override(cfg, items or [])
+
+
+RECORD_NAME = "config.yaml"
+"""The file in a run's output folder that records the config it ran with."""
+
+
+def record(cfg, folder) -> Path:
+    """Write ``cfg`` to ``folder/config.yaml`` (the run's record of its config); returns the path."""
+    path = Path(folder) / RECORD_NAME
+    save(cfg, path)
+    return path
 
 
 def describe(cfg, width: int = 100) -> str:

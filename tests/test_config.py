@@ -139,3 +139,16 @@ def test_bare_tuple_and_dict_keep_their_defaults_item_type(tmp_path):
     assert load(tmp_path / "b.yaml", Bare) == cfg
     with pytest.raises(InputError, match=r"config key 'gates\[0\]': expected float, got 'x'"):
         override(Bare(), ["gates=x,1"])
+
+
+def test_a_preset_base_and_the_run_record(tmp_path):
+    from superlidar.config import RECORD_NAME, record
+
+    preset = Outer(lr=0.01, inner=Inner(top_k=3))
+    p = tmp_path / "f.yaml"
+    p.write_text("inner:\n  radius: 1.0\n")
+    cfg = resolve(Outer, p, ["steps=4"], base=preset)
+    assert cfg == Outer(lr=0.01, steps=4, inner=Inner(top_k=3, radius=1.0))
+    assert resolve(Outer, None, ["steps=4"], base=preset) == Outer(lr=0.01, steps=4, inner=Inner(top_k=3))
+    path = record(cfg, tmp_path)
+    assert path == tmp_path / RECORD_NAME and load(path, Outer) == cfg
