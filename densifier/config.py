@@ -1,0 +1,53 @@
+"""The densifier's training recipe, one typed config: ``superlidar train densifier`` runs it
+(``configs/train_densifier.yaml`` holds the defaults; ``--set KEY=VALUE`` changes one)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from superlidar.config import knob
+
+AUGMENT_PARTS = ("sample", "motion", "nonlinear", "noise", "flip_roll")
+"""The parts of the motion augmentation (:class:`densifier.augment.AugmentConfig`) that
+``augment_off`` may switch off."""
+
+
+@dataclass
+class TrainConfig:
+    """What a densifier training run learns and how (the network, its input, the augmentation,
+    the losses and the schedule)."""
+
+    arch: str = knob("ours", "ours | s2d | pncnn | lidarnet | released")
+    mode: Literal["pano", "views"] = knob("pano", "panoramas or the four virtual views")
+    width: int | None = knob(None, "channels of the first block (null: the arch's; ours: 16)")
+    afm: bool = knob(True, "the Adaptive Fusion Module (false: the ablation without it)")
+    dcm: bool = knob(True, "the Dynamic Compensation Module (false: the ablation without it)")
+    passthrough: bool = knob(False, "ours: gate the measured returns through to L2/D2 (keeps thin "
+                                    "lane paint)")
+    prefill: list[int] = knob(factory=list, help="ours: also feed a fixed normalized convolution of "
+                                                 "the input at these box sizes (e.g. [5, 11, 23])")
+    augment: bool = knob(True, "motion augmentation (false: train on the stored sparse_N images)")
+    augment_off: list[str] = knob(factory=list, help="augmentation parts switched off: "
+                                                     + ", ".join(AUGMENT_PARTS))
+    augment_scale: float = knob(1.0, "multiply the augmentation's pose errors (odometry velocity "
+                                     "and yaw-rate errors, bumps, jitter, jumps, sharp turns) by "
+                                     "this; 1 = the shipped weights")
+    sweeps: int = knob(5, "N sweeps fused into one input")
+    steps: int | None = knob(None, "optimizer steps (null: 3000, or unlimited with minutes)")
+    minutes: float | None = knob(None, "wall-clock budget; stops cleanly")
+    stop_at: int | None = knob(None, "stop after this step (with a checkpoint), keeping the steps' "
+                                     "learning-rate schedule: equal-training comparisons, or a run "
+                                     "split over sessions (--resume)")
+    batch: int = knob(2, "samples per step and process")
+    lr: float = knob(1e-3, "Adam learning rate")
+    w_depth: float = knob(1.0, "weight of the D2 loss")
+    w_comp: float = knob(1.0, "weight of the L3 loss")
+    intensity_loss: Literal["l1", "rmse"] = knob("l1", "loss of L2 against the dense ground truth: "
+                                                       "l1 (masked L1, the shipped weights) or rmse "
+                                                       "(masked root mean square, what PSNR scores)")
+    w_empty: float = knob(0.0, "weight of an L2 -> 0 loss where the ground truth has no return "
+                               "(sky, beyond range); 0 (the shipped weights) leaves those pixels "
+                               "free, as masked losses do")
+    ckpt_every: int = knob(100, "steps between checkpoints")
+    val_samples: int = knob(12, "validation samples per check")
