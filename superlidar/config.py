@@ -152,16 +152,26 @@ def _origin(tp):
     return o or tp
 
 
-def save(cfg, path) -> None:
-    """Write ``cfg`` (every key) as YAML to ``path``, atomically."""
+def save(cfg, path, header: str = "") -> None:
+    """Write ``cfg`` (every key) as YAML to ``path``, atomically; ``header``: comment lines."""
     from superlidar.io.atomic import write_text
 
-    write_text(path, dump(cfg))
+    write_text(path, dump(cfg, header))
 
 
-def dump(cfg) -> str:
-    """``cfg`` as the YAML text :func:`save` writes."""
-    return yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None, width=100)
+class _Dumper(yaml.SafeDumper):
+    """Mappings as blocks, lists on one line."""
+
+
+_Dumper.add_representer(list, lambda d, v: d.represent_sequence("tag:yaml.org,2002:seq", v,
+                                                                 flow_style=True))
+
+
+def dump(cfg, header: str = "") -> str:
+    """``cfg`` as the YAML text :func:`save` writes (``header`` as ``#`` comment lines first)."""
+    text = yaml.dump(to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
+                     width=100)
+    return "".join(f"# {line}\n".replace("# \n", "#\n") for line in header.splitlines()) + text
 
 
 def resolve(cls, path=None, items=None, base=None):
@@ -251,6 +261,11 @@ def _coerce(value, tp, key: str, current=None):
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str):      # YAML 1.1 reads 1e-3, nan and inf as text
+            try:
+                return float(value)
+            except ValueError:
+                pass
         raise _bad(key, tp, value)
     if tp is str:
         if isinstance(value, str):

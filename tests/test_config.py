@@ -58,8 +58,9 @@ def test_overrides_back_to_null_and_empty():
     assert override(Outer(), ["topic=off"]).topic == "off"
     assert override(Outer(), ["topic=007"]).topic == "007"
     assert override(Outer(), ["scenes=007,on"]).scenes == ["007", "on"]
-    # ints are accepted for floats; later overrides win
+    # ints are accepted for floats, and what YAML 1.1 leaves as text (1e-3, nan); later ones win
     assert override(Outer(), ["lr=1", "lr=2"]).lr == 2.0
+    assert override(Outer(), ["lr=1e-3"]).lr == 0.001 and override(Outer(), ["speed=[1e1, inf]"]).speed == (10.0, float("inf"))
 
 
 @pytest.mark.parametrize("item, words", [
