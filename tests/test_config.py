@@ -60,7 +60,8 @@ def test_overrides_back_to_null_and_empty():
     assert override(Outer(), ["scenes=007,on"]).scenes == ["007", "on"]
     # ints are accepted for floats, and what YAML 1.1 leaves as text (1e-3, nan); later ones win
     assert override(Outer(), ["lr=1", "lr=2"]).lr == 2.0
-    assert override(Outer(), ["lr=1e-3"]).lr == 0.001 and override(Outer(), ["speed=[1e1, inf]"]).speed == (10.0, float("inf"))
+    assert override(Outer(), ["lr=1e-3"]).lr == 0.001
+    assert override(Outer(), ["speed=[1e1, inf]"]).speed == (10.0, float("inf"))
 
 
 @pytest.mark.parametrize("item, words", [
