@@ -46,39 +46,6 @@ TABLE1 = ("sparse", "ip_fast", "ip_multi", "pncnn", "s2d", "lidarnet", "released
           "ours_nodcm", "ours")
 
 
-# --------------------------------------------------------------------------- common options
-
-def add_common(p, methods_default: str, data_required: bool = True) -> None:
-    """Options every bench command shares."""
-    if data_required:
-        p.add_argument("--data", type=Path, default=None, help="dataset folder (with manifest.json)")
-        p.add_argument("--seed", type=int, default=None,
-                       help="build fresh test data from this seed instead of --data")
-        p.add_argument("--cache", type=Path, default=None,
-                       help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
-        p.add_argument("--seed-scenes", nargs="+", default=None,
-                       help="--seed: scenes to build (default: the builder's test-split scenes)")
-        p.add_argument("--seed-sweeps-gt", type=int, default=500,
-                       help="--seed: sweeps accumulated for the dense ground truth")
-        p.add_argument("--split", default="test", help="which split to score ('any': all)")
-    p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="folder of checkpoints")
-    p.add_argument("--mode", choices=("pano", "views"), default="pano", help="panoramas or virtual views")
-    p.add_argument("--limit", type=int, default=None, help="score at most N samples")
-    p.add_argument("--methods", default=methods_default,
-                   help=f"comma list of: {', '.join(METHODS)}")
-    p.add_argument("--device", default="cpu", help="torch device for learned methods (cpu, cuda)")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
-    p.add_argument("--bf16", action="store_true",
-                   help="run the learned methods under bfloat16 autocast (CPUs with AMX, GPUs)")
-    p.add_argument("--int8", action="store_true",
-                   help="run our rows' calibrated blocks in int8 (CPU), from the calibration beside "
-                        "their weights (superlidar quantize densifier)")
-    p.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
-    p.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
-    p.add_argument("--rrd", type=Path, default=None,
-                   help="Rerun recording of every scored image: input, each method, ground truth")
-
-
 def parse_methods(text: str, allowed=None) -> list[str]:
     keys = [k.strip() for k in text.split(",") if k.strip()]
     bad = [k for k in keys if k not in METHODS or (allowed is not None and k not in allowed)]
@@ -152,8 +119,8 @@ class Dataset:
 
 def open_dataset(args, motion: bool = False) -> Dataset:
     """``--data DIR``, or ``--seed S``: build fresh test data from that seed (cached); a seed-built
-    set is all test data (the test-split scenes, with stops and noise drawn from S), so every
-    sample of it is scored whatever its split label."""
+    set is all test data (fresh layouts of the test-split scenes drawn from world S, with stops
+    and noise drawn from S), so every sample of it is scored whatever its split label."""
     if args.data is not None and args.seed is not None:
         raise InputError("give --data or --seed, not both")
     if args.data is not None:
@@ -161,7 +128,7 @@ def open_dataset(args, motion: bool = False) -> Dataset:
     if args.seed is None:
         raise InputError("give --data DIR or --seed S")
     out = Path(args.cache or Path.home() / ".cache" / "superlidar" / "bench" /
-               f"seed_{args.seed}_gt{args.seed_sweeps_gt}_{'motion' if motion else 'static'}")
+               f"world_{args.seed}_gt{args.seed_sweeps_gt}_{'motion' if motion else 'static'}")
     build_test_data(args.seed, out, args.seed_scenes, args.seed_sweeps_gt, motion)
     args.split = "any"
     return Dataset(out)
@@ -169,9 +136,10 @@ def open_dataset(args, motion: bool = False) -> Dataset:
 
 def build_test_data(seed: int, out: Path, scenes: list[str] | None = None, sweeps_gt: int = 500,
                     motion: bool = False) -> None:
-    """Build (or finish) a test-only dataset from ``seed`` with the dataset builder: by default
-    the scenes of the builder's test split, one static stop each, and (``motion``) one moving
-    sequence at each of 0.7 and 1.5 m/s."""
+    """Build (or finish) a test-only dataset from ``seed`` with the dataset builder: fresh layouts
+    (world ``seed``, :func:`superlidar.sim.scenes.make_world`) of, by default, the scenes of the
+    builder's test split, one static stop each, and (``motion``) one moving sequence at each of
+    0.7 and 1.5 m/s."""
     from superlidar.sim import dataset as ds
     from superlidar.sim import scenes as sc
 
@@ -179,8 +147,8 @@ def build_test_data(seed: int, out: Path, scenes: list[str] | None = None, sweep
         names = list(sc.DEFAULT_SCENES)
         street = {n for n in names if ds.scene_setup(n, 0)["street"]}
         scenes = [n for n, split in ds.split_scenes(names, street).items() if split == "test"]
-    cfg = ds.BuildConfig(scenes=list(scenes), seed=int(seed), stops_per_scene=1, sweeps_gt=int(sweeps_gt),
-                         motion_seqs=2 if motion else 0)
+    cfg = ds.BuildConfig(scenes=list(scenes), seed=int(seed), world=int(seed), stops_per_scene=1,
+                         sweeps_gt=int(sweeps_gt), motion_seqs=2 if motion else 0)
     ds.build_dataset(out, cfg, progress=True)
 
 

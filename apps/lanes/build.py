@@ -9,7 +9,7 @@ its drives and replayed the way ``superlidar lanes`` replays a bag:
    (s // 4) % 2) is driven by a car (sensor 1.7 m up, pitched 15 deg forward, 1-3.5 m/s) into a
    real ROS2 bag (``simulate_bag``), day or night;
 2. the bag is read back, every sweep registered with KISS-ICP and the newest 5 sweeps fused
-   (``superlidar.project_cmd.fused_frames``, paper Eq. 4, point by point with the bag's gyro:
+   (``superlidar.fusion.fused_frames``, paper Eq. 4, point by point with the bag's gyro:
    ``--fuse imu``, the default since 2026-12-24); every ``--stride``-th fused frame is
    kept (consecutive fused frames share 4 of their 5 sweeps; the default stride 3 keeps frames
    0.3 s apart, 0.3-1 m at the drive speeds);
@@ -22,11 +22,12 @@ its drives and replayed the way ``superlidar lanes`` replays a bag:
    day range factor applied; moving agents where they are at that time): ``dense_intensity``
    (Eq. 6-7, quantised like the sensor), ``dense_depth`` (range, m) and ``reflectance``;
 5. the labels are the scene's 3D lanes (a double centre line counts as one lane, its centre:
-   ``apps.lanes.replay.merge_double_lines``, as the replay's labels do) projected at the true pose (the newest sweep's mid-time,
+   ``apps.lanes.labels.merge_double_lines``, as the replay's labels do) projected at the true pose (the newest sweep's mid-time,
    ``GT_TIME_OFFSET``) with ``superlidar.sim.dataset.lane_labels``, visibility judged on the
-   densified depth: exactly the rule ``superlidar lanes --labels <bag>.lanes.json`` (and so
-   ``superlidar bench lanes``) scores with, so training targets and benchmark labels agree.
-   Frames with no visible lane are left out.
+   ray-cast ``dense_depth`` of step 4 (``apps.lanes.labels.geometry_labels``): the scene's geometry, never the
+   densifier under test, and exactly the rule ``superlidar lanes --labels <bag>.lanes.json``
+   (and so ``superlidar bench lanes``) scores with, so training targets and benchmark labels
+   agree. Frames with no visible lane are left out.
 
 Street seeds: train 100 + j, val 500 + j, test 700 + j (j = 0, 1, ...): no street in two splits,
 none shared with the default dataset (0..7) or the bench (1000 + 16 seed + offset); within a
@@ -39,14 +40,15 @@ counts as done once its record is in ``DIR/.progress/``, so a killed build resum
 stopped (rerun the same command).
 
 After the shipped views densifier changes, ``--redensify`` refreshes a built dataset without
-simulating it again: every stored ``fused_5`` view goes through the new densifier, its labels are
-judged again on the new densified depth (the rule of step 5), frames left with no visible lane
-are dropped, and streets are added if a split falls short (:func:`redensify_lane_dataset`).
+simulating it again: every stored ``fused_5`` view goes through the new densifier and its labels
+are judged again on the stored ray-cast depth (the rule of step 5: a densifier never changes
+them; a dataset built before the rule gets its labels from geometry this way), frames left with
+no visible lane are dropped, and streets are added if a split falls short
+(:func:`redensify_lane_dataset`).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -57,7 +59,9 @@ from pathlib import Path
 
 import numpy as np
 
+from apps.lanes.labels import geometry_labels, label_lanes
 from superlidar.errors import InputError
+from superlidar.io.atomic import clean_stale_tree, dumps_json, resumable_build
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 SPLITS = ("train", "val", "test")
@@ -84,6 +88,7 @@ class LaneBuildConfig:
     fuse: str = "imu"               # point by point with the gyro (fuse_deskewed), or "odometry"
     steady: int = STEADY_HISTORY    # imu: KISS-ICP's positions refit over this many sweeps (0: off)
     vertical: int = VERTICAL_HISTORY  # imu + steady: the accelerometer's height over this many (0: off)
+    world: int | None = None        # fresh street layouts from this world seed (None: the fixed ones)
 
     def validate(self) -> None:
         for s in SPLITS:
@@ -97,7 +102,7 @@ class LaneBuildConfig:
             raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
         if self.fuse not in ("odometry", "imu"):
             raise InputError(f"--fuse {self.fuse!r}: choose odometry or imu")
-        from superlidar.project_cmd import check_steady
+        from superlidar.fusion import check_steady
 
         check_steady(self.steady)
         check_steady(self.vertical, "--vertical")
@@ -112,6 +117,14 @@ def street_seed(split: str, j: int) -> int:
     return SEED_BASE[split] + j
 
 
+def street_scene(s: int, world: int | None = None):
+    """Street ``s`` of the lane dataset: its fixed layout, or a fresh one of world ``world``
+    (the same lane count and shape, :func:`superlidar.sim.scenes.make_world`)."""
+    from superlidar.sim import scenes
+
+    return scenes.make_world("street", world, seed=s)
+
+
 def street_condition(j: int) -> str:
     """Day/night alternate, and flip every 8 streets, so every (lanes, curved) combination of a
     split's 8-street cycle is seen by day and by night."""
@@ -123,39 +136,6 @@ def _drive_rng(cfg: LaneBuildConfig, s: int) -> np.random.Generator:
 
 
 # --------------------------------------------------------------------------- one frame
-
-
-def dense_view(sim, world_T_sensor: np.ndarray, rig, t: float, view: str = "front",
-               seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The exact dense view at a pose: one ray per pixel centre (H * W rays).
-
-    Returns float32 (intensity [0, 1], range m, reflectance [0, 1]) images, 0 where no return.
-    Noise-free: a return counts where the sensor's reflectivity-dependent maximum range
-    (``R_max = 40 m (rho sqrt(cos a) / 0.1)^0.269``, x 0.9 by day) reaches it; intensity is
-    Eq. 6-7 quantised to Livox counts, like a sweep's points. Moving agents stand at time ``t``.
-    """
-    from superlidar.intensity import intensity_linear, quantize_livox
-
-    T = np.asarray(world_T_sensor, np.float64)
-    b = rig.pixel_bearings(view).reshape(-1, 3)
-    d = np.ascontiguousarray((b @ T[:3, :3].T).astype(np.float32))
-    o = np.ascontiguousarray(np.broadcast_to(T[:3, 3].astype(np.float32), d.shape))
-    res = sim.trace(o, d, np.full(len(d), t), np.random.default_rng(seed), sim._agents_at(t))
-    dist, rho, cos_a = res["dist"], res["rho"], res["cos"]
-    sn = sim.sensor
-    ok = np.isfinite(dist) & (dist >= sn.min_range)
-    rho_eff = np.maximum(rho, 1e-4) * np.sqrt(np.clip(cos_a, 1e-4, 1.0))
-    r_max = np.minimum(sn.range_at_10pct * (rho_eff * 10.0) ** sn.range_exponent, sn.max_range_cap)
-    if sim.condition == "day":
-        r_max = r_max * sn.day_range_factor
-    ok &= dist <= r_max
-    R = np.where(ok, dist, 0.0).astype(np.float32)
-    raw = np.zeros(len(R), np.float32)
-    if ok.any():
-        raw[ok] = quantize_livox(intensity_linear(R[ok], cos_a[ok], rho[ok], sim.model), rho[ok] > 1.0)
-    refl = np.where(ok, np.minimum(rho, 1.0), 0.0).astype(np.float32)
-    shape = (rig.height, rig.width)
-    return (raw / 255.0).reshape(shape), R.reshape(shape), refl.reshape(shape)
 
 
 # --------------------------------------------------------------------------- one street
@@ -180,11 +160,10 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     from apps.lanes.data import load_densifier
     from superlidar.io import read_scans
     from superlidar.odometry import interpolate_poses, read_tum
-    from superlidar.project_cmd import fused_frames, resolve_fusion
+    from superlidar.fusion import fused_frames, resolve_fusion
     from superlidar.projection import VirtualCameraRig
-    from superlidar.sim import scenes
-    from superlidar.sim.cli import EPOCH, drive_for, simulate_bag
-    from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP, lane_labels
+    from superlidar.sim.simulate import EPOCH, clear_agents, drive_for, simulate_bag
+    from superlidar.sim.dataset import GT_TIME_OFFSET, H_SAMPLES, SWEEP
     from superlidar.sim.lidar import LidarSimulator
 
     s = st.seed
@@ -194,7 +173,7 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
     speed = float(rng.uniform(*cfg.speed))
     n_sweeps = cfg.fused_sweeps + cfg.stride * (cfg.frames_per_street - 1)
     duration = n_sweeps * SWEEP
-    scene = scenes.make_scene("street", seed=s)
+    scene = street_scene(s, cfg.world)
     lanes_world = label_lanes(scene)
     if not lanes_world:
         raise RuntimeError(f"street {s} has no lanes")
@@ -212,7 +191,8 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
         res = simulate_bag(scene, seed=drive_seed, duration=duration, out=work / "bag",
                            condition=cond, drive=drive, start=start, progress=False)
         stamps, poses = read_tum(res.gt_tum)
-        sim = LidarSimulator(scene, condition=cond, seed=drive_seed, noise=False)
+        seen = clear_agents(scene, lambda t: drive.pose_at(t)[:, :2, 3], start, start + duration)
+        sim = LidarSimulator(seen, condition=cond, seed=drive_seed, noise=False)   # as in the bag
         fuse, gyro = resolve_fusion(res.bag, cfg.fuse, cfg.fused_sweeps)
         for k, (i, scan, fused, _T) in enumerate(fused_frames(read_scans(res.bag), cfg.fused_sweeps,
                                                               fuse, gyro=gyro, steady=cfg.steady,
@@ -221,12 +201,11 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
                 continue
             t_abs = scan.stamp + GT_TIME_OFFSET
             pose = interpolate_poses(stamps, poses, np.array([t_abs]))[0]
-            sp = rig.project_view(fused.xyz, fused.intensity, "front")
-            dn = densifier.densify(sp.intensity, sp.depth)
-            lanes = lane_labels(lanes_world, pose, rig, "front", depth=dn.depth)
+            lanes, (di, dd, dr) = geometry_labels(sim, lanes_world, pose, rig, t_abs - EPOCH, seed=i)
             if len(lanes) < cfg.min_lanes:
                 continue
-            di, dd, dr = dense_view(sim, pose, rig, t_abs - EPOCH, seed=i)
+            sp = rig.project_view(fused.xyz, fused.intensity, "front")
+            dn = densifier.densify(sp.intensity, sp.depth)
             sid = f"{st.id}-f{i:04d}"
             rel = Path("samples") / st.id / f"{sid}.npz"
             from superlidar.io.atomic import save_npz
@@ -247,47 +226,39 @@ def build_street(out: Path, cfg: LaneBuildConfig, st: Street, densifier=None) ->
             lines.append({"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": sid})
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines}
-
-
-def label_lanes(scene) -> list:
-    """The 3D lanes of a street scene as the labels use them (double centre lines merged)."""
-    from apps.lanes.replay import merge_double_lines
-    from superlidar.sim.cli import scene_lanes
-
-    return merge_double_lines(scene_lanes(scene), list(getattr(scene, "lane_styles", [])))
+    return {"street": st.id, "split": st.split, "samples": samples, "lanes": lines, "labels": LABELS}
 
 
 def redensify_street(out: Path, cfg: LaneBuildConfig, rec: dict, densifier) -> dict:
     """One built street through another densifier: its samples' ``densified_*`` arrays rewritten
-    (atomically) from their stored ``fused_5`` views and their labels judged again on the new
-    depth; frames left with fewer than ``cfg.min_lanes`` lanes drop out of the returned record
-    (their files are removed by the caller once the record is saved)."""
+    (atomically) from their stored ``fused_5`` views and their labels judged again on the stored
+    ray-cast depth (geometry, whatever the densifier); frames left with fewer than
+    ``cfg.min_lanes`` lanes drop out of the returned record (their files are removed by the
+    caller once the record is saved)."""
     from superlidar.io.atomic import save_npz
     from superlidar.projection import VirtualCameraRig
     from superlidar.sim.dataset import H_SAMPLES, lane_labels
 
     rig = VirtualCameraRig()
-    from superlidar.sim import scenes
-
     seed = int(rec["samples"][0]["street_seed"]) if rec["samples"] else None
-    lanes_world = label_lanes(scenes.make_scene("street", seed=seed)) if seed is not None else []
+    lanes_world = label_lanes(street_scene(seed, cfg.world)) if seed is not None else []
     samples, lines, dropped = [], [], []
     for smp in rec["samples"]:
         path = out / smp["path"]
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files}
-        dn = densifier.densify(arrays["fused_5_intensity"], arrays["fused_5_depth"])
-        lanes = lane_labels(lanes_world, np.asarray(smp["pose"]), rig, "front", depth=dn.depth)
+        lanes = lane_labels(lanes_world, np.asarray(smp["pose"]), rig, "front",
+                            depth=arrays["dense_depth"])
         if len(lanes) < cfg.min_lanes:
             dropped.append(smp["path"])
             continue
+        dn = densifier.densify(arrays["fused_5_intensity"], arrays["fused_5_depth"])
         arrays.update(densified_intensity=dn.intensity, densified_raw_intensity=dn.raw_intensity,
                       densified_depth=dn.depth)
         save_npz(path, compressed=cfg.compress, **arrays)
         samples.append({**smp, "labelled_lanes": len(lanes)})
         lines.append({"lanes": lanes, "h_samples": list(H_SAMPLES), "raw_file": smp["id"]})
-    return {**rec, "samples": samples, "lanes": lines, "dropped": dropped}
+    return {**rec, "samples": samples, "lanes": lines, "dropped": dropped, "labels": LABELS}
 
 
 _WORKER: dict = {}
@@ -328,7 +299,7 @@ def _redensify_record(args) -> int:
 
     torch.set_num_threads(1)
     rec = redensify_street(out, cfg, json.loads(rec_path.read_text()), _shipped_densifier())
-    dropped = rec.pop("dropped")
+    dropped = rec.pop("dropped")   # the record now carries labels from geometry (LABELS)
     write_json(rec_path, {**rec, "densifier_sha256": sha}, indent=None)  # done only now
     for rel in dropped:
         (out / rel).unlink(missing_ok=True)
@@ -355,15 +326,21 @@ def _densifier_id() -> dict:
     return {"weights": p.name, "sha256": h}
 
 
-LATER_SETTINGS = {"fuse": "odometry", "steady": 0, "vertical": 0}
+LABELS = "geometry"
+"""How the labels' visibility is judged: on the ray-cast depth (since 2026-12-25; the sets built
+before judged it on the densified depth, ``"densified"``: ``--redensify`` relabels them)."""
+
+LATER_SETTINGS = {"fuse": "odometry", "steady": 0, "vertical": 0, "labels": "densified"}
 """Build settings added after the first sets were built, with what those sets did."""
 
 
 def _build_settings(cfg: LaneBuildConfig) -> dict:
-    """What decides a street's content (the split sizes do not), as stored in config.json."""
-    build = dataclasses.asdict(cfg)
+    """What decides a street's content (the split sizes do not), as stored in config.json
+    (``world`` only when given: a fixed-layout build's settings are what they were)."""
+    build = {k: v for k, v in dataclasses.asdict(cfg).items() if not (k == "world" and v is None)}
     for split in SPLITS:
         build.pop(split)
+    build["labels"] = LABELS
     return json.loads(json.dumps(build))
 
 
@@ -386,6 +363,7 @@ def _check_same_build(out: Path, cfg: LaneBuildConfig, dens: dict) -> None:
         write_json(p, key)
 
 
+@resumable_build()
 def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish) the lane dataset in ``out``; returns the manifest."""
     from tqdm import tqdm
@@ -401,8 +379,7 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
     dens = _densifier_id()
     _check_same_build(out, cfg, dens)
     shutil.rmtree(out / ".work", ignore_errors=True)
-    for p in out.rglob(".*.tmp*"):
-        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    clean_stale_tree(out)
 
     total = sum(cfg.target(s) for s in SPLITS)
     bar = tqdm(total=total, desc="lane dataset", unit="view", disable=None if progress else True)
@@ -464,20 +441,22 @@ def build_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress: bo
                 streets[split].append(rec["street"])
         samples += keep
         write_text(out / "lanes" / f"{split}.json",
-                   "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+                   "".join(dumps_json(l, separators=(",", ":")) + "\n" for l in lines))
     header = manifest_header(BuildConfig(scenes=["street"]), {"street": "train"})
     header.update({
         "format": FORMAT, "source": "simulator (street drives replayed through KISS-ICP fusion)",
         "seed": cfg.seed, "build": {**{k: (list(v) if isinstance(v, tuple) else v)
-                                      for k, v in dataclasses.asdict(cfg).items()},
-                                   "command": "superlidar dataset lanes"},
+                                      for k, v in dataclasses.asdict(cfg).items()
+                                      if not (k == "world" and v is None)},
+                                   "labels": LABELS, "command": "superlidar dataset lanes"},
         "scenes": [n for s in SPLITS for n in streets[s]],
         "splits": streets,
         "densifier": dens,
         "ground_truth": "dense_*: one ray per pixel centre cast at the true pose (noise-free, the "
                         "sensor's range limit); densified_*: the fused_5 view through the shipped "
                         "views densifier (L3, L2, D2); lanes: scene lanes at the true pose, "
-                        "visibility judged on densified_depth (as `superlidar lanes --labels`)",
+                        "visibility judged on the ray-cast dense_depth (as `superlidar lanes "
+                        "--labels`): geometry, never a model output",
     })
     header["projection"]["views"]["note"] = ("views in the sensor frame (pitch_deg 0); the sensor "
                                              f"is mounted {cfg.mount_pitch_deg} deg forward-down")
@@ -506,10 +485,12 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
     dens = _densifier_id()
     conf_path = out / ".progress" / "config.json"
     conf = json.loads(conf_path.read_text())
-    if _build_settings(cfg) != _stored_settings(conf):
+    same = lambda b: {k: v for k, v in b.items() if k != "labels"}  # noqa: E731  (relabelled here)
+    if same(_build_settings(cfg)) != same(_stored_settings(conf)):
         raise InputError(f"{out} was built with other settings; pass the build's own options")
     recs = sorted(p for p in (out / ".progress").glob("*.json") if p.name != "config.json")
-    todo = [p for p in recs if json.loads(p.read_text()).get("densifier_sha256") != dens["sha256"]]
+    todo = [p for p in recs if (lambda r: r.get("densifier_sha256") != dens["sha256"]
+                                or r.get("labels", "densified") != LABELS)(json.loads(p.read_text()))]
     bar = tqdm(total=len(todo), desc="redensify streets", unit="street",
                disable=None if progress else True)
     tasks = [(str(out), cfg, str(p), dens["sha256"]) for p in todo]
@@ -528,56 +509,5 @@ def redensify_lane_dataset(out, cfg: LaneBuildConfig, workers: int = 1, progress
                 bar.update(1)
     finally:
         bar.close()
-    write_json(conf_path, {**conf, "densifier": dens})
+    write_json(conf_path, {**conf, "densifier": dens, "build": _build_settings(cfg)})
     return build_lane_dataset(out, cfg, workers=workers, progress=progress)
-
-
-# --------------------------------------------------------------------------- command line
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = LaneBuildConfig()
-    p.add_argument("--out", required=True, help="dataset folder (resumes a build there)")
-    p.add_argument("--train", type=int, default=d.train, help="train views")
-    p.add_argument("--val", type=int, default=d.val, help="val views")
-    p.add_argument("--test", type=int, default=d.test, help="test views")
-    p.add_argument("--seed", type=int, default=d.seed, help="seeds the drives (not the streets)")
-    p.add_argument("--frames-per-street", type=int, default=d.frames_per_street,
-                   help="fused frames kept per street drive")
-    p.add_argument("--stride", type=int, default=d.stride, help="keep every k-th fused frame")
-    p.add_argument("--speed", type=float, nargs=2, default=list(d.speed), metavar=("MIN", "MAX"),
-                   help="drive speed range (m/s)")
-    p.add_argument("--fuse", choices=("imu", "odometry"), default=d.fuse,
-                   help="the 5-sweep views' fusion: point by point with the IMU's gyro, as "
-                        "superlidar lanes fuses a bag with an IMU, or whole sweeps by KISS-ICP poses "
-                        "(the sets built before 2026-12-24)")
-    p.add_argument("--steady", type=int, default=d.steady, metavar="N",
-                   help="--fuse imu: KISS-ICP's positions over the last N sweeps refit to one velocity "
-                        "in the sensor's frame, as superlidar lanes fuses (0: KISS-ICP's own "
-                        "positions, as the sets built before this option)")
-    p.add_argument("--vertical", type=int, default=d.vertical, metavar="N",
-                   help="--fuse imu with --steady: the height from the accelerometer over the last N "
-                        "sweeps, as superlidar lanes fuses (0: the steady refit's, as the sets built "
-                        "before 2026-12-24 17:00 UTC)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes")
-    p.add_argument("--no-compress", action="store_true", help="plain npz (bigger, faster)")
-    p.add_argument("--redensify", action="store_true",
-                   help="refresh a built dataset in --out to the shipped views densifier: "
-                        "densified views and labels remade from the stored 5-sweep views")
-
-
-def run(args) -> int:
-    cfg = LaneBuildConfig(train=args.train, val=args.val, test=args.test, seed=args.seed,
-                          frames_per_street=args.frames_per_street, stride=args.stride,
-                          speed=tuple(float(v) for v in args.speed), compress=not args.no_compress,
-                          fuse=args.fuse, steady=args.steady, vertical=args.vertical)
-    if args.workers < 1:
-        raise InputError("--workers must be >= 1")
-    t = time.perf_counter()
-    build = redensify_lane_dataset if args.redensify else build_lane_dataset
-    man = build(args.out, cfg, workers=args.workers)
-    n = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in SPLITS}
-    print(f"lane dataset: {n['train']} train / {n['val']} val / {n['test']} test front views from "
-          f"{sum(len(v) for v in man['splits'].values())} streets in {time.perf_counter() - t:.0f} s "
-          f"-> {args.out}")
-    return 0

@@ -16,15 +16,14 @@ import heapq
 import os
 import shutil
 import struct
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from superlidar.errors import InputError
-from superlidar.io.atomic import atomic_path
+from superlidar.errors import InputError, one_line
+from superlidar.io.atomic import atomic_path, tmp_name
 from superlidar.io.msgs import (IMU, POINT_CLOUD_TYPES, POINTCLOUD2,
                                 custom_msgtype, typestore)
 from superlidar.scan import Scan
@@ -58,8 +57,7 @@ def _one_line(exc: BaseException) -> str:
     if isinstance(exc, UnicodeError):
         return "binary garbage where text was expected"
     text = " ".join(str(a) for a in exc.args) if exc.args else type(exc).__name__
-    text = " ".join(text.split()) or type(exc).__name__
-    return text if len(text) <= 160 else text[:157] + "..."
+    return one_line(text) or type(exc).__name__
 
 
 def _open(path) -> "AnyReader":  # noqa: F821
@@ -148,11 +146,14 @@ _LINE_FIELDS = ("line", "ring")
 
 
 def _make_scan(xyz, intensity, time, stamp, extra) -> Scan:
-    """Scan without NaN/inf or zero-range points; their number goes to ``dropped``."""
+    """Scan without NaN/inf (position, intensity or time) or zero-range points; their number
+    goes to ``dropped``."""
     xyz = np.asarray(xyz, dtype=np.float32)
     intensity = np.asarray(intensity, dtype=np.float32)
-    keep = (np.isfinite(xyz).all(axis=1) & np.isfinite(intensity)
-            & (np.einsum("ij,ij->i", xyz, xyz) > 0))
+    time = np.asarray(time, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        keep = (np.isfinite(xyz).all(axis=1) & np.isfinite(intensity) & np.isfinite(time)
+                & (np.einsum("ij,ij->i", xyz, xyz) > 0))
     dropped = int(len(keep) - np.count_nonzero(keep))
     if dropped:
         xyz, intensity, time = xyz[keep], intensity[keep], time[keep]
@@ -570,7 +571,8 @@ def _imu_msg(store, s: ImuSample, seq: int, frame_id: str, ros: int):
 
 def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg: str = "custom",
                 ros: int = 2, storage: str = "mcap", imu: Iterable[ImuSample] | None = None,
-                imu_topic: str = "/livox/imu", frame_id: str = "livox_frame") -> Path:
+                imu_topic: str = "/livox/imu", frame_id: str = "livox_frame",
+                overwrite: bool = False) -> Path:
     """Write ``scans`` (and ``imu``) to a real ROS bag at ``path``, atomically; returns ``path``.
 
     ``msg="custom"``: Livox CustomMsg (``livox_ros_driver`` for ROS1, ``livox_ros_driver2`` for
@@ -580,7 +582,7 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
     ``ros=1`` writes a ``.bag`` file (the path must end in .bag); ``ros=2`` a bag folder with
     ``storage`` "mcap" or "sqlite3". Each input must be in time order; messages are interleaved
     by stamp (the log time of every message is its header stamp). A topic appears only if it
-    gets at least one message.
+    gets at least one message. An existing bag folder is replaced only with ``overwrite``.
     """
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
@@ -605,12 +607,13 @@ def write_scans(path, scans: Iterable[Scan], *, topic: str = "/livox/lidar", msg
     stream = heapq.merge(((_ns(s.stamp), 0, i, s) for i, s in enumerate(scans)),
                          ((_ns(s.stamp), 1, i, s) for i, s in enumerate(imu or ())),
                          key=lambda item: item[:3])
-    with atomic_path(path) as tmp:
+    with atomic_path(path, overwrite=overwrite) as tmp:
         if ros == 1:
             stage, target = None, tmp
             writer = Writer1(target)
         else:  # name the folder's files after the final name, not the temporary one
-            stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+            stage = tmp_name(path)
+            stage.mkdir()
             target = stage / path.name
             writer = Writer2(target, version=9, storage_plugin=StoragePlugin.MCAP
                              if storage == "mcap" else StoragePlugin.SQLITE3)

@@ -19,7 +19,6 @@ deterministic (every stop is seeded from (seed, scene, stop) only: the same file
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -32,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from superlidar.errors import InputError
+from superlidar.io.atomic import dumps_json, resumable_build
+from superlidar.sim.seeds import sub_seed as _sub_seed
 
 FORMAT = "superlidar-dataset/1"
 SPARSE = (1, 5, 10)
@@ -50,6 +51,7 @@ class BuildConfig:
 
     scenes: list = field(default_factory=list)
     seed: int = 0
+    world: int | None = None      # fresh layouts of the scenes from this world seed (None: fixed)
     stops_per_scene: int = 3
     sweeps_gt: int = 500
     sweeps_raw: int = 20
@@ -73,6 +75,12 @@ class BuildConfig:
         if not self.scenes:
             raise InputError("no scenes to build")
 
+    def record(self) -> dict:
+        """The settings as the manifest and the resume check store them (``world`` only when
+        given, so a fixed-layout build's records are what they were before worlds existed)."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()
+                if not (k == "world" and v is None)}
+
 
 def projections(views_pitch_deg: float = 0.0):
     from superlidar.projection import PanoramicProjection, VirtualCameraRig
@@ -80,10 +88,6 @@ def projections(views_pitch_deg: float = 0.0):
     return PanoramicProjection(), VirtualCameraRig(pitch_deg=views_pitch_deg)
 
 
-def _sub_seed(*parts) -> int:
-    """A 32-bit seed from ints and strings (stable across processes and Python runs)."""
-    ints = [p if isinstance(p, int) else zlib.crc32(str(p).encode()) for p in parts]
-    return int(np.random.SeedSequence([int(i) & 0xFFFFFFFF for i in ints]).generate_state(1)[0])
 
 
 # --------------------------------------------------------------------------- splits
@@ -267,13 +271,17 @@ def _reflectance_of(scan):
 _SCENE_CACHE: dict = {}
 
 
-def _scene(name: str):
-    from superlidar.sim.cli import resolve_scene
+def _scene(name: str, world: int | None = None):
+    """The dataset scene ``name``: its fixed layout, or with ``world`` a fresh one
+    (:func:`superlidar.sim.scenes.make_world`)."""
+    from superlidar.sim import scenes as sc
+    from superlidar.sim.simulate import resolve_scene
 
-    if name not in _SCENE_CACHE:
+    key = (name, world)
+    if key not in _SCENE_CACHE:
         _SCENE_CACHE.clear()                         # one scene at a time per process (memory)
-        _SCENE_CACHE[name] = resolve_scene(name)
-    return _SCENE_CACHE[name]
+        _SCENE_CACHE[key] = resolve_scene(name) if world is None else sc.make_world(name, world)
+    return _SCENE_CACHE[key]
 
 
 CAR_KINDS = ("street", "campus_road")
@@ -301,10 +309,10 @@ def scene_setup(name: str, seed: int) -> dict:
 
 def stop_drive(name: str, cfg: BuildConfig):
     """The drive whose stops are the scene's static samples (seeded from (seed, scene))."""
-    from superlidar.sim.cli import drive_for
+    from superlidar.sim.simulate import drive_for
 
     setup = scene_setup(name, cfg.seed)
-    scene = _scene(name)
+    scene = _scene(name, cfg.world)
     return drive_for(scene, 0.0, kind=setup["kind"], seed=_sub_seed(cfg.seed, name, "drive"),
                      n_stops=max(cfg.stops_per_scene, 1),
                      stop_seconds=max(cfg.sweeps_gt, cfg.sweeps_raw) * SWEEP + 1.0,
@@ -341,13 +349,13 @@ def static_stop(cfg: BuildConfig, task: Task):
     """The simulator of one static stop (its scene cleared of agents passing the sensor, its
     condition and noise seeded from (seed, scene, index)), the sensor pose and the time of the
     stop's first sweep: ``(sim, pose, t_first)``."""
-    from superlidar.sim.cli import clear_agents
+    from superlidar.sim.simulate import clear_agents
     from superlidar.sim.lidar import LidarSimulator
 
     drive = stop_drive(task.scene, cfg)
     t0, _ = drive.stops[task.index]
     pose = drive.pose_at(t0 + 0.5)
-    scene = clear_agents(_scene(task.scene), pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
+    scene = clear_agents(_scene(task.scene, cfg.world), pose[:2, 3], t0, t0 + 1.0 + (cfg.sweeps_gt + 1) * SWEEP)
     sim = LidarSimulator(scene, condition=_condition(cfg, task),
                          seed=_sub_seed(cfg.seed, task.scene, "static", task.index))
     return sim, pose, t0 + 0.5
@@ -356,7 +364,7 @@ def static_stop(cfg: BuildConfig, task: Task):
 def build_static_stop(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """All files of one stop; returns its record (manifest samples + lane lines)."""
     from superlidar.scan import Scan
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     setup = scene_setup(task.scene, cfg.seed)
     sim, pose, t_first = static_stop(cfg, task)
@@ -448,7 +456,7 @@ class MotionSeq:
         """The sequence's drive simulated into a real bag under ``work`` (removed after) and
         read back: ``(scans, imu)``, the sweeps and the built-in IMU's samples."""
         from superlidar.io import read_imu, read_scans
-        from superlidar.sim.cli import simulate_bag
+        from superlidar.sim.simulate import simulate_bag
 
         if work.exists():
             shutil.rmtree(work)
@@ -473,9 +481,9 @@ class MotionSeq:
 
 def motion_seq(cfg: BuildConfig, task: Task) -> MotionSeq:
     """The :class:`MotionSeq` of a motion task, drawn as the dataset builder draws it."""
-    from superlidar.sim.cli import clear_agents, drive_for
+    from superlidar.sim.simulate import clear_agents, drive_for
 
-    scene = _scene(task.scene)
+    scene = _scene(task.scene, cfg.world)
     setup = scene_setup(task.scene, cfg.seed)
     speed = motion_speed(cfg, task)
     seed = _sub_seed(cfg.seed, task.scene, "motion", task.index)
@@ -509,7 +517,7 @@ def build_motion_seq(out: Path, cfg: BuildConfig, task: Task) -> dict:
     """One motion sample: odometry-fused input from a real simulated bag + exact dense GT."""
     from superlidar.accumulate import fuse_with_poses
     from superlidar.odometry import run_odometry
-    from superlidar.sim.cli import scene_lanes
+    from superlidar.sim.simulate import scene_lanes
 
     ms = motion_seq(cfg, task)
     scene, drive, speed, cond = ms.scene, ms.drive, ms.speed, ms.condition
@@ -567,13 +575,11 @@ def _run_task(args) -> dict:
 
 def _clean_temporaries(out: Path) -> None:
     """Remove what a killed build left half-written (atomic writes' temporaries, work dirs)."""
+    from superlidar.io.atomic import clean_stale_tree
+
     if (out / ".work").exists():
         shutil.rmtree(out / ".work", ignore_errors=True)
-    for p in out.rglob(".*.tmp*"):
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+    clean_stale_tree(out)
 
 
 def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -> dict:
@@ -596,8 +602,7 @@ def manifest_header(cfg: BuildConfig, splits: dict, source: str = "simulator") -
                         "agents as the input window saw them (static: the first 10 sweeps; "
                         "motion: the newest sweep's time); reflectance: true surface reflectance "
                         "of each dense pixel's z-buffer winner (0 = none/unknown)",
-        "build": {k: (list(v) if isinstance(v, tuple) else v)
-                  for k, v in dataclasses.asdict(cfg).items() if k not in ("scenes",)},
+        "build": {k: v for k, v in cfg.record().items() if k not in ("scenes",)},
         "scenes": list(cfg.scenes),
         "splits": {s: [n for n in cfg.scenes if splits[n] == s] for s in ("train", "val", "test")},
         "lanes": {"format": "tusimple", "view": "front", "h_samples": H_SAMPLES,
@@ -620,7 +625,7 @@ def _assemble(out: Path, header: dict, tasks: list[Task], splits: dict) -> dict:
     for split, lines in lanes.items():
         if lines or any(splits[t.scene] == split for t in tasks):
             write_text(out / "lanes" / f"{split}.json",
-                       "".join(json.dumps(l, separators=(",", ":")) + "\n" for l in lines))
+                       "".join(dumps_json(l, separators=(",", ":")) + "\n" for l in lines))
     manifest = {**header, "samples": samples}
     write_json(out / "manifest.json", manifest)
     return manifest
@@ -659,10 +664,11 @@ def _execute(out: Path, cfg: BuildConfig, todo: list[Task], workers: int, progre
     return timings
 
 
+@resumable_build()
 def build_dataset(out, cfg: BuildConfig, workers: int = 1, progress: bool = True) -> dict:
     """Build (or finish building) the simulated dataset in ``out``; returns the manifest."""
     from superlidar.sim import scenes as sc
-    from superlidar.sim.cli import resolve_scene
+    from superlidar.sim.simulate import resolve_scene
 
     cfg.validate()
     for name in cfg.scenes:
@@ -687,8 +693,7 @@ def _check_same_build(out: Path, cfg: BuildConfig, source: str = "simulator") ->
     """Refuse to resume into a folder built with other settings (it would mix datasets)."""
     from superlidar.io.atomic import write_json
 
-    stamp = {"source": source, **{k: (list(v) if isinstance(v, tuple) else v)
-                                  for k, v in dataclasses.asdict(cfg).items()}}
+    stamp = {"source": source, **cfg.record()}
     p = out / ".progress" / "config.json"
     if p.exists():
         old = json.loads(p.read_text())
@@ -759,6 +764,7 @@ def stationary_spans(stamps, poses, max_translation: float = STILL_TRANSLATION,
     return spans
 
 
+@resumable_build()
 def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
                     split: str | None = None, progress: bool = True,
                     still: tuple = (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS)) -> dict:
@@ -843,68 +849,9 @@ def build_from_bags(bags, out, cfg: BuildConfig, topic: str | None = None,
     return _assemble(out, manifest_header(cfg, splits, source="bags"), tasks, splits)
 
 
-# --------------------------------------------------------------------------- command line
-
 DEFAULT_STOPS = 3
 DEFAULT_MOTION = 2
 SMALL = dict(stops_per_scene=1, sweeps_gt=50, sweeps_raw=20, motion_seqs=1)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
-    p.add_argument("--scenes", nargs="+", default=None,
-                   help="default scene names (default: all 20 DEFAULT_SCENES)")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (every stop seeded from "
-                                                       "(seed, scene, stop))")
-    p.add_argument("--stops-per-scene", type=int, default=DEFAULT_STOPS, help="static stops")
-    p.add_argument("--sweeps-gt", type=int, default=500, help="sweeps of the dense ground truth")
-    p.add_argument("--sweeps-raw", type=int, default=20,
-                   help="consecutive raw sweeps kept per stop (>= 20)")
-    p.add_argument("--motion-seqs", type=int, default=DEFAULT_MOTION,
-                   help="moving sequences per scene (alternating 0.7 and 1.5 m/s)")
-    p.add_argument("--motion-sweeps", type=int, default=15,
-                   help="sweeps simulated per motion sequence (odometry warm-up + the 5 fused)")
-    p.add_argument("--no-compress", action="store_true",
-                   help="store the npz files uncompressed (faster, about 3x larger)")
-    p.add_argument("--workers", type=int, default=1, help="processes")
-    p.add_argument("--small", action="store_true",
-                   help="a tiny dataset in seconds: 2 scenes (one street), 1 stop, 50-sweep GT, "
-                        "1 motion sequence each (explicit flags still win)")
-    p.add_argument("--from-bags", nargs="+", default=None, metavar="BAG",
-                   help="build from your own bags (stationary spans >= 5 s) instead of the "
-                        "simulator; no reflectance (zeros)")
-    p.add_argument("--topic", default=None, help="point-cloud topic of --from-bags")
-    p.add_argument("--still", nargs=3, type=float, default=None,
-                   metavar=("METRES", "DEGREES", "SECONDS"),
-                   help="--from-bags: a span is still when the (1 s median-filtered) odometry "
-                        f"stays within METRES and DEGREES of its median for SECONDS (default "
-                        f"{STILL_TRANSLATION} {STILL_ROTATION_DEG} {STILL_SECONDS})")
-    p.add_argument("--split", choices=["train", "val", "test"], default=None,
-                   help="--from-bags: put every bag in this split (default: split by bag)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _given(args, name: str, default) -> bool:
-    return getattr(args, name) != default
-
-
-def config_from_args(args) -> BuildConfig:
-    from superlidar.sim import scenes as sc
-
-    scenes = args.scenes
-    kw = dict(seed=args.seed, stops_per_scene=args.stops_per_scene, sweeps_gt=args.sweeps_gt,
-              sweeps_raw=args.sweeps_raw, motion_seqs=args.motion_seqs,
-              motion_sweeps=args.motion_sweeps, compress=not args.no_compress)
-    if args.small:
-        for k, v in SMALL.items():
-            if not _given(args, k, {"stops_per_scene": DEFAULT_STOPS, "sweeps_gt": 500,
-                                    "sweeps_raw": 20, "motion_seqs": DEFAULT_MOTION}[k]):
-                kw[k] = v
-        if scenes is None and args.from_bags is None:
-            scenes = small_scenes()
-    if scenes is None:
-        scenes = list(sc.DEFAULT_SCENES) if args.from_bags is None else []
-    return BuildConfig(scenes=list(scenes), **kw)
 
 
 def small_scenes() -> list[str]:
@@ -915,23 +862,3 @@ def small_scenes() -> list[str]:
     street = [n for n in names if scene_setup(n, 0)["street"]]
     other = [n for n in names if n not in street]
     return (street[:1] + other[:1]) or names[:2]
-
-
-def run(args) -> int:
-    if args.workers < 1:
-        raise InputError("--workers must be >= 1")
-    cfg = config_from_args(args)
-    t = time.perf_counter()
-    if args.from_bags:
-        man = build_from_bags(args.from_bags, args.out, cfg, topic=args.topic, split=args.split,
-                              progress=not args.no_progress,
-                              still=tuple(args.still) if args.still else
-                              (STILL_TRANSLATION, STILL_ROTATION_DEG, STILL_SECONDS))
-    else:
-        man = build_dataset(args.out, cfg, workers=args.workers, progress=not args.no_progress)
-    n = len(man["samples"])
-    counts = {s: sum(1 for x in man["samples"] if x["split"] == s) for s in ("train", "val", "test")}
-    print(f"dataset {args.out}: {n} samples (train {counts['train']}, val {counts['val']}, "
-          f"test {counts['test']}) in {time.perf_counter() - t:.0f} s; manifest "
-          f"{Path(args.out) / 'manifest.json'}")
-    return 0
