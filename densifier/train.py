@@ -125,18 +125,22 @@ RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_emp
 says (with the mode and the augmentation): what the steps after it draw and how they learn."""
 
 
-def resume_settings(args, ckpt: dict) -> None:
-    """Set ``args`` to the settings of the run that saved ``ckpt`` (:data:`RESUMED_SETTINGS`,
-    ``--mode``, the augmentation), so that ``--resume`` continues that run exactly; ``--steps``
-    may still change the length of its schedule."""
+def resume_settings(cfg, args, ckpt: dict):
+    """``cfg`` (a :class:`~densifier.config.TrainConfig`) and ``args.seed`` set to the settings
+    of the run that saved ``ckpt`` (:data:`RESUMED_SETTINGS`, the mode, the augmentation), so that
+    ``--resume`` continues that run exactly; ``steps`` may still change the length of its
+    schedule. Returns the new config."""
+    import dataclasses
+
     info = ckpt.get("train", {})
-    for key in RESUMED_SETTINGS:
-        if key in info:
-            setattr(args, key, type(getattr(args, key))(info[key]))
-    args.mode = ckpt.get("mode", args.mode)
+    if "seed" in info:
+        args.seed = type(args.seed)(info["seed"])
+    changes = {k: type(getattr(cfg, k))(info[k]) for k in RESUMED_SETTINGS if k != "seed" and k in info}
+    changes["mode"] = ckpt.get("mode", cfg.mode)
     if "augment" in info:
-        args.no_augment = not info["augment"]
-        args.augment_off = ",".join(info.get("augment_off", []))
+        changes["augment"] = bool(info["augment"])
+        changes["augment_off"] = list(info.get("augment_off", []))
+    return dataclasses.replace(cfg, **changes)
 
 
 WIDENING_KWARGS = ("prefill", "passthrough")
@@ -182,7 +186,7 @@ def init_from(model, path, arch: str, kwargs: dict) -> None:
             t[tuple(slice(0, n) for n in o.shape)] = o
 
 
-def validate(model, data, n: int, device, precision_ctx, args) -> dict:
+def validate(model, data, n: int, device, precision_ctx, cfg) -> dict:
     import torch
 
     from densifier.data import collate
@@ -197,8 +201,8 @@ def validate(model, data, n: int, device, precision_ctx, args) -> dict:
             b = {k: v.to(device) for k, v in collate([data.get(int(i))]).items()}
             with precision_ctx():
                 out = model(b["intensity"], b["depth"])
-            ls = losses(out, b, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty,
-                        intensity_loss=args.intensity_loss)
+            ls = losses(out, b, w_depth=cfg.w_depth, w_comp=cfg.w_comp, w_empty=cfg.w_empty,
+                        intensity_loss=cfg.intensity_loss)
             tot.append(float(ls["total"]))
             valid = b["dense_depth"] > 0
             li.append(float(masked_l1(out["intensity"].float(), b["dense_intensity"], valid)))
@@ -211,7 +215,9 @@ def validate(model, data, n: int, device, precision_ctx, args) -> dict:
 
 
 def train(args) -> int:
-    """Train from the options of ``superlidar train densifier`` (``superlidar/cli/train.py``)."""
+    """Train from the options of ``superlidar train densifier`` (``superlidar/cli/train.py``):
+    ``args.config`` the :class:`~densifier.config.TrainConfig`, the rest where the data, the run
+    folder and the machine are."""
     import contextlib
 
     import torch
@@ -219,14 +225,16 @@ def train(args) -> int:
     from tqdm import tqdm
 
     from densifier.augment import AugmentConfig
+    from densifier.config import AUGMENT_PARTS
     from densifier.data import DensifierData, collate
     from densifier.model import eta_constants
     from densifier.registry import ARCHS, build_model, default_kwargs
 
-    if args.stop_at is not None and args.stop_at < 1:
-        raise InputError(f"--stop-at must be >= 1, got {args.stop_at}")
-    if args.arch not in ARCHS:
-        raise InputError(f"unknown --arch {args.arch!r}; choose one of {', '.join(ARCHS)}")
+    cfg = args.config
+    if cfg.stop_at is not None and cfg.stop_at < 1:
+        raise InputError(f"stop_at must be >= 1, got {cfg.stop_at}")
+    if cfg.arch not in ARCHS:
+        raise InputError(f"unknown arch {cfg.arch!r}; choose one of {', '.join(ARCHS)}")
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
@@ -258,36 +266,36 @@ def train(args) -> int:
         if not last_path.is_file():
             raise InputError(f"--resume: {last_path} does not exist")
         resume_ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
-        resume_settings(args, resume_ckpt)
-    off = {s.strip() for s in args.augment_off.split(",") if s.strip()}
-    bad = off - {"sample", "motion", "nonlinear", "noise", "flip_roll"}
+        cfg = resume_settings(cfg, args, resume_ckpt)
+    off = {s.strip() for s in cfg.augment_off if s.strip()}
+    bad = off - set(AUGMENT_PARTS)
     if bad:
-        raise InputError(f"--augment-off: unknown part(s) {', '.join(sorted(bad))}")
-    if args.augment_scale <= 0:
-        raise InputError(f"--augment-scale must be > 0 (got {args.augment_scale:g})")
-    aug = None if args.no_augment else \
-        AugmentConfig(n_sweeps=args.sweeps, **{k: False for k in off}).scaled(args.augment_scale)
-    train = DensifierData(args.data, "train", args.mode, args.sweeps, augment=aug)
-    val = DensifierData(args.data, "val", args.mode, args.sweeps, augment=None)
+        raise InputError(f"augment_off: unknown part(s) {', '.join(sorted(bad))}")
+    if cfg.augment_scale <= 0:
+        raise InputError(f"augment_scale must be > 0 (got {cfg.augment_scale:g})")
+    aug = None if not cfg.augment else \
+        AugmentConfig(n_sweeps=cfg.sweeps, **{k: False for k in off}).scaled(cfg.augment_scale)
+    train = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=aug)
+    val = DensifierData(args.data, "val", cfg.mode, cfg.sweeps, augment=None)
     if len(train) == 0:
-        raise InputError(f"{args.data}: no static {args.mode} samples in the train split")
+        raise InputError(f"{args.data}: no static {cfg.mode} samples in the train split")
     if len(val) == 0:
-        val = DensifierData(args.data, "train", args.mode, args.sweeps, augment=None)
+        val = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=None)
 
     if resume_ckpt is not None:
         kwargs, arch = resume_ckpt["kwargs"], resume_ckpt["arch"]
     else:
-        arch = args.arch
-        kwargs = default_kwargs(arch, args.mode, args.width, afm=not args.no_afm, dcm=not args.no_dcm,
-                                passthrough=args.passthrough, prefill=args.prefill)
+        arch = cfg.arch
+        kwargs = default_kwargs(arch, cfg.mode, cfg.width, afm=cfg.afm, dcm=cfg.dcm,
+                                passthrough=cfg.passthrough, prefill=cfg.prefill)
         if arch == "ours":
             kwargs["eta_params"] = eta_constants()
-            if args.width is None:
+            if cfg.width is None:
                 kwargs["width"] = 16
             pano, rig = train.pano, train.rig
-            src = pano if args.mode == "pano" else rig
+            src = pano if cfg.mode == "pano" else rig
             kwargs.update(fov_up_deg=float(src.fov_up_deg), fov_down_deg=float(src.fov_down_deg))
-            if args.mode == "views":
+            if cfg.mode == "views":
                 kwargs["hfov_deg"] = float(rig.hfov_deg)
     from densifier.model import MODEL_VERSION, V1_KWARGS
     model_version = MODEL_VERSION
@@ -297,7 +305,7 @@ def train(args) -> int:
     model = build_model(arch, **kwargs).to(dev)
     if dev.type == "cpu":
         model = model.to(memory_format=torch.channels_last)
-    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start, history, best_val, wall_before = 0, [], float("inf"), 0.0
     init_path = (resume_ckpt or {}).get("train", {}).get("init") if resume_ckpt else args.init
     if args.init and resume_ckpt is None:
@@ -311,14 +319,18 @@ def train(args) -> int:
         if "torch_rng" in resume_ckpt:
             torch.set_rng_state(resume_ckpt["torch_rng"])
     net = torch.nn.parallel.DistributedDataParallel(model, broadcast_buffers=False) if world > 1 else model
-    steps = args.steps if args.steps is not None else (10 ** 9 if args.minutes else 3000)
-    if resume_ckpt is not None and args.steps is None:
+    steps = cfg.steps if cfg.steps is not None else (10 ** 9 if cfg.minutes else 3000)
+    if resume_ckpt is not None and cfg.steps is None:
         steps = int(resume_ckpt.get("train", {}).get("steps", steps))
-    stop_at = steps if args.stop_at is None else min(steps, args.stop_at)
-    budget = args.minutes * 60.0 if args.minutes else None
+    stop_at = steps if cfg.stop_at is None else min(steps, cfg.stop_at)
+    budget = cfg.minutes * 60.0 if cfg.minutes else None
+    if main:  # the run's record of what it trains with (--resume: the resumed run's settings)
+        from superlidar.config import record
+
+        record(cfg, out_dir)
     t_start = time.perf_counter()
-    bar = tqdm(total=None if budget and args.steps is None else stop_at, initial=start,
-               disable=True if (not main or args.no_progress) else None, desc=f"train {arch}/{args.mode}",
+    bar = tqdm(total=None if budget and cfg.steps is None else stop_at, initial=start,
+               disable=True if (not main or args.no_progress) else None, desc=f"train {arch}/{cfg.mode}",
                dynamic_ncols=True)
     ema = None
 
@@ -326,18 +338,18 @@ def train(args) -> int:
 
     def checkpoint(step: int, val_stats: dict, final: bool = False) -> None:
         nonlocal best_val
-        info = {"seed": args.seed, "steps": steps, "batch": args.batch, "world_size": world,
+        info = {"seed": args.seed, "steps": steps, "batch": cfg.batch, "world_size": world,
                 "precision": "bf16" if bf16 else "fp32", "device": str(dev),
                 "wall_s": wall_before + time.perf_counter() - t_start,
                 "machine": f"{platform.machine()} {platform.processor() or ''} "
                            f"{os.cpu_count()} cpus".strip(),
                 "data": str(Path(args.data).resolve()), "augment": aug is not None,
-                "augment_off": sorted(off), "augment_scale": args.augment_scale, "sweeps": args.sweeps,
-                "lr": args.lr,
-                "w_depth": args.w_depth, "w_comp": args.w_comp, "w_empty": args.w_empty,
-                "intensity_loss": args.intensity_loss, "minutes": args.minutes, "init": init_path}
+                "augment_off": sorted(off), "augment_scale": cfg.augment_scale, "sweeps": cfg.sweeps,
+                "lr": cfg.lr,
+                "w_depth": cfg.w_depth, "w_comp": cfg.w_comp, "w_empty": cfg.w_empty,
+                "intensity_loss": cfg.intensity_loss, "minutes": cfg.minutes, "init": init_path}
         ckpt = {"format": CKPT_FORMAT, "model_version": model_version, "arch": arch,
-                "kwargs": kwargs, "mode": args.mode,
+                "kwargs": kwargs, "mode": cfg.mode,
                 "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
                 "step": step, "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(),
                 "best_val": best_val, "history": history, "train": info,
@@ -354,7 +366,7 @@ def train(args) -> int:
             last_plot[0] = time.perf_counter()
 
     def validate_and_save(step: int, final: bool) -> None:
-        vs = validate(model, val, args.val_samples, dev, precision_ctx, args)
+        vs = validate(model, val, cfg.val_samples, dev, precision_ctx, cfg)
         history.append({"step": step, **vs})
         checkpoint(step, vs, final=final)
         if bar.disable and not args.no_progress:  # no terminal (a log file): one line per check
@@ -380,15 +392,15 @@ def train(args) -> int:
             break
         rng = np.random.default_rng(step_seed(args.seed, step, rank))
         torch.manual_seed(step_seed(args.seed, step, rank))
-        idx = rng.integers(len(train), size=args.batch)
+        idx = rng.integers(len(train), size=cfg.batch)
         batch = {k: v.to(dev) for k, v in collate([train.get(int(i), rng) for i in idx]).items()}
-        lr = lr_at(step, steps, args.lr, frac)
+        lr = lr_at(step, steps, cfg.lr, frac)
         for g in opt.param_groups:
             g["lr"] = lr
         with precision_ctx():
             out = net(batch["intensity"], batch["depth"])
-        ls = losses(out, batch, w_depth=args.w_depth, w_comp=args.w_comp, w_empty=args.w_empty,
-                    intensity_loss=args.intensity_loss)
+        ls = losses(out, batch, w_depth=cfg.w_depth, w_comp=cfg.w_comp, w_empty=cfg.w_empty,
+                    intensity_loss=cfg.intensity_loss)
         opt.zero_grad(set_to_none=True)
         ls["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -403,7 +415,7 @@ def train(args) -> int:
             bar.set_postfix(loss=f"{ema:.4f}", lr=f"{lr:.1e}")
         if step % 10 == 0 or step == steps:
             history.append({"step": step, "train": ema, "lr": lr})
-        if step % args.ckpt_every == 0 or step == steps:
+        if step % cfg.ckpt_every == 0 or step == steps:
             if main:
                 validate_and_save(step, final=step == steps)
             last_ckpt = step
@@ -416,11 +428,11 @@ def train(args) -> int:
     bar.close()
     if main:
         from superlidar.io.atomic import write_json
-        write_json(out_dir / "log.json", {"arch": arch, "kwargs": kwargs, "mode": args.mode,
+        write_json(out_dir / "log.json", {"arch": arch, "kwargs": kwargs, "mode": cfg.mode,
                                           "steps_done": step, "best_val": best_val,
                                           "history": history})
         last = next((h for h in reversed(history) if "val" in h), {})
-        print(f"trained {arch}/{args.mode} to step {step} "
+        print(f"trained {arch}/{cfg.mode} to step {step} "
               f"({time.perf_counter() - t_start:.0f} s); val loss {last.get('val', float('nan')):.4f}, "
               f"val PSNR(L2) {last.get('val_psnr_l2', float('nan')):.2f} dB; "
               f"checkpoints {last_path} and {best_path}")

@@ -54,9 +54,12 @@ def command_line(name: str, args) -> str:
     """The full command that reproduces this run: ``superlidar <name>`` and every option's value."""
     parts = ["superlidar", *name.split()]
     for key, val in sorted(vars(args).items()):
-        if val is None or val is False or key.startswith("_"):
+        if val is None or val is False or key.startswith("_") or key == "config":
             continue
-        flag = "--" + key.replace("_", "-")
+        if key == "overrides":          # --set KEY=VALUE, in their order
+            parts += [x for item in val for x in ("--set", item)]
+            continue
+        flag = "--config" if key == "config_file" else "--" + key.replace("_", "-")
         if val is True:
             parts.append(flag)
         elif isinstance(val, (list, tuple)):

@@ -8,11 +8,50 @@ sweep) or as they are (``static``, Eq. 3); projected to the panorama or the four
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
+from superlidar.config import knob
 from superlidar.errors import InputError
 from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY, pose_stamps, steady_positions
+
+
+@dataclass
+class FusionConfig:
+    """How the sweeps of one frame are merged, and the imu fusion's refits."""
+
+    fuse: Literal["auto", "odometry", "imu", "static"] = knob(
+        "auto", "auto: imu where the bag has one IMU topic (or --imu-topic names it), else "
+                "odometry; odometry: whole sweeps moved by their KISS-ICP poses (Eq. 4); imu: every "
+                "point moved by the pose at its own time, the rotation from the IMU's gyro (its axes "
+                "the LiDAR's, as on the MID-360) and the translation from KISS-ICP, refit (steady) "
+                "with the height from the accelerometer where the IMU has one; static: merged as "
+                "recorded (superlidar project only)")
+    steady: int = knob(STEADY_HISTORY, "imu fusion: KISS-ICP's positions over the last N sweeps "
+                                       "refit to one velocity in the sensor's frame (a vehicle "
+                                       "driving on, turning as the gyro says); 0: KISS-ICP's own")
+    vertical: int = knob(VERTICAL_HISTORY, "imu fusion with steady: the height from the IMU's "
+                                           "accelerometer, fit to KISS-ICP's over the last N sweeps "
+                                           "(0: the steady refit's own height)")
+
+    def checked(self, choices=("auto", "odometry", "imu")) -> "FusionConfig":
+        """These settings, or InputError: a fusion outside ``choices``, a bad refit history."""
+        if self.fuse not in choices:
+            raise InputError(f"fusion.fuse {self.fuse!r}: choose {', '.join(choices)}")
+        check_steady(self.steady, "fusion.steady")
+        check_steady(self.vertical, "fusion.vertical")
+        return self
+
+
+@dataclass
+class ProjectConfig:
+    """N sweeps fused into one frame and projected (``superlidar project``, ``superlidar densify``)."""
+
+    frames: int = knob(5, "sweeps fused into one frame")
+    fusion: FusionConfig = knob(factory=FusionConfig)
+    pitch: float = knob(0.0, "virtual cameras' mount pitch (deg, down > 0)")
 
 
 def check_steady(n: int, option: str = "--steady") -> int:
@@ -35,7 +74,7 @@ def resolve_fusion(bag, fuse: str, frames: int, imu_topic: str | None = None):
 
     if frames < 2:
         if fuse == "imu":
-            raise InputError("--fuse imu needs --frames 2 or more (the translation is "
+            raise InputError("fusion.fuse imu needs frames 2 or more (the translation is "
                              "interpolated between the sweeps' poses)")
         return "odometry", None
     if fuse == "auto" and imu_topic is None and len(imu_topics(bag)) != 1:

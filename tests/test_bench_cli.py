@@ -91,7 +91,7 @@ def test_bench_densify_end_to_end(tiny, tmp_path, capsys):
     root, weights = tiny
     js, md, fig = tmp_path / "t1.json", tmp_path / "t1.md", tmp_path / "fig"
     code, out, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights),
-                           "--methods", "sparse,ip_fast,ip_multi,s2d,released,pncnn",
+                           "--set", "methods=sparse,ip_fast,ip_multi,s2d,released,pncnn",
                            "--json", str(js), "--md", str(md), "--fig", str(fig)], capsys)
     assert code == 0, err
     res = json.loads(js.read_text())
@@ -124,15 +124,15 @@ def test_bench_densify_views_and_bad_checkpoint(tiny, tmp_path, capsys):
     root, weights = tiny
     js = tmp_path / "v.json"
     rrd = tmp_path / "v.rrd"
-    code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights), "--mode", "views",
-                         "--methods", "sparse,ip_fast,s2d", "--json", str(js), "--rrd", str(rrd)], capsys)
+    code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights), "--set", "mode=views",
+                         "--set", "methods=sparse,ip_fast,s2d", "--json", str(js), "--rrd", str(rrd)], capsys)
     assert code == 0, err
     assert rrd.stat().st_size > 1000
     res = json.loads(js.read_text())
     assert {r["n"] for r in res["rows"]} == {1}        # the single front view
     assert any("Sparse-to-Dense: skipped" in n for n in res["notes"])   # no views checkpoint
     code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights),
-                         "--methods", "lidarnet", "--json", str(tmp_path / "bad.json")], capsys)
+                         "--set", "methods=lidarnet", "--json", str(tmp_path / "bad.json")], capsys)
     assert code == 2 and err.startswith("superlidar: error:") and err.count("\n") == 1
     assert not (tmp_path / "bad.json").exists()
 
@@ -146,7 +146,7 @@ def test_make_figures_and_bf16(tiny, tmp_path, capsys):
     assert all(p.stat().st_size > 5000 for p in paths)
     js = tmp_path / "b.json"
     code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(weights), "--bf16",
-                         "--methods", "s2d", "--limit", "1", "--json", str(js)], capsys)
+                         "--set", "methods=s2d", "--set", "limit=1", "--json", str(js)], capsys)
     assert code == 0, err
     row = json.loads(js.read_text())["rows"][0]
     assert row["device"] == "cpu (1 thread), bf16" and row["n"] == 1
@@ -174,7 +174,7 @@ def test_bench_densify_int8_rows(tiny, tmp_path, capsys):
                 model, [(z["sparse_5_intensity"], z["sparse_5_depth"])], ALL_BLOCKS))
         js = tmp_path / f"{tag}.json"
         code, _, err = _run(["bench", "densify", "--data", str(root), "--weights", str(mine),
-                             "--methods", "ours"] + ([] if tag == "fp32" else ["--int8"]) +
+                             "--set", "methods=ours"] + ([] if tag == "fp32" else ["--int8"]) +
                             ["--json", str(js)], capsys)
         assert code == 0, err
         res = json.loads(js.read_text())
@@ -193,7 +193,7 @@ def test_bench_frames(tiny, tmp_path, capsys):
     root, weights = tiny
     js = tmp_path / "f.json"
     code, _, err = _run(["bench", "frames", "--data", str(root), "--weights", str(weights),
-                         "--methods", "sparse,ip_fast", "--json", str(js)], capsys)
+                         "--set", "methods=sparse,ip_fast", "--json", str(js)], capsys)
     assert code == 0, err
     rows = json.loads(js.read_text())["rows"]
     assert sorted({r["frames"] for r in rows}) == [1, 5, 10]
@@ -220,8 +220,8 @@ def test_bench_motion(tiny, tmp_path, capsys):
 @pytest.mark.skipif(not (REAL / "livox_detection_frame" / "test_data.csv").is_file(), reason="no shared real data")
 def test_bench_real(tmp_path, capsys):
     js = tmp_path / "r.json"
-    code, _, err = _run(["bench", "real", "--files", "livox_detection_frame/test_data.csv",
-                         "--methods", "ip_fast", "--weights", str(tmp_path), "--json", str(js)], capsys)
+    code, _, err = _run(["bench", "real", "--set", "files=livox_detection_frame/test_data.csv",
+                         "--set", "methods=ip_fast", "--weights", str(tmp_path), "--json", str(js)], capsys)
     assert code == 0, err
     res = json.loads(js.read_text())
     row = next(r for r in res["rows"] if r["file"] == "test_data.csv")
@@ -236,15 +236,15 @@ def test_bench_bad_input(tmp_path, capsys):
     assert code == 2 and "no manifest.json" in err
     code, _, err = _run(["bench", "frames"], capsys)
     assert code == 2 and "--data DIR or --seed S" in err
-    code, _, err = _run(["bench", "densify", "--data", str(tmp_path), "--methods", "magic"], capsys)
+    code, _, err = _run(["bench", "densify", "--data", str(tmp_path), "--set", "methods=magic"], capsys)
     assert code == 2 and "unknown method" in err
 
 
 def test_bench_frames_from_seed_builds_fresh_test_data(tmp_path, capsys):
     js, cache = tmp_path / "s.json", tmp_path / "seed_data"
-    code, _, err = _run(["bench", "frames", "--seed", "3", "--seed-scenes", "parking_lot_b",
-                         "--seed-sweeps-gt", "10", "--cache", str(cache), "--methods", "sparse,ip_fast",
-                         "--frames", "1", "10", "--json", str(js)], capsys)
+    code, _, err = _run(["bench", "frames", "--seed", "3", "--set", "seed_scenes=parking_lot_b",
+                         "--set", "seed_sweeps_gt=10", "--cache", str(cache), "--set", "methods=sparse,ip_fast",
+                         "--set", "frames=[1, 10]", "--json", str(js)], capsys)
     assert code == 0, err
     res = json.loads(js.read_text())
     man = json.loads((cache / "manifest.json").read_text())

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from superlidar.cli import COMMANDS, build_parser, config_class, main, shipped_config
-from superlidar.config import dump, load, override, save
+from superlidar.cli import COMMANDS, build_parser, config_class, main, shipped_config, shipped_text
+from superlidar.config import load, override, save
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_FLAGS = 12
@@ -40,9 +40,9 @@ def test_the_big_commands_have_configs():
 def test_shipped_config_is_the_defaults(name):
     cls = config_class(name)
     path = shipped_config(name)
-    assert path.is_file(), f"{path} missing (write it with superlidar.config.save({cls.__name__}(), ...))"
+    assert path.is_file(), f"{path} missing (superlidar.cli.write_shipped_configs() writes it)"
     assert load(path, cls) == cls()
-    assert path.read_text() == dump(cls()), f"{path} differs from {cls.__name__}'s defaults"
+    assert path.read_text() == shipped_text(name), f"{path} differs from {cls.__name__}'s defaults"
 
 
 @pytest.mark.parametrize("name", CONFIGURED)

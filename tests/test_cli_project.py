@@ -34,8 +34,8 @@ def bag(tmp_path_factory):
                                                   for k in ("intensity", "depth")} | {"stamp"})])
 def test_project_writes_one_npz_per_output_frame(bag, tmp_path, mode, keys):
     out = tmp_path / "out"
-    assert main(["project", str(bag), "--frames", "5", "--fuse", "static", "--mode", mode,
-                 "--out", str(out)]) == 0
+    assert main(["project", str(bag), "--set", "frames=5", "--set", "fusion.fuse=static",
+                 "--mode", mode, "--out", str(out)]) == 0
     frames = sorted(out.glob("*.npz"))
     assert [f.stem for f in frames] == ["frame_000004", "frame_000005"]   # 6 sweeps, windows of 5
     data = np.load(frames[0])
@@ -48,6 +48,10 @@ def test_project_writes_one_npz_per_output_frame(bag, tmp_path, mode, keys):
     assert depth[valid].min() >= 8.0 - 1e-4
     np.testing.assert_allclose(inten[valid], 51.0 / 255.0, atol=1e-6)
     assert len(list(out.glob("*.png"))) == 2 * (2 if mode == "pano" else 8)
+    from superlidar.config import load
+    from superlidar.fusion import FusionConfig, ProjectConfig
+
+    assert load(out / "config.yaml", ProjectConfig) == ProjectConfig(fusion=FusionConfig(fuse="static"))
 
 
 def run_cli(*args):
@@ -60,9 +64,9 @@ def test_bad_inputs_give_one_line_and_exit_2(bag, tmp_path):
     (garbage / "metadata.yaml").write_bytes(np.random.default_rng(0).bytes(300))
     (garbage / "x.mcap").write_bytes(np.random.default_rng(1).bytes(3000))
     cases = [[str(tmp_path / "missing.bag")], [str(garbage)], [str(bag), "--topic", "/nope"],
-             [str(bag), "--frames", "50"], [str(bag), "--fuse", "imu"],
-             [str(bag), "--fuse", "imu", "--frames", "1"], [str(bag), "--steady", "2"],
-             [str(bag), "--vertical", "-1"]]
+             [str(bag), "--set", "frames=50"], [str(bag), "--set", "fusion.fuse=imu"],
+             [str(bag), "--set", "fusion.fuse=imu", "--set", "frames=1"],
+             [str(bag), "--set", "fusion.steady=2"], [str(bag), "--set", "fusion.vertical=-1"]]
     for extra in cases:
         out = tmp_path / "never"
         r = run_cli("project", *extra, "--out", str(out))
@@ -137,7 +141,8 @@ def test_imu_fusion_holds_a_rocking_sensors_walls_where_whole_sweeps_blur_them(t
     assert np.percentile(raw, 99) < 0.5 * np.percentile(odo, 99)
     assert imu_.mean() < 0.8 * raw.mean() and np.percentile(imu_, 99) < 0.6 * np.percentile(raw, 99)
     out = tmp_path / "frames"
-    assert main(["project", str(path), "--fuse", "imu", "--out", str(out), "--no-previews"]) == 0
+    assert main(["project", str(path), "--set", "fusion.fuse=imu", "--out", str(out),
+                 "--no-previews"]) == 0
     assert [f.stem for f in sorted(out.glob("*.npz"))] == ["frame_000004", "frame_000005"]
     # the default (auto) takes the bag's IMU: the same frames
     auto = tmp_path / "auto"

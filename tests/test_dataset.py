@@ -155,16 +155,16 @@ def test_simulate_command_rejects_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "unknown scene 'moon'" in err and "street_1lane_straight" in err
     assert main(["simulate", "--scene", "atrium_a", "--out", str(tmp_path / "b"),
-                 "--duration", "0"]) == 2
+                 "--set", "duration=0"]) == 2
     assert main(["simulate", "--scene", "atrium_a", "--out", str(tmp_path / "b.bag")]) == 2
     assert not any(tmp_path.iterdir())                           # nothing half-written
 
 
 # --------------------------------------------------------------------------- dataset builds
 
-TINY = ["--scenes", "atrium_a", "garden_b", "--stops-per-scene", "2", "--sweeps-gt", "20",
-        "--sweeps-raw", "20", "--motion-seqs", "1", "--motion-sweeps", "8", "--seed", "5",
-        "--no-compress", "--no-progress"]
+TINY = ["--set", "scenes=atrium_a,garden_b", "--set", "stops_per_scene=2", "--set", "sweeps_gt=20",
+        "--set", "sweeps_raw=20", "--set", "motion_seqs=1", "--set", "motion_sweeps=8", "--seed", "5",
+        "--set", "compress=false", "--no-progress"]
 
 
 def _hashes(root: Path) -> dict:

@@ -32,8 +32,8 @@ def _env():
 
 def _train_cmd(data, out, *extra):
     return [sys.executable, "-m", "superlidar.cli", "train", "densifier", "--data", str(data),
-            "--out", str(out), "--width", "4", "--batch", "1", "--precision", "fp32", "--threads", "1",
-            "--no-progress", "--val-samples", "1", *extra]
+            "--out", str(out), "--set", "width=4", "--set", "batch=1", "--precision", "fp32", "--threads", "1",
+            "--no-progress", "--set", "val_samples=1", *extra]
 
 
 def test_dataset_reader_and_augmented_input(tiny):
@@ -107,13 +107,9 @@ def _state(path):
 
 
 def _run_training(argv):
-    import argparse
+    from superlidar.cli import main
 
-    from superlidar.cli import train
-
-    p = argparse.ArgumentParser()
-    train.add_densifier_arguments(p)
-    return train.run_densifier(p.parse_args(argv))
+    return main(["train", "densifier", *argv])
 
 
 def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
@@ -123,7 +119,7 @@ def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
     process; the other two run in this one through the same ``run_densifier``."""
     steps = "30"
     full, part = tmp_path / "full", tmp_path / "part"
-    assert _run_training(_train_cmd(tiny, full, "--steps", steps, "--ckpt-every", "3")[5:]) == 0
+    assert _run_training(_train_cmd(tiny, full, "--set", f"steps={steps}", "--set", "ckpt_every=3")[5:]) == 0
     code = ("import os, signal, sys\n"
             "from densifier import train\n"
             "save = train.save_checkpoint\n"
@@ -134,11 +130,11 @@ def test_resume_after_kill_gives_the_same_weights(tiny, tmp_path):
             "train.save_checkpoint = save_then_die\n"
             "from superlidar.cli import main\n"
             "sys.exit(main(['train', 'densifier'] + sys.argv[1:]))\n")
-    cmd = [sys.executable, "-c", code] + _train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3")[5:]
+    cmd = [sys.executable, "-c", code] + _train_cmd(tiny, part, "--set", f"steps={steps}", "--set", "ckpt_every=3")[5:]
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
     assert r.returncode == -signal.SIGKILL, r.stderr[-2000:]
     assert int(_state(part / "last.pt")["step"]) == 12
-    assert _run_training(_train_cmd(tiny, part, "--steps", steps, "--ckpt-every", "3", "--resume")[5:]) == 0
+    assert _run_training(_train_cmd(tiny, part, "--set", f"steps={steps}", "--set", "ckpt_every=3", "--resume")[5:]) == 0
     a, b = _state(full / "last.pt"), _state(part / "last.pt")
     assert a["step"] == b["step"] == int(steps)
     for k in a["state_dict"]:
@@ -151,13 +147,13 @@ def test_stop_at_keeps_the_schedule_and_resumes_exactly(tiny, tmp_path):
     8-step learning rate; resuming it to step 8 gives the uninterrupted run's weights, with the
     run's own settings whatever the resuming command line says."""
     full, part = tmp_path / "full", tmp_path / "part"
-    assert _run_training(_train_cmd(tiny, full, "--steps", "8", "--ckpt-every", "3")[5:]) == 0
-    assert _run_training(_train_cmd(tiny, part, "--steps", "8", "--stop-at", "5", "--ckpt-every", "3")[5:]) == 0
+    assert _run_training(_train_cmd(tiny, full, "--set", "steps=8", "--set", "ckpt_every=3")[5:]) == 0
+    assert _run_training(_train_cmd(tiny, part, "--set", "steps=8", "--set", "stop_at=5", "--set", "ckpt_every=3")[5:]) == 0
     half = _state(part / "last.pt")
     assert half["step"] == 5 and half["train"]["steps"] == 8
     # the run's own seed and learning rate, not the command line's
-    assert _run_training(_train_cmd(tiny, part, "--steps", "8", "--ckpt-every", "3", "--resume",
-                                    "--lr", "0.5", "--seed", "9")[5:]) == 0
+    assert _run_training(_train_cmd(tiny, part, "--set", "steps=8", "--set", "ckpt_every=3", "--resume",
+                                    "--set", "lr=0.5", "--seed", "9")[5:]) == 0
     a, b = _state(full / "last.pt"), _state(part / "last.pt")
     assert a["step"] == b["step"] == 8 and b["train"]["lr"] == 1e-3 and b["train"]["seed"] == 0
     for k in a["state_dict"]:
@@ -166,18 +162,24 @@ def test_stop_at_keeps_the_schedule_and_resumes_exactly(tiny, tmp_path):
 
 def test_log_file_gets_one_progress_line_per_check(tiny, tmp_path, capsys):
     """Without a terminal (nohup, CI) the progress bar is off; each validation prints one line."""
-    argv = [a for a in _train_cmd(tiny, tmp_path / "run", "--steps", "4", "--ckpt-every", "2")[5:]
+    argv = [a for a in _train_cmd(tiny, tmp_path / "run", "--set", "steps=4", "--set", "ckpt_every=2")[5:]
             if a != "--no-progress"]
     assert _run_training(argv) == 0
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("step ")]
     assert [ln.split(":")[0] for ln in lines] == ["step 2/4", "step 4/4"], lines
     assert all("val PSNR(L2)" in ln and " dB" in ln for ln in lines)
+    # the run records the config it trained with
+    from densifier.config import TrainConfig
+    from superlidar.config import load
+
+    assert load(tmp_path / "run" / "config.yaml", TrainConfig) == TrainConfig(
+        width=4, batch=1, val_samples=1, steps=4, ckpt_every=2)
 
 
 def test_two_process_ddp_run(tiny, tmp_path):
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
-           "29533", "-m", "superlidar.cli", "train", "densifier"] + _train_cmd(tiny, out, "--steps", "4", "--ckpt-every", "2")[5:]
+           "29533", "-m", "superlidar.cli", "train", "densifier"] + _train_cmd(tiny, out, "--set", "steps=4", "--set", "ckpt_every=2")[5:]
     r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     ck = _state(out / "last.pt")
@@ -205,7 +207,7 @@ def test_init_widens_the_network_and_starts_where_the_old_one_ended(tiny, tmp_pa
     from superlidar.errors import InputError
 
     old_run = tmp_path / "old"
-    assert _run_training(_train_cmd(tiny, old_run, "--steps", "2", "--ckpt-every", "2")[5:]) == 0
+    assert _run_training(_train_cmd(tiny, old_run, "--set", "steps=2", "--set", "ckpt_every=2")[5:]) == 0
     ckpt = load_checkpoint(old_run / "last.pt")
     old = build_from_checkpoint(ckpt)
     b = collate([DensifierData(tiny, "train", "pano", 5).get(0)])
@@ -229,6 +231,6 @@ def test_init_widens_the_network_and_starts_where_the_old_one_ended(tiny, tmp_pa
     with pytest.raises(InputError, match="--init: .* width differ"):
         init_from(SuperDensifier(**kw), old_run / "last.pt", "ours", kw)
     new_run = tmp_path / "new"
-    assert _run_training(_train_cmd(tiny, new_run, "--steps", "1", "--prefill", "3",
+    assert _run_training(_train_cmd(tiny, new_run, "--set", "steps=1", "--set", "prefill=[3]",
                                     "--init", str(old_run / "last.pt"))[5:]) == 0
     assert _state(new_run / "last.pt")["train"]["init"] == str(old_run / "last.pt")

@@ -114,7 +114,7 @@ def bag(tmp_path_factory):
 
 
 def test_project_killed_then_rerun(bag, tmp_path):
-    argv = ["project", bag, "--fuse", "static"]
+    argv = ["project", bag, "--set", "fusion.fuse=static"]
     assert main([*map(str, argv), "--out", str(tmp_path / "ref")]) == 0
     ref = frames(tmp_path / "ref")
     out = tmp_path / "out"
@@ -127,7 +127,7 @@ def test_project_killed_then_rerun(bag, tmp_path):
 
 
 def test_densify_killed_then_rerun(bag, tmp_path):
-    argv = ["densify", bag, "--fuse", "odometry", "--mode", "pano", "--max-frames", "3",
+    argv = ["densify", bag, "--set", "fusion.fuse=odometry", "--mode", "pano", "--max-frames", "3",
             "--precision", "fp32", "--no-previews"]
     assert main([*map(str, argv), "--out", str(tmp_path / "ref")]) == 0
     out = tmp_path / "out"
@@ -144,9 +144,9 @@ def test_densify_killed_then_rerun(bag, tmp_path):
     assert litter(tmp_path) == []
 
 
-DATASET = ["--scenes", "atrium_a", "--stops-per-scene", "2", "--sweeps-gt", "20",
-           "--sweeps-raw", "20", "--motion-seqs", "0", "--seed", "3", "--no-compress",
-           "--no-progress"]
+DATASET = ["--set", "scenes=atrium_a", "--set", "stops_per_scene=2", "--set", "sweeps_gt=20",
+           "--set", "sweeps_raw=20", "--set", "motion_seqs=0", "--seed", "3",
+           "--set", "compress=false", "--no-progress"]
 
 
 def test_dataset_build_killed_then_rerun_is_byte_identical(tmp_path):
@@ -159,8 +159,8 @@ def test_dataset_build_killed_then_rerun_is_byte_identical(tmp_path):
     assert tree(out) == tree(tmp_path / "ref") and litter(tmp_path) == []
 
 
-LANES = ["--train", "2", "--val", "0", "--test", "0", "--frames-per-street", "2", "--stride", "2",
-         "--no-compress"]
+LANES = ["--set", "train=2", "--set", "val=0", "--set", "test=0", "--set", "frames_per_street=2",
+         "--set", "stride=2", "--set", "compress=false"]
 
 
 def test_dataset_lanes_killed_then_rerun_is_byte_identical(tmp_path):
@@ -180,9 +180,9 @@ def test_train_killed_then_resumed_gives_the_same_weights(tmp_path):
     from densifier.synthetic import write_tiny_dataset
 
     data = write_tiny_dataset(tmp_path / "tiny")
-    argv = ["train", "densifier", "--data", data, "--width", "4", "--batch", "1",
-            "--precision", "fp32", "--threads", "1", "--no-progress", "--val-samples", "1",
-            "--steps", "24", "--ckpt-every", "3"]
+    argv = ["train", "densifier", "--data", data, "--set", "width=4", "--set", "batch=1",
+            "--precision", "fp32", "--threads", "1", "--no-progress", "--set", "val_samples=1",
+            "--set", "steps=24", "--set", "ckpt_every=3"]
     threads = torch.get_num_threads()
     try:
         assert main([*map(str, argv), "--out", str(tmp_path / "ref")]) == 0

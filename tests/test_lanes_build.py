@@ -115,18 +115,18 @@ def test_double_line_is_one_lane():
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
-    assert main(["dataset", "lanes", "--out", str(tmp_path / "x"), "--train", "-1"]) == 2
+    assert main(["dataset", "lanes", "--out", str(tmp_path / "x"), "--set", "train=-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("superlidar: error:")
     f = tmp_path / "file"
     f.write_text("x")
-    assert main(["dataset", "lanes", "--out", str(f), "--train", "1"]) == 2
+    assert main(["dataset", "lanes", "--out", str(f), "--set", "train=1"]) == 2
     from apps.lanes.build import LaneBuildConfig
     from superlidar.errors import InputError
 
     with pytest.raises(InputError, match="fuse"):
         LaneBuildConfig(fuse="gyro").validate()
-    with pytest.raises(InputError, match="--steady 2"):
+    with pytest.raises(InputError, match="steady 2"):
         LaneBuildConfig(steady=2).validate()
 
 
@@ -140,10 +140,10 @@ def test_bench_scores_a_dataset_split(tiny, tmp_path):
     rows = {r["scenario"]: r for r in json.loads(out.read_text())["runs"]}
     assert rows["all"]["frames"] == 2 and rows["1-lane road"]["frames"] == 2
     assert 0.0 <= rows["all"]["accuracy"] <= 1.0 and rows["all"]["fps"] > 0
-    # a stored split is fused already: --fuse and --steady are for the fresh drives
-    assert main(["bench", "lanes", "--data", str(tiny), "--fuse", "imu"]) == 2
-    assert main(["bench", "lanes", "--data", str(tiny), "--steady", "0"]) == 2
-    assert main(["bench", "lanes", "--data", str(tiny), "--vertical", "0"]) == 2
+    # a stored split is fused already: fusion.* is for the fresh drives
+    assert main(["bench", "lanes", "--data", str(tiny), "--set", "fusion.fuse=imu"]) == 2
+    assert main(["bench", "lanes", "--data", str(tiny), "--set", "fusion.steady=0"]) == 2
+    assert main(["bench", "lanes", "--data", str(tiny), "--set", "fusion.vertical=0"]) == 2
 
 
 def test_a_set_built_before_a_setting_was_added_is_read_as_it_was_built(tmp_path):

@@ -56,11 +56,18 @@ def test_load_split_reads_images_and_lanes(tmp_path):
 def test_train_two_stages_then_resume(tmp_path, capsys):
     make_dataset(tmp_path / "ds")
     run = tmp_path / "run"
-    base = ["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(run), "--backbone",
-            "resnet18", "--batch", "2", "--pretrain-share", "0.5", "--pretrain-source", "dense",
-            "--finetune-source", "reflectance", "--val-every", "2", "--threads", "1",
-            "--topk-anchors", "200", "--no-progress", "--precision", "fp32"]
-    assert main(base + ["--steps", "4"]) == 0
+    base = ["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(run),
+            "--set", "backbone=resnet18", "--set", "batch=2", "--set", "pretrain_share=0.5",
+            "--set", "pretrain_source=dense", "--set", "finetune_source=reflectance",
+            "--set", "val_every=2", "--threads", "1", "--set", "topk_anchors=200", "--no-progress",
+            "--precision", "fp32"]
+    assert main(base + ["--set", "steps=4"]) == 0
+    from apps.lanes.config import LaneTrainConfig
+    from superlidar.config import load
+
+    assert load(run / "config.yaml", LaneTrainConfig) == LaneTrainConfig(   # the run's record
+        backbone="resnet18", batch=2, pretrain_share=0.5, pretrain_source="dense",
+        finetune_source="reflectance", val_every=2, topk_anchors=200, steps=4)
     import torch
 
     last = torch.load(run / "last.pt", weights_only=False)
@@ -70,18 +77,18 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     best = torch.load(run / "best.pt", weights_only=False)
     assert 0.1 <= best["config"]["conf_threshold"] <= 0.8 and "val_tuned" in best
     # resume: the finished stages are not repeated, a longer run continues the finetune stage
-    assert main(base + ["--steps", "6", "--resume"]) == 0
+    assert main(base + ["--set", "steps=6", "--resume"]) == 0
     last = torch.load(run / "last.pt", weights_only=False)
     assert last["step"] == 5
     assert [r["stage"] for r in last["log"] if "loss" in r] == ["pretrain"] * 2 + ["finetune"] * 3
-    assert main(base + ["--steps", "6", "--resume"]) == 0          # nothing left: no more steps
+    assert main(base + ["--set", "steps=6", "--resume"]) == 0          # nothing left: no more steps
     assert torch.load(run / "last.pt", weights_only=False)["step"] == 5
     # --init: a new run starts from those weights and anchors (at lr 0 they stay as loaded; the
     # batch-norm statistics move with the one training batch)
     init_run = tmp_path / "init"
     args = base[:5] + [str(init_run)] + base[6:]
-    assert main(args + ["--init", str(run / "best.pt"), "--pretrain-share", "0", "--steps", "1",
-                        "--lr", "0"]) == 0
+    assert main(args + ["--init", str(run / "best.pt"), "--set", "pretrain_share=0", "--set", "steps=1",
+                        "--set", "lr=0"]) == 0
     started = torch.load(init_run / "last.pt", weights_only=False)
     assert started["step"] == 1 and started["init"] == str(run / "best.pt")
     assert started["state_dict"].keys() == best["state_dict"].keys()
@@ -92,8 +99,8 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
     # batch-norm statistics 0.9 * the initial + 0.1 * those after the one step; best.pt holds them
     ema_run = tmp_path / "ema"
     assert main(base[:5] + [str(ema_run)] + base[6:] + [
-        "--init", str(run / "best.pt"), "--pretrain-share", "0", "--steps", "1", "--lr", "0",
-        "--ema", "0.9", "--warmup", "3"]) == 0
+        "--init", str(run / "best.pt"), "--set", "pretrain_share=0", "--set", "steps=1", "--set", "lr=0",
+        "--set", "ema=0.9", "--set", "warmup=3"]) == 0
     raw = torch.load(ema_run / "last.pt", weights_only=False)
     avg = torch.load(ema_run / "best.pt", weights_only=False)["state_dict"]
     assert raw["ema_state_dict"].keys() == avg.keys()
@@ -110,9 +117,9 @@ def test_train_two_stages_then_resume(tmp_path, capsys):
 def test_train_without_a_terminal_prints_one_line_per_val_check(tmp_path, capsys):
     make_dataset(tmp_path / "ds")
     assert main(["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "run"),
-                 "--backbone", "resnet18", "--batch", "2", "--pretrain-share", "0",
-                 "--finetune-source", "reflectance", "--val-every", "1", "--threads", "1",
-                 "--topk-anchors", "200", "--precision", "fp32", "--steps", "2"]) == 0
+                 "--set", "backbone=resnet18", "--set", "batch=2", "--set", "pretrain_share=0",
+                 "--set", "finetune_source=reflectance", "--set", "val_every=1", "--threads", "1",
+                 "--set", "topk_anchors=200", "--precision", "fp32", "--set", "steps=2"]) == 0
     checks = [l for l in capsys.readouterr().out.splitlines() if l.startswith("step ")]
     assert [l.split()[1] for l in checks] == ["1", "2"]          # steps 1 and 2, one line each
     assert all("F1" in l and "loss" in l for l in checks)
@@ -121,10 +128,10 @@ def test_train_without_a_terminal_prints_one_line_per_val_check(tmp_path, capsys
 def test_bad_training_options_exit_2_and_write_nothing(tmp_path, capsys):
     make_dataset(tmp_path / "ds")
     base = ["train", "lanes", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "run")]
-    for bad in (["--ema", "1.5"], ["--ema", "-0.1"], ["--warmup", "-1"]):
+    for bad in (["--set", "ema=1.5"], ["--set", "ema=-0.1"], ["--set", "warmup=-1"]):
         assert main(base + bad) == 2, bad
         err = capsys.readouterr().err
-        assert bad[0] in err and err.strip().count("\n") == 0
+        assert bad[1].split("=")[0] in err and err.strip().count("\n") == 0
     assert not (tmp_path / "run").exists()
 
 
@@ -140,14 +147,17 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2 and "superlidar: error:" in r.stderr
     assert not (tmp_path / "o").exists()
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "bench", "lanes", "--data",
-                        str(tmp_path / "nothing"), "--conf", "1.5"], capture_output=True, text=True)
-    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--conf" in r.stderr
+                        str(tmp_path / "nothing"), "--set", "detect.conf=1.5"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "conf must be" in r.stderr
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "bench", "lanes", "--data",
-                        str(tmp_path / "nothing"), "--nms", "0"], capture_output=True, text=True)
-    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--nms" in r.stderr
+                        str(tmp_path / "nothing"), "--set", "detect.nms=0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "nms must be" in r.stderr
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "lanes", str(tmp_path / "nobag"),
-                        "--out", str(tmp_path / "o"), "--far-end", "nan"], capture_output=True, text=True)
-    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "--far-end" in r.stderr
+                        "--out", str(tmp_path / "o"), "--set", "detect.far_end=nan"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "far_end must be" in r.stderr
     assert not (tmp_path / "o").exists()
 
 
@@ -164,7 +174,7 @@ def test_replay_a_simulated_street_bag(tmp_path):
                        progress=False)
     out = tmp_path / "out"
     code = main(["lanes", str(res.bag), "--out", str(out), "--weights", str(tmp_path / "lanes.pt"),
-                 "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
+                 "--set", "detect.source=sparse", "--labels", str(res.lanes_json), "--threads", "1",
                  "--rrd", str(tmp_path / "lanes.rrd")])
     assert code == 0
     preds = [json.loads(l) for l in (out / "predictions.json").read_text().splitlines()]
@@ -181,11 +191,15 @@ def test_replay_a_simulated_street_bag(tmp_path):
     assert summary["seconds"] >= summary["first_frame_s"] > 0
     assert (tmp_path / "lanes.rrd").stat().st_size > 10_000
     assert len((out / "lanes_world.json").read_text().splitlines()) == 3
+    from apps.lanes.config import LaneDetectConfig, LanesConfig
+    from superlidar.config import load
+
+    assert load(out / "config.yaml", LanesConfig) == LanesConfig(detect=LaneDetectConfig(source="sparse"))
     # without the prefetching thread: the same frames, lanes and 3D lanes
     out2 = tmp_path / "out2"
     assert main(["lanes", str(res.bag), "--out", str(out2), "--weights", str(tmp_path / "lanes.pt"),
-                 "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
-                 "--no-prefetch"]) == 0
+                 "--set", "detect.source=sparse", "--labels", str(res.lanes_json), "--threads", "1",
+                 "--set", "prefetch=false"]) == 0
     for f in ("predictions.json", "lanes_world.json"):
         a = [json.loads(l) for l in (out / f).read_text().splitlines()]
         b = [json.loads(l) for l in (out2 / f).read_text().splitlines()]
@@ -196,8 +210,8 @@ def test_replay_a_simulated_street_bag(tmp_path):
     # visibility comes from the scene's ray-cast geometry, not from the input's depth)
     out3 = tmp_path / "out3"
     assert main(["lanes", str(res.bag), "--out", str(out3), "--weights", str(tmp_path / "lanes.pt"),
-                 "--source", "sparse", "--labels", str(res.lanes_json), "--threads", "1",
-                 "--fuse", "imu"]) == 0
+                 "--set", "detect.source=sparse", "--labels", str(res.lanes_json), "--threads", "1",
+                 "--set", "fusion.fuse=imu"]) == 0
     p3 = [json.loads(l) for l in (out3 / "predictions.json").read_text().splitlines()]
     assert [p["raw_file"] for p in p3] == [p["raw_file"] for p in preds]
     l3 = [json.loads(l) for l in (out3 / "labels.json").read_text().splitlines()]
@@ -205,7 +219,8 @@ def test_replay_a_simulated_street_bag(tmp_path):
     # the lane model fed the densified view: the densifier's depth changes no label
     out4 = tmp_path / "out4"
     assert main(["lanes", str(res.bag), "--out", str(out4), "--weights", str(tmp_path / "lanes.pt"),
-                 "--source", "densified", "--labels", str(res.lanes_json), "--threads", "1"]) == 0
+                 "--set", "detect.source=densified", "--labels", str(res.lanes_json),
+                 "--threads", "1"]) == 0
     assert [json.loads(l) for l in (out4 / "labels.json").read_text().splitlines()] == labels
     assert set(json.loads((out3 / "metrics.json").read_text())) >= {"accuracy", "fdr", "fnr"}
 

@@ -41,12 +41,18 @@ def test_loops_cli_single_session(drive_bag, capsys):
     d, bag = drive_bag
     out = d / "out"
     code = main(["loops", str(bag), "--method", "ours,isc", "--gt", str(d / "room.gt.tum"),
-                 "--out", str(out), "--densifier", "ip_basic", "--vocabulary", str(d / "voc.npz"),
-                 "--exclusion", "8", "--kf-distance", "1.5", "--verify-k", "4",
+                 "--out", str(out), "--set", "keyframes.densifier=ip_basic", "--vocabulary", str(d / "voc.npz"),
+                 "--set", "detect.exclusion_s=8", "--set", "keyframes.distance=1.5", "--set", "detect.verify_k=4",
                  "--rrd", str(d / "loops.rrd")])
     assert code == 0
     s = json.loads((out / "summary.json").read_text())
     assert "ip_basic" in s["densifier"]
+    from apps.loop_closure.config import LoopsConfig
+    from superlidar.config import load
+
+    ran = load(out / "config.yaml", LoopsConfig)          # the run's record of its config
+    assert (ran.keyframes.densifier, ran.keyframes.distance) == ("ip_basic", 1.5)
+    assert (ran.detect.exclusion_s, ran.detect.verify_k) == (8.0, 4)
     ours = next(r for r in s["runs"] if r["method"] == "ours")
     # the second lap passes every place of the first: loops must be found, and none wrong
     assert ours["n_revisits"] > 5
@@ -90,9 +96,9 @@ def test_loops_cli_bad_input(tmp_path, capsys):
     code = main(["loops", str(tmp_path), "--method", "nope", "--out", str(tmp_path / "o")])
     assert code == 2
     capsys.readouterr()
-    code = main(["loops", str(tmp_path / "missing_bag"), "--yaw-window", "-5", "--out", str(tmp_path / "o")])
+    code = main(["loops", str(tmp_path / "missing_bag"), "--set", "verify.yaw_window=-5", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and err == ["superlidar: error: --yaw-window -5.0: expected 0 (off) to 180 degrees"]
+    assert code == 2 and err == ["superlidar: error: verify.yaw_window -5.0: expected 0 (off) to pi radians"]
 
 
 def test_loops_cli_multi_session(drive_bag):
@@ -109,9 +115,9 @@ def test_loops_cli_multi_session(drive_bag):
     write_scans(d / "room2", scans)
     write_tum(d / "room2.gt.tum", stamps, poses)
     out = d / "out2"
-    code = main(["loops", str(bag), str(d / "room2"), "--out", str(out), "--densifier", "ip_basic",
-                 "--vocabulary", str(d / "voc.npz"), "--cross-session-only", "--kf-distance", "1.5",
-                 "--verify-k", "4"])
+    code = main(["loops", str(bag), str(d / "room2"), "--out", str(out), "--set", "keyframes.densifier=ip_basic",
+                 "--vocabulary", str(d / "voc.npz"), "--set", "detect.cross_session_only=true", "--set", "keyframes.distance=1.5",
+                 "--set", "detect.verify_k=4"])
     assert code == 0
     s = json.loads((out / "summary.json").read_text())
     ours = s["runs"][0]

@@ -144,8 +144,9 @@ def test_bench_motion_with_the_imu_fusion_scores_the_sequence_fused_again(moving
     from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
     js = tmp_path / "m.json"
-    assert main(["bench", "motion", "--data", str(moving), "--split", "any", "--methods", "sparse",
-                 "--speeds", "0.7", "1.5", "--fusion", "imu", "--threads", "1", "--json", str(js)]) == 0
+    assert main(["bench", "motion", "--data", str(moving), "--set", "split=any", "--set", "methods=sparse",
+                 "--set", "speeds=[0.7, 1.5]", "--set", "fusion=imu", "--threads", "1",
+                 "--json", str(js)]) == 0
     res = json.loads(js.read_text())
     row = next(r for r in res["rows"] if r["protocol"] == "masked")
     cfg, ((sample, task),) = MC.moving_sequences(moving, "any")
@@ -155,6 +156,6 @@ def test_bench_motion_with_the_imu_fusion_scores_the_sequence_fused_again(moving
     rmse = float(np.sqrt(np.mean((np.clip(img["intensity"], 0, 1) - arr["dense_intensity"])[valid] ** 2)))
     assert row["rmse"] == pytest.approx(rmse, rel=1e-6)
     assert not np.array_equal(img["intensity"], arr["fused_5_intensity"])   # not the stored input
-    assert any("--fusion imu" in n for n in res["notes"])
-    assert main(["bench", "motion", "--data", str(moving), "--split", "any", "--mode", "views",
-                 "--methods", "sparse", "--fusion", "imu"]) == 2
+    assert any("--set fusion=imu" in n for n in res["notes"])
+    assert main(["bench", "motion", "--data", str(moving), "--set", "split=any", "--set", "mode=views",
+                 "--set", "methods=sparse", "--set", "fusion=imu"]) == 2

@@ -93,21 +93,21 @@ class LaneBuildConfig:
     def validate(self) -> None:
         for s in SPLITS:
             if getattr(self, s) < 0:
-                raise InputError(f"--{s} must be >= 0")
+                raise InputError(f"{s} must be >= 0")
         if self.train + self.val + self.test == 0:
             raise InputError("nothing to build: --train, --val and --test are all 0")
         if self.frames_per_street < 1 or self.stride < 1 or self.fused_sweeps < 1:
-            raise InputError("--frames-per-street, --stride and --fused-sweeps must be >= 1")
+            raise InputError("frames_per_street, stride and fused_sweeps must be >= 1")
         if not (0 < self.speed[0] <= self.speed[1]):
-            raise InputError(f"--speed must be 0 < min <= max, got {self.speed}")
+            raise InputError(f"speed must be 0 < min <= max, got {self.speed}")
         if self.fuse not in ("odometry", "imu"):
-            raise InputError(f"--fuse {self.fuse!r}: choose odometry or imu")
+            raise InputError(f"fuse {self.fuse!r}: choose odometry or imu")
         from superlidar.fusion import check_steady
 
-        check_steady(self.steady)
-        check_steady(self.vertical, "--vertical")
+        check_steady(self.steady, "steady")
+        check_steady(self.vertical, "vertical")
         if self.fuse == "imu" and self.fused_sweeps < 2:
-            raise InputError("--fuse imu needs 2 or more fused sweeps")
+            raise InputError("fuse imu needs 2 or more fused sweeps")
 
     def target(self, split: str) -> int:
         return int(getattr(self, split))

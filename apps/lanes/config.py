@@ -11,9 +11,6 @@ from apps.lanes.replay import PIPELINE_FAR_END, PIPELINE_NMS
 from superlidar.config import knob
 from superlidar.fusion import FusionConfig
 
-SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
-"""What a training stage feeds the lane model (``apps.lanes.data``)."""
-
 Source = Literal["dense", "reflectance", "sparse", "densified", "densified-l2"]
 ReplaySource = Literal["densified", "densified-l2", "sparse"]
 SCENARIO_NAMES = ("day", "night", "curved", "multi-lane")

@@ -85,11 +85,11 @@ class LanePipeline:
         from apps.lanes.model import load_checkpoint
 
         if conf is not None and not 0.0 < conf < 1.0:
-            raise InputError(f"--conf must be between 0 and 1 (a lane's softmax score), got {conf}")
+            raise InputError(f"conf must be between 0 and 1 (a lane's softmax score), got {conf}")
         if not nms > 0:
-            raise InputError(f"--nms must be a positive distance in pixels, got {nms}")
+            raise InputError(f"nms must be a positive distance in pixels, got {nms}")
         if not (math.isfinite(far_end) and far_end >= 0):
-            raise InputError(f"--far-end must be a finite number of pixel rows, 0 or more, got {far_end}")
+            raise InputError(f"far_end must be a finite number of pixel rows, 0 or more, got {far_end}")
         path = Path(weights) if weights else WEIGHTS
         if not path.is_file():
             raise InputError(f"no lane weights at {path}; train them with `superlidar train lanes`"

@@ -176,21 +176,24 @@ def _ddp():
 
 
 def train(args) -> int:
-    """Train from the options of ``superlidar train lanes`` (``superlidar/cli/train.py``)."""
+    """Train from the options of ``superlidar train lanes`` (``superlidar/cli/train.py``):
+    ``args.config`` the :class:`~apps.lanes.config.LaneTrainConfig`, the rest where the data, the
+    run folder and the machine are."""
     import torch
 
     from apps.lanes import data as D
     from apps.lanes.model import (LaneATT, LaneATTConfig, anchor_frequency, load_checkpoint,
                                   save_checkpoint, topk_anchor_ids)
 
-    if args.minutes <= 0:
-        raise InputError("--minutes must be > 0")
-    if not 0 <= args.pretrain_share < 1:
-        raise InputError("--pretrain-share must be in [0, 1)")
-    if args.warmup < 0:
-        raise InputError("--warmup must be >= 0")
-    if args.ema and not 0 < args.ema < 1:
-        raise InputError(f"--ema must be in (0, 1), got {args.ema}")
+    tc = args.config
+    if tc.minutes <= 0:
+        raise InputError("minutes must be > 0")
+    if not 0 <= tc.pretrain_share < 1:
+        raise InputError("pretrain_share must be in [0, 1)")
+    if tc.warmup < 0:
+        raise InputError("warmup must be >= 0")
+    if tc.ema and not 0 < tc.ema < 1:
+        raise InputError(f"ema must be in (0, 1), got {tc.ema}")
     world, rank = _ddp()
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed + rank)
@@ -200,20 +203,20 @@ def train(args) -> int:
     man = D.read_manifest(args.data)
 
     # (name, source, seconds, steps or None); --steps is shared like --minutes
-    share = args.pretrain_share
-    pre_steps = None if args.steps is None else int(round(args.steps * share))
+    share = tc.pretrain_share
+    pre_steps = None if tc.steps is None else int(round(tc.steps * share))
     stages = []
     if share > 0 and (pre_steps is None or pre_steps > 0):
-        stages.append(("pretrain", args.pretrain_source, args.minutes * 60 * share, pre_steps))
-    stages.append(("finetune", args.finetune_source, args.minutes * 60 * (1 - share),
-                   None if args.steps is None else args.steps - (pre_steps or 0)))
+        stages.append(("pretrain", tc.pretrain_source, tc.minutes * 60 * share, pre_steps))
+    stages.append(("finetune", tc.finetune_source, tc.minutes * 60 * (1 - share),
+                   None if tc.steps is None else tc.steps - (pre_steps or 0)))
     need_densifier = any(st[1].startswith("densified") for st in stages)
     densifier = D.load_densifier(args.densifier) if need_densifier else None
 
     # the labels first (cheap): image size, anchors
     train_recs = D.lane_records(args.data, "train")
-    if args.train_limit:
-        train_recs = train_recs[:args.train_limit]
+    if tc.train_limit:
+        train_recs = train_recs[:tc.train_limit]
     if not train_recs:
         raise InputError("no training lane labels")
 
@@ -235,7 +238,7 @@ def train(args) -> int:
             raise InputError(f"--init: {args.init} takes {model.cfg.img_h}x{model.cfg.img_w} images, "
                              f"the dataset has {H}x{W}")
     elif state is None:
-        cfg = LaneATTConfig(img_h=H, img_w=W, backbone=args.backbone, topk_anchors=args.topk_anchors)
+        cfg = LaneATTConfig(img_h=H, img_w=W, backbone=tc.backbone, topk_anchors=tc.topk_anchors)
         model = LaneATT(cfg)
         lanes_xs = [D.lanes_to_targets([D.tusimple_to_points(l, r["h_samples"]) for l in r["lanes"]],
                                        H, W)[:, :-2] for r in train_recs]
@@ -244,8 +247,12 @@ def train(args) -> int:
     core = model
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(core)
-    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
-    ema = WeightAverage(core, args.ema) if args.ema and rank == 0 else None
+    if rank == 0:  # the run's record of what it trains with
+        from superlidar.config import record
+
+        record(tc, out)
+    opt = torch.optim.Adam(model.parameters(), lr=tc.lr)
+    ema = WeightAverage(core, tc.ema) if tc.ema and rank == 0 else None
     if ema is not None and state is not None and "ema_state_dict" in state:
         ema.model.load_state_dict(state["ema_state_dict"])
     scored = ema.model if ema is not None else core     # what is validated and kept as best.pt
@@ -267,7 +274,7 @@ def train(args) -> int:
     def val_data(source):
         if source not in val_cache:
             inputs, _, recs = D.load_split(args.data, "val", source, densifier, cache_dir=out,
-                                           limit=args.val_limit or None, progress=progress)
+                                           limit=tc.val_limit or None, progress=progress)
             val_cache.clear()
             val_cache[source] = (inputs, recs)
         return val_cache[source]
@@ -291,26 +298,26 @@ def train(args) -> int:
     while stage_i < len(stages):
         name, source, budget, max_steps = stages[stage_i]
         inputs, lanes, _ = D.load_split(args.data, "train", source, densifier, cache_dir=out,
-                                        limit=args.train_limit, progress=progress)
-        ds = D.LaneDataset(inputs, lanes, augment_data=not args.no_augment, seed=args.seed)
+                                        limit=tc.train_limit, progress=progress)
+        ds = D.LaneDataset(inputs, lanes, augment_data=tc.augment, seed=args.seed)
         sampler = (torch.utils.data.distributed.DistributedSampler(ds, world, rank, seed=args.seed)
                    if world > 1 else None)
-        epoch = stage_step // max(1, len(ds) // args.batch)
+        epoch = stage_step // max(1, len(ds) // tc.batch)
         t_stage0 = time.perf_counter() - stage_elapsed
         while True:
             ds.set_epoch(epoch)
             if sampler is not None:
                 sampler.set_epoch(epoch)
             g = torch.Generator().manual_seed(args.seed * 1000 + epoch)
-            loader = torch.utils.data.DataLoader(ds, batch_size=args.batch, sampler=sampler,
-                                                 shuffle=sampler is None, generator=g, drop_last=len(ds) >= args.batch)
+            loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch, sampler=sampler,
+                                                 shuffle=sampler is None, generator=g, drop_last=len(ds) >= tc.batch)
             finished = False
             for x, y, _ in loader:
                 # cosine over the stage: by steps when --steps is given (reproducible), else by time
                 frac = (stage_step / max_steps if max_steps else
                         min(1.0, (time.perf_counter() - t_stage0) / budget))
                 for grp in opt.param_groups:
-                    grp["lr"] = learning_rate(args.lr, frac, stage_step, args.warmup)
+                    grp["lr"] = learning_rate(tc.lr, frac, stage_step, tc.warmup)
                 parts = train_step(model, opt, x, y, bf16=bf16, core=core)
                 if ema is not None:
                     ema.update(core)
@@ -327,7 +334,7 @@ def train(args) -> int:
                                 "stage_seconds": round(stage_elapsed, 1)})
                     bar.n = int(min(total, sum(st[2] for st in stages[:stage_i]) + stage_elapsed))
                     bar.set_postfix(stage=name, loss=f"{parts['loss']:.3f}", pos=f"{parts['positives']:.0f}")
-                    if (step % args.val_every == 0 or over) and stage_i == len(stages) - 1:
+                    if (step % tc.val_every == 0 or over) and stage_i == len(stages) - 1:
                         vin, vrec = val_data(stages[-1][1])
                         s = score_lanes(predict(scored, vin, bf16=bf16), vrec, core.cfg.img_w)
                         log.append({"step": step, "stage": name, "val_accuracy": s.accuracy,
@@ -338,8 +345,8 @@ def train(args) -> int:
                                   f"FNR {s.fnr:.4f} F1 {s.f1:.4f}", flush=True)
                         if _combined(s) > best_score:
                             best_score = _combined(s)
-                            save("best.pt", model=scored, val=s.as_dict(), ema=args.ema)
-                    if step % args.val_every == 0 or over:
+                            save("best.pt", model=scored, val=s.as_dict(), ema=tc.ema)
+                    if step % tc.val_every == 0 or over:
                         save("last.pt")
                         _plot(log, out / "curve.png")
                         with open(out / "log.jsonl", "w") as f:
@@ -359,7 +366,7 @@ def train(args) -> int:
     if rank == 0:
         best_path = out / "best.pt"
         if not best_path.exists():
-            save("best.pt", model=scored, ema=args.ema)
+            save("best.pt", model=scored, ema=tc.ema)
         best, ck = load_checkpoint(best_path)
         vin, vrec = val_data(stages[-1][1])
         conf, s = tune_confidence(best, vin, vrec, bf16=bf16)

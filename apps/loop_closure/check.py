@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from superlidar.config import knob
 
 @dataclass
 class CheckConfig:
@@ -50,7 +51,9 @@ class CheckConfig:
     drift_rate: float = 0.05         # m of drift per m travelled (measured KISS-ICP drift: EVALUATION.md)
     drift_r0: float = 5.0            # deg
     drift_rate_deg: float = 0.5      # deg per m travelled
-    max_translation: float = 3.0     # m: a loop is a revisit within this distance (estimated)
+    max_translation: float = knob(3.0, "revisit radius (m): loops estimated farther apart are "
+                                       "rejected, and a detection is true within it of the ground "
+                                       "truth")
     min_cross_support: int = 1       # other consistent cross-session loops a cross-session loop needs
     enabled: bool = True
 

@@ -39,21 +39,24 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .check import CheckConfig, check_candidate, cross_session_consistent, odometry_allows, path_length
+from superlidar.config import knob
 from .database import BowDatabase, Candidate
 from .verify import VerifyConfig, verify, verify_at_pose
 
 
 @dataclass
 class DetectConfig:
-    exclusion_s: float = 30.0        # Shan et al. / LIO-SAM: 30 s
+    exclusion_s: float = knob(30.0, "time-exclusion window (s)")   # Shan et al. / LIO-SAM: 30 s
     min_bow_score: float = 0.015     # Shan et al.: lambda_bow = 0.015
     top_k: int = 10                  # Shan et al.: 4 results; 10 finds 0-3 more revisits per drive than 6
                                      # (day-night, true places ranked 6th-9th: EVALUATION.md)
-    verify_k: int = 10               # candidates verified at most (best BoW scores first); more than
-                                     # top_k retrieves that many
-    verify_threads: int = 2          # candidates verified two at a time on two threads (the kernels
-                                     # release the GIL), still taken in score order: the same loops
-    sequence: bool = True            # rank by database.sequence_scores (the query and its
+    verify_k: int = knob(10, "BoW candidates verified per query (best scores first, until one "
+                             "passes)")  # more than top_k retrieves that many
+    verify_threads: int = knob(2, "candidates verified at once, one per thread (the same loops; "
+                                  "1: one by one)")  # the kernels release the GIL
+    sequence: bool = knob(True, "rank the BoW candidates by the query's and its predecessor's "
+                                "scores (database.sequence_scores)")
+                                     # rank by database.sequence_scores (the query and its
                                      # predecessor): recall@1 of the lookup 74.9 -> 81.4 % (0.73 m/s)
                                      # and 65.8 -> 75.1 % (1.52); loops 315 -> 315 and 337 -> 342
     thresholds: dict = field(default_factory=lambda: {
@@ -61,8 +64,11 @@ class DetectConfig:
         "sc": 0.87,                  # Scan Context distance 0.13
         "iris": 0.62,                # LiDAR-Iris: Hamming distance < 0.38 (the code has none)
     })
-    cross_session_only: bool = False  # multi-session: query only the other sessions' keyframes
-    continuation: bool = True        # after a loop, verify the place it predicts for the next keyframe
+    cross_session_only: bool = knob(False, "with several bags: a keyframe queries only the other "
+                                           "sessions")
+    continuation: bool = knob(True, "after a loop, first verify the place it and the odometry "
+                                    "predict for the next keyframe (detect.continuation)")
+                                     # after a loop, verify the place it predicts for the next keyframe
                                      # (:func:`continuation`): within a session before the BoW
                                      # candidates, between sessions where they fail
     check: CheckConfig = field(default_factory=CheckConfig)

@@ -27,15 +27,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from superlidar.projection import PanoramicProjection
+from superlidar.config import knob
 
 
 @dataclass
 class KeyframeConfig:
-    distance: float = 1.0         # metres between keyframes
-    angle_deg: float = 20.0       # or degrees of rotation
-    sweeps: int = 5               # sweeps fused per keyframe (paper: 5)
-    densifier: str = "auto"       # auto | model | ip_basic | none
-    weights: str | None = None    # densifier checkpoint (None = shipped)
+    distance: float = knob(1.0, "a keyframe every d metres")
+    angle_deg: float = knob(20.0, "... or every theta degrees of rotation")
+    sweeps: int = knob(5, "sweeps fused per keyframe (paper: 5)")
+    densifier: str = knob("auto", "panorama densification: auto (the shipped model, else "
+                                  "ip_basic, noted) | model | ip_basic | none")
+    weights: str | None = knob(None, "densifier checkpoint (null: shipped)")
     thumbnail_stride: int = 2     # down-sampling of the panorama kept for Rerun
     cloud_stride: int = 1         # point subsampling for the ISC/IRIS/SC descriptors
     icp_voxel: float = 0.2        # voxel of the cloud kept for the geometric check's ICP (0: none)

@@ -40,6 +40,7 @@ from numba import njit
 
 from .hamming import as_words64, distance64, nearest_two
 from .orb import Features
+from superlidar.config import knob
 
 
 @dataclass
@@ -53,7 +54,9 @@ class VerifyConfig:
     max_hamming: int = 64            # of 256 bits
     inlier_angle: float = 0.025      # 1.4 deg: 5.5 pixels of a 1380-wide panorama, under 3 of the
                                      # ORB image (downsample 2); fused keyframes are this loose
-    yaw_window: float = np.deg2rad(15.0)   # half-width of the azimuth-shift cluster (0: no gate)
+    yaw_window: float = knob(float(np.deg2rad(15.0)), "verify only candidates whose matches agree "
+                             "on one yaw within this many radians (an upright sensor); 0 for a "
+                             "sensor carried tilted")   # half-width of the azimuth-shift cluster
     min_yaw_support: int = 20        # matches the cluster needs: on the nine 0.73 m/s benchmark
                                      # runs it rejects 68 % of the wrong candidates before RANSAC
                                      # and 1 of 315 accepted loops (EVALUATION.md)
@@ -66,7 +69,8 @@ class VerifyConfig:
                                      # skips the far candidates: EVALUATION.md)
     confidence: float = 0.999
     min_matches: int = 15            # Shan et al.: N_m = 15
-    min_inliers: int = 25            # Shan et al.: N_p = 15; a panorama yields more: every loop
+    min_inliers: int = knob(25, "PnP inliers to accept a loop")
+                                     # Shan et al.: N_p = 15; a panorama yields more: every loop
                                      # accepted in 33 benchmark rows had >= 31, and 30 % of the
                                      # PnP passes that ICP rejects have 20-24 (EVALUATION.md)
     min_inlier_ratio: float = 0.15   # of the ratio/cross-checked matches

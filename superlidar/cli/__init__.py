@@ -17,6 +17,7 @@ import argparse
 import importlib
 import os
 import sys
+from pathlib import Path
 
 from superlidar.errors import InputError
 
@@ -80,6 +81,114 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
             return text
         return super()._get_help_string(action)
 
+    def _fill_text(self, text, width, indent):
+        if isinstance(text, _Verbatim):
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+# -- configs: a command's knobs ------------------------------------------------------------------
+# A command whose module maps its word to a typed config (``CONFIGS = {"lanes": LanesConfig}``)
+# takes ``--config FILE`` and ``--set KEY=VALUE``; its ``run`` finds the resolved config in
+# ``args.config``, and ``--help`` lists every key with its default.
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+
+class _Verbatim(str):
+    """Help text printed as written (the config listing in the epilog)."""
+
+
+def _word(name: str) -> str:
+    return name.split()[-1].replace("-", "_")
+
+
+def config_class(name: str):
+    """The typed config class of command ``name``, or None where it has no knobs."""
+    module = importlib.import_module(COMMANDS[name][0])
+    return getattr(module, "CONFIGS", {}).get(_word(name))
+
+
+def shipped_config(name: str) -> Path:
+    """``configs/<command>.yaml``: the file form of a command's config with its defaults."""
+    return CONFIG_DIR / (name.replace(" ", "_").replace("-", "_") + ".yaml")
+
+
+def shipped_text(name: str) -> str:
+    """What ``configs/<command>.yaml`` holds: a header and every key at its default."""
+    from superlidar.config import dump
+
+    return dump(config_class(name)(),
+                f"superlidar {name}: the defaults of its config. --config FILE reads a file like\n"
+                "this one (which may set only some keys); --set KEY=VALUE changes one key.\n"
+                "Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'")
+
+
+def write_shipped_configs() -> list[Path]:
+    """(Re)write ``configs/`` from the config classes' defaults; returns the files."""
+    from superlidar.io.atomic import write_text
+
+    names = [n for n in COMMANDS if config_class(n) is not None]
+    for name in names:
+        write_text(shipped_config(name), shipped_text(name))
+    return [shipped_config(n) for n in names]
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, name: str, cls) -> None:
+    """``--config FILE`` and ``--set KEY=VALUE``; the epilog lists the keys and defaults."""
+    from superlidar.config import describe
+
+    parser.add_argument("--config", dest="config_file", metavar="FILE", default=None,
+                        help=f"YAML config: keys it leaves out keep the defaults below "
+                             f"(configs/{shipped_config(name).name} holds them all)")
+    key, value = _example(cls())
+    parser.add_argument("--set", dest="overrides", action="append", default=None,
+                        metavar="KEY=VALUE",
+                        help=f"set one config key, after --config (repeatable; nested keys dotted, "
+                             f"values in YAML: --set {key}={value})")
+    parser.epilog = _Verbatim(f"config keys and their defaults (--config FILE, --set KEY=VALUE):\n"
+                              f"{describe(cls())}")
+
+
+def _example(cfg, prefix: str = "") -> tuple[str, str]:
+    """The first key of ``cfg`` that holds a nested config's value (else its first), dotted."""
+    import dataclasses
+
+    from superlidar.config import describe
+
+    nested = [f for f in dataclasses.fields(cfg) if dataclasses.is_dataclass(getattr(cfg, f.name))]
+    first = describe(getattr(cfg, nested[0].name) if nested else cfg).splitlines()[0]
+    key, value = first.strip().split(" = ", 1)
+    return (f"{nested[0].name}.{key}" if nested else key), value.split("  ")[0]
+
+
+def _config_of(cls, rest: list[str]):
+    """The config ``rest`` asks for (defaults, ``--config``, ``--set``), resolved before the
+    other options are checked, so that a bad key fails first and alone."""
+    from superlidar.config import resolve
+
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--config", dest="config_file", default=None)
+    pre.add_argument("--set", dest="overrides", action="append", default=None)
+    known, _ = pre.parse_known_args(rest)
+    return resolve(cls, known.config_file, known.overrides)
+
+
+def build_parser(name: str):
+    """``(parser, run)`` of command ``name``."""
+    module_name, help_ = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    word = _word(name)
+    run = getattr(module, f"run_{word}")
+    parser = argparse.ArgumentParser(
+        prog=f"superlidar {name}", description=(run.__doc__ or help_).strip().split("\n\n")[0],
+        formatter_class=HelpFormatter)
+    getattr(module, f"add_{word}_arguments")(parser)
+    cls = getattr(module, "CONFIGS", {}).get(word)
+    if cls is not None:
+        add_config_arguments(parser, name, cls)
+    return parser, run
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -91,15 +200,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         name, rest = _find_command(argv)
-        module_name, help_ = COMMANDS[name]
-        module = importlib.import_module(module_name)
-        word = name.split()[-1].replace("-", "_")
-        run = getattr(module, f"run_{word}")
-        parser = argparse.ArgumentParser(
-            prog=f"superlidar {name}", description=(run.__doc__ or help_).strip().split("\n\n")[0],
-            formatter_class=HelpFormatter)
-        getattr(module, f"add_{word}_arguments")(parser)
+        parser, run = build_parser(name)
+        cls = config_class(name)
+        config = None
+        if cls is not None and not {"-h", "--help"} & set(rest):
+            config = _config_of(cls, rest)
         args = parser.parse_args(rest)
+        if cls is not None:
+            args.config = config
         code = run(args)
         return int(code or 0)
     except InputError as exc:

@@ -8,20 +8,33 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from superlidar.cli.options import LANE_PRECISION_HELP, add_decoding_arguments, add_precision_argument
+from superlidar.cli.options import LANE_PRECISION_HELP, add_precision_argument
+from superlidar.config import record, to_dict
 from superlidar.errors import InputError
-from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
 
 
-def add_common(p, methods_default: str, data_required: bool = True) -> None:
-    """Options every densifier bench command shares."""
-    from evaluation.runner import DEFAULT_WEIGHTS, METHODS
+def _configs():
+    from apps.lanes.config import BenchLanesConfig
+    from apps.loop_closure.config import BenchLoopsConfig
+    from evaluation.config import BenchDensifyConfig, BenchFramesConfig, BenchMotionConfig, BenchRealConfig
+
+    return {"densify": BenchDensifyConfig, "frames": BenchFramesConfig, "motion": BenchMotionConfig,
+            "real": BenchRealConfig, "loops": BenchLoopsConfig, "lanes": BenchLanesConfig}
+
+
+CONFIGS = _configs()
+
+
+def add_common(p, data_required: bool = True) -> None:
+    """Options every densifier bench command shares (its knobs: :mod:`evaluation.config`)."""
+    from evaluation.runner import DEFAULT_WEIGHTS
 
     if data_required:
         p.add_argument("--data", type=Path, default=None, help="dataset folder (with manifest.json)")
@@ -29,16 +42,7 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
                        help="build fresh test data from this seed instead of --data")
         p.add_argument("--cache", type=Path, default=None,
                        help="where --seed builds its data (default ~/.cache/superlidar/bench/seed_S_...)")
-        p.add_argument("--seed-scenes", nargs="+", default=None,
-                       help="--seed: scenes to build (default: the builder's test-split scenes)")
-        p.add_argument("--seed-sweeps-gt", type=int, default=500,
-                       help="--seed: sweeps accumulated for the dense ground truth")
-        p.add_argument("--split", default="test", help="which split to score ('any': all)")
     p.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS, help="folder of checkpoints")
-    p.add_argument("--mode", choices=("pano", "views"), default="pano", help="panoramas or virtual views")
-    p.add_argument("--limit", type=int, default=None, help="score at most N samples")
-    p.add_argument("--methods", default=methods_default,
-                   help=f"comma list of: {', '.join(METHODS)}")
     p.add_argument("--device", default="cpu", help="torch device for learned methods (cpu, cuda)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads (torch and OpenCV)")
     p.add_argument("--bf16", action="store_true",
@@ -52,11 +56,20 @@ def add_common(p, methods_default: str, data_required: bool = True) -> None:
                    help="Rerun recording of every scored image: input, each method, ground truth")
 
 
-def add_densify_arguments(p) -> None:
-    from evaluation.runner import TABLE1
+def _scored(args) -> argparse.Namespace:
+    """The flags with the config's keys beside them, as :mod:`evaluation.runner` reads them
+    (``methods`` as its comma list)."""
+    import dataclasses
 
-    add_common(p, ",".join(TABLE1))
-    p.add_argument("--frames", type=int, choices=(1, 5, 10), default=5, help="sweeps in the sparse input")
+    ns = argparse.Namespace(**vars(args))
+    for f in dataclasses.fields(args.config):
+        setattr(ns, f.name, getattr(args.config, f.name))
+    ns.methods = ",".join(args.config.methods)
+    return ns
+
+
+def add_densify_arguments(p) -> None:
+    add_common(p)
     p.add_argument("--fig", type=Path, default=None,
                    help="also draw Fig. 8 / Fig. 7 style PNGs of the first sample into this folder")
 
@@ -64,6 +77,7 @@ def add_densify_arguments(p) -> None:
 def run_densify(args) -> int:
     """Table I: densification methods compared (IP-basic, pNCNN, Sparse-to-Dense, LiDAR-Net, the
     authors' released network, ours without AFM / without DCM / full) on the static test samples."""
+    args, given = _scored(args), args
     from evaluation import runner as R
     from evaluation import tables as T
 
@@ -77,11 +91,12 @@ def run_densify(args) -> int:
     for m in methods:
         rows += R.rows_of(m, res[None][m.key], frames=args.frames)
     cols = list(T.BASE_COLUMNS) + ["target"]
-    head = T.header(T.command_line("bench densify", args), data.manifest_path, samples=len(samples),
+    head = T.header(T.command_line("bench densify", given), data.manifest_path, samples=len(samples),
                     mode=args.mode, split=args.split, input=f"{args.frames} sweeps")
     notes.append("masked: pixels with a ground-truth return, fixed scale raw/255; paper: all pixels, GT "
                  "min-max normalised per image (the authors' code); time: median per image, batch 1")
-    T.emit("Table I: densification", head, rows, cols, args.md, args.json, notes)
+    T.emit("Table I: densification", head, rows, cols, args.md, args.json, notes,
+           config=to_dict(given.config))
     if args.fig is not None and first is not None:
         from evaluation.figures import figures_from_outputs
 
@@ -91,14 +106,13 @@ def run_densify(args) -> int:
 
 
 def add_frames_arguments(p) -> None:
-    add_common(p, "sparse,ip_fast,ours")
-    p.add_argument("--frames", type=int, nargs="+", default=[1, 5, 10], choices=(1, 5, 10),
-                   help="sweep counts to compare")
+    add_common(p)
 
 
 def run_frames(args) -> int:
     """The 1/5/10-sweep table: the same methods fed 1, 5 and 10 accumulated sweeps, each scored
     against the dense ground truth in both protocols (masked and paper)."""
+    args, given = _scored(args), args
     from evaluation import runner as R
     from evaluation import tables as T
 
@@ -114,26 +128,22 @@ def run_frames(args) -> int:
                 rows += R.rows_of(m, res[None][m.key], frames=n)
     rows = [r for r in rows if r["target"] == "dense_intensity"]
     cols = ["frames"] + list(T.BASE_COLUMNS)
-    head = T.header(T.command_line("bench frames", args), data.manifest_path, samples=len(samples),
+    head = T.header(T.command_line("bench frames", given), data.manifest_path, samples=len(samples),
                     mode=args.mode, split=args.split)
-    T.emit("Sparse input of 1 / 5 / 10 sweeps", head, rows, cols, args.md, args.json, notes)
+    T.emit("Sparse input of 1 / 5 / 10 sweeps", head, rows, cols, args.md, args.json, notes,
+           config=to_dict(given.config))
     return 0
 
 
 def add_motion_arguments(p) -> None:
-    add_common(p, "sparse,ip_fast,ours_noaug,ours")
-    p.add_argument("--speeds", type=float, nargs="+", default=[0.7, 1.5], help="speeds (m/s) to report")
-    p.add_argument("--fusion", choices=("stored", "imu"), default="stored",
-                   help="the moving input: the dataset's (whole sweeps moved by KISS-ICP's poses), or "
-                        "each sequence recorded again from its bag and fused as superlidar densify "
-                        "fuses a bag with an IMU (point by point with the gyro, KISS-ICP's positions "
-                        "refit, the height from the accelerometer; panoramas, about 6 s a sequence)")
+    add_common(p)
 
 
 def run_motion(args) -> int:
     """In motion: odometry-fused 5-sweep input of a moving sensor against the exact ground truth at
     the same pose (which the simulator can render and the paper could not measure), at each speed
     (0.7 and 1.5 m/s by default), for ours with and without motion augmentation in training."""
+    args, given = _scored(args), args
     from evaluation import runner as R
     from evaluation import tables as T
 
@@ -169,10 +179,10 @@ def run_motion(args) -> int:
     if args.fusion == "imu":
         notes.append("input: each sequence recorded again from its bag and fused point by point with "
                      "the gyro, KISS-ICP's positions refit, the height from the accelerometer "
-                     "(--fusion imu, as superlidar densify fuses a bag with an IMU)")
+                     "(--set fusion=imu, as superlidar densify fuses a bag with an IMU)")
     else:
         notes.append("input: the dataset's stored fused_5 (whole sweeps moved by their KISS-ICP "
-                     "poses); --fusion imu fuses as superlidar densify does a bag with an IMU; "
+                     "poses); --set fusion=imu fuses as superlidar densify does a bag with an IMU; "
                      "benchmarks/motion_cost.py scores either against static twins")
     rows = []
     for v in args.speeds:
@@ -185,15 +195,16 @@ def run_motion(args) -> int:
                      if r["target"] == "dense_intensity"]
     cols = ["speed"] + list(T.BASE_COLUMNS[:2]) + ["psnr", "ssim", "psnr_min", "psnr_max", "rmse", "mae",
                                                    "ms", "device"]
-    head = T.header(T.command_line("bench motion", args), data.manifest_path, samples=len(by_speed),
+    head = T.header(T.command_line("bench motion", given), data.manifest_path, samples=len(by_speed),
                     mode=args.mode, split=args.split,
                     input="odometry-fused 5 sweeps, moving" + (", IMU fusion" if args.fusion == "imu" else ""))
-    T.emit("In motion: fused input vs exact moving ground truth", head, rows, cols, args.md, args.json, notes)
+    T.emit("In motion: fused input vs exact moving ground truth", head, rows, cols, args.md, args.json, notes,
+           config=to_dict(given.config))
     return 0
 
 
 def _refused(args, data, samples: list) -> list:
-    """The samples with their input fused again from their bags (``--fusion imu``)."""
+    """The samples with their input fused again from their bags (``--set fusion=imu``)."""
     import tempfile
 
     from tqdm import tqdm
@@ -201,7 +212,7 @@ def _refused(args, data, samples: list) -> list:
     from evaluation.refuse import RefusedSample, build_config
 
     if args.mode != "pano":
-        raise InputError("--fusion imu scores panoramas (--mode pano)")
+        raise InputError("fusion=imu scores panoramas (mode=pano)")
     cfg = build_config(data)
     with tempfile.TemporaryDirectory(prefix="bench_motion_") as tmp:
         return [RefusedSample(s, cfg, Path(tmp) / f"work{i}")
@@ -209,21 +220,18 @@ def _refused(args, data, samples: list) -> list:
 
 
 def add_real_arguments(p) -> None:
-    from evaluation.bench_real import REAL_FILES
     from evaluation.runner import DEFAULT_REAL
 
-    add_common(p, "ip_fast,ip_multi,ours", data_required=False)
+    add_common(p, data_required=False)
     p.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of the real sample data")
-    p.add_argument("--files", nargs="+", default=list(REAL_FILES), help="point files under --real")
-    p.add_argument("--hide", type=float, default=0.2, help="share of the returned pixels hidden")
     p.add_argument("--seed", type=int, default=0, help="seed of the hidden-pixel draw")
-    p.add_argument("--max-range", type=float, default=100.0, help="drop returns farther than this (m)")
 
 
 def run_real(args) -> int:
     """Leave-points-out test on real Livox frames: project each frame, hide a seeded share of the
     pixels that hold a return, densify the rest, and score the methods on the hidden pixels only
     (their true intensity is known; no dense ground truth exists for these frames)."""
+    args, given = _scored(args), args
     import numpy as np
 
     from evaluation import metrics as M
@@ -284,43 +292,23 @@ def run_real(args) -> int:
     cols = ["file"] + list(T.BASE_COLUMNS)
     import hashlib
 
-    head = T.header(T.command_line("bench real", args), None, mode=args.mode, hide=args.hide, seed=args.seed,
+    head = T.header(T.command_line("bench real", given), None, mode=args.mode, hide=args.hide, seed=args.seed,
                     files=[str(f) for f in args.files])
     # no manifest here: the hash of the files' own hashes stands for it
     head["manifest_sha256"] = hashlib.sha256("\n".join(T.file_sha256(f) or "" for f in files).encode()).hexdigest()
     T.emit("Real Livox frames: leave-points-out", head, rows, cols, args.md, args.json, notes,
-           pitch_deg=pitches)
+           pitch_deg=pitches, config=to_dict(given.config))
     return 0
 
 
 def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
-    from apps.loop_closure.bench import DEFAULT_ENVS
-    from apps.loop_closure.detect import DetectConfig
-
     parser.add_argument("--seed", type=int, default=0, help="fresh scenes (kind seed 1000+S) and drives")
     parser.add_argument("--json", default=None, metavar="FILE", help="results, machine-readable")
-    parser.add_argument("--out", default="bench_loops", metavar="DIR", help="tables and PR curves")
+    parser.add_argument("--out", default="bench_loops", metavar="DIR",
+                        help="tables, PR curves and config.yaml")
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="where simulated bags are kept and reused (default: OUT/bags)")
-    parser.add_argument("--envs", default=DEFAULT_ENVS, help="scene kinds (comma list)")
-    parser.add_argument("--speeds", default="0.73,1.52", help="robot speeds in m/s (comma list)")
-    parser.add_argument("--conditions", default="day,night,day-night", help="comma list")
-    parser.add_argument("--methods", default="all", help="ours, isc, iris, sc (comma list) or all")
-    parser.add_argument("--duration", type=float, default=90.0, help="out-and-back drives last at most this long (s); "
-                        "closed paths are driven one whole lap")
-    parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"))
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary (default: shipped)")
-    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther "
-                        "apart are rejected; a detection is true within it of the ground truth")
-    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
-    parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
-                        help="ours: rank the bag-of-words candidates by the query's and its predecessor's "
-                        "scores (apps.loop_closure.database.sequence_scores)")
-    parser.add_argument("--continuation", action=argparse.BooleanOptionalAction,
-                        default=DetectConfig().continuation,
-                        help="ours: after a loop, first verify the place it predicts for the next keyframe "
-                        "(apps.loop_closure.detect.continuation)")
     parser.add_argument("--reuse-keyframes", action="store_true",
                         help="keep each drive's keyframes (ORB features, descriptors, clouds) in --cache "
                         "and reuse them when the bag, the densifier weights and the keyframe and ORB "
@@ -362,30 +350,26 @@ def run_loops(args) -> int:
 
     from apps.loop_closure.bench import cached_keyframes, table
 
-    from apps.loop_closure.detect import DetectConfig
     from apps.loop_closure.viz import plot_pr
     from apps.loop_closure.experiment import make_baselines, run_method
-    from apps.loop_closure.keyframes import KeyframeConfig
     from apps.loop_closure.vocabulary import Vocabulary
 
-    envs = [e.strip() for e in args.envs.split(",") if e.strip()]
+    cfg = args.config
+    envs = cfg.envs
     bad = [e for e in envs if e not in SCENE_KINDS]
-    if bad:
-        raise InputError(f"unknown scene kind {bad[0]}; choose from {', '.join(SCENE_KINDS)}")
-    try:
-        speeds = [float(s) for s in args.speeds.split(",") if s.strip()]
-    except ValueError:
-        raise InputError(f"--speeds must be numbers, got {args.speeds!r}") from None
-    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
-    if any(c not in ("day", "night", "day-night") for c in conditions):
-        raise InputError("--conditions are day, night and/or day-night")
-    methods = _loop_methods(args.methods)
+    if bad or not envs:
+        raise InputError(f"unknown scene kind {bad[0] if bad else '(none)'}; choose from "
+                         f"{', '.join(SCENE_KINDS)}")
+    speeds, conditions = cfg.speeds, cfg.conditions
+    methods = _loop_methods(",".join(cfg.methods))
+    radius = cfg.detect.check.max_translation    # one definition of a revisit
     vocab = Vocabulary.load(args.vocabulary) if "ours" in methods else None
     out = Path(args.out)
     cache = Path(args.cache) if args.cache else out / "bags"
     cache.mkdir(parents=True, exist_ok=True)
+    record(cfg, out)
     baselines = make_baselines()
-    kcfg = KeyframeConfig(distance=args.kf_distance, densifier=args.densifier)
+    kcfg = cfg.keyframes
     rows, rrd_done = [], False
     t_start = time.time()
     for env in envs:
@@ -395,7 +379,7 @@ def run_loops(args) -> int:
                 need |= {"day", "night"} if c == "day-night" else {c}
             kf, gts = {}, {}
             for cond in sorted(need):
-                bag, gt = simulate_loop_drive(env, args.seed, speed, cond, args.duration, cache)
+                bag, gt = simulate_loop_drive(env, args.seed, speed, cond, cfg.duration, cache)
                 kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
             curves = {}
@@ -411,20 +395,18 @@ def run_loops(args) -> int:
                     for i, k in enumerate(ks.keyframes):
                         k.index = i
                     g = [gts["day"], gts["night"]]
-                    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=True,
-                                        sequence=args.sequence, continuation=args.continuation)
+                    dcfg = copy.deepcopy(cfg.detect)
+                    dcfg.cross_session_only = True
                     queries = ks.sessions() == 1
                 else:
                     ks, g = kf[cond], [gts[cond]]
                     for i, k in enumerate(ks.keyframes):
                         k.index, k.session = i, 0
-                    dcfg = DetectConfig(exclusion_s=args.exclusion, sequence=args.sequence,
-                                        continuation=args.continuation)
+                    dcfg = copy.deepcopy(cfg.detect)
                     queries = None
-                dcfg.check.max_translation = args.radius   # one definition of a revisit
                 results = []
                 for m in methods:
-                    res = run_method(ks, m, g, vocab, dcfg, args.radius, baselines, progress=True,
+                    res = run_method(ks, m, g, vocab, dcfg, radius, baselines, progress=True,
                                      queries=queries)
                     row = {"env": env, "condition": cond, "speed": speed, **res.row}
                     row["trajectory_length_m"] = float(sum(
@@ -452,8 +434,9 @@ def run_loops(args) -> int:
                             k.index = i
             plot_pr(curves, out / f"pr_{env}_{speed:.2f}.png", f"{env}, {speed} m/s")
     write_text(out / "loops.md", table(rows))
-    result = {"runs": rows, "seed": args.seed, "radius_m": args.radius, "exclusion_s": args.exclusion,
-              "keyframe_distance_m": args.kf_distance, "wall_s": time.time() - t_start}
+    result = {"runs": rows, "seed": args.seed, "radius_m": radius, "exclusion_s": cfg.detect.exclusion_s,
+              "keyframe_distance_m": kcfg.distance, "wall_s": time.time() - t_start,
+              "config": to_dict(cfg)}
     if args.json:
         write_json(args.json, result)
     write_json(out / "bench_loops.json", result)
@@ -462,43 +445,16 @@ def run_loops(args) -> int:
 
 
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
-    from apps.lanes.bench import SCENARIOS
-
     p.add_argument("--seed", type=int, default=0, help="builds fresh drives from this seed")
     p.add_argument("--json", default=None, help="write the results here")
-    p.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
-    p.add_argument("--duration", type=float, default=6.0, help="seconds of driving per scenario")
-    p.add_argument("--fuse", choices=("imu", "odometry"), default=None,
-                   help="fresh drives' fusion: point by point with the IMU's gyro (the default, as "
-                        "superlidar lanes runs on a bag with an IMU), or whole sweeps by KISS-ICP poses")
-    p.add_argument("--steady", type=int, default=None, metavar="N",
-                   help="fresh drives, imu fusion: KISS-ICP's positions over the last N sweeps refit "
-                        "to one velocity, the height from the accelerometer (default: 12, as superlidar "
-                        "lanes; 0: KISS-ICP's own)")
-    p.add_argument("--vertical", type=int, default=None, metavar="N",
-                   help="fresh drives, imu fusion: the height from the accelerometer over the last N "
-                        "sweeps (default: 15, as superlidar lanes; 0: the steady refit's)")
-    p.add_argument("--speed", type=float, default=1.5, help="m/s")
-    p.add_argument("--mount-height", type=float, default=1.7, help="sensor height (m)")
-    p.add_argument("--mount-pitch", type=float, default=15.0, help="sensor pitch (deg, forward-down)")
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
-    p.add_argument("--conf", type=float, default=None,
-                   help="the lane model's confidence threshold (default: the one stored with its weights)")
-    add_decoding_arguments(p)
-    p.add_argument("--source", choices=("densified", "densified-l2", "sparse"), default=None,
-                   help="the lane model's input (default: what it was fine-tuned on)")
     p.add_argument("--work", default=None, help="keep the simulated bags here (default: a temp dir)")
     p.add_argument("--rrd", default=None, help="Rerun recording of the replays")
     p.add_argument("--figures", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
     add_precision_argument(p, LANE_PRECISION_HELP)
-    p.add_argument("--no-refine", action="store_true",
-                   help="score the lanes as the model drew them, without apps/lanes/refine.py")
-    p.add_argument("--no-visibility", action="store_true",
-                   help="score every detected point, without apps/lanes/visible.py (default: points "
-                        "hidden from the sensor left out, as the labels leave them)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--data", default=None,
                    help="score a split of a lane dataset (superlidar dataset lanes) instead of "
@@ -520,9 +476,8 @@ def _run_lanes_split(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms, far_end=args.far_end)
+    pipe = LanePipeline(args.weights, args.densifier, precision=args.precision,
+                        **args.config.detect.pipeline_kwargs())
     model, source, path = pipe.model, pipe.source, pipe.path
     man = D.read_manifest(args.data)
     inputs, recs, paints = split_views(pipe, args.data, args.split)
@@ -569,12 +524,16 @@ def run_lanes(args) -> int:
     of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count."""
     import torch
 
-    if args.data is not None and (args.fuse is not None or args.steady is not None
-                                  or args.vertical is not None):
-        raise InputError("--fuse, --steady and --vertical apply to the fresh drives: the --data "
-                         "split's views are fused already")
+    from apps.lanes.config import BenchLanesConfig
+
+    cfg = args.config
+    fusion_set = any(item.strip().startswith("fusion") for item in args.overrides or ())
+    if args.data is not None and (fusion_set or cfg.fusion != BenchLanesConfig().fusion):
+        raise InputError("fusion.* apply to the fresh drives: the --data split's views are fused "
+                         "already")
     if args.data is not None:
         return _run_lanes_split(args)
+    fusion = cfg.fusion.checked(("imu", "odometry"))
 
     from apps.lanes.bench import run_scenario
     from apps.lanes.replay import LanePipeline
@@ -582,9 +541,8 @@ def run_lanes(args) -> int:
     from superlidar.io.atomic import write_json
 
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, args.source, precision=args.precision,
-                        conf=args.conf, refine=not args.no_refine, visibility=not args.no_visibility,
-                        nms=args.nms, far_end=args.far_end)
+    pipe = LanePipeline(args.weights, args.densifier, precision=args.precision,
+                        **cfg.detect.pipeline_kwargs())
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes") as rec:
@@ -592,12 +550,10 @@ def run_lanes(args) -> int:
         work.mkdir(parents=True, exist_ok=True)
         from tqdm import tqdm
 
-        for name in tqdm(args.scenarios, desc="bench lanes", unit="scenario"):
-            runs.append(run_scenario(name, args.seed, work, pipe, args.duration, args.speed,
-                                     args.mount_height, args.mount_pitch, rec, args.figures,
-                                     args.fuse or "imu",
-                                     STEADY_HISTORY if args.steady is None else args.steady,
-                                     VERTICAL_HISTORY if args.vertical is None else args.vertical))
+        for name in tqdm(cfg.scenarios, desc="bench lanes", unit="scenario"):
+            runs.append(run_scenario(name, args.seed, work, pipe, cfg.duration, cfg.speed,
+                                     cfg.mount_height, cfg.mount_pitch, rec, args.figures,
+                                     fusion.fuse, fusion.steady, fusion.vertical))
     print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
           f"{'after 1st':>9} frames")
     for r in runs:
@@ -605,5 +561,5 @@ def run_lanes(args) -> int:
               f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
               f"{r['frames']:>6}")
     if args.json:
-        write_json(args.json, {"seed": args.seed, "runs": runs})
+        write_json(args.json, {"seed": args.seed, "runs": runs, "config": to_dict(cfg)})
     return 0

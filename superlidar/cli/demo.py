@@ -82,7 +82,7 @@ def run_demo(args) -> int:
     if not street.exists():
         timings["simulate street"] = _stage("simulate a night street drive", [
             "simulate", "--scene", STREET, "--kind", "car", "--night", "--seed", "7",
-            "--duration", str(street_s), "--out", str(street)])
+            "--set", f"duration={street_s}", "--out", str(street)])
     print("\n== simulate a robot drive through a garden, out and back (night)", flush=True)
     t = time.perf_counter()
     # out and back: the way back passes every place of the way out (a plaza lap of this length

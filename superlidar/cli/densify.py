@@ -15,21 +15,23 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.cli.options import add_fuse_arguments, add_precision_argument
+from superlidar.cli.options import add_precision_argument
+from superlidar.config import record
 from superlidar.errors import InputError
+from superlidar.fusion import ProjectConfig
+
+CONFIGS = {"densify": ProjectConfig}
 
 
 def add_densify_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one input (N)")
     p.add_argument("--mode", choices=("pano", "views"), default="pano")
     p.add_argument("--weights", default=None, help="checkpoint (default: weights/densifier_<mode>.pt)")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
     p.add_argument("--stride", type=int, default=1, help="densify every k-th frame")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
-    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' pitch (deg, down > 0)")
-    add_fuse_arguments(p)
+    p.add_argument("--imu-topic", default=None, help="IMU topic for the imu fusion (default: the only one)")
     add_precision_argument(p, "auto: bf16 autocast where the device multiplies bf16 "
                            "natively, else int8 where the weights have a calibration beside them, "
                            "else fp32; int8: the densifier's calibrated blocks in int8, "
@@ -53,12 +55,14 @@ def run_densify(args) -> int:
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
     from superlidar.accumulate import fused_stamp
-    from superlidar.fusion import check_steady, fused_frames, project_images, resolve_fusion
+    from superlidar.fusion import fused_frames, project_images, resolve_fusion
 
     from densifier.infer import VIEWS, Densifier
 
-    if args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    cfg = args.config
+    fusion = cfg.fusion.checked(("auto", "odometry", "imu"))
+    if cfg.frames < 1:
+        raise InputError(f"frames must be at least 1, got {cfg.frames}")
     if args.stride < 1:
         raise InputError(f"--stride must be at least 1, got {args.stride}")
     if not Path(args.bag).exists():
@@ -68,18 +72,19 @@ def run_densify(args) -> int:
         raise InputError(f"{dens.path}: weights were trained for mode {dens.mode!r}, not {args.mode!r}")
     names = ("",) if args.mode == "pano" else tuple(f"{v}_" for v in VIEWS)
     out = Path(args.out)
-    steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
+    steady, vertical = fusion.steady, fusion.vertical
     written, t_net, poses = 0, [], []
     with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
-        fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
+        record(cfg, tmp)
+        fuse, gyro = resolve_fusion(args.bag, fusion.fuse, cfg.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="densify", unit="sweep")
-        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
+        for k, (i, scan, fused, T) in enumerate(fused_frames(scans, cfg.frames, fuse, gyro=gyro,
                                                                  steady=steady, vertical=vertical)):
             poses.append(T)
             if k % args.stride:
                 continue
-            imgs = project_images(fused, args.mode, args.pitch)
+            imgs = project_images(fused, args.mode, cfg.pitch)
             I = np.stack([imgs[f"{n}intensity"] for n in names])
             D = np.stack([imgs[f"{n}depth"] for n in names])
             t0 = time.perf_counter()
@@ -111,9 +116,9 @@ def run_densify(args) -> int:
             if args.max_frames is not None and written >= args.max_frames:
                 break
         if written == 0:
-            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to densify")
+            raise InputError(f"{args.bag}: fewer than {cfg.frames} sweeps, no frame to densify")
     ms = 1000 * float(np.median(t_net))
-    print(f"densified {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion; network median "
+    print(f"densified {written} frame(s) ({args.mode}, {cfg.frames} sweeps each, {fuse} fusion; network median "
           f"{ms:.0f} ms/frame, {dens.precision}) to {out}"
           + (f"; recording {args.rrd}" if args.rrd else ""))
     return 0

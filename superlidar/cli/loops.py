@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
+from apps.loop_closure.config import LoopsConfig
+from superlidar.config import record
+
+CONFIGS = {"loops": LoopsConfig}
+
 METHODS = ("ours", "isc", "iris", "sc")
 
 
 def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
-    from apps.loop_closure.detect import DetectConfig
-    from apps.loop_closure.verify import VerifyConfig
-
     parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
     parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
     parser.add_argument("--gt", nargs="*", default=None, metavar="GT.tum",
@@ -22,35 +26,9 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--rrd", default=None, metavar="FILE", help="write a Rerun recording")
     parser.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"),
-                        help="panorama densification (auto: shipped model, else ip_basic, noted)")
-    parser.add_argument("--weights", default=None, help="densifier checkpoint (default: shipped)")
+    parser.add_argument("--weights", default=None,
+                        help="densifier checkpoint (default: keyframes.weights, null: shipped)")
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary npz (default: shipped)")
-    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
-    parser.add_argument("--kf-angle", type=float, default=20.0, help="... or every theta degrees")
-    parser.add_argument("--sweeps", type=int, default=5, help="sweeps fused per keyframe")
-    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther apart "
-                        "are rejected, and a detection is true within it of the ground truth")
-    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--min-inliers", type=int, default=VerifyConfig().min_inliers,
-                        help="PnP inliers to accept a loop")
-    parser.add_argument("--yaw-window", type=float, default=round(float(np.degrees(VerifyConfig().yaw_window)), 6),
-                        metavar="DEG",
-                        help="verify only candidates whose matches agree on one yaw within this many "
-                        "degrees (an upright sensor); 0 for a sensor carried tilted")
-    parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
-                        help="BoW candidates verified per query (best scores first, until one passes)")
-    parser.add_argument("--verify-threads", type=int, default=DetectConfig().verify_threads,
-                        help="candidates verified at once, one per thread (the same loops; 1: one by one)")
-    parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
-                        help="rank the BoW candidates by the query's and its predecessor's scores "
-                        "(apps.loop_closure.database.sequence_scores)")
-    parser.add_argument("--continuation", action=argparse.BooleanOptionalAction,
-                        default=DetectConfig().continuation,
-                        help="after a loop, first verify the place it and the odometry predict for the "
-                        "next keyframe (apps.loop_closure.detect.continuation), then the BoW candidates")
-    parser.add_argument("--cross-session-only", action="store_true",
-                        help="with several bags: a keyframe queries only the other sessions")
     parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
 
 
@@ -91,14 +69,13 @@ def run_loops(args) -> int:
     """
     from superlidar.errors import InputError
 
-    if not 0.0 <= args.yaw_window <= 180.0:
-        raise InputError(f"--yaw-window {args.yaw_window}: expected 0 (off) to 180 degrees")
+    cfg = args.config
+    if not 0.0 <= cfg.verify.yaw_window <= np.pi:
+        raise InputError(f"verify.yaw_window {cfg.verify.yaw_window}: expected 0 (off) to pi radians")
     from superlidar.odometry import read_tum
 
-    from apps.loop_closure.detect import DetectConfig
     from apps.loop_closure.experiment import make_baselines, run_method
-    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
-    from apps.loop_closure.verify import VerifyConfig
+    from apps.loop_closure.keyframes import build_keyframes
 
     methods = _methods(args.method)
     if args.gt is not None and len(args.gt) not in (0, len(args.bags)):
@@ -117,20 +94,17 @@ def run_loops(args) -> int:
         vocab = Vocabulary.load(args.vocabulary)
     sessions = [_read(b, args.topic, args.max_sweeps) for b in args.bags]
     baselines = make_baselines()
-    kcfg = KeyframeConfig(distance=args.kf_distance, angle_deg=args.kf_angle, sweeps=args.sweeps,
-                          densifier=args.densifier, weights=args.weights)
+    kcfg = cfg.keyframes if args.weights is None else dataclasses.replace(cfg.keyframes, weights=args.weights)
     kfset = build_keyframes(sessions, kcfg, methods=tuple(methods), baselines=baselines, progress=True)
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
-    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
-                        verify_k=args.verify_k, sequence=args.sequence,
-                        continuation=args.continuation,
-                        verify_threads=max(1, args.verify_threads))
-    dcfg.check.max_translation = args.radius
-    vcfg = VerifyConfig(min_inliers=args.min_inliers, yaw_window=float(np.radians(args.yaw_window)))
-    queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None
-    results = [run_method(kfset, m, gts, vocab, dcfg, args.radius, baselines, progress=True,
-                          queries=queries, verify_config=vcfg) for m in methods]
+    dcfg = copy.deepcopy(cfg.detect)
+    dcfg.verify_threads = max(1, dcfg.verify_threads)
+    radius = dcfg.check.max_translation    # a revisit: loops estimated farther apart are rejected
+    queries = (kfset.sessions() > 0) if (dcfg.cross_session_only and len(sessions) > 1) else None
+    results = [run_method(kfset, m, gts, vocab, dcfg, radius, baselines, progress=True,
+                          queries=queries, verify_config=cfg.verify) for m in methods]
+    record(dataclasses.replace(cfg, keyframes=kcfg), args.out)
     _write(args, kfset, results, gts)
     return 0
 
@@ -159,7 +133,8 @@ def _write(args, kfset, results, gts):
     if gts is not None:
         write_tum(out / "ground_truth.tum", st, results[0].gt)
         plot_pr({r.method: r.pr_curve for r in results}, out / "pr_curve.png",
-                f"radius {args.radius} m, exclusion {args.exclusion} s")
+                f"radius {args.config.detect.check.max_translation} m, "
+                f"exclusion {args.config.detect.exclusion_s} s")
     summary = {"bags": [str(b) for b in args.bags], "densifier": kfset.densifier,
                "keyframes": len(kfset.keyframes), "runs": rows}
     write_json(out / "summary.json", summary)

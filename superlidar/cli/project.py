@@ -17,19 +17,19 @@ from pathlib import Path
 
 import numpy as np
 
-from superlidar.cli.options import add_fuse_arguments
+from superlidar.config import record
 from superlidar.errors import InputError
-from superlidar.fusion import check_steady, fused_frames, project_images, resolve_fusion
+from superlidar.fusion import ProjectConfig, fused_frames, project_images, resolve_fusion
+
+CONFIGS = {"project": ProjectConfig}
 
 
 def add_project_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", help="ROS1 .bag, ROS2 bag folder (sqlite3 or MCAP) or .mcap file")
     p.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    p.add_argument("--frames", type=int, default=5, help="sweeps fused into one image")
-    add_fuse_arguments(p, static=True)
+    p.add_argument("--imu-topic", default=None, help="IMU topic for the imu fusion (default: the only one)")
     p.add_argument("--mode", choices=["pano", "views"], default="pano")
     p.add_argument("--stride", type=int, default=1, help="write every k-th output frame")
-    p.add_argument("--pitch", type=float, default=0.0, help="virtual cameras' mount pitch (deg, down > 0)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many output frames")
     p.add_argument("--no-previews", action="store_true", help="skip the 16-bit PNG previews")
     p.add_argument("--out", required=True, help="output folder")
@@ -53,22 +53,25 @@ def run_project(args) -> int:
     from superlidar.io import read_scans
     from superlidar.io.atomic import atomic_path, save_npz
 
-    if args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    cfg = args.config
+    fusion = cfg.fusion.checked(("auto", "odometry", "imu", "static"))
+    if cfg.frames < 1:
+        raise InputError(f"frames must be at least 1, got {cfg.frames}")
     if args.stride < 1:
         raise InputError(f"--stride must be at least 1, got {args.stride}")
-    steady, vertical = check_steady(args.steady), check_steady(args.vertical, "--vertical")
+    steady, vertical = fusion.steady, fusion.vertical
     out = Path(args.out)
     written = 0
     with atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
-        fuse, gyro = resolve_fusion(args.bag, args.fuse, args.frames, args.imu_topic)
+        record(cfg, tmp)
+        fuse, gyro = resolve_fusion(args.bag, fusion.fuse, cfg.frames, args.imu_topic)
         scans = tqdm(read_scans(args.bag, topic=args.topic), desc="sweeps", unit="sweep")
-        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, args.frames, fuse, gyro=gyro,
+        for k, (i, scan, fused, _) in enumerate(fused_frames(scans, cfg.frames, fuse, gyro=gyro,
                                                               steady=steady, vertical=vertical)):
             if k % args.stride:
                 continue
-            images = project_images(fused, args.mode, args.pitch)
+            images = project_images(fused, args.mode, cfg.pitch)
             stem = f"frame_{i:06d}"
             save_npz(tmp / f"{stem}.npz", stamp=np.float64(scan.stamp), **images)
             if not args.no_previews:
@@ -77,6 +80,6 @@ def run_project(args) -> int:
             if args.max_frames is not None and written >= args.max_frames:
                 break
         if written == 0:
-            raise InputError(f"{args.bag}: fewer than {args.frames} sweeps, no frame to write")
-    print(f"wrote {written} frame(s) ({args.mode}, {args.frames} sweeps each, {fuse} fusion) to {out}")
+            raise InputError(f"{args.bag}: fewer than {cfg.frames} sweeps, no frame to write")
+    print(f"wrote {written} frame(s) ({args.mode}, {cfg.frames} sweeps each, {fuse} fusion) to {out}")
     return 0

@@ -8,12 +8,16 @@ from pathlib import Path
 
 import numpy as np
 
+from superlidar.config import save
+from superlidar.sim.config import SimulateConfig
+
+CONFIGS = {"simulate": SimulateConfig}
+
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", required=True,
                    help="a default scene name (see the error for the list) or a scene kind")
     p.add_argument("--seed", type=int, default=0, help="drive, sensor-noise and IMU seed")
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of driving to simulate")
     p.add_argument("--out", required=True, help="bag to write (ROS2 folder; *.bag with --ros1)")
     cond = p.add_mutually_exclusive_group()
     cond.add_argument("--night", dest="condition", action="store_const", const="night",
@@ -24,12 +28,6 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=["robot", "car"], default="robot",
                    help="ground robot (0.7 m/s, sensor 0.45 m up) or a car following a street "
                         "lane (6 m/s, sensor 1.7 m up pitched 15 deg forward)")
-    p.add_argument("--speed", type=float, default=None, help="cruise speed m/s (None: 0.7 robot, 6 car)")
-    p.add_argument("--stops", type=int, default=None, help="stops along the path (None: robot 2, car 1)")
-    p.add_argument("--stop-seconds", type=float, default=None, help="seconds per stop (None: 60)")
-    p.add_argument("--mount-height", type=float, default=None, help="sensor height above ground m (None: robot 0.45, car 1.7)")
-    p.add_argument("--mount-pitch", type=float, default=None,
-                   help="sensor pitch deg, forward-down positive (None: robot 0, car 15)")
     p.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap", help="ROS2 storage")
     p.add_argument("--ros1", action="store_true", help="write a ROS1 .bag (livox_ros_driver)")
     p.add_argument("--pointcloud2", action="store_true",
@@ -45,18 +43,21 @@ def run_simulate(args) -> int:
     The bag holds Livox ``CustomMsg`` sweeps on ``/livox/lidar`` (10 Hz; ``livox_ros_driver2`` for
     ROS2, ``livox_ros_driver`` for ROS1) and the built-in IMU on ``/livox/imu``
     (``sensor_msgs/Imu``, 200 Hz, noise and random-walk bias). Beside the bag: ``<bag>.gt.tum``, the
-    true sensor pose (world_T_sensor) at every sweep's header stamp, and for street scenes
-    ``<bag>.lanes.json``, the lane polylines in 3D world coordinates.
+    true sensor pose (world_T_sensor) at every sweep's header stamp, ``<bag>.config.yaml``, the
+    drive's config, and for street scenes ``<bag>.lanes.json``, the lane polylines in 3D world
+    coordinates.
     """
     from superlidar.sim.simulate import simulate_bag
 
-    res = simulate_bag(args.scene, seed=args.seed, duration=args.duration, out=args.out,
-                       condition=args.condition, speed=args.speed, kind=args.kind,
+    cfg = args.config
+    res = simulate_bag(args.scene, seed=args.seed, duration=cfg.duration, out=args.out,
+                       condition=args.condition, speed=cfg.speed, kind=args.kind,
                        storage=args.storage, ros=1 if args.ros1 else 2,
                        msg="pointcloud2" if args.pointcloud2 else "custom",
-                       n_stops=args.stops, stop_seconds=args.stop_seconds,
-                       mount_height=args.mount_height, mount_pitch_deg=args.mount_pitch,
+                       n_stops=cfg.stops, stop_seconds=cfg.stop_seconds,
+                       mount_height=cfg.mount_height, mount_pitch_deg=cfg.mount_pitch,
                        imu_units="si" if args.imu_si else "g", keep_scans=bool(args.rrd))
+    save(cfg, f"{res.bag}.config.yaml")   # the drive's record of its config, beside the bag
     if args.rrd:
         from superlidar import viz
 

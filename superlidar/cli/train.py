@@ -9,60 +9,27 @@ from __future__ import annotations
 
 import argparse
 
+from apps.lanes.config import LaneTrainConfig
+from densifier.config import TrainConfig
 from superlidar.cli.options import add_precision_argument
+
+CONFIGS = {"densifier": TrainConfig, "lanes": LaneTrainConfig}
 
 
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset folder (manifest.json)")
-    p.add_argument("--out", required=True, help="run folder (checkpoints, curve)")
-    p.add_argument("--arch", default="ours", help="ours | s2d | pncnn | lidarnet | released")
-    p.add_argument("--mode", default="pano", choices=("pano", "views"))
-    p.add_argument("--width", type=int, default=None, help="channels of the first block (ours: 16)")
-    p.add_argument("--no-afm", action="store_true", help="ablation: no Adaptive Fusion Module")
-    p.add_argument("--no-dcm", action="store_true", help="ablation: no Dynamic Compensation Module")
-    p.add_argument("--passthrough", action="store_true",
-                   help="ours: gate the measured returns through to L2/D2 (keeps thin lane paint)")
-    p.add_argument("--prefill", type=int, nargs="*", default=[], metavar="K",
-                   help="ours: also feed a fixed normalized convolution of the input at these box "
-                        "sizes (e.g. 5 11 23)")
-    p.add_argument("--no-augment", action="store_true",
-                   help="train on the stored sparse_N images (no motion augmentation)")
-    p.add_argument("--augment-off", default="",
-                   help="comma list of augmentation parts to switch off: "
-                        "sample,motion,nonlinear,noise,flip_roll")
-    p.add_argument("--augment-scale", type=float, default=1.0,
-                   help="multiply the augmentation's pose errors (odometry velocity and yaw-rate "
-                        "errors, bumps, jitter, jumps, sharp turns) by this; 1 = the shipped weights")
-    p.add_argument("--sweeps", type=int, default=5, help="N sweeps fused into one input")
-    p.add_argument("--steps", type=int, default=None,
-                   help="optimizer steps (default 3000, or unlimited with --minutes)")
-    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget; stops cleanly")
-    p.add_argument("--stop-at", type=int, default=None,
-                   help="stop after this step (with a checkpoint), keeping the --steps learning-rate "
-                        "schedule: equal-training comparisons, or a run split over sessions (--resume)")
-    p.add_argument("--batch", type=int, default=2, help="samples per step and process")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--w-depth", type=float, default=1.0, help="weight of the D2 loss")
-    p.add_argument("--w-comp", type=float, default=1.0, help="weight of the L3 loss")
-    p.add_argument("--intensity-loss", default="l1", choices=("l1", "rmse"),
-                   help="loss of L2 against the dense ground truth: l1 (masked L1, the shipped "
-                        "weights) or rmse (masked root mean square, the error PSNR scores)")
-    p.add_argument("--w-empty", type=float, default=0.0,
-                   help="weight of an L2 -> 0 loss where the ground truth has no return (sky, beyond "
-                        "range); 0 (the shipped weights) leaves those pixels free, as masked losses do")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, curve, config.yaml)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true",
                    help="continue from RUN/last.pt with that run's seed, batch, learning rate, "
-                        "augmentation and losses (--steps may change the schedule's length)")
+                        "augmentation and losses (steps may change the schedule's length)")
     p.add_argument("--init", default=None, metavar="WEIGHTS",
                    help="start from these densifier weights (same arch and width; a fresh optimiser "
-                        "and schedule). Tensors that --prefill or --passthrough widen keep the old "
+                        "and schedule). Tensors that prefill or passthrough widen keep the old "
                         "values in their leading slice: the new input channels start at zero")
     add_precision_argument(p)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=int, default=None, help="torch threads per process")
-    p.add_argument("--ckpt-every", type=int, default=100, help="steps between checkpoints")
-    p.add_argument("--val-samples", type=int, default=12, help="validation samples per check")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -74,33 +41,10 @@ def run_densifier(args) -> int:
 
 
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
-    from apps.lanes.train import SOURCES
-
     p.add_argument("--data", required=True, help="dataset folder (manifest.json, lanes/<split>.json)")
-    p.add_argument("--out", required=True, help="run folder for checkpoints and logs")
-    p.add_argument("--backbone", choices=["resnet34", "resnet18"], default="resnet34")
-    p.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget of both stages")
-    p.add_argument("--pretrain-share", type=float, default=0.35,
-                   help="share of --steps (or --minutes) spent pretraining (0 skips it)")
-    p.add_argument("--pretrain-source", choices=SOURCES, default="dense")
-    p.add_argument("--finetune-source", choices=SOURCES, default="densified")
+    p.add_argument("--out", required=True, help="run folder for checkpoints, logs and config.yaml")
     p.add_argument("--densifier", default=None,
                    help="views densifier weights for the densified source (default: shipped)")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (LaneATT's)")
-    p.add_argument("--warmup", type=int, default=0, metavar="STEPS",
-                   help="raise the learning rate linearly over the first STEPS steps of each stage "
-                        "(a fresh Adam's first updates are about --lr for every weight)")
-    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
-                   help="validate and keep an exponential moving average of the weights and "
-                        "batch-norm statistics (0 = off): best.pt holds the average; the shipped "
-                        "weights' last fine-tune used 0.998 with --warmup 100")
-    p.add_argument("--topk-anchors", type=int, default=1000)
-    p.add_argument("--steps", type=int, default=None, help="stop after this many steps in all")
-    p.add_argument("--val-every", type=int, default=150, help="steps between val scores")
-    p.add_argument("--val-limit", type=int, default=150, help="val images scored (0 = all)")
-    p.add_argument("--train-limit", type=int, default=None, help="use only the first N train images")
-    p.add_argument("--no-augment", action="store_true", help="no affine/flip augmentation")
     add_precision_argument(p)
     p.add_argument("--threads", type=int, default=2, help="torch threads per process")
     p.add_argument("--seed", type=int, default=0)

@@ -65,13 +65,13 @@ class BuildConfig:
 
     def validate(self) -> None:
         if self.stops_per_scene < 0 or self.motion_seqs < 0:
-            raise InputError("--stops-per-scene and --motion-seqs must be >= 0")
+            raise InputError("stops_per_scene and motion_seqs must be >= 0")
         if self.sweeps_raw < MIN_RAW:
-            raise InputError(f"--sweeps-raw must be at least {MIN_RAW} (the dataset contract)")
+            raise InputError(f"sweeps_raw must be at least {MIN_RAW} (the dataset contract)")
         if self.sweeps_gt < max(SPARSE):
-            raise InputError(f"--sweeps-gt must be at least {max(SPARSE)}")
+            raise InputError(f"sweeps_gt must be at least {max(SPARSE)}")
         if self.motion_sweeps < self.fused_sweeps + 3:
-            raise InputError(f"--motion-sweeps must be at least {self.fused_sweeps + 3}")
+            raise InputError(f"motion_sweeps must be at least {self.fused_sweeps + 3}")
         if not self.scenes:
             raise InputError("no scenes to build")
 

@@ -1,0 +1,46 @@
+# superlidar bench loops: the defaults of its config. --config FILE reads a file like
+# this one (which may set only some keys); --set KEY=VALUE changes one key.
+# Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'
+envs: [atrium, garden, plaza]
+speeds: [0.73, 1.52]
+conditions: [day, night, day-night]
+methods: [ours, isc, iris, sc]
+duration: 90.0
+keyframes:
+  distance: 1.0
+  angle_deg: 20.0
+  sweeps: 5
+  densifier: auto
+  weights: null
+  thumbnail_stride: 2
+  cloud_stride: 1
+  icp_voxel: 0.2
+detect:
+  exclusion_s: 30.0
+  min_bow_score: 0.015
+  top_k: 10
+  verify_k: 10
+  verify_threads: 2
+  sequence: true
+  thresholds:
+    isc: 0.91
+    sc: 0.87
+    iris: 0.62
+  cross_session_only: false
+  continuation: true
+  check:
+    icp_max_rmse: 0.2
+    icp_min_fraction: 0.5
+    icp_gates: [2.0, 1.0, 0.5, 0.3]
+    icp_points: 3000
+    pnp_icp_max_t: 1.0
+    pnp_icp_max_deg: 5.0
+    pnp_icp_same_session: false
+    drift_t0: 1.0
+    drift_rate: 0.05
+    drift_r0: 5.0
+    drift_rate_deg: 0.5
+    max_translation: 3.0
+    min_cross_support: 1
+    enabled: true
+  check_all: true

@@ -1,0 +1,9 @@
+# superlidar densify: the defaults of its config. --config FILE reads a file like
+# this one (which may set only some keys); --set KEY=VALUE changes one key.
+# Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'
+frames: 5
+fusion:
+  fuse: auto
+  steady: 12
+  vertical: 15
+pitch: 0.0
