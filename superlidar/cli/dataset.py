@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from apps.lanes.build import LaneBuildConfig
+from superlidar.cli.options import add_world_seed, seed_and_world
 from superlidar.config import record
 from superlidar.errors import InputError
 from superlidar.sim.config import DatasetConfig
@@ -19,8 +20,7 @@ CONFIGS = {"build": DatasetConfig, "lanes": LaneBuildConfig}
 
 def add_build_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="dataset folder (created; rerun to resume)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="dataset seed (every stop seeded from (seed, scene, stop)); sets the config's seed")
+    add_world_seed(p, "every stop (seeded from (seed, scene, stop)); sets the config's seed and world")
     p.add_argument("--workers", type=int, default=1, help="processes")
     p.add_argument("--small", action="store_true",
                    help="start from a tiny dataset in seconds: 2 scenes (one street), 1 stop, 50-sweep "
@@ -44,7 +44,8 @@ def config_from_args(args) -> DatasetConfig:
     if args.small:
         cfg = resolve(DatasetConfig, args.config_file, args.overrides, base=DatasetConfig.small())
     if args.seed is not None:
-        cfg = dataclasses.replace(cfg, seed=args.seed)
+        seed, world = seed_and_world(args.seed)
+        cfg = dataclasses.replace(cfg, seed=seed, world=None if args.from_bags else world)
     if not cfg.scenes and args.from_bags is None:
         cfg = dataclasses.replace(cfg, scenes=small_scenes() if args.small else list(sc.DEFAULT_SCENES))
     return cfg
@@ -73,8 +74,7 @@ def run_build(args) -> int:
 
 def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="dataset folder (resumes a build there)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="seeds the drives (not the streets); sets the config's seed")
+    add_world_seed(p, "the drives (speed, start, sensor noise); sets the config's seed and world")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--redensify", action="store_true",
                    help="refresh a built dataset in --out to the shipped views densifier: densified "
@@ -84,7 +84,10 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
 def run_lanes(args) -> int:
     from apps.lanes.build import SPLITS, build_lane_dataset, redensify_lane_dataset
 
-    cfg = args.config if args.seed is None else dataclasses.replace(args.config, seed=args.seed)
+    cfg = args.config
+    if args.seed is not None:
+        seed, world = seed_and_world(args.seed)
+        cfg = dataclasses.replace(cfg, seed=seed, world=world)
     if args.workers < 1:
         raise InputError("--workers must be >= 1")
     t = time.perf_counter()
