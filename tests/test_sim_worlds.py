@@ -157,18 +157,15 @@ def test_a_dataset_built_from_a_world_uses_the_fresh_layouts():
 def test_the_commands_seed_draws_a_world_and_no_seed_keeps_the_fixed_scenes(tmp_path, capsys):
     """``dataset build``/``dataset lanes``/``bench lanes``/``bench loops`` --seed S: world S and
     seed S; without it: the fixed scenes and seed 0 (as before worlds existed)."""
-    import argparse
-
     from superlidar.cli import dataset as cd
-    from superlidar.cli import main
+    from superlidar.cli import main, parse_args
     from superlidar.cli.options import seed_and_world
 
     assert seed_and_world(None) == (0, None) and seed_and_world(7) == (7, 7)
-    p = argparse.ArgumentParser()
-    cd.add_build_arguments(p)
-    fixed = cd.config_from_args(p.parse_args(["--out", "x"]))
-    fresh = cd.config_from_args(p.parse_args(["--out", "x", "--seed", "4"]))
-    bags = cd.config_from_args(p.parse_args(["--out", "x", "--seed", "4", "--from-bags", "b"]))
+    fixed = cd.config_from_args(parse_args("dataset build", ["--out", "x"])[0])
+    fresh = cd.config_from_args(parse_args("dataset build", ["--out", "x", "--seed", "4"])[0])
+    bags = cd.config_from_args(parse_args("dataset build", ["--out", "x", "--seed", "4",
+                                                            "--from-bags", "b"])[0])
     assert (fixed.seed, fixed.world) == (0, None) and (fresh.seed, fresh.world) == (4, 4)
     assert (bags.seed, bags.world) == (4, None)                     # no scene to draw from a bag
     assert main(["bench", "lanes", "--data", str(tmp_path), "--seed", "3"]) == 2

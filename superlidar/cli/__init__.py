@@ -190,6 +190,20 @@ def build_parser(name: str):
     return parser, run
 
 
+def parse_args(name: str, argv: list[str]):
+    """``(args, run)`` of command ``name`` given ``argv``; ``args.config`` holds its resolved
+    config (checked before the other options, so that a bad key fails first and alone)."""
+    parser, run = build_parser(name)
+    cls = config_class(name)
+    config = None
+    if cls is not None and not {"-h", "--help"} & set(argv):
+        config = _config_of(cls, argv)
+    args = parser.parse_args(argv)
+    if cls is not None:
+        args.config = config
+    return args, run
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not sys.stderr.isatty():
@@ -200,14 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         name, rest = _find_command(argv)
-        parser, run = build_parser(name)
-        cls = config_class(name)
-        config = None
-        if cls is not None and not {"-h", "--help"} & set(rest):
-            config = _config_of(cls, rest)
-        args = parser.parse_args(rest)
-        if cls is not None:
-            args.config = config
+        args, run = parse_args(name, rest)
         code = run(args)
         return int(code or 0)
     except InputError as exc:
