@@ -57,6 +57,7 @@ def run_densify(args) -> int:
     from superlidar.accumulate import fused_stamp
     from superlidar.fusion import fused_frames, project_images, resolve_fusion
 
+    from densifier import viz as dviz
     from densifier.infer import VIEWS, Densifier
 
     cfg = args.config
@@ -74,7 +75,8 @@ def run_densify(args) -> int:
     out = Path(args.out)
     steady, vertical = fusion.steady, fusion.vertical
     written, t_net, poses = 0, [], []
-    with viz.recording(args.rrd, "superlidar-densify") as rec, atomic_path(out, suffix="") as tmp:
+    with viz.recording(args.rrd, "superlidar-densify", dviz.ROOT) as rec, \
+            atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         record(cfg, tmp)
         fuse, gyro = resolve_fusion(args.bag, fusion.fuse, cfg.frames, args.imu_topic)
@@ -99,24 +101,22 @@ def run_densify(args) -> int:
                                f"{n}depth": r.depth[j]})
             stem = f"frame_{i:06d}"
             save_npz(tmp / f"{stem}.npz", **arrays)
+            # as shown (previews, recording): empty where the sweeps had no return near
+            views = {n[:-1] or "pano": dviz.shown(I[j], D[j], r.raw_intensity[j], r.intensity[j], r.depth[j])
+                     for j, n in enumerate(names)}
             if not args.no_previews:
-                for j, n in enumerate(names):
+                for n in names:
                     _preview(tmp / f"{stem}_{n or 'pano_'}preview.png",
-                             [I[j], r.raw_intensity[j], r.intensity[j], r.depth[j] / 40.0])
+                             dviz.preview_rows(views[n[:-1] or "pano"]))
             viz.set_frame(rec, i, scan.stamp)
-            viz.log_pose(rec, f"{viz.WORLD}/sensor", T)
-            viz.log_trajectory(rec, f"{viz.WORLD}/trajectory", poses)
-            for j, n in enumerate(names):
-                ent = f"densify/{n[:-1] or 'pano'}"
-                viz.log_image(rec, f"{ent}/sparse", I[j])
-                viz.log_image(rec, f"{ent}/L2", r.raw_intensity[j])
-                viz.log_image(rec, f"{ent}/L3", r.intensity[j])
-                viz.log_depth(rec, f"{ent}/D2", r.depth[j])
+            dviz.log_frame(rec, views, T, poses, fused)
             written += 1
             if args.max_frames is not None and written >= args.max_frames:
                 break
         if written == 0:
             raise InputError(f"{args.bag}: fewer than {cfg.frames} sweeps, no frame to densify")
+        viz.send_layout(rec, viz.blueprint(dviz.densify_layout(
+            views=[n[:-1] or "pano" for n in names], eye=viz.eye_behind(np.array(poses)[:, :3, 3]))))
     ms = 1000 * float(np.median(t_net))
     print(f"densified {written} frame(s) ({args.mode}, {cfg.frames} sweeps each, {fuse} fusion; network median "
           f"{ms:.0f} ms/frame, {dens.precision}) to {out}"

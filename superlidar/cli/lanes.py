@@ -33,6 +33,7 @@ def run_lanes(args) -> int:
     """Lane detection on a drive bag: odometry fusion -> front view -> densifier -> LaneATT."""
     import torch
 
+    from apps.lanes import viz as lanes_viz
     from apps.lanes.tusimple import write_json_lines
     from superlidar import viz
     from superlidar.io.atomic import atomic_path, write_json
@@ -43,7 +44,8 @@ def run_lanes(args) -> int:
     pipe = LanePipeline(args.weights, args.densifier, precision=args.precision,
                         **cfg.detect.pipeline_kwargs())
     out = Path(args.out)
-    with viz.recording(args.rrd, "superlidar-lanes") as rec, atomic_path(out, suffix="") as tmp:
+    with viz.recording(args.rrd, "superlidar-lanes", lanes_viz.ROOT) as rec, \
+            atomic_path(out, suffix="") as tmp:
         tmp.mkdir(parents=True)
         res = replay_bag(args.bag, pipe, args.labels, args.topic, cfg.frames, cfg.stride,
                          cfg.max_frames, rec, previews=args.previews, preview_dir=tmp,

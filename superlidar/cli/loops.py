@@ -113,7 +113,7 @@ def _write(args, kfset, results, gts):
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import write_tum
 
-    from apps.loop_closure.viz import plot_pr
+    from apps.loop_closure.viz import plot_pr, record
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -142,50 +142,5 @@ def _write(args, kfset, results, gts):
         print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}))
     print(f"results in {out}/summary.json")
     if args.rrd:
-        log_rerun(args.rrd, kfset, results)
+        record(args.rrd, kfset, results, out / "pr_curve.png" if gts is not None else None)
         print(f"recording: {args.rrd} (open with: rerun {args.rrd})")
-
-
-def log_rerun(path, kfset, results, stride: int | None = None) -> None:
-    """Trajectories, keyframe panoramas, loop edges in 3D and ORB matches of accepted loops."""
-    import rerun as rr
-
-    from superlidar import viz
-
-    kfs = kfset.keyframes
-    with viz.recording(path, "superlidar-loops") as rec:
-        odo = kfset.poses()
-        for s in np.unique(kfset.sessions()):
-            m = kfset.sessions() == s
-            viz.log_trajectory(rec, f"world/odometry/session{s}", list(odo[m]), (255, 160, 0))
-        for r in results:
-            viz.log_trajectory(rec, f"world/optimized/{r.method}", list(r.optimized), (0, 200, 120))
-            if r.gt is not None:
-                viz.log_trajectory(rec, "world/ground_truth", list(r.gt), (200, 200, 200))
-            acc = [d for d in r.run.detections if d.accepted]
-            if acc:
-                P = r.optimized[:, :3, 3]
-                good = [r.gt is None or np.linalg.norm(r.gt[d.query, :3, 3] - r.gt[d.match, :3, 3])
-                        < r.row["radius_m"] for d in acc]
-                for flag, colour in ((True, (0, 220, 0)), (False, (255, 0, 0))):
-                    strips = [[P[d.match], P[d.query]] for d, g in zip(acc, good) if g == flag]
-                    if strips:
-                        viz.log_lines3d(rec, f"world/loops/{r.method}/{'tp' if flag else 'fp'}",
-                                        strips, colour)
-        ours = next((r for r in results if r.method == "ours"), None)
-        by_query = {d.query: d for d in ours.run.detections if d.accepted} if ours else {}
-        for k, kf in enumerate(kfs):
-            if kf.thumbnail is None:
-                continue
-            viz.set_frame(rec, k, kf.stamp)
-            st = kfs[0].features is not None and (1380 // kf.thumbnail.shape[1])
-            rec.log("panorama", rr.Image(kf.thumbnail).compress(jpeg_quality=85))
-            d = by_query.get(k)
-            if d is not None and d.matches is not None and kfs[d.match].thumbnail is not None:
-                top, bot = kf.thumbnail, kfs[d.match].thumbnail
-                rec.log("matches/image", rr.Image(np.vstack([top, bot])).compress(jpeg_quality=85))
-                uq, uc = d.matches
-                s = float(st or 1)
-                strips = [[[a[0] / s, a[1] / s], [b[0] / s, b[1] / s + top.shape[0]]] for a, b in zip(uq, uc)]
-                rec.log("matches/lines", rr.LineStrips2D(strips, colors=[(0, 255, 0)]))
-                rec.log("matches/info", rr.TextLog(f"keyframe {k} -> {d.match}: {int(d.score)} PnP inliers"))
