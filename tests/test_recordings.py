@@ -263,7 +263,7 @@ def test_densify_command_records_its_layout_and_previews_empty_sky(tmp_path):
     res = simulate_bag("street", seed=1001, duration=0.4, out=tmp_path / "bag", condition="night",
                        kind="car", n_stops=0, progress=False)
     out, rrd = tmp_path / "dense", tmp_path / "densify.rrd"
-    assert main(["densify", str(res.bag), "--out", str(out), "--frames", "3", "--max-frames", "1",
+    assert main(["densify", str(res.bag), "--out", str(out), "--set", "frames=3", "--max-frames", "1",
                  "--rrd", str(rrd)]) == 0
     npz = next(out.glob("frame_*.npz"))
     a = np.load(npz)
