@@ -126,7 +126,7 @@ def test_project_killed_then_rerun(bag, tmp_path):
     assert frames(out) == ref and litter(tmp_path) == []
     # a kill while --overwrite replaces a finished output: the old one is kept whole
     before = tree(out)
-    if kill_during([*argv, "--frames", "3", "--out", out, "--overwrite"],
+    if kill_during([*argv, "--set", "frames=3", "--out", out, "--overwrite"],
                    has_npz_in_temporary(tmp_path, "out"), (0.0, 1.0)):
         assert tree(out) == before and only_ours(tmp_path)
     assert main([*map(str, argv), "--out", str(out), "--overwrite"]) == 0
