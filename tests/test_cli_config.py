@@ -13,7 +13,7 @@ from superlidar.config import load, override, save
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_FLAGS = 12
-NOT_COUNTED = {"-h", "--help", "--config", "--set"}
+NOT_COUNTED = {"-h", "--help", "--config", "--set", "--overwrite"}   # the output policy's flag
 
 
 def flags(name: str) -> list[str]:

@@ -61,7 +61,10 @@ def test_overrides_back_to_null_and_empty():
     # ints are accepted for floats, and what YAML 1.1 leaves as text (1e-3, nan); later ones win
     assert override(Outer(), ["lr=1", "lr=2"]).lr == 2.0
     assert override(Outer(), ["lr=1e-3"]).lr == 0.001
-    assert override(Outer(), ["speed=[1e1, inf]"]).speed == (10.0, float("inf"))
+    assert override(Outer(), ["speed=[1e1, 2]"]).speed == (10.0, 2.0)
+    for bad in ("inf", "nan", "-.inf"):          # numbers are finite (issue 41)
+        with pytest.raises(InputError, match="not a finite number"):
+            override(Outer(), [f"speed=[1e1, {bad}]"])
 
 
 @pytest.mark.parametrize("item, words", [
