@@ -157,7 +157,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "superlidar.cli", "lanes", str(tmp_path / "nobag"),
                         "--out", str(tmp_path / "o"), "--set", "detect.far_end=nan"],
                        capture_output=True, text=True)
-    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "far_end must be" in r.stderr
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 \
+        and "'detect.far_end': nan is not a finite number" in r.stderr
     assert not (tmp_path / "o").exists()
 
 
