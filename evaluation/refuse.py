@@ -4,7 +4,7 @@ The dataset stores each moving sample's input fused once, by whole sweeps moved 
 poses (``superlidar dataset build``). :func:`refused_input` records the sequence's bag again (the
 builder's drive and sweeps, bit for bit: :meth:`superlidar.sim.dataset.MotionSeq.record`) and
 fuses it by another rule, such as the point-by-point IMU fusion ``superlidar densify`` uses on a
-bag with an IMU; ``benchmarks/motion_cost.py`` and ``superlidar bench motion --set fusion=imu`` score
+bag with an IMU; ``evaluation/motion_cost.py`` and ``superlidar bench motion --set fusion=imu`` score
 those inputs.
 """
 

@@ -141,7 +141,7 @@ STEADY_HISTORY = 12
 """Poses (1.1 s at 10 Hz) that :func:`steady_positions` fits one velocity to. On the densifier
 set's moving drives the 5-sweep window's translation error falls from 6.2 / 2.9 / 3.0 cm
 (KISS-ICP's own positions; test / val / train means) to 2.0 / 1.5 / 1.9 cm, the best of 8, 12
-and 15 poses on every split (``benchmarks/window_error.py``; EVALUATION.md, "Steady
+and 15 poses on every split (``evaluation/window_error.py``; EVALUATION.md, "Steady
 translation")."""
 
 
@@ -149,7 +149,7 @@ VERTICAL_HISTORY = 15
 """Poses (1.4 s at 10 Hz) over which :func:`steady_positions` fits the accelerometer's vertical
 motion to KISS-ICP's. With it the 5-sweep window's translation error falls from 2.0 / 1.5 / 1.9 cm
 (the steady refit alone; test / val / train means) to 1.3 / 1.1 / 1.9 cm, its maximum from 5.5 /
-2.8 / 6.1 to 3.7 / 2.7 / 3.9 (``benchmarks/window_error.py``; EVALUATION.md, "The vertical from
+2.8 / 6.1 to 3.7 / 2.7 / 3.9 (``evaluation/window_error.py``; EVALUATION.md, "The vertical from
 the accelerometer")."""
 
 

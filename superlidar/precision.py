@@ -4,7 +4,7 @@ multiplies bfloat16 natively.
 On a CPU with AMX or AVX512-BF16 (recent Xeons) bf16 autocast makes the U-Net and the lane
 ResNet several times faster than float32; on one without (e.g. an AVX2-only AMD EPYC) PyTorch
 emulates it and it is several times *slower*: the ResNet-34 lane model, 2 threads of an AVX2-only
-AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python benchmarks/bench_lanes.py
+AMD EPYC, 2,683 ms per frame in bf16 against 286 ms in fp32 (``python -m evaluation.speed.lanes
 --threads 2 --iters 10``).
 ``superlidar densify``, ``lanes``, ``bench lanes`` and ``train densifier|lanes`` take
 ``--precision auto|bf16|fp32`` (``superlidar.cli.options.add_precision_argument``); everything

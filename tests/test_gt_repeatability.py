@@ -1,18 +1,13 @@
-"""benchmarks/gt_repeatability.py: the stored ground truth is rebuilt exactly, a second draw of
+"""evaluation/gt_repeatability.py: the stored ground truth is rebuilt exactly, a second draw of
 it from the same window is the same image, and the ceiling is half the draws' mean square."""
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import gt_repeatability as G  # noqa: E402
-
-from superlidar.errors import InputError  # noqa: E402
+from evaluation import gt_repeatability as G
+from superlidar.errors import InputError
 
 
 @pytest.fixture(scope="module")

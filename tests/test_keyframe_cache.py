@@ -9,7 +9,7 @@ import pickle
 
 import numpy as np
 
-from apps.loop_closure.bench import _load, _save
+from evaluation.loops import _load, _save
 from apps.loop_closure.keyframes import Keyframe, KeyframeSet
 from apps.loop_closure.orb import Features
 

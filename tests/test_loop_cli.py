@@ -141,7 +141,7 @@ def test_loops_cli_multi_session(drive_bag):
 def test_bench_keyframes_are_reused_only_for_the_same_settings(drive_bag, capsys):
     """`bench loops --reuse-keyframes`: the first call builds a drive's keyframes and keeps them
     beside the bag; the second loads the same ones; other keyframe settings get their own file."""
-    from apps.loop_closure.bench import cached_keyframes, keyframe_cache_path
+    from evaluation.loops import cached_keyframes, keyframe_cache_path
     from apps.loop_closure.isc import ISC
     from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
     from superlidar.io import read_scans
@@ -180,7 +180,7 @@ def test_keyframe_cache_key_follows_the_densifier_weights_and_their_int8_calibra
     weights: a new calibration (or none) is another cache file, as new weights are."""
     import shutil
 
-    from apps.loop_closure.bench import keyframe_cache_path
+    from evaluation.loops import keyframe_cache_path
     from apps.loop_closure.keyframes import KeyframeConfig
     from densifier.infer import SHIPPED
     from densifier.int8 import calibration_path

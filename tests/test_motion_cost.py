@@ -1,17 +1,11 @@
-"""benchmarks/motion_cost.py: a moving sample's ground truth is re-rendered bit for bit, its
+"""evaluation/motion_cost.py: a moving sample's ground truth is re-rendered bit for bit, its
 static twin is a real 5-sweep input at the ground truth's pose, and bad data is refused."""
-
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import motion_cost as MC  # noqa: E402
-
-from superlidar.errors import InputError  # noqa: E402
+from evaluation import motion_cost as MC
+from superlidar.errors import InputError
 
 
 @pytest.fixture(scope="module")

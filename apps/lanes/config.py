@@ -1,6 +1,7 @@
 """The lane app's typed configs: the lane model's training recipe (``train lanes``), how its
-outputs become lanes (shared by ``lanes`` and ``bench lanes``), the replay of a bag (``lanes``) and
-the scenario benchmark (``bench lanes``). ``configs/*.yaml`` hold the defaults."""
+outputs become lanes (shared by ``lanes`` and ``bench lanes``) and the replay of a bag (``lanes``);
+``bench lanes`` runs :class:`evaluation.config.BenchLanesConfig`. ``configs/*.yaml`` hold the
+defaults."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ from superlidar.fusion import FusionConfig
 
 Source = Literal["dense", "reflectance", "sparse", "densified", "densified-l2"]
 ReplaySource = Literal["densified", "densified-l2", "sparse"]
-SCENARIO_NAMES = ("day", "night", "curved", "multi-lane")
 
 
 @dataclass
@@ -52,8 +52,8 @@ class LaneDetectConfig:
     nms: float = knob(PIPELINE_NMS, "non-maximum suppression threshold: mean lane distance in px "
                                     "at 640 wide")
     far_end: float = knob(PIPELINE_FAR_END, "pixel rows added to each lane's far end (chosen on "
-                                            "val for the shipped weights; `python "
-                                            "benchmarks/lanes_postprocess.py` scores others)")
+                                            "val for the shipped weights; `python -m "
+                                            "evaluation.lanes_postprocess` scores others)")
     refine: bool = knob(True, "move the lanes onto the paint ridge of the view "
                               "(apps/lanes/refine.py)")
     visibility: bool = knob(True, "leave out the points where the view's depth shows something "
@@ -75,23 +75,4 @@ class LanesConfig:
     max_frames: int | None = knob(None, "stop after this many frames")
     prefetch: bool = knob(True, "read, register and fuse the next sweeps on a second thread while "
                                 "the networks run (false: in the main thread, one frame at a time)")
-    detect: LaneDetectConfig = knob(factory=LaneDetectConfig)
-
-
-def _imu_fusion() -> FusionConfig:
-    return FusionConfig(fuse="imu")
-
-
-@dataclass
-class BenchLanesConfig:
-    """``superlidar bench lanes``: the fresh street drives of the paper's lane table and the
-    detection run on them."""
-
-    scenarios: list[Literal["day", "night", "curved", "multi-lane"]] = knob(
-        factory=lambda: list(SCENARIO_NAMES), help="which scenarios")
-    duration: float = knob(6.0, "seconds of driving per scenario")
-    speed: float = knob(1.5, "m/s")
-    mount_height: float = knob(1.7, "sensor height (m)")
-    mount_pitch: float = knob(15.0, "sensor pitch (deg, forward-down)")
-    fusion: FusionConfig = knob(factory=_imu_fusion)
     detect: LaneDetectConfig = knob(factory=LaneDetectConfig)

@@ -6,8 +6,8 @@ width), nine in ten have a detection whose median offset is under three times th
 and those near misses count twice, as a missed lane and as a false one. Paint reflects more than
 asphalt, so the view's intensity has a ridge along each painted line; it stands out most in the
 compensated view L3 (63 % of the labelled lane points at least 0.05 above the asphalt beside
-them, 35 % in L2: ``benchmarks/lanes_visibility.py``), which the pipeline passes even where the
-model sees L2. For each detected lane, row by row within its vertical extent:
+them, 35 % in L2: ``benchmarks/lanes_visibility.py`` in git at 538ce9a), which the pipeline
+passes even where the model sees L2. For each detected lane, row by row within its vertical extent:
 
 1. on every row within ``half`` px either side of the lane, measure how far each pixel of the
    view (smoothed over three rows) stands above *both* of its sides, the mean of ``side`` px

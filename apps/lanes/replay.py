@@ -46,7 +46,7 @@ second row (the TuSimple ``h_samples``), the model regresses the last labelled r
 rows of scatter, and a labelled row counts only where the lane reaches it: the matched lanes of
 the thirteenth lane model ended 0.5 rows short of the labelled far end (median, val and test),
 so half of them missed the last labelled row. The visibility step then cuts an extension the
-sensor cannot see. On the validation split (``benchmarks/lanes_postprocess.py``), that model:
+sensor cannot see. On the validation split (``evaluation/lanes_postprocess.py``), that model:
 accuracy 94.05 % with none, 94.32 / 94.34 / 94.30 / 94.29 % at 1 / 1.5 / 2 / 3 rows; the
 fourteenth (shipped): 94.06 / 94.33 / 94.38 / 94.35 / 94.30 % at 0 / 1 / 1.5 / 2 / 3 rows
 (EVALUATION.md, Lanes)."""
@@ -144,7 +144,7 @@ class LanePipeline:
         of a stream does not pay for their first call (oneDNN builds its kernels for each new
         shape then: on 2 threads of an AVX2 EPYC, in a fresh process, the first views densification
         took 16-38 ms more than the next ones, the first lane network call 0-14 ms more;
-        ``python benchmarks/lanes_first_call.py``). Returns the seconds it took."""
+        ``benchmarks/lanes_first_call.py`` in git at 2647261). Returns the seconds it took."""
         t = time.perf_counter()
         H, W = self.model.cfg.img_h, self.model.cfg.img_w
         inten, depth = np.zeros((H, W), np.float32), np.zeros((H, W), np.float32)

@@ -15,7 +15,7 @@ On the lane test split it takes the TuSimple accuracy from 83.45 to 83.82 % and 
 27.08 / 24.29 to 26.17 / 23.38 % (validation: 85.22 -> 85.60, 32.25 -> 31.00, 28.72 -> 27.53) for
 about 3 ms a frame (EVALUATION.md, Lanes); testing every row rather than the lane's own points
 (a strip, 3.3 rows, apart) took the eleventh model's val split from 93.36 / 8.42 / 8.25 to
-93.52 / 7.92 / 7.75 % (``benchmarks/lanes_postprocess.py``).
+93.52 / 7.92 / 7.75 % (``evaluation/lanes_postprocess.py``).
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from .evaluate import ate_rmse, loop_metrics, umeyama_se3
 from .pose_graph import PoseGraph, PoseGraphConfig
 
 BASELINES = ("isc", "iris", "sc")
+METHODS = ("ours",) + BASELINES      # what `loops --method` and `bench loops` compare
 
 
 def make_baselines() -> dict:

@@ -1,8 +1,8 @@
 """`superlidar bench ...`: the paper's tables and the fresh-seed benchmarks.
 
 ``bench densify``, ``frames``, ``motion`` and ``real`` score the densifiers (``evaluation/``);
-``bench loops`` and ``bench lanes`` run the two applications' experiments (``apps/loop_closure/``,
-``apps/lanes/``). Every one takes ``--seed S`` (fresh data from that seed) and ``--json FILE``.
+``bench loops`` and ``bench lanes`` run the two applications' experiments (``evaluation/loops.py``,
+``evaluation/lanes.py``). Every one takes ``--seed S`` (fresh data from that seed) and ``--json FILE``.
 """
 
 from __future__ import annotations
@@ -22,9 +22,8 @@ from superlidar.errors import InputError
 
 
 def _configs():
-    from apps.lanes.config import BenchLanesConfig
-    from apps.loop_closure.config import BenchLoopsConfig
-    from evaluation.config import BenchDensifyConfig, BenchFramesConfig, BenchMotionConfig, BenchRealConfig
+    from evaluation.config import (BenchDensifyConfig, BenchFramesConfig, BenchLanesConfig, BenchLoopsConfig,
+                                   BenchMotionConfig, BenchRealConfig)
 
     return {"densify": BenchDensifyConfig, "frames": BenchFramesConfig, "motion": BenchMotionConfig,
             "real": BenchRealConfig, "loops": BenchLoopsConfig, "lanes": BenchLanesConfig}
@@ -185,7 +184,7 @@ def run_motion(args) -> int:
     else:
         notes.append("input: the dataset's stored fused_5 (whole sweeps moved by their KISS-ICP "
                      "poses); --set fusion=imu fuses as superlidar densify does a bag with an IMU; "
-                     "benchmarks/motion_cost.py scores either against static twins")
+                     "evaluation/motion_cost.py scores either against static twins")
     rows = []
     for v in args.speeds:
         if v not in res:
@@ -322,7 +321,7 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _loop_methods(text):
-    from apps.loop_closure.bench import METHODS
+    from apps.loop_closure.experiment import METHODS
 
     names = list(METHODS) if text == "all" else [t.strip() for t in text.split(",") if t.strip()]
     if not names or any(n not in METHODS for n in names):
@@ -351,7 +350,7 @@ def run_loops(args) -> int:
     from superlidar.sim.loop_drive import simulate_loop_drive
     from superlidar.sim.scenes import SCENE_KINDS
 
-    from apps.loop_closure.bench import cached_keyframes, table
+    from evaluation.loops import cached_keyframes, table
 
     from apps.loop_closure.viz import plot_pr
     from apps.loop_closure.experiment import make_baselines, run_method
@@ -475,7 +474,7 @@ def _run_lanes_split(args) -> int:
 
     from apps.lanes import data as D
     from apps.lanes.replay import LanePipeline
-    from apps.lanes.bench import split_groups, split_views, write_split_figures
+    from evaluation.lanes import split_groups, split_views, write_split_figures
     from apps.lanes.train import score_lanes
     from superlidar.io.atomic import write_json
 
@@ -530,7 +529,7 @@ def run_lanes(args) -> int:
     of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count."""
     import torch
 
-    from apps.lanes.config import BenchLanesConfig
+    from evaluation.config import BenchLanesConfig
 
     cfg = args.config
     fusion_set = any(item.strip().startswith("fusion") for item in args.overrides or ())
@@ -542,7 +541,7 @@ def run_lanes(args) -> int:
         return _run_lanes_split(args)
     fusion = cfg.fusion.checked(("imu", "odometry"))
 
-    from apps.lanes.bench import run_scenario
+    from evaluation.lanes import run_scenario
     from apps.lanes.replay import LanePipeline
     from superlidar import viz
     from superlidar.io.atomic import write_json

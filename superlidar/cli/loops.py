@@ -15,8 +15,6 @@ from superlidar.config import record
 
 CONFIGS = {"loops": LoopsConfig}
 
-METHODS = ("ours", "isc", "iris", "sc")
-
 
 def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
@@ -33,6 +31,7 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _methods(text: str) -> list[str]:
+    from apps.loop_closure.experiment import METHODS
     from superlidar.errors import InputError
 
     names = list(METHODS) if text == "all" else [t.strip() for t in text.split(",") if t.strip()]

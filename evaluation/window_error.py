@@ -1,6 +1,6 @@
 """How far the fused window's translation is off: KISS-ICP's own positions against refits of them.
 
-    python benchmarks/window_error.py --data /work/data/dens --split test [--history 8,12,15]
+    python -m evaluation.window_error --data DATA --split test [--history 8,12,15]
 
 Each moving sequence of a simulator dataset (``superlidar dataset build``) is recorded again from
 its bag (the builder's drive, bit for bit: ``superlidar.sim.dataset.MotionSeq.record``) and
@@ -22,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from superlidar.errors import InputError  # noqa: E402
+from superlidar.errors import InputError
 
 WINDOW = 5
 
@@ -70,7 +68,7 @@ def main(argv=None) -> int:
         return 2
     cols = (["KISS-ICP"] + [f"line {n}" for n in hist] + [f"steady {n}" for n in hist]
             + [f"steady {n} + accel. vertical" for n in hist])
-    print(f"python benchmarks/window_error.py --data {args.data} --split {args.split} "
+    print(f"python -m evaluation.window_error --data {args.data} --split {args.split} "
           f"--history {args.history}\n")
     print("| sequence | speed m/s | " + " | ".join(cols) + " |")
     print("|" + " --- |" * (len(cols) + 2))

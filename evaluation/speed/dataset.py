@@ -1,6 +1,6 @@
 """How long the dataset builder takes: one stop, one motion sequence, the default dataset.
 
-    python benchmarks/bench_dataset.py [--scenes A B ...] [--sweeps-gt 500] [--full] [--json F]
+    python -m evaluation.speed.dataset [--scenes A B ...] [--sweeps-gt 500] [--full] [--json F]
 
 Times one static stop and one motion sequence per chosen scene (each in a fresh folder, scene
 construction timed separately; wall and process CPU seconds, with the load average, because the
@@ -20,8 +20,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv=None) -> int:

@@ -1,6 +1,6 @@
 """Ray-casting speed of the simulator: rays/s and the time of one 500-sweep stop.
 
-    python benchmarks/bench_raycast.py [--scenes street_2lane_straight plaza_a ...] [--sweeps 500]
+    python -m evaluation.speed.raycast [--scenes street_2lane_straight plaza_a ...] [--sweeps 500]
                                        [--threads 2] [--json out.json]
 
 For each scene: embree alone (first hits of the stop's rays, one call per sweep) and the whole

@@ -5,7 +5,7 @@ Measures, as medians over many sweeps of 20,000 points on this machine:
   * projecting one sweep to the 1380x240 panorama and to the four 240x480 virtual cameras;
   * fusing 5 sweeps with poses (Eq. 4, with dynamic-point removal) and projecting the result.
 
-    python benchmarks/bench_core.py [--sweeps 200] [--json FILE]
+    python -m evaluation.speed.core [--sweeps 200] [--json FILE]
 """
 
 from __future__ import annotations

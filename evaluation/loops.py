@@ -20,7 +20,6 @@ from pathlib import Path
 
 
 DEFAULT_ENVS = "atrium,garden,plaza"
-METHODS = ("ours", "isc", "iris", "sc")
 
 
 KEYFRAME_CACHE_VERSION = 2   # 2: keyframe time and pose at the fused cloud's instant
@@ -35,7 +34,7 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     import hashlib
     from dataclasses import asdict
 
-    from .orb import OrbConfig
+    from apps.loop_closure.orb import OrbConfig
 
     h = hashlib.sha256()
     files = sorted(bag.iterdir()) if bag.is_dir() else [bag]
@@ -61,7 +60,7 @@ def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
     saved to) :func:`keyframe_cache_path`."""
     from superlidar.io import read_scans
 
-    from .keyframes import add_descriptors, build_keyframes
+    from apps.loop_closure.keyframes import add_descriptors, build_keyframes
 
     path = keyframe_cache_path(bag, kcfg, methods) if reuse else None
     ks = _load(path) if path is not None and path.is_file() else None
@@ -86,8 +85,8 @@ def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
 # The cache is data, never code: the arrays in an ``.npz`` read with ``allow_pickle=False``, the
 # structure around them as JSON in its ``__tree__`` entry, rebuilt only into the classes named here.
 def _cache_classes() -> dict:
-    from .keyframes import Keyframe, KeyframeSet
-    from .orb import Features
+    from apps.loop_closure.keyframes import Keyframe, KeyframeSet
+    from apps.loop_closure.orb import Features
 
     return {"KeyframeSet": KeyframeSet, "Keyframe": Keyframe, "Features": Features}
 

@@ -1,6 +1,6 @@
 """What the steps after the lane network buy on a split of the lane dataset.
 
-    python benchmarks/lanes_postprocess.py --data /work/data/lanes --split val [--weights W]
+    python -m evaluation.lanes_postprocess --data LANES --split val [--weights W]
 
 The network runs once per view (fp32 unless ``--precision``); then every variant decodes its
 outputs (confidence threshold, NMS), moves the lanes onto the paint (``apps/lanes/refine.py``)
@@ -12,12 +12,8 @@ the shipped settings first, then one knob changed at a time (EVALUATION.md, Lane
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def main(argv=None) -> int:
@@ -33,7 +29,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from apps.lanes.bench import split_views
+    from evaluation.lanes import split_views
     from apps.lanes.refine import RefineConfig
     from apps.lanes.replay import LanePipeline
     from apps.lanes.train import score_lanes

@@ -1,6 +1,6 @@
 """What motion costs the densifier, at the same place: moving input against a static twin.
 
-    python benchmarks/motion_cost.py --data /work/data/dens --split test [--methods ip_fast,ours]
+    python -m evaluation.motion_cost --data DATA --split test [--methods ip_fast,ours]
 
 ``superlidar bench motion`` scores the odometry-fused 5-sweep input of each moving sequence
 against its exact dense ground truth; set against the static table, that compares different
@@ -32,11 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from superlidar.errors import InputError  # noqa: E402
-from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY  # noqa: E402
-from evaluation.refuse import INPUT_SWEEPS, moving_sequences, refused_input  # noqa: E402,F401
+from superlidar.errors import InputError
+from superlidar.odometry import STEADY_HISTORY, VERTICAL_HISTORY
+from evaluation.refuse import INPUT_SWEEPS, moving_sequences, refused_input  # noqa: F401
 
 FUSIONS = ("stored", "sweeps", "imu")
 
@@ -176,7 +174,7 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"motion_cost: {exc}", file=sys.stderr)
         return 2
-    print(f"python benchmarks/motion_cost.py --data {args.data} --split {args.split} "
+    print(f"python -m evaluation.motion_cost --data {args.data} --split {args.split} "
           f"--methods {args.methods}{' --int8' if args.int8 else ''} --fusion {args.fusion}"
           f"{'' if args.odometry_voxel is None else f' --odometry-voxel {args.odometry_voxel:g}'}"
           f"{f' --steady {args.steady} --vertical {args.vertical}' if args.fusion == 'imu' else ''}"

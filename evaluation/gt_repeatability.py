@@ -1,6 +1,6 @@
 """How repeatable is the simulator's dense ground truth, and what PSNR could any densifier reach?
 
-    python benchmarks/gt_repeatability.py --data /work/data/dens --split test [--methods ip_fast,ours]
+    python -m evaluation.gt_repeatability --data DATA --split test [--methods ip_fast,ours]
 
 The dense ground truth A of a static stop is the nearest return in each pixel over 500 sweeps of
 the MID-360's non-repeating pattern, the input's own 5 sweeps among them. For each static
@@ -25,9 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from superlidar.errors import InputError  # noqa: E402
+from superlidar.errors import InputError
 
 INPUT_SWEEPS = 5
 
@@ -149,7 +147,7 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"gt_repeatability: {exc}", file=sys.stderr)
         return 2
-    print(f"python benchmarks/gt_repeatability.py --data {args.data} --split {args.split} "
+    print(f"python -m evaluation.gt_repeatability --data {args.data} --split {args.split} "
           f"--methods {args.methods}  ({cpu}, fp32)\n")
     print(table(rows, methods))
     for n in notes:

@@ -1,6 +1,6 @@
 """Per-query time of each loop-closure method's stages on fixed data (the paper's speed column).
 
-``python benchmarks/bench_loops.py [--threads 2] [--database 200] [--repeats 20] [--json FILE]``
+``python -m evaluation.speed.loops [--threads 2] [--database 200] [--repeats 20] [--json FILE]``
 
 Data: panoramas of textured synthetic rooms (``apps.loop_closure.synthetic``), 1380 x 240, the
 same size as a MID-360 keyframe; a database of ``--database`` keyframes. Times (median ms):
@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -66,7 +65,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[v] = str(args.threads)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import cv2
     import numpy as np
 

@@ -7,7 +7,7 @@ BatchNorm folded into the convolutions (as the replay runs it). Batch 1, like La
 default threshold on a synthetic lane image; the lateral refinement of four lanes drawn 4 px
 beside the paint of that image (``refine_ms``). Optionally (``--bag``) the whole bag-to-lanes replay.
 
-    python benchmarks/bench_lanes.py [--threads 2] [--iters 30] [--json FILE] [--bag BAG --weights W]
+    python -m evaluation.speed.lanes [--threads 2] [--iters 30] [--json FILE] [--bag BAG --weights W]
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def time_model(backbone: str, precision: str, iters: int, warmup: int, x, conf) -> dict:

@@ -5,7 +5,7 @@ and int8 on the CPU (``densifier/int8.py``: the blocks of the calibration beside
 where there is one, else the default inner blocks calibrated on 4 random inputs, which sets the
 scales, not the speed).
 
-    python benchmarks/bench_densifier.py [--threads 2] [--width 16] [--reps 15] [--weights P]
+    python -m evaluation.speed.densifier [--threads 2] [--width 16] [--reps 15] [--weights P]
                                          [--json FILE]
 
 Random weights unless --weights (the time does not depend on the values). Inputs are 30 %-filled
