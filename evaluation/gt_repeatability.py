@@ -120,7 +120,8 @@ def table(rows: list[dict], methods: list) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m evaluation.gt_repeatability",
+                                description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="a simulator dataset (superlidar dataset build)")
     p.add_argument("--split", default="test", choices=("train", "val", "test"))

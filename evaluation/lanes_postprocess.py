@@ -19,7 +19,8 @@ from dataclasses import replace
 def main(argv=None) -> int:
     from superlidar.precision import PRECISIONS_INT8
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m evaluation.lanes_postprocess",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--data", required=True, help="lane dataset (superlidar dataset lanes)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--weights", default=None, help="lane model (default: shipped)")

@@ -47,7 +47,8 @@ def world_line(poses: np.ndarray, t: np.ndarray, n: int) -> np.ndarray:
 def main(argv=None) -> int:
     from superlidar.odometry import STEADY_HISTORY
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="python -m evaluation.window_error",
+                                description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="a simulator dataset with moving sequences")
     p.add_argument("--split", default="test", choices=("train", "val", "test"))

@@ -36,7 +36,7 @@ def test_each_script_runs_with_help(module):
     r = subprocess.run([sys.executable, "-m", module, "--help"], cwd=ROOT, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith("usage:") and "--help" in r.stdout
+    assert r.stdout.startswith(f"usage: python -m {module} ") and "--help" in r.stdout
 
 
 def test_every_named_evaluation_command_exists():

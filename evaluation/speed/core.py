@@ -46,7 +46,7 @@ def median_ms(fn, items) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.speed.core", description=__doc__.split("\n\n")[0])
     ap.add_argument("--sweeps", type=int, default=200)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()

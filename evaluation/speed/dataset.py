@@ -26,7 +26,8 @@ def main(argv=None) -> int:
     from superlidar.sim import dataset as ds
     from superlidar.sim import scenes as sc
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m evaluation.speed.dataset",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--scenes", nargs="+", default=None, help="scenes to time (default: 3)")
     p.add_argument("--sweeps-gt", type=int, default=500)
     p.add_argument("--full", action="store_true", help="build the whole default dataset")

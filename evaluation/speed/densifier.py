@@ -75,7 +75,8 @@ def main(argv=None) -> int:
     from densifier.infer import build_from_checkpoint, load_checkpoint
     from densifier.model import SuperDensifier, count_parameters
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m evaluation.speed.densifier",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--width", type=int, default=16)
     p.add_argument("--reps", type=int, default=15)

@@ -53,7 +53,8 @@ def matching_shapes(rng, n: int = 40) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="python -m evaluation.speed.loops",
+                                 description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--database", type=int, default=200)

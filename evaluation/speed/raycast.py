@@ -20,7 +20,8 @@ import numpy as np
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="python -m evaluation.speed.raycast",
+                                 description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--scenes", nargs="+", default=["street_2lane_straight", "plaza_a", "garden_a",
                                                      "library_a", "atrium_a"])
