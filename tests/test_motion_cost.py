@@ -106,7 +106,7 @@ def test_a_vertical_history_under_three_sweeps_is_refused(moving, capsys):
 
 
 def test_window_error_measures_the_windows_translation_against_the_drive(moving):
-    import window_error as WE
+    from evaluation import window_error as WE
     from scipy.spatial.transform import Rotation
 
     # a 5-pose window whose oldest position is 3 cm / 4 cm off in the newest pose's frame: 5 cm
