@@ -41,12 +41,18 @@ def test_loops_cli_single_session(drive_bag, capsys):
     d, bag = drive_bag
     out = d / "out"
     code = main(["loops", str(bag), "--method", "ours,isc", "--gt", str(d / "room.gt.tum"),
-                 "--out", str(out), "--densifier", "ip_basic", "--vocabulary", str(d / "voc.npz"),
-                 "--exclusion", "8", "--kf-distance", "1.5", "--verify-k", "4",
+                 "--out", str(out), "--set", "keyframes.densifier=ip_basic", "--vocabulary", str(d / "voc.npz"),
+                 "--set", "detect.exclusion_s=8", "--set", "keyframes.distance=1.5", "--set", "detect.verify_k=4",
                  "--rrd", str(d / "loops.rrd")])
     assert code == 0
     s = json.loads((out / "summary.json").read_text())
     assert "ip_basic" in s["densifier"]
+    from apps.loop_closure.config import LoopsConfig
+    from superlidar.config import load
+
+    ran = load(out / "config.yaml", LoopsConfig)          # the run's record of its config
+    assert (ran.keyframes.densifier, ran.keyframes.distance) == ("ip_basic", 1.5)
+    assert (ran.detect.exclusion_s, ran.detect.verify_k) == (8.0, 4)
     ours = next(r for r in s["runs"] if r["method"] == "ours")
     # the second lap passes every place of the first: loops must be found, and none wrong
     assert ours["n_revisits"] > 5
@@ -57,6 +63,14 @@ def test_loops_cli_single_session(drive_bag, capsys):
                  "loops_isc.csv", "ground_truth.tum"):
         assert (out / name).stat().st_size > 0
     assert (d / "loops.rrd").stat().st_size > 10_000
+    from superlidar.viz import describe
+
+    rec = describe(d / "loops.rrd")       # its layout, the run-level results static, the PR curve
+    assert rec["recordings"] == [("superlidar-loops", "loops")] and rec["timeline"] == "frame"
+    for e in ("/loops/world/odometry", "/loops/world/ground_truth", "/loops/world/optimized/ours",
+              "/loops/world/optimized/isc", "/loops/world/loops/ours/true", "/loops/summary", "/loops/pr_curve"):
+        assert rec["static"][e], e
+    assert ("3D", "world: odometry, ground truth, optimised paths, loop edges", "loops/world") in rec["views"]
     lines = (out / "loops_ours.csv").read_text().splitlines()
     accepted = [ln.split(",") for ln in lines[1:] if ln.split(",")[5] == "1"]
     assert len(accepted) == ours["detected"]
@@ -90,9 +104,9 @@ def test_loops_cli_bad_input(tmp_path, capsys):
     code = main(["loops", str(tmp_path), "--method", "nope", "--out", str(tmp_path / "o")])
     assert code == 2
     capsys.readouterr()
-    code = main(["loops", str(tmp_path / "missing_bag"), "--yaw-window", "-5", "--out", str(tmp_path / "o")])
+    code = main(["loops", str(tmp_path / "missing_bag"), "--set", "verify.yaw_window=-5", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and err == ["superlidar: error: --yaw-window -5.0: expected 0 (off) to 180 degrees"]
+    assert code == 2 and err == ["superlidar: error: verify.yaw_window -5.0: expected 0 (off) to pi radians"]
 
 
 def test_loops_cli_multi_session(drive_bag):
@@ -109,9 +123,9 @@ def test_loops_cli_multi_session(drive_bag):
     write_scans(d / "room2", scans)
     write_tum(d / "room2.gt.tum", stamps, poses)
     out = d / "out2"
-    code = main(["loops", str(bag), str(d / "room2"), "--out", str(out), "--densifier", "ip_basic",
-                 "--vocabulary", str(d / "voc.npz"), "--cross-session-only", "--kf-distance", "1.5",
-                 "--verify-k", "4"])
+    code = main(["loops", str(bag), str(d / "room2"), "--out", str(out), "--set", "keyframes.densifier=ip_basic",
+                 "--vocabulary", str(d / "voc.npz"), "--set", "detect.cross_session_only=true", "--set", "keyframes.distance=1.5",
+                 "--set", "detect.verify_k=4"])
     assert code == 0
     s = json.loads((out / "summary.json").read_text())
     ours = s["runs"][0]
