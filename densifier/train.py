@@ -8,6 +8,8 @@ rank), so --resume continues exactly (same weights as an uninterrupted run) when
 step-limited; with --minutes the learning-rate schedule follows the wall-clock budget.
 Runs as one process or under `torchrun --nproc_per_node N -m superlidar.cli train densifier ...` (DistributedDataParallel; gloo on CPU,
 nccl on GPU). Writes RUN/last.pt, RUN/best.pt (lowest validation loss), RUN/curve.png, RUN/log.json.
+The loop (seeding, processes, resume, checkpoints, schedule, progress) is the shared one,
+:func:`superlidar.training.fit`; :class:`DensifierTask` is what the densifier brings to it.
 """
 
 from __future__ import annotations
@@ -15,13 +17,13 @@ from __future__ import annotations
 import math
 import os
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import bf16_supported, use_bf16
+from superlidar.training import Task
+
 
 def masked_l1(pred, target, mask):
     import torch
@@ -65,16 +67,6 @@ def losses(out: dict, batch: dict, depth_scale: float = 40.0, w_depth: float = 1
         res["compensated"] = lc
     res["total"] = total
     return res
-
-
-def lr_at(step: int, steps: int, base: float, frac_time: float | None = None, warmup: int = 50) -> float:
-    """Linear warm-up then cosine to 5 % of ``base``; progress is the larger of step/steps and
-    the share of the time budget used."""
-    p = step / max(1, steps)
-    if frac_time is not None:
-        p = max(p, frac_time)
-    p = min(max(p, 0.0), 1.0)
-    return base * min(1.0, (step + 1) / warmup) * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * p)))
 
 
 def step_seed(seed: int, step: int, rank: int) -> int:
@@ -209,60 +201,108 @@ def validate(model, data, n: int, device, precision_ctx, cfg) -> dict:
             "val_psnr_l2": float(np.mean(psnr))}
 
 
+class DensifierTask(Task):
+    """The densifier for :func:`superlidar.training.fit`: every step draws its samples and
+    augmentation from (seed, step, rank); masked losses (:func:`losses`); validation loss and
+    PSNR on ``val_samples`` val samples every ``ckpt_every`` steps, the lowest loss kept."""
+    kind = "densifier"
+    warmup, floor, clip = 50, 0.05, 1.0
+    plot_every_s = 60.0                        # matplotlib is slow: a curve once a minute
+    ddp_kwargs = {"broadcast_buffers": False}
+
+    def __init__(self, cfg, args, data, val, arch, kwargs, model_version, steps, info):
+        from superlidar.training import Phase
+
+        self.cfg, self.args, self.data, self.val = cfg, args, data, val
+        self.arch, self.kwargs, self.model_version, self.steps, self.info = arch, kwargs, model_version, steps, info
+        self.seed, self.lr, self.every = args.seed, cfg.lr, cfg.ckpt_every
+        budget = cfg.minutes * 60.0 if cfg.minutes else None
+        self.phases = [Phase("train", steps=None if steps >= UNLIMITED else steps, seconds=budget,
+                             stop_at=cfg.stop_at, by_time=True)]
+
+    def build(self, rt, ckpt):
+        import torch
+
+        from densifier.registry import build_model
+
+        self.rt = rt
+        self.model = build_model(self.arch, **self.kwargs).to(rt.device)
+        if rt.device.type == "cpu":
+            self.model = self.model.to(memory_format=torch.channels_last)
+        if self.args.init and ckpt is None:
+            init_from(self.model, self.args.init, self.arch, self.kwargs)
+        return self.model
+
+    def payload(self, model, best, metrics):
+        info = {**self.info, "wall_s": self.state.seconds}
+        return {"model_version": self.model_version, "arch": self.arch, "kwargs": self.kwargs,
+                "mode": self.cfg.mode,
+                "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
+                "train": info, "projection": self.data.manifest.get("projection", {}), "val": metrics}
+
+    def save(self, path, payload):
+        save_checkpoint(path, payload)
+
+    def batch(self, rt, step, phase_step):
+        import torch
+
+        from densifier.data import collate
+
+        rng = np.random.default_rng(step_seed(self.seed, step, rt.rank))
+        torch.manual_seed(step_seed(self.seed, step, rt.rank))
+        idx = rng.integers(len(self.data), size=self.cfg.batch)
+        return {k: v.to(rt.device) for k, v in collate([self.data.get(int(i), rng) for i in idx]).items()}
+
+    def forward(self, net, batch):
+        return net(batch["intensity"], batch["depth"])
+
+    def loss(self, out, batch):
+        c = self.cfg
+        ls = losses(out, batch, w_depth=c.w_depth, w_comp=c.w_comp, w_empty=c.w_empty,
+                    intensity_loss=c.intensity_loss)
+        return ls["total"], {}
+
+    def validate(self, rt):
+        return validate(self.model, self.val, self.cfg.val_samples, rt.device, rt.autocast, self.cfg)
+
+    def train_record(self, step, phase, parts, lr, smooth, elapsed):
+        return {"step": step, "train": smooth, "lr": lr} if step % 10 == 0 or step == self.steps else None
+
+    def check_line(self, step, phase, metrics, smooth, seconds):
+        return (f"step {step}/{self.steps}: train loss {smooth:.4f}, val loss {metrics['val']:.4f}, "
+                f"val PSNR(L2) {metrics.get('val_psnr_l2', float('nan')):.2f} dB, {seconds:.0f} s")
+
+    def plot(self, path, log):
+        plot_curve(path, log)
+
+
+UNLIMITED = 10 ** 9
+"""The step count of a run limited by its minutes only."""
+
+
 def train(args) -> int:
     """Train from the options of ``superlidar train densifier`` (``superlidar/cli/train.py``):
     ``args.config`` the :class:`~densifier.config.TrainConfig`, the rest where the data, the run
     folder and the machine are."""
-    import contextlib
-
-    import torch
-    import torch.distributed as dist
-    from tqdm import tqdm
+    import time
 
     from densifier.augment import AugmentConfig
     from densifier.config import AUGMENT_PARTS
-    from densifier.data import DensifierData, collate
-    from densifier.model import eta_constants
-    from densifier.registry import ARCHS, build_model, default_kwargs
+    from densifier.data import DensifierData
+    from densifier.model import MODEL_VERSION, V1_KWARGS, eta_constants
+    from densifier.registry import ARCHS, default_kwargs
+    from superlidar import training
 
     cfg = args.config
     if cfg.stop_at is not None and cfg.stop_at < 1:
         raise InputError(f"stop_at must be >= 1, got {cfg.stop_at}")
     if cfg.arch not in ARCHS:
         raise InputError(f"unknown arch {cfg.arch!r}; choose one of {', '.join(ARCHS)}")
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    if args.device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    else:
-        device = args.device
-    if device == "cuda":
-        torch.cuda.set_device(local_rank)
-        dev = torch.device("cuda", local_rank)
-    else:
-        dev = torch.device("cpu")
-        torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 2) // world))
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if device == "cuda" else "gloo")
-    main = rank == 0
-    bf16 = use_bf16(args.precision, device)
-    if args.precision == "bf16" and not bf16_supported(device):
-        raise InputError("--precision bf16: this device has no bf16 support")
-
-    def precision_ctx():
-        return torch.autocast(device_type=dev.type, dtype=torch.bfloat16) if bf16 \
-            else contextlib.nullcontext()
-
+    rt = training.start(args.device, args.threads, args.precision, require_native=True)
     out_dir = Path(args.out)
-    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
     resume_ckpt = None
     if args.resume:
-        if not last_path.is_file():
-            raise InputError(f"--resume: {last_path} does not exist")
-        from densifier.infer import load_checkpoint
-
-        resume_ckpt = load_checkpoint(last_path)
+        resume_ckpt = training.read_last(out_dir, "densifier")
         cfg = resume_settings(cfg, args, resume_ckpt)
     off = {s.strip() for s in cfg.augment_off if s.strip()}
     bad = off - set(AUGMENT_PARTS)
@@ -272,9 +312,9 @@ def train(args) -> int:
         raise InputError(f"augment_scale must be > 0 (got {cfg.augment_scale:g})")
     aug = None if not cfg.augment else \
         AugmentConfig(n_sweeps=cfg.sweeps, **{k: False for k in off}).scaled(cfg.augment_scale)
-    train = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=aug)
+    data = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=aug)
     val = DensifierData(args.data, "val", cfg.mode, cfg.sweeps, augment=None)
-    if len(train) == 0:
+    if len(data) == 0:
         raise InputError(f"{args.data}: no static {cfg.mode} samples in the train split")
     if len(val) == 0:
         val = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=None)
@@ -289,151 +329,46 @@ def train(args) -> int:
             kwargs["eta_params"] = eta_constants()
             if cfg.width is None:
                 kwargs["width"] = 16
-            pano, rig = train.pano, train.rig
+            pano, rig = data.pano, data.rig
             src = pano if cfg.mode == "pano" else rig
             kwargs.update(fov_up_deg=float(src.fov_up_deg), fov_down_deg=float(src.fov_down_deg))
             if cfg.mode == "views":
                 kwargs["hfov_deg"] = float(rig.hfov_deg)
-    from densifier.model import MODEL_VERSION, V1_KWARGS
     model_version = MODEL_VERSION
     if resume_ckpt is not None and arch == "ours" and int(resume_ckpt.get("model_version", 1)) == 1:
         kwargs, model_version = {**V1_KWARGS, **kwargs}, 1
-    torch.manual_seed(args.seed)
-    model = build_model(arch, **kwargs).to(dev)
-    if dev.type == "cpu":
-        model = model.to(memory_format=torch.channels_last)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start, history, best_val, wall_before = 0, [], float("inf"), 0.0
-    init_path = (resume_ckpt or {}).get("train", {}).get("init") if resume_ckpt else args.init
-    if args.init and resume_ckpt is None:
-        init_from(model, args.init, arch, kwargs)
-    if resume_ckpt is not None:
-        model.load_state_dict(resume_ckpt["state_dict"])
-        opt.load_state_dict(resume_ckpt["optimizer"])
-        start, history = int(resume_ckpt["step"]), list(resume_ckpt.get("history", []))
-        best_val = float(resume_ckpt.get("best_val", float("inf")))
-        wall_before = float(resume_ckpt.get("train", {}).get("wall_s", 0.0))
-        if "torch_rng" in resume_ckpt:
-            torch.set_rng_state(resume_ckpt["torch_rng"])
-    net = torch.nn.parallel.DistributedDataParallel(model, broadcast_buffers=False) if world > 1 else model
-    steps = cfg.steps if cfg.steps is not None else (10 ** 9 if cfg.minutes else 3000)
+    steps = cfg.steps if cfg.steps is not None else (UNLIMITED if cfg.minutes else 3000)
     if resume_ckpt is not None and cfg.steps is None:
         steps = int(resume_ckpt.get("train", {}).get("steps", steps))
-    stop_at = steps if cfg.stop_at is None else min(steps, cfg.stop_at)
-    budget = cfg.minutes * 60.0 if cfg.minutes else None
-    if main:  # the run's record of what it trains with (--resume: the resumed run's settings)
+    init_path = resume_ckpt.get("train", {}).get("init") if resume_ckpt else args.init
+    info = {"seed": args.seed, "steps": steps, "batch": cfg.batch, "world_size": rt.world,
+            "precision": "bf16" if rt.bf16 else "fp32", "device": str(rt.device),
+            "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus".strip(),
+            "data": str(Path(args.data).resolve()), "augment": aug is not None,
+            "augment_off": sorted(off), "augment_scale": cfg.augment_scale, "sweeps": cfg.sweeps,
+            "lr": cfg.lr, "w_depth": cfg.w_depth, "w_comp": cfg.w_comp, "w_empty": cfg.w_empty,
+            "intensity_loss": cfg.intensity_loss, "minutes": cfg.minutes, "init": init_path}
+    if resume_ckpt is not None and "log" not in resume_ckpt:   # a run saved before the shared loop
+        resume_ckpt = {**resume_ckpt, "log": resume_ckpt.get("history", []), "best": resume_ckpt.get("best_val"),
+                       "stage_elapsed": float(resume_ckpt.get("train", {}).get("wall_s", 0.0))}
+    if rt.main:  # the run's record of what it trains with (--resume: the resumed run's settings)
         from superlidar.config import record
 
         record(cfg, out_dir)
-    t_start = time.perf_counter()
-    bar = tqdm(total=None if budget and cfg.steps is None else stop_at, initial=start,
-               disable=True if (not main or args.no_progress) else None, desc=f"train {arch}/{cfg.mode}",
-               dynamic_ncols=True)
-    ema = None
-
-    last_plot = [time.perf_counter()]
-
-    def checkpoint(step: int, val_stats: dict, final: bool = False) -> None:
-        nonlocal best_val
-        info = {"seed": args.seed, "steps": steps, "batch": cfg.batch, "world_size": world,
-                "precision": "bf16" if bf16 else "fp32", "device": str(dev),
-                "wall_s": wall_before + time.perf_counter() - t_start,
-                "machine": f"{platform.machine()} {platform.processor() or ''} "
-                           f"{os.cpu_count()} cpus".strip(),
-                "data": str(Path(args.data).resolve()), "augment": aug is not None,
-                "augment_off": sorted(off), "augment_scale": cfg.augment_scale, "sweeps": cfg.sweeps,
-                "lr": cfg.lr,
-                "w_depth": cfg.w_depth, "w_comp": cfg.w_comp, "w_empty": cfg.w_empty,
-                "intensity_loss": cfg.intensity_loss, "minutes": cfg.minutes, "init": init_path}
-        ckpt = {"model_version": model_version, "arch": arch,
-                "kwargs": kwargs, "mode": cfg.mode,
-                "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
-                "step": step, "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(),
-                "best_val": best_val, "history": history, "train": info,
-                "projection": train.manifest.get("projection", {}), "val": val_stats}
-        if val_stats and val_stats["val"] < best_val:
-            best_val = val_stats["val"]
-            ckpt["best_val"] = best_val
-            save_checkpoint(best_path, ckpt)
-        elif not best_path.exists():
-            save_checkpoint(best_path, ckpt)
-        save_checkpoint(last_path, ckpt)
-        if final or time.perf_counter() - last_plot[0] > 60:  # matplotlib is slow: once a minute
-            plot_curve(out_dir / "curve.png", history)
-            last_plot[0] = time.perf_counter()
-
-    def validate_and_save(step: int, final: bool) -> None:
-        vs = validate(model, val, cfg.val_samples, dev, precision_ctx, cfg)
-        history.append({"step": step, **vs})
-        checkpoint(step, vs, final=final)
-        if bar.disable and not args.no_progress:  # no terminal (a log file): one line per check
-            print(f"step {step}/{steps}: train loss {ema:.4f}, val loss {vs['val']:.4f}, "
-                  f"val PSNR(L2) {vs.get('val_psnr_l2', float('nan')):.2f} dB, "
-                  f"{time.perf_counter() - t_start:.0f} s", flush=True)
-
-    step = start
-    last_ckpt = start
-    while step < stop_at:
-        frac = None
-        stop = False
-        if budget is not None:
-            used = time.perf_counter() - t_start
-            frac = (wall_before + used) / budget  # the budget counts earlier runs of a resume
-            stop = frac >= 1.0
-        if world > 1:
-            t = torch.tensor([frac if frac is not None else -1.0, 1.0 if stop else 0.0], dtype=torch.float64)
-            dist.broadcast(t, 0)
-            frac = None if t[0] < 0 else float(t[0])
-            stop = bool(t[1] > 0)
-        if stop:
-            break
-        rng = np.random.default_rng(step_seed(args.seed, step, rank))
-        torch.manual_seed(step_seed(args.seed, step, rank))
-        idx = rng.integers(len(train), size=cfg.batch)
-        batch = {k: v.to(dev) for k, v in collate([train.get(int(i), rng) for i in idx]).items()}
-        lr = lr_at(step, steps, cfg.lr, frac)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        with precision_ctx():
-            out = net(batch["intensity"], batch["depth"])
-        ls = losses(out, batch, w_depth=cfg.w_depth, w_comp=cfg.w_comp, w_empty=cfg.w_empty,
-                    intensity_loss=cfg.intensity_loss)
-        opt.zero_grad(set_to_none=True)
-        ls["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        step += 1
-        v = ls["total"].item()
-        if not math.isfinite(v):
-            raise RuntimeError(f"loss is {v} at step {step}")
-        ema = v if ema is None else 0.95 * ema + 0.05 * v
-        if main:
-            bar.update(1)
-            bar.set_postfix(loss=f"{ema:.4f}", lr=f"{lr:.1e}")
-        if step % 10 == 0 or step == steps:
-            history.append({"step": step, "train": ema, "lr": lr})
-        if step % cfg.ckpt_every == 0 or step == steps:
-            if main:
-                validate_and_save(step, final=step == steps)
-            last_ckpt = step
-            if world > 1:
-                dist.barrier()
-    if main and step != last_ckpt:
-        validate_and_save(step, final=True)
-    elif main and step == last_ckpt and step != steps:
-        plot_curve(out_dir / "curve.png", history)
-    bar.close()
-    if main:
+    task = DensifierTask(cfg, args, data, val, arch, kwargs, model_version, steps, info)
+    t0 = time.perf_counter()
+    st = training.fit(task, rt, out_dir, resume_ckpt, progress=not args.no_progress,
+                      desc=f"train {arch}/{cfg.mode}")
+    if rt.main:
         from superlidar.io.atomic import write_json
+
+        best = st.best if st.best is not None else float("inf")
         write_json(out_dir / "log.json", {"arch": arch, "kwargs": kwargs, "mode": cfg.mode,
-                                          "steps_done": step, "best_val": best_val,
-                                          "history": history})
-        last = next((h for h in reversed(history) if "val" in h), {})
-        print(f"trained {arch}/{cfg.mode} to step {step} "
-              f"({time.perf_counter() - t_start:.0f} s); val loss {last.get('val', float('nan')):.4f}, "
+                                          "steps_done": st.step, "best_val": best, "history": st.log})
+        last = next((h for h in reversed(st.log) if "val" in h), {})
+        print(f"trained {arch}/{cfg.mode} to step {st.step} ({time.perf_counter() - t0:.0f} s); "
+              f"val loss {last.get('val', float('nan')):.4f}, "
               f"val PSNR(L2) {last.get('val_psnr_l2', float('nan')):.2f} dB; "
-              f"checkpoints {last_path} and {best_path}")
-    if world > 1:
-        dist.barrier()
-        dist.destroy_process_group()
+              f"checkpoints {out_dir / 'last.pt'} and {out_dir / 'best.pt'}")
+    training.stop(rt)
     return 0

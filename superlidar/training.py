@@ -20,11 +20,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-LOOP_KEYS = ("step", "optimizer", "torch_rng", "log", "best", "stage", "stage_step", "stage_elapsed",
-             "ended_stage")
-"""What the loop keeps in a checkpoint beside the task's own entries."""
-
-
 def warmup_cosine(base: float, progress: float, step: int, warmup: int = 0, floor: float = 0.0) -> float:
     """``base`` times a linear warm-up over the first ``warmup`` steps (``step`` done before this
     one) times a cosine from 1 to ``floor`` over ``progress`` (clipped to [0, 1])."""
@@ -217,6 +212,7 @@ class State:
     best: float | None = None
     log: list[dict] = field(default_factory=list)
     steps_this_run: int = 0
+    seconds: float = 0.0           # of the phase now, or of the one that ended last
 
 
 def read_last(out: str | Path, kind: str) -> dict:
@@ -240,6 +236,7 @@ def _resumed_state(ckpt: dict, phases: list[Phase]) -> State:
         elapsed, done = float(st.ended_stage[0]), int(st.ended_stage[1])
         if not phases[-1].over(done, elapsed):
             st.stage, st.stage_elapsed, st.stage_step = len(phases) - 1, elapsed, done
+    st.seconds = st.stage_elapsed if st.ended_stage is None or st.stage_step else float(st.ended_stage[0])
     return st
 
 
@@ -339,7 +336,7 @@ def fit(task: Task, rt: Runtime, out: str | Path, resume: dict | None = None, pr
                 raise RuntimeError(f"loss is {v} at step {st.step}")
             parts = {**parts, "loss": v}
             smooth = v if smooth is None else 0.95 * smooth + 0.05 * v
-            st.stage_elapsed = time.perf_counter() - t0
+            st.stage_elapsed = st.seconds = time.perf_counter() - t0
             progress_now, over = decide(phase, st.stage_elapsed)
             if rt.main:
                 rec = task.train_record(st.step, phase, parts, lr, smooth, st.stage_elapsed)

@@ -12,20 +12,19 @@ kept (``--topk-anchors``) are the ones most often matched by the training lanes.
 confidence threshold is tuned on val. Writes ``RUN/last.pt`` (resumable with ``--resume``),
 ``RUN/best.pt`` (best val score), ``RUN/log.jsonl`` and ``RUN/curve.png``. Multi-process with
 ``torchrun --nproc_per_node N -m superlidar.cli train lanes ...`` (DDP, gloo on the CPU).
+The loop is the shared one (:func:`superlidar.training.fit`, the densifier's too); the stages are
+its phases and :class:`LaneTask` is what the lane model brings to it.
 """
 
 from __future__ import annotations
 
-import json
-import math
-import os
-import time
 from pathlib import Path
 
 import numpy as np
 
 from superlidar.errors import InputError
-from superlidar.precision import bf16_or_auto, use_bf16
+from superlidar.precision import bf16_or_auto
+from superlidar.training import Task
 
 SOURCES = ("dense", "reflectance", "sparse", "densified", "densified-l2")
 
@@ -79,9 +78,11 @@ class WeightAverage:
 
 def learning_rate(base: float, frac: float, stage_step: int, warmup: int) -> float:
     """Cosine from ``base`` to 0 over the stage (``frac`` of it done), times a linear warm-up
-    over its first ``warmup`` steps (``stage_step`` steps done before this one)."""
-    lr = base * 0.5 * (1 + math.cos(math.pi * frac))
-    return lr * min(1.0, (stage_step + 1) / warmup) if warmup > 0 else lr
+    over its first ``warmup`` steps (``stage_step`` steps done before this one):
+    :func:`superlidar.training.warmup_cosine`."""
+    from superlidar.training import warmup_cosine
+
+    return warmup_cosine(base, frac, stage_step, warmup)
 
 
 def predict(model, inputs: np.ndarray, batch: int = 8, bf16: bool | None = None, conf_threshold=None):
@@ -165,25 +166,142 @@ def _plot(log: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _ddp():
-    import torch.distributed as dist
+class LaneTask(Task):
+    """The lane model for :func:`superlidar.training.fit`: one phase per stage, each over its own
+    source's epochs (shuffled per epoch from the seed; batch ``k`` of a stage is a function of
+    ``k``, so a resumed stage goes on where it stopped); the LaneATT loss; the TuSimple F1 on val
+    every ``val_every`` steps of the last stage, the highest kept; with ``ema`` the average is what
+    is scored and kept."""
+    kind = "lanes"
+    clip = 10.0
+    metric, higher_is_better = "val_f1", True
 
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("gloo")
-    rank = dist.get_rank() if world > 1 else 0
-    return world, rank
+    def __init__(self, tc, args, stages, densifier, extra, build):
+        from superlidar.training import Phase
+
+        self.tc, self.args, self.stages, self.densifier, self.extra, self._build = \
+            tc, args, stages, densifier, extra, build
+        self.lr, self.warmup, self.every = tc.lr, tc.warmup, tc.val_every
+        self.phases = [Phase(name, steps=max_steps, seconds=budget, validate=i == len(stages) - 1)
+                       for i, (name, _, budget, max_steps) in enumerate(stages)]
+        self.val_cache, self.ema, self.last_loss = {}, None, float("nan")
+
+    def build(self, rt, ckpt):
+        self.rt = rt
+        self.core = self._build(ckpt)
+        if self.tc.ema and rt.main:
+            self.ema = WeightAverage(self.core, self.tc.ema)
+        return self.core
+
+    @property
+    def scored(self):
+        """What is validated and kept as best.pt: the average, or the trained weights."""
+        return self.ema.model if self.ema is not None else self.core
+
+    def state_dict(self):
+        return {"ema_state_dict": self.ema.model.state_dict()} if self.ema is not None else {}
+
+    def load_state_dict(self, ckpt):
+        if self.ema is not None and "ema_state_dict" in ckpt:
+            self.ema.model.load_state_dict(ckpt["ema_state_dict"])
+
+    def payload(self, model, best, metrics):
+        m = self.scored if best else self.core
+        body = {"arch": "laneatt", "config": m.config_dict(), "state_dict": m.state_dict(), **self.extra}
+        if best:
+            body["ema"] = self.tc.ema
+            if metrics:
+                body["val"] = self.score.as_dict()
+        else:
+            body.update(self.state_dict())
+        return body
+
+    def val_data(self, source):
+        from apps.lanes import data as D
+
+        if source not in self.val_cache:
+            inputs, _, recs = D.load_split(self.args.data, "val", source, self.densifier,
+                                           cache_dir=self.args.out, limit=self.tc.val_limit or None,
+                                           progress=self.show)
+            self.val_cache.clear()
+            self.val_cache[source] = (inputs, recs)
+        return self.val_cache[source]
+
+    def begin_phase(self, index, rt):
+        import torch
+
+        from apps.lanes import data as D
+
+        inputs, lanes, _ = D.load_split(self.args.data, "train", self.stages[index][1], self.densifier,
+                                        cache_dir=self.args.out, limit=self.tc.train_limit,
+                                        progress=self.show)
+        self.ds = D.LaneDataset(inputs, lanes, augment_data=self.tc.augment, seed=self.args.seed)
+        self.sampler = (torch.utils.data.distributed.DistributedSampler(self.ds, rt.world, rt.rank,
+                                                                        seed=self.args.seed)
+                        if rt.world > 1 else None)
+        self.epoch_order = (None, None)
+
+    def batch(self, rt, step, phase_step):
+        import torch
+
+        b = self.tc.batch
+        n = len(self.sampler) if self.sampler is not None else len(self.ds)
+        per_epoch = n // b if n >= b else 1            # the last short batch is dropped
+        epoch, k = divmod(phase_step, per_epoch)
+        if self.epoch_order[0] != epoch:
+            self.ds.set_epoch(epoch)
+            if self.sampler is not None:
+                self.sampler.set_epoch(epoch)
+                order = list(self.sampler)
+            else:   # as a shuffling DataLoader draws it: a base seed, then the permutation
+                g = torch.Generator().manual_seed(self.args.seed * 1000 + epoch)
+                torch.empty((), dtype=torch.int64).random_(generator=g)
+                order = list(torch.utils.data.RandomSampler(self.ds, generator=g))
+            self.epoch_order = (epoch, order)
+        items = [self.ds[i] for i in self.epoch_order[1][k * b:(k + 1) * b]]
+        return torch.utils.data.default_collate(items)
+
+    def forward(self, net, batch):
+        return net(batch[0])
+
+    def loss(self, out, batch):
+        from apps.lanes.model import laneatt_loss
+
+        return laneatt_loss(self.core, out, batch[1])
+
+    def after_step(self):
+        if self.ema is not None:
+            self.ema.update(self.core)
+
+    def validate(self, rt):
+        vin, vrec = self.val_data(self.stages[-1][1])
+        self.score = s = score_lanes(predict(self.scored, vin, bf16=rt.bf16), vrec, self.core.cfg.img_w)
+        return {"val_accuracy": s.accuracy, "val_fdr": s.fdr, "val_fnr": s.fnr, "val_f1": s.f1}
+
+    def train_record(self, step, phase, parts, lr, smooth, elapsed):
+        self.last_loss = parts["loss"]
+        return {"step": step, "stage": phase.name, **parts, "lr": lr, "stage_seconds": round(elapsed, 1)}
+
+    def val_record(self, step, phase, metrics):
+        return {"step": step, "stage": phase.name, **metrics}
+
+    def check_line(self, step, phase, metrics, smooth, seconds):
+        s = self.score
+        return (f"step {step} ({phase.name}, {self.state.seconds / 60:.1f} min): loss {self.last_loss:.3f}, "
+                f"val accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} FNR {s.fnr:.4f} F1 {s.f1:.4f}")
+
+    def plot(self, path, log):
+        _plot(log, path)
 
 
 def train(args) -> int:
     """Train from the options of ``superlidar train lanes`` (``superlidar/cli/train.py``):
     ``args.config`` the :class:`~apps.lanes.config.LaneTrainConfig`, the rest where the data, the
     run folder and the machine are."""
-    import torch
-
     from apps.lanes import data as D
     from apps.lanes.model import (LaneATT, LaneATTConfig, anchor_frequency, load_checkpoint,
                                   save_checkpoint, topk_anchor_ids)
+    from superlidar import training
 
     tc = args.config
     if tc.minutes <= 0:
@@ -194,12 +312,8 @@ def train(args) -> int:
         raise InputError("warmup must be >= 0")
     if tc.ema and not 0 < tc.ema < 1:
         raise InputError(f"ema must be in (0, 1), got {tc.ema}")
-    world, rank = _ddp()
-    torch.set_num_threads(max(1, args.threads))
-    torch.manual_seed(args.seed + rank)
+    rt = training.start("cpu", max(1, args.threads), args.precision)
     out = Path(args.out)
-    bf16 = use_bf16(args.precision)
-    progress = not args.no_progress and rank == 0
     man = D.read_manifest(args.data)
 
     # (name, source, seconds, steps or None); --steps is shared like --minutes
@@ -221,163 +335,58 @@ def train(args) -> int:
         raise InputError("no training lane labels")
 
     state = None
-    last = out / "last.pt"
     if args.resume:
-        if not last.exists():
-            raise InputError(f"--resume: no checkpoint at {last}")
-        model, state = load_checkpoint(last)
+        state = training.read_last(out, "lanes")
         if state.get("stage_names") != [s[0] for s in stages]:
             raise InputError("--resume: the checkpoint was trained with other stages")
     else:
         probe = D.load_split(args.data, "train", stages[0][1], densifier, limit=1, progress=False)[0]
         H, W = probe.shape[2:]
     init = args.init if state is None else state.get("init")   # a resumed run keeps its start
+    init_model = None
     if state is None and args.init:
-        model, _ = load_checkpoint(args.init)
-        if (model.cfg.img_h, model.cfg.img_w) != (H, W):
-            raise InputError(f"--init: {args.init} takes {model.cfg.img_h}x{model.cfg.img_w} images, "
-                             f"the dataset has {H}x{W}")
-    elif state is None:
+        init_model, _ = load_checkpoint(args.init)
+        if (init_model.cfg.img_h, init_model.cfg.img_w) != (H, W):
+            raise InputError(f"--init: {args.init} takes {init_model.cfg.img_h}x{init_model.cfg.img_w} "
+                             f"images, the dataset has {H}x{W}")
+
+    def build(ckpt):
+        if ckpt is not None:      # its weights are loaded by the loop
+            return LaneATT(LaneATTConfig(**ckpt["config"]))
+        if init_model is not None:
+            return init_model
         cfg = LaneATTConfig(img_h=H, img_w=W, backbone=tc.backbone, topk_anchors=tc.topk_anchors)
         model = LaneATT(cfg)
         lanes_xs = [D.lanes_to_targets([D.tusimple_to_points(l, r["h_samples"]) for l in r["lanes"]],
                                        H, W)[:, :-2] for r in train_recs]
         freq = anchor_frequency(model.all_anchors, lanes_xs, cfg.t_pos * cfg.px_scale)
         model.set_anchors(topk_anchor_ids(freq, model.n_anchors))
-    core = model
-    if world > 1:
-        model = torch.nn.parallel.DistributedDataParallel(core)
-    if rank == 0:  # the run's record of what it trains with
+        return model
+
+    if rt.main:  # the run's record of what it trains with
         from superlidar.config import record
 
         record(tc, out)
-    opt = torch.optim.Adam(model.parameters(), lr=tc.lr)
-    ema = WeightAverage(core, tc.ema) if tc.ema and rank == 0 else None
-    if ema is not None and state is not None and "ema_state_dict" in state:
-        ema.model.load_state_dict(state["ema_state_dict"])
-    scored = ema.model if ema is not None else core     # what is validated and kept as best.pt
-    log, stage_i, stage_elapsed, stage_step, step, best_score = [], 0, 0.0, 0, 0, -1.0
-    if state is not None:
-        opt.load_state_dict(state["optimizer"])
-        log, stage_i = state.get("log", []), state["stage"]
-        stage_elapsed, step, best_score = state["stage_elapsed"], state["step"], state.get("best_score", -1.0)
-        stage_step = state.get("stage_step", 0)
-        ended = state.get("ended_stage")          # (elapsed s, steps) of the stage that ended last
-        if stage_i >= len(stages) and ended is not None:
-            # a finished run resumed with a larger --steps or --minutes goes on with its last stage
-            _, _, budget, max_steps = stages[-1]
-            if ended[0] < budget and (max_steps is None or ended[1] < max_steps):
-                stage_i, (stage_elapsed, stage_step) = len(stages) - 1, ended
-
-    val_cache: dict = {}
-
-    def val_data(source):
-        if source not in val_cache:
-            inputs, _, recs = D.load_split(args.data, "val", source, densifier, cache_dir=out,
-                                           limit=tc.val_limit or None, progress=progress)
-            val_cache.clear()
-            val_cache[source] = (inputs, recs)
-        return val_cache[source]
-
-    def save(name, model=None, **extra):
-        if ema is not None and model is None:
-            extra["ema_state_dict"] = ema.model.state_dict()
-        save_checkpoint(out / name, core if model is None else model, optimizer=opt.state_dict(), stage=stage_i,
-                        stage_elapsed=stage_elapsed, stage_step=stage_step, step=step, log=log, best_score=best_score,
-                        stage_names=[s[0] for s in stages], sources=[s[1] for s in stages],
-                        projection=man.get("projection"), data=str(args.data), init=init, **extra)
-
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-    from tqdm import tqdm
-
-    total = sum(st[2] for st in stages)
-    done_before = sum(st[2] for st in stages[:stage_i]) + stage_elapsed
-    bar = tqdm(total=int(total), initial=int(done_before), unit="s", disable=None if progress else True,
-               desc="train lanes")
-    while stage_i < len(stages):
-        name, source, budget, max_steps = stages[stage_i]
-        inputs, lanes, _ = D.load_split(args.data, "train", source, densifier, cache_dir=out,
-                                        limit=tc.train_limit, progress=progress)
-        ds = D.LaneDataset(inputs, lanes, augment_data=tc.augment, seed=args.seed)
-        sampler = (torch.utils.data.distributed.DistributedSampler(ds, world, rank, seed=args.seed)
-                   if world > 1 else None)
-        epoch = stage_step // max(1, len(ds) // tc.batch)
-        t_stage0 = time.perf_counter() - stage_elapsed
-        while True:
-            ds.set_epoch(epoch)
-            if sampler is not None:
-                sampler.set_epoch(epoch)
-            g = torch.Generator().manual_seed(args.seed * 1000 + epoch)
-            loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch, sampler=sampler,
-                                                 shuffle=sampler is None, generator=g, drop_last=len(ds) >= tc.batch)
-            finished = False
-            for x, y, _ in loader:
-                # cosine over the stage: by steps when --steps is given (reproducible), else by time
-                frac = (stage_step / max_steps if max_steps else
-                        min(1.0, (time.perf_counter() - t_stage0) / budget))
-                for grp in opt.param_groups:
-                    grp["lr"] = learning_rate(tc.lr, frac, stage_step, tc.warmup)
-                parts = train_step(model, opt, x, y, bf16=bf16, core=core)
-                if ema is not None:
-                    ema.update(core)
-                step += 1
-                stage_step += 1
-                stage_elapsed = time.perf_counter() - t_stage0
-                over = stage_elapsed >= budget or (max_steps is not None and stage_step >= max_steps)
-                if world > 1:  # every rank stops at the same step
-                    flag = torch.tensor([float(over)])
-                    torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
-                    over = bool(flag.item())
-                if rank == 0:
-                    log.append({"step": step, "stage": name, **parts, "lr": opt.param_groups[0]["lr"],
-                                "stage_seconds": round(stage_elapsed, 1)})
-                    bar.n = int(min(total, sum(st[2] for st in stages[:stage_i]) + stage_elapsed))
-                    bar.set_postfix(stage=name, loss=f"{parts['loss']:.3f}", pos=f"{parts['positives']:.0f}")
-                    if (step % tc.val_every == 0 or over) and stage_i == len(stages) - 1:
-                        vin, vrec = val_data(stages[-1][1])
-                        s = score_lanes(predict(scored, vin, bf16=bf16), vrec, core.cfg.img_w)
-                        log.append({"step": step, "stage": name, "val_accuracy": s.accuracy,
-                                    "val_fdr": s.fdr, "val_fnr": s.fnr, "val_f1": s.f1})
-                        if bar.disable and progress:  # no terminal (a log file): one line per check
-                            print(f"step {step} ({name}, {stage_elapsed / 60:.1f} min): loss "
-                                  f"{parts['loss']:.3f}, val accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} "
-                                  f"FNR {s.fnr:.4f} F1 {s.f1:.4f}", flush=True)
-                        if _combined(s) > best_score:
-                            best_score = _combined(s)
-                            save("best.pt", model=scored, val=s.as_dict(), ema=tc.ema)
-                    if step % tc.val_every == 0 or over:
-                        save("last.pt")
-                        _plot(log, out / "curve.png")
-                        with open(out / "log.jsonl", "w") as f:
-                            f.writelines(json.dumps(r) + "\n" for r in log)
-                if over:
-                    finished = True
-                    break
-            epoch += 1
-            if finished:
-                break
-        stage_i += 1
-        ended = (stage_elapsed, stage_step)
-        stage_elapsed, stage_step = 0.0, 0
-        if rank == 0:
-            save("last.pt", ended_stage=ended)
-    bar.close()
-    if rank == 0:
+    extra = {"stage_names": [s[0] for s in stages], "sources": [s[1] for s in stages],
+             "projection": man.get("projection"), "data": str(args.data), "init": init}
+    task = LaneTask(tc, args, stages, densifier, extra, build)
+    task.seed = args.seed + rt.rank
+    task.show = not args.no_progress and rt.main
+    st = training.fit(task, rt, out, state, progress=not args.no_progress, desc="train lanes")
+    if rt.main:
         best_path = out / "best.pt"
         if not best_path.exists():
-            save("best.pt", model=scored, ema=tc.ema)
+            task.save(best_path, {**task.payload(task.core, True, {}), "step": st.step, "log": st.log})
         best, ck = load_checkpoint(best_path)
-        vin, vrec = val_data(stages[-1][1])
-        conf, s = tune_confidence(best, vin, vrec, bf16=bf16)
+        vin, vrec = task.val_data(stages[-1][1])
+        conf, s = tune_confidence(best, vin, vrec, bf16=rt.bf16)
         best.cfg.conf_threshold = conf
         save_checkpoint(best_path, best, **{k: v for k, v in ck.items()
                                             if k not in ("arch", "config", "state_dict", "val_tuned")},
                         val_tuned=s.as_dict())
-        print(f"lanes: {step} steps; best val accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} "
+        print(f"lanes: {st.step} steps; best val accuracy {s.accuracy:.4f} FDR {s.fdr:.4f} "
               f"FNR {s.fnr:.4f} (confidence {conf}); {best_path}")
-    if world > 1:
-        torch.distributed.destroy_process_group()
+    training.stop(rt)
     return 0
 
 
