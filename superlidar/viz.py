@@ -225,7 +225,7 @@ def eye_over(points: np.ndarray, elevation_deg: float = 60.0) -> tuple[np.ndarra
         else np.array([1.0, 0.0])
     e = np.radians(elevation_deg)
     d = np.array([-axis[0] * np.cos(e), -axis[1] * np.cos(e), np.sin(e)])
-    dist = max(float(np.linalg.norm(hi - lo)), 5.0)      # the path's length fills a ~50 deg view
+    dist = max(1.45 * float(np.linalg.norm(hi - lo)), 5.0)   # the whole path in a ~50 deg view
     return centre + d * dist, centre
 
 
