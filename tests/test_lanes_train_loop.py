@@ -87,3 +87,26 @@ def test_two_process_ddp_run(tmp_path):
     assert any(not torch.equal(init[k], v) for k, v in ck["state_dict"].items()
                if k in init and v.is_floating_point() and "anchor" not in k)
     assert (out / "best.pt").exists() and "val_tuned" in _state(out / "best.pt")
+
+
+def test_a_run_saved_before_the_shared_loop_keeps_its_best_score(tmp_path):
+    """A lane ``last.pt`` of the lane model's own loop (its best F1 in ``best_score``) resumes
+    with that best: a later, lower F1 does not replace best.pt (set here to an F1 of 2 that
+    nothing reaches)."""
+    from superlidar.checkpoint import save_checkpoint
+    from superlidar.cli import main
+
+    make_dataset(tmp_path / "ds")
+    run = tmp_path / "run"
+    knobs = ["--set", "pretrain_share=0", "--set", "val_every=1"]
+    assert main(["train", "lanes", *_args(tmp_path / "ds", run, *knobs, "--set", "steps=1")]) == 0
+    ck = _state(run / "last.pt")
+    old = {k: v for k, v in ck.items() if k not in ("format", "kind", "best")}
+    save_checkpoint(run / "last.pt", "lanes", {**old, "best_score": 2.0})
+    before = _state(run / "best.pt")["state_dict"]
+    assert main(["train", "lanes", *_args(tmp_path / "ds", run, *knobs, "--set", "steps=2", "--resume")]) == 0
+    last = _state(run / "last.pt")
+    assert last["step"] == 2 and last["best"] == 2.0
+    assert [r["step"] for r in last["log"] if "val_f1" in r] == [1, 2]
+    after = _state(run / "best.pt")["state_dict"]
+    assert all(torch.equal(before[k], after[k]) for k in before)    # still the step-1 weights

@@ -211,3 +211,33 @@ def test_two_process_ddp_equals_one_process_on_the_same_batches(tmp_path):
             assert torch.equal(w[k], one[k]), (r, k)
     for k in one:
         assert torch.equal(ddp["state_dict"][k], one[k]), k
+
+
+def test_a_densifier_run_saved_before_the_shared_loop_resumes_exactly(tmp_path):
+    """A ``last.pt`` in the layout of the densifier's own loop (``history``, ``best_val``, the
+    time in ``train.wall_s``, no stage entries) resumes to the uninterrupted run's weights."""
+    from densifier.synthetic import write_tiny_dataset
+    from superlidar.checkpoint import save_checkpoint
+    from superlidar.cli import main
+
+    data = write_tiny_dataset(tmp_path / "tiny")
+    argv = ["train", "densifier", "--data", str(data), "--set", "width=4", "--set", "batch=1",
+            "--precision", "fp32", "--threads", "1", "--no-progress", "--set", "val_samples=1",
+            "--set", "steps=6", "--set", "ckpt_every=2"]
+    threads = torch.get_num_threads()
+    try:
+        assert main([*argv, "--out", str(tmp_path / "full")]) == 0
+        assert main([*argv, "--out", str(tmp_path / "part"), "--set", "stop_at=3"]) == 0
+        ck = _load(tmp_path / "part" / "last.pt")
+        old = {k: v for k, v in ck.items() if k not in ("format", "kind", "log", "best", "stage", "stage_step",
+                                                        "stage_elapsed", "ended_stage")}
+        old.update(history=ck["log"], best_val=ck["best"])
+        save_checkpoint(tmp_path / "part" / "last.pt", "densifier", old)
+        assert main([*argv, "--out", str(tmp_path / "part"), "--resume"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    a, b = _load(tmp_path / "full" / "last.pt"), _load(tmp_path / "part" / "last.pt")
+    assert a["step"] == b["step"] == 6
+    for k in a["state_dict"]:
+        assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
+    assert [r["step"] for r in b["log"] if "val" in r] == [2, 3, 4, 6]

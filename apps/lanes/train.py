@@ -339,6 +339,8 @@ def train(args) -> int:
         state = training.read_last(out, "lanes")
         if state.get("stage_names") != [s[0] for s in stages]:
             raise InputError("--resume: the checkpoint was trained with other stages")
+        if "best" not in state:   # a run saved before the shared loop
+            state = {**state, "best": state.get("best_score")}
     else:
         probe = D.load_split(args.data, "train", stages[0][1], densifier, limit=1, progress=False)[0]
         H, W = probe.shape[2:]
