@@ -54,10 +54,11 @@ def run_calibrate(args) -> int:
                      "n_used": fit.n_used, "n_total": fit.n_total, "source": str(args.bag)})
     if args.rrd:
         from superlidar import viz
-        with viz.recording(args.rrd, "superlidar_calibrate") as rec:
+        with viz.recording(args.rrd, "superlidar-calibrate", name="calibrate") as rec:
             for i, s in enumerate(scans[:200]):
                 viz.set_frame(rec, i, s.stamp)
-                viz.log_points(rec, "wall/points", s.xyz, s.intensity)
+                viz.log_points(rec, f"{viz.WORLD}/wall", s.xyz, s.intensity)
+            viz.send_layout(rec, viz.blueprint(viz.world_view(None, "the wall's returns (sensor frame)")))
     m = fit.model
     print(f"fit: C={m.C:.1f} r_d={m.r_d * 1e3:.4f} mm d={m.d:.4f} m (k={m.k:.4f}/m^2), "
           f"rms {fit.rms:.2f} counts on {fit.n_used}/{fit.n_total} returns")

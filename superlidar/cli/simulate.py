@@ -61,15 +61,19 @@ def run_simulate(args) -> int:
     if args.rrd:
         from superlidar import viz
 
-        with viz.recording(args.rrd, "superlidar-simulate") as rec:
-            viz.log_trajectory(rec, "world/gt", res.poses)
+        with viz.recording(args.rrd, "superlidar-simulate", name="simulate") as rec:
+            viz.log_trajectory(rec, "world/gt", res.poses, static=True)
             if res.lanes_json is not None:
                 lanes = json.loads(Path(res.lanes_json).read_text())["lanes"]
-                viz.log_lines3d(rec, "world/lanes", [np.asarray(l) for l in lanes])
+                viz.log_lines3d(rec, "world/lanes", [np.asarray(l) for l in lanes], static=True)
             for i, s in enumerate(res.scans[::10]):
-                viz.set_frame(rec, i, s.stamp)
+                viz.set_frame(rec, i * 10, s.stamp)
                 T = res.poses[i * 10]
+                viz.log_pose(rec, "world/sensor", T)
                 viz.log_points(rec, "world/sweep", s.xyz @ T[:3, :3].T + T[:3, 3], s.intensity)
+            eye = viz.eye_over(np.asarray(res.poses)[:, :3, 3])
+            viz.send_layout(rec, viz.blueprint(viz.world_view(
+                None, "world: true path (orange), lanes, every 10th sweep", eye)))
     print(f"wrote {res.bag} ({res.n_sweeps} sweeps, {res.n_points} points, "
           f"{res.n_sweeps * 20} IMU samples), ground truth {res.gt_tum}"
           + (f", lanes {res.lanes_json}" if res.lanes_json else ""))
