@@ -22,7 +22,7 @@ def test_training_scenes_add_seeds_of_each_kind_never_the_benchmarks():
 
 def test_bad_conditions_are_one_line_and_status_2(capsys, tmp_path):
     out = tmp_path / "voc.npz"
-    assert main(["train", "vocabulary", "--conditions", "dusk", "--out", str(out)]) == 2
+    assert main(["train", "vocabulary", "--set", "conditions=dusk", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dusk" in err[0]
     assert not out.exists()
@@ -41,7 +41,8 @@ def test_trains_from_kept_descriptors(tmp_path):
     np.savez(kept, descriptors=np.concatenate(sets), counts=np.array([len(s) for s in sets]),
              densifier=np.array("test"))
     out = tmp_path / "voc.npz"
-    assert main(["train", "vocabulary", "--descriptors", str(kept), "--k", "4", "--depth", "1", "--out", str(out)]) == 0
+    assert main(["train", "vocabulary", "--descriptors", str(kept), "--set", "k=4", "--set", "depth=1",
+                 "--out", str(out)]) == 0
     voc = Vocabulary.load(out)
     assert voc.size == 4
     assert voc.info["n_images"] == 6 and voc.info["densifier"] == "test"

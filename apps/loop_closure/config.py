@@ -1,6 +1,7 @@
 """The loop-closure app's typed configs, composed of the library's own (keyframes, detection with
 its geometric check, PnP verification): ``superlidar loops`` runs :class:`LoopsConfig`,
-``superlidar bench loops`` :class:`BenchLoopsConfig`. ``configs/*.yaml`` hold the defaults."""
+``superlidar bench loops`` :class:`BenchLoopsConfig`, ``superlidar train vocabulary``
+:class:`VocabularyConfig`. ``configs/*.yaml`` hold the defaults."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from superlidar.config import knob
 from .bench import DEFAULT_ENVS, METHODS
 from .detect import DetectConfig
 from .keyframes import KeyframeConfig
+from .train_vocab import EXTRA_SEED0
 from .verify import VerifyConfig
 
 
@@ -40,3 +42,18 @@ class BenchLoopsConfig:
                                  "are driven one whole lap")
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
     detect: DetectConfig = knob(factory=DetectConfig)
+
+
+@dataclass
+class VocabularyConfig:
+    """The ORB vocabulary's recipe: the tree and the simulated training images it clusters."""
+
+    k: int = knob(10, "branching of the vocabulary tree")
+    depth: int = knob(3, "levels (words <= k^depth)")
+    per_scene: int = knob(12, "images per training scene")
+    scene_seeds: int = knob(0, f"more scenes of each training kind (seeds {EXTRA_SEED0}, "
+                               f"{EXTRA_SEED0 + 1}, ...)")
+    conditions: list[Literal["night", "day"]] = knob(factory=lambda: ["night"],
+                                                     help="simulated conditions, taken in turn")
+    densifier: str = knob("auto", "panorama densification of the training images (as keyframes)")
+    max_descriptors: int = knob(200_000, "clustered at most (a random subset)")

@@ -10,10 +10,11 @@ from __future__ import annotations
 import argparse
 
 from apps.lanes.config import LaneTrainConfig
+from apps.loop_closure.config import VocabularyConfig
 from densifier.config import TrainConfig
 from superlidar.cli.options import add_precision_argument
 
-CONFIGS = {"densifier": TrainConfig, "lanes": LaneTrainConfig}
+CONFIGS = {"densifier": TrainConfig, "lanes": LaneTrainConfig, "vocabulary": VocabularyConfig}
 
 
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
@@ -63,20 +64,11 @@ def run_lanes(args) -> int:
 
 
 def add_vocabulary_arguments(ap: argparse.ArgumentParser) -> None:
-    from apps.loop_closure.train_vocab import EXTRA_SEED0
     from apps.loop_closure.vocabulary import SHIPPED
 
     ap.add_argument("--out", default=str(SHIPPED))
-    ap.add_argument("--k", type=int, default=10, help="branching of the vocabulary tree")
-    ap.add_argument("--depth", type=int, default=3, help="levels (words <= k^depth)")
-    ap.add_argument("--per-scene", type=int, default=12, help="images per training scene")
-    ap.add_argument("--scene-seeds", type=int, default=0,
-                    help=f"more scenes of each training kind (seeds {EXTRA_SEED0}, {EXTRA_SEED0 + 1}, ...)")
-    ap.add_argument("--conditions", default="night", help="simulated conditions, taken in turn: night,day")
-    ap.add_argument("--densifier", default="auto")
     ap.add_argument("--descriptors", default=None,
                     help="an .npz of the training descriptors: read if it exists, else made and written")
-    ap.add_argument("--max-descriptors", type=int, default=200_000, help="clustered at most (a random subset)")
     ap.add_argument("--seed", type=int, default=0)
 
 
@@ -93,13 +85,14 @@ def run_vocabulary(args) -> int:
     from apps.loop_closure.train_vocab import collect_descriptors, training_scenes
     from apps.loop_closure.vocabulary import train_vocabulary
 
-    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
-    if not conditions or any(c not in ("day", "night") for c in conditions):
-        raise InputError(f"--conditions are day and/or night, got {args.conditions!r}")
+    cfg = args.config
+    conditions = tuple(cfg.conditions)
+    if not conditions:
+        raise InputError("conditions: day and/or night, got none")
     t0 = time.time()
-    scenes = training_scenes(args.scene_seeds)
+    scenes = training_scenes(cfg.scene_seeds)
     recipe = {"scenes": [s if isinstance(s, str) else f"{s[0]}:{s[1]}" for s in scenes],
-              "images_per_scene": args.per_scene, "conditions": list(conditions)}
+              "images_per_scene": cfg.per_scene, "conditions": list(conditions)}
     dpath = Path(args.descriptors) if args.descriptors else None
     if dpath is not None and dpath.exists():
         z = np.load(dpath, allow_pickle=False)
@@ -108,16 +101,19 @@ def run_vocabulary(args) -> int:
         what = str(z["densifier"])
         print(f"read {len(sets)} images' descriptors from {dpath}")
     else:
-        sets, what = collect_descriptors(scenes, args.per_scene, args.densifier, args.seed,
+        sets, what = collect_descriptors(scenes, cfg.per_scene, cfg.densifier, args.seed,
                                          conditions=conditions)
         if dpath is not None:
             save_npz(dpath, descriptors=np.concatenate(sets), counts=np.array([len(s) for s in sets]),
                      densifier=np.array(what))
-    cmd = (f"superlidar train vocabulary --k {args.k} --depth {args.depth} --per-scene "
-           f"{args.per_scene} --scene-seeds {args.scene_seeds} --conditions {','.join(conditions)} "
-           f"--max-descriptors {args.max_descriptors} --densifier {args.densifier} --seed {args.seed}")
-    voc = train_vocabulary(sets, k=args.k, depth=args.depth, seed=args.seed,
-                           max_descriptors=args.max_descriptors, info={
+    cmd = "superlidar train vocabulary " + " ".join(
+        [f"--set {k}={v}" for k, v in (("k", cfg.k), ("depth", cfg.depth), ("per_scene", cfg.per_scene),
+                                       ("scene_seeds", cfg.scene_seeds),
+                                       ("conditions", ",".join(conditions)),
+                                       ("max_descriptors", cfg.max_descriptors),
+                                       ("densifier", cfg.densifier))] + [f"--seed {args.seed}"])
+    voc = train_vocabulary(sets, k=cfg.k, depth=cfg.depth, seed=args.seed,
+                           max_descriptors=cfg.max_descriptors, info={
         **recipe, "densifier": what,
         "image": "5-sweep static accumulation, robot mount, 1380x240 panorama",
         "orb": "apps.loop_closure.orb.OrbConfig defaults", "command": cmd})
