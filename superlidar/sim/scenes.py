@@ -731,7 +731,8 @@ def _parking_lot(name, seed, lay=FIXED):
     g = k.ground
     n_rows, pitch = lay.integers(4, 3, 4), lay.uniform(10, 9.5, 12.0)
     bay_w, bay_d = lay.uniform(2.6, 2.3, 3.0), lay.uniform(5.0, 4.5, 5.5)
-    half = lay.uniform(26, 16, 28)                    # the bays' half-length along x
+    # the bays' half-length along x: a whole number of bays (cars stay inside the painted rows)
+    half = lay.either(26, bay_w * round(lay.uniform(0, 16, 28) * 2 / bay_w) / 2)
     rows = lay.either([-15, -5, 5, 15], [pitch * (i - (n_rows - 1) / 2) for i in range(n_rows)])
     aisles = lay.either((-10, 0, 10), tuple((a + b) / 2 for a, b in zip(rows[:-1], rows[1:])))
     edge = rows[-1] + bay_d / 2                       # the outer bays' far end
@@ -1012,8 +1013,8 @@ def _alley(name, seed, lay=FIXED):
     k.sign(lay.uniform(-20, -34, 34), w / 2 - 0.3, -np.pi / 2, h=2.5, kind="retro_red")
     k.pole(lay.uniform(10, -34, 34), -w / 2 + 0.3, 5.0)
     k.pedestrian_agent(np.array([[-35, 0.8], [35, -0.8]]), t_offset=-9)
-    if k.rng.random() < lay.uniform(0.5, 0.2, 0.9):
-        k.parked_car(k.rng.uniform(-25, 25), -w / 2 + 1.1, 0.0)
+    if k.rng.random() < lay.uniform(0.5, 0.2, 0.9) and (not lay.fresh or w > 6.0):
+        k.parked_car(k.rng.uniform(-25, 25), -w / 2 + 1.1, 0.0)     # room beside it to pass
     return k.finish()
 
 
