@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
+from apps.loop_closure.config import LoopsConfig
+from superlidar.config import record
+
+CONFIGS = {"loops": LoopsConfig}
+
 METHODS = ("ours", "isc", "iris", "sc")
 
 
 def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
-    from apps.loop_closure.detect import DetectConfig
-    from apps.loop_closure.verify import VerifyConfig
-
     parser.add_argument("bags", nargs="+", metavar="BAG", help="ROS1/ROS2 bag(s); several = sessions")
     parser.add_argument("--method", default="ours", help="ours, isc, iris, sc, a comma list, or all")
     parser.add_argument("--gt", nargs="*", default=None, metavar="GT.tum",
@@ -22,35 +26,9 @@ def add_loops_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--rrd", default=None, metavar="FILE", help="write a Rerun recording")
     parser.add_argument("--topic", default=None, help="point-cloud topic (default: the only one)")
-    parser.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"),
-                        help="panorama densification (auto: shipped model, else ip_basic, noted)")
-    parser.add_argument("--weights", default=None, help="densifier checkpoint (default: shipped)")
+    parser.add_argument("--weights", default=None,
+                        help="densifier checkpoint (default: keyframes.weights, null: shipped)")
     parser.add_argument("--vocabulary", default=None, help="ORB vocabulary npz (default: shipped)")
-    parser.add_argument("--kf-distance", type=float, default=1.0, help="keyframe every d metres")
-    parser.add_argument("--kf-angle", type=float, default=20.0, help="... or every theta degrees")
-    parser.add_argument("--sweeps", type=int, default=5, help="sweeps fused per keyframe")
-    parser.add_argument("--radius", type=float, default=3.0, help="revisit radius (m): loops estimated farther apart "
-                        "are rejected, and a detection is true within it of the ground truth")
-    parser.add_argument("--exclusion", type=float, default=30.0, help="time-exclusion window (s)")
-    parser.add_argument("--min-inliers", type=int, default=VerifyConfig().min_inliers,
-                        help="PnP inliers to accept a loop")
-    parser.add_argument("--yaw-window", type=float, default=round(float(np.degrees(VerifyConfig().yaw_window)), 6),
-                        metavar="DEG",
-                        help="verify only candidates whose matches agree on one yaw within this many "
-                        "degrees (an upright sensor); 0 for a sensor carried tilted")
-    parser.add_argument("--verify-k", type=int, default=DetectConfig().verify_k,
-                        help="BoW candidates verified per query (best scores first, until one passes)")
-    parser.add_argument("--verify-threads", type=int, default=DetectConfig().verify_threads,
-                        help="candidates verified at once, one per thread (the same loops; 1: one by one)")
-    parser.add_argument("--sequence", action=argparse.BooleanOptionalAction, default=DetectConfig().sequence,
-                        help="rank the BoW candidates by the query's and its predecessor's scores "
-                        "(apps.loop_closure.database.sequence_scores)")
-    parser.add_argument("--continuation", action=argparse.BooleanOptionalAction,
-                        default=DetectConfig().continuation,
-                        help="after a loop, first verify the place it and the odometry predict for the "
-                        "next keyframe (apps.loop_closure.detect.continuation), then the BoW candidates")
-    parser.add_argument("--cross-session-only", action="store_true",
-                        help="with several bags: a keyframe queries only the other sessions")
     parser.add_argument("--max-sweeps", type=int, default=None, help="read at most N sweeps per bag")
 
 
@@ -91,14 +69,13 @@ def run_loops(args) -> int:
     """
     from superlidar.errors import InputError
 
-    if not 0.0 <= args.yaw_window <= 180.0:
-        raise InputError(f"--yaw-window {args.yaw_window}: expected 0 (off) to 180 degrees")
+    cfg = args.config
+    if not 0.0 <= cfg.verify.yaw_window <= np.pi:
+        raise InputError(f"verify.yaw_window {cfg.verify.yaw_window}: expected 0 (off) to pi radians")
     from superlidar.odometry import read_tum
 
-    from apps.loop_closure.detect import DetectConfig
     from apps.loop_closure.experiment import make_baselines, run_method
-    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
-    from apps.loop_closure.verify import VerifyConfig
+    from apps.loop_closure.keyframes import build_keyframes
 
     methods = _methods(args.method)
     if args.gt is not None and len(args.gt) not in (0, len(args.bags)):
@@ -117,20 +94,17 @@ def run_loops(args) -> int:
         vocab = Vocabulary.load(args.vocabulary)
     sessions = [_read(b, args.topic, args.max_sweeps) for b in args.bags]
     baselines = make_baselines()
-    kcfg = KeyframeConfig(distance=args.kf_distance, angle_deg=args.kf_angle, sweeps=args.sweeps,
-                          densifier=args.densifier, weights=args.weights)
+    kcfg = cfg.keyframes if args.weights is None else dataclasses.replace(cfg.keyframes, weights=args.weights)
     kfset = build_keyframes(sessions, kcfg, methods=tuple(methods), baselines=baselines, progress=True)
     print(f"{len(kfset.keyframes)} keyframes from {sum(len(s) for s in sessions)} sweeps; "
           f"densifier: {kfset.densifier}")
-    dcfg = DetectConfig(exclusion_s=args.exclusion, cross_session_only=args.cross_session_only,
-                        verify_k=args.verify_k, sequence=args.sequence,
-                        continuation=args.continuation,
-                        verify_threads=max(1, args.verify_threads))
-    dcfg.check.max_translation = args.radius
-    vcfg = VerifyConfig(min_inliers=args.min_inliers, yaw_window=float(np.radians(args.yaw_window)))
-    queries = (kfset.sessions() > 0) if (args.cross_session_only and len(sessions) > 1) else None
-    results = [run_method(kfset, m, gts, vocab, dcfg, args.radius, baselines, progress=True,
-                          queries=queries, verify_config=vcfg) for m in methods]
+    dcfg = copy.deepcopy(cfg.detect)
+    dcfg.verify_threads = max(1, dcfg.verify_threads)
+    radius = dcfg.check.max_translation    # a revisit: loops estimated farther apart are rejected
+    queries = (kfset.sessions() > 0) if (dcfg.cross_session_only and len(sessions) > 1) else None
+    results = [run_method(kfset, m, gts, vocab, dcfg, radius, baselines, progress=True,
+                          queries=queries, verify_config=cfg.verify) for m in methods]
+    record(dataclasses.replace(cfg, keyframes=kcfg), args.out)
     _write(args, kfset, results, gts)
     return 0
 
@@ -139,7 +113,7 @@ def _write(args, kfset, results, gts):
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import write_tum
 
-    from apps.loop_closure.viz import plot_pr
+    from apps.loop_closure.viz import plot_pr, record
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +133,8 @@ def _write(args, kfset, results, gts):
     if gts is not None:
         write_tum(out / "ground_truth.tum", st, results[0].gt)
         plot_pr({r.method: r.pr_curve for r in results}, out / "pr_curve.png",
-                f"radius {args.radius} m, exclusion {args.exclusion} s")
+                f"radius {args.config.detect.check.max_translation} m, "
+                f"exclusion {args.config.detect.exclusion_s} s")
     summary = {"bags": [str(b) for b in args.bags], "densifier": kfset.densifier,
                "keyframes": len(kfset.keyframes), "runs": rows}
     write_json(out / "summary.json", summary)
@@ -167,50 +142,5 @@ def _write(args, kfset, results, gts):
         print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}))
     print(f"results in {out}/summary.json")
     if args.rrd:
-        log_rerun(args.rrd, kfset, results)
+        record(args.rrd, kfset, results, out / "pr_curve.png" if gts is not None else None)
         print(f"recording: {args.rrd} (open with: rerun {args.rrd})")
-
-
-def log_rerun(path, kfset, results, stride: int | None = None) -> None:
-    """Trajectories, keyframe panoramas, loop edges in 3D and ORB matches of accepted loops."""
-    import rerun as rr
-
-    from superlidar import viz
-
-    kfs = kfset.keyframes
-    with viz.recording(path, "superlidar-loops") as rec:
-        odo = kfset.poses()
-        for s in np.unique(kfset.sessions()):
-            m = kfset.sessions() == s
-            viz.log_trajectory(rec, f"world/odometry/session{s}", list(odo[m]), (255, 160, 0))
-        for r in results:
-            viz.log_trajectory(rec, f"world/optimized/{r.method}", list(r.optimized), (0, 200, 120))
-            if r.gt is not None:
-                viz.log_trajectory(rec, "world/ground_truth", list(r.gt), (200, 200, 200))
-            acc = [d for d in r.run.detections if d.accepted]
-            if acc:
-                P = r.optimized[:, :3, 3]
-                good = [r.gt is None or np.linalg.norm(r.gt[d.query, :3, 3] - r.gt[d.match, :3, 3])
-                        < r.row["radius_m"] for d in acc]
-                for flag, colour in ((True, (0, 220, 0)), (False, (255, 0, 0))):
-                    strips = [[P[d.match], P[d.query]] for d, g in zip(acc, good) if g == flag]
-                    if strips:
-                        viz.log_lines3d(rec, f"world/loops/{r.method}/{'tp' if flag else 'fp'}",
-                                        strips, colour)
-        ours = next((r for r in results if r.method == "ours"), None)
-        by_query = {d.query: d for d in ours.run.detections if d.accepted} if ours else {}
-        for k, kf in enumerate(kfs):
-            if kf.thumbnail is None:
-                continue
-            viz.set_frame(rec, k, kf.stamp)
-            st = kfs[0].features is not None and (1380 // kf.thumbnail.shape[1])
-            rec.log("panorama", rr.Image(kf.thumbnail).compress(jpeg_quality=85))
-            d = by_query.get(k)
-            if d is not None and d.matches is not None and kfs[d.match].thumbnail is not None:
-                top, bot = kf.thumbnail, kfs[d.match].thumbnail
-                rec.log("matches/image", rr.Image(np.vstack([top, bot])).compress(jpeg_quality=85))
-                uq, uc = d.matches
-                s = float(st or 1)
-                strips = [[[a[0] / s, a[1] / s], [b[0] / s, b[1] / s + top.shape[0]]] for a, b in zip(uq, uc)]
-                rec.log("matches/lines", rr.LineStrips2D(strips, colors=[(0, 255, 0)]))
-                rec.log("matches/info", rr.TextLog(f"keyframe {k} -> {d.match}: {int(d.score)} PnP inliers"))
