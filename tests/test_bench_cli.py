@@ -247,6 +247,9 @@ def test_bench_frames_from_seed_builds_fresh_test_data(tmp_path, capsys):
                          "--set", "frames=[1, 10]", "--json", str(js)], capsys)
     assert code == 0, err
     res = json.loads(js.read_text())
+    # the results record the config they ran with, and the command line that repeats it
+    assert res["config"]["frames"] == [1, 10] and res["config"]["methods"] == ["sparse", "ip_fast"]
+    assert "--set 'frames=[1, 10]'" in res["header"]["command"]
     man = json.loads((cache / "manifest.json").read_text())
     assert man["build"]["world"] == 3                  # fresh layouts of the scenes (world 3)
     assert man["seed"] == 3 and res["header"]["manifest_sha256"] == \
