@@ -17,7 +17,6 @@ it on a quiet machine and look at the minimum as well.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 

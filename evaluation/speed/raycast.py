@@ -11,7 +11,6 @@ intensity, noise), wall-clock and process CPU time. Agents are included (they mo
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
