@@ -1,17 +1,11 @@
-"""benchmarks/motion_cost.py: a moving sample's ground truth is re-rendered bit for bit, its
+"""evaluation/motion_cost.py: a moving sample's ground truth is re-rendered bit for bit, its
 static twin is a real 5-sweep input at the ground truth's pose, and bad data is refused."""
-
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import motion_cost as MC  # noqa: E402
-
-from superlidar.errors import InputError  # noqa: E402
+from evaluation import motion_cost as MC
+from superlidar.errors import InputError
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +106,7 @@ def test_a_vertical_history_under_three_sweeps_is_refused(moving, capsys):
 
 
 def test_window_error_measures_the_windows_translation_against_the_drive(moving):
-    import window_error as WE
+    from evaluation import window_error as WE
     from scipy.spatial.transform import Rotation
 
     # a 5-pose window whose oldest position is 3 cm / 4 cm off in the newest pose's frame: 5 cm

@@ -1,6 +1,8 @@
 """The loop-closure app's typed configs, composed of the library's own (keyframes, detection with
 its geometric check, PnP verification): ``superlidar loops`` runs :class:`LoopsConfig`,
-``superlidar bench loops`` :class:`BenchLoopsConfig`. ``configs/*.yaml`` hold the defaults."""
+``superlidar train vocabulary`` :class:`VocabularyConfig`; ``bench loops`` runs
+:class:`evaluation.config.BenchLoopsConfig`, made of the same parts. ``configs/*.yaml`` hold the
+defaults."""
 
 from __future__ import annotations
 
@@ -9,9 +11,9 @@ from typing import Literal
 
 from superlidar.config import knob
 
-from .bench import DEFAULT_ENVS, METHODS
 from .detect import DetectConfig
 from .keyframes import KeyframeConfig
+from .train_vocab import EXTRA_SEED0
 from .verify import VerifyConfig
 
 
@@ -26,17 +28,15 @@ class LoopsConfig:
 
 
 @dataclass
-class BenchLoopsConfig:
-    """The paper's loop-closure experiment: environments x speeds x day / night / day-night, the
-    methods compared, and the keyframe and detection settings of every run (``verify`` keeps the
-    library's)."""
+class VocabularyConfig:
+    """The ORB vocabulary's recipe: the tree and the simulated training images it clusters."""
 
-    envs: list[str] = knob(factory=lambda: DEFAULT_ENVS.split(","), help="scene kinds")
-    speeds: list[float] = knob(factory=lambda: [0.73, 1.52], help="robot speeds in m/s")
-    conditions: list[Literal["day", "night", "day-night"]] = knob(
-        factory=lambda: ["day", "night", "day-night"], help="day, night and/or day-night")
-    methods: list[str] = knob(factory=lambda: list(METHODS), help=", ".join(METHODS) + " or all")
-    duration: float = knob(90.0, "out-and-back drives last at most this long (s); closed paths "
-                                 "are driven one whole lap")
-    keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
-    detect: DetectConfig = knob(factory=DetectConfig)
+    k: int = knob(10, "branching of the vocabulary tree")
+    depth: int = knob(3, "levels (words <= k^depth)")
+    per_scene: int = knob(12, "images per training scene")
+    scene_seeds: int = knob(0, f"more scenes of each training kind (seeds {EXTRA_SEED0}, "
+                               f"{EXTRA_SEED0 + 1}, ...)")
+    conditions: list[Literal["night", "day"]] = knob(factory=lambda: ["night"],
+                                                     help="simulated conditions, taken in turn")
+    densifier: str = knob("auto", "panorama densification of the training images (as keyframes)")
+    max_descriptors: int = knob(200_000, "clustered at most (a random subset)")

@@ -1,6 +1,6 @@
 """How long the dataset builder takes: one stop, one motion sequence, the default dataset.
 
-    python benchmarks/bench_dataset.py [--scenes A B ...] [--sweeps-gt 500] [--full] [--json F]
+    python -m evaluation.speed.dataset [--scenes A B ...] [--sweeps-gt 500] [--full] [--json F]
 
 Times one static stop and one motion sequence per chosen scene (each in a fresh folder, scene
 construction timed separately; wall and process CPU seconds, with the load average, because the
@@ -21,14 +21,13 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 
 def main(argv=None) -> int:
     from superlidar.sim import dataset as ds
     from superlidar.sim import scenes as sc
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m evaluation.speed.dataset",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--scenes", nargs="+", default=None, help="scenes to time (default: 3)")
     p.add_argument("--sweeps-gt", type=int, default=500)
     p.add_argument("--full", action="store_true", help="build the whole default dataset")

@@ -5,7 +5,7 @@ and int8 on the CPU (``densifier/int8.py``: the blocks of the calibration beside
 where there is one, else the default inner blocks calibrated on 4 random inputs, which sets the
 scales, not the speed).
 
-    python benchmarks/bench_densifier.py [--threads 2] [--width 16] [--reps 15] [--weights P]
+    python -m evaluation.speed.densifier [--threads 2] [--width 16] [--reps 15] [--weights P]
                                          [--json FILE]
 
 Random weights unless --weights (the time does not depend on the values). Inputs are 30 %-filled
@@ -17,7 +17,6 @@ it on a quiet machine and look at the minimum as well.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 
@@ -75,7 +74,8 @@ def main(argv=None) -> int:
     from densifier.infer import build_from_checkpoint, load_checkpoint
     from densifier.model import SuperDensifier, count_parameters
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m evaluation.speed.densifier",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--width", type=int, default=16)
     p.add_argument("--reps", type=int, default=15)

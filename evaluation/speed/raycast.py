@@ -1,6 +1,6 @@
 """Ray-casting speed of the simulator: rays/s and the time of one 500-sweep stop.
 
-    python benchmarks/bench_raycast.py [--scenes street_2lane_straight plaza_a ...] [--sweeps 500]
+    python -m evaluation.speed.raycast [--scenes street_2lane_straight plaza_a ...] [--sweeps 500]
                                        [--threads 2] [--json out.json]
 
 For each scene: embree alone (first hits of the stop's rays, one call per sweep) and the whole
@@ -11,7 +11,6 @@ intensity, noise), wall-clock and process CPU time. Agents are included (they mo
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -20,7 +19,8 @@ import numpy as np
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="python -m evaluation.speed.raycast",
+                                 description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--scenes", nargs="+", default=["street_2lane_straight", "plaza_a", "garden_a",
                                                      "library_a", "atrium_a"])
