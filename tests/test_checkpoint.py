@@ -84,8 +84,8 @@ def test_a_pickle_carrying_code_is_refused_and_never_run(tmp_path):
     zipped, plain = tmp_path / "evil.pt", tmp_path / "evil.pkl"
     torch.save({"arch": "ours", "kwargs": {}, "state_dict": Payload(marker)}, zipped)
     plain.write_bytes(pickle.dumps({"arch": "laneatt", "config": Payload(marker)}, protocol=2))
-    # the payload is live: an unsafe load runs it (the marker is then removed for the real check)
-    torch.load(zipped, weights_only=False)
+    # the payload is live: plain unpickling runs it (the marker is then removed for the real check)
+    pickle.loads(plain.read_bytes())
     assert marker.exists()
     marker.unlink()
 
