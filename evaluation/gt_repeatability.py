@@ -18,7 +18,6 @@ Beside it, the methods' masked PSNR (``superlidar bench densify``'s metric) on t
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -154,10 +153,9 @@ def main(argv=None) -> int:
     for n in notes:
         print(f"- {n}")
     if args.json:
-        from superlidar.io.atomic import atomic_path
+        from superlidar.io.atomic import write_json
 
-        with atomic_path(args.json) as tmp:
-            Path(tmp).write_text(json.dumps({"rows": rows}, indent=1))
+        write_json(args.json, {"rows": rows}, indent=1)
     return 0
 
 

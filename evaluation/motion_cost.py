@@ -26,7 +26,6 @@ does (0: the steady refit's).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -183,10 +182,9 @@ def main(argv=None) -> int:
     for n in notes:
         print(f"- {n}")
     if args.json:
-        from superlidar.io.atomic import atomic_path
+        from superlidar.io.atomic import write_json
 
-        with atomic_path(args.json) as tmp:
-            Path(tmp).write_text(json.dumps({"rows": rows}, indent=1))
+        write_json(args.json, {"rows": rows}, indent=1)
     return 0
 
 

@@ -519,20 +519,8 @@ def _run_lanes_split(args) -> int:
 def run_lanes(args) -> int:
     """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
 
-    Four scenarios, each a simulated street drive built from ``--seed`` (street seeds
-    ``1000 + 16 seed + offset``, never used by the dataset, whose street scenes use seeds 0..7;
-    with ``--seed S`` fresh layouts of world S, the same lane count and shape; without it the
-    fixed plans and S = 0):
-    ``day`` (2 lanes, straight, sunlight), ``night`` (2 lanes, straight, no sunlight), ``curved``
-    (2 lanes, curved, night) and ``multi-lane`` (4 lanes, straight, night). Each drive is written to a
-    real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
-    view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
-    The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
-    1, with the refinement and the visibility step after it), ``replay_hz`` the whole bag-to-lanes
-    loop (the first N sweeps read before the first frame included; the networks loaded and warmed up
-    before it, ``LanePipeline.warm_up``), ``steady_hz`` the same after the
-    first frame, the rate of a long drive. With ``--data DIR`` the model is scored on a split
-    of a lane dataset instead (``--split test``), with rows per condition, road shape and lane count."""
+    With ``--seed S`` fresh layouts of world S (the same lane count and shape); without it the
+    fixed plans and S = 0. The scenarios, seeds and timings: :mod:`evaluation.lanes`."""
     import torch
 
     from evaluation.config import BenchLanesConfig
