@@ -13,6 +13,7 @@ from superlidar.config import knob
 
 from .detect import DetectConfig
 from .keyframes import KeyframeConfig
+from .sessions import SessionsConfig
 from .train_vocab import EXTRA_SEED0
 from .verify import VerifyConfig
 
@@ -25,6 +26,7 @@ class LoopsConfig:
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
     detect: DetectConfig = knob(factory=DetectConfig)
     verify: VerifyConfig = knob(factory=VerifyConfig)
+    sessions: SessionsConfig = knob(factory=SessionsConfig)   # several bags: one map
 
 
 @dataclass

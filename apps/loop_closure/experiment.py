@@ -8,7 +8,7 @@ import numpy as np
 
 from .detect import DetectConfig, DetectionRun, detect_descriptor, detect_ours
 from .evaluate import ate_rmse, loop_metrics, umeyama_se3
-from .pose_graph import PoseGraph, PoseGraphConfig
+from .pose_graph import PoseGraphConfig
 
 BASELINES = ("isc", "iris", "sc")
 METHODS = ("ours",) + BASELINES      # what `loops --method` and `bench loops` compare
@@ -31,7 +31,8 @@ class Result:
     odometry: np.ndarray          # (K,4,4) keyframe odometry poses (sessions in their own frames)
     optimized: np.ndarray         # (K,4,4) after the pose graph (one frame for all sessions)
     gt: np.ndarray | None         # (K,4,4) ground truth at the keyframes
-    extra: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)   # "graph": sessions.SessionGraph; "loops": its
+                                                # loops' detections, in the graph's order
 
 
 def gt_at_keyframes(kfset, gts) -> np.ndarray | None:
@@ -49,37 +50,15 @@ def gt_at_keyframes(kfset, gts) -> np.ndarray | None:
     return out
 
 
-def optimize_sessions(kfset, loops, config: PoseGraphConfig | None = None) -> np.ndarray:
-    """Pose graph over all keyframes; ``loops`` = [(cand, query, cand_T_query, cov)].
+def optimize_sessions(kfset, loops, config: PoseGraphConfig | None = None, sessions_config=None,
+                      check=None):
+    """The pose graph over all keyframes (:func:`apps.loop_closure.sessions.solve_sessions`);
+    ``loops`` = [(cand, query, cand_T_query, cov)]. Session 0 keeps its odometry frame; a later
+    session has no prior, its initial place is the one its loops between sessions vote for, and
+    one that no loop joins stays in its own frame."""
+    from .sessions import solve_sessions
 
-    Session 0 keeps its odometry frame. A later session is placed in it by its first loop to an
-    earlier session (else it stays in its own frame, held by a weak prior).
-    """
-    import gtsam
-
-    kfs = kfset.keyframes
-    ses = kfset.sessions()
-    odo = kfset.poses()
-    world_T_session = {0: np.eye(4)}
-    for c, q, T, _ in loops:
-        sq, sc = ses[q], ses[c]
-        if sq != sc and sq not in world_T_session and sc in world_T_session:
-            world_T_session[sq] = world_T_session[sc] @ odo[c] @ T @ np.linalg.inv(odo[q])
-    g = PoseGraph(config)
-    for k, kf in enumerate(kfs):
-        s = ses[k]
-        W = world_T_session.get(s, np.eye(4))
-        if k > 0 and ses[k - 1] == s:
-            g.add_node(k, W @ odo[k])
-            g.add_odometry(k - 1, k, np.linalg.inv(odo[k - 1]) @ odo[k])
-        else:
-            g.add_node(k, W @ odo[k])
-            if k > 0:        # first node of a later session: a weak prior (the gauge of its frame)
-                g._add(gtsam.PriorFactorPose3(k, gtsam.Pose3(W @ odo[k]),
-                                              gtsam.noiseModel.Isotropic.Sigma(6, 1e3)))
-    for c, q, T, cov in loops:
-        g.add_loop(c, q, T, cov)
-    return np.array(g.optimize())
+    return solve_sessions(kfset.sessions(), kfset.poses(), loops, config, sessions_config, check)
 
 
 def session_alignments(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray):
@@ -114,7 +93,7 @@ def gt_in_estimate_frame(est: np.ndarray, gt: np.ndarray, sessions: np.ndarray) 
 def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | None = None,
                radius: float = 3.0, baselines: dict | None = None,
                graph_config: PoseGraphConfig | None = None, progress: bool = False,
-               queries: np.ndarray | None = None, verify_config=None) -> Result:
+               queries: np.ndarray | None = None, verify_config=None, sessions_config=None) -> Result:
     """Detect loops with ``method``, score them against ``gts`` and optimise the pose graph.
 
     ``queries``: a mask of the keyframes whose detections count (multi-session: the second
@@ -129,10 +108,11 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
     # the PR sweep ranks the candidates that passed the geometric check by the method's score
     dets = [d for d in run.detections if (queries is None or queries[d.query]) and d.checked]
     gt = gt_at_keyframes(kfset, gts)
-    loops = [(d.match, d.query, d.cand_T_query, d.covariance) for d in run.detections
-             if d.accepted and d.cand_T_query is not None]
+    in_graph = [d for d in run.detections if d.accepted and d.cand_T_query is not None]
+    loops = [(d.match, d.query, d.cand_T_query, d.covariance) for d in in_graph]
     odo = kfset.poses()
-    opt = optimize_sessions(kfset, loops, graph_config) if loops else odo.copy()
+    graph = optimize_sessions(kfset, loops, graph_config, sessions_config, cfg.check)
+    opt = graph.poses
     ms = float(np.mean(run.ms_per_query)) if run.ms_per_query else float("nan")
     ms_check = float(np.mean(run.ms_check)) if run.ms_check else float("nan")
     row = {"method": method, "detected": int(sum(d.accepted for d in dets)), "tp": None, "fp": None,
@@ -142,7 +122,8 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
            "geometric_check": bool(cfg.check.enabled),
            "continuation": bool(cfg.continuation),
            "continued": int(sum(d.accepted and d.seed is not None for d in dets)),   # of detected
-           "loops_in_graph": len(loops), "radius_m": radius, "exclusion_s": cfg.exclusion_s,
+           "loops_in_graph": len(loops) - len(graph.dropped), "loops_dropped": len(graph.dropped),
+           "radius_m": radius, "exclusion_s": cfg.exclusion_s,
            "densifier": kfset.densifier if method == "ours" else "n/a"}
     curve = np.zeros((0, 3))
     if gt is not None:
@@ -158,4 +139,4 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
         if len(np.unique(ses)) > 1:
             row["ate_optimized_joint"] = ate_rmse(opt, gt)
         curve = m.pr_curve
-    return Result(method, row, run, curve, odo, opt, gt)
+    return Result(method, row, run, curve, odo, opt, gt, {"graph": graph, "loops": in_graph})

@@ -150,11 +150,149 @@ def world_eye(kfset):
     return viz.eye_over(kfset.poses()[:, :3, 3])
 
 
-def record(path, kfset, results, pr_png: str | Path | None = None) -> None:
-    """The recording of one loop-closure run at ``path`` (its layout with it)."""
+def record(path, kfset, results, pr_png: str | Path | None = None, show_loop: int = -1) -> None:
+    """The recording of one loop-closure run at ``path`` (its layout with it). With several
+    sessions it opens on :func:`sessions_layout` (the first method's map; ``show_loop``: see
+    :func:`chosen_loop`), the per-keyframe layout in a second tab."""
+    several = len(np.unique(kfset.sessions())) > 1
     with viz.recording(path, "superlidar-loops", ROOT) as rec:
         log_loops(rec, kfset, results, pr_png)
-        viz.send_layout(rec, viz.blueprint(loops_layout(eye=world_eye(kfset))))
+        layouts = [loops_layout(eye=world_eye(kfset))]
+        if several:
+            log_sessions(rec, kfset, results[0], show_loop)
+            eye = viz.eye_over(results[0].optimized[:, :3, 3])
+            layouts.insert(0, sessions_layout(eye=eye))
+        viz.send_layout(rec, viz.blueprint(*layouts, active_tab=0 if several else None))
+
+
+# -- several sessions: one map -----------------------------------------------------------------------
+SESSION_WIDTH = 4.0
+
+
+def chosen_loop(result, show_loop: int = -1) -> int | None:
+    """The loop (an index into ``result.extra["loops"]``, the ``loop`` column of
+    ``loops_sessions.csv``) a multi-session recording shows: ``show_loop`` itself, or for -1
+    the loop between sessions with the highest score (ours: PnP inliers), else None."""
+    loops = result.extra.get("loops", [])
+    if show_loop >= 0:
+        return show_loop if show_loop < len(loops) else None
+    sessions = result.extra["graph"].sessions
+    between = [i for i, d in enumerate(loops) if sessions[d.query] != sessions[d.match]
+               and i not in result.extra["graph"].dropped]
+    return max(between, key=lambda i: (loops[i].score, -i)) if between else None
+
+
+def sessions_markdown(result, chosen: int | None, bags=None) -> str:
+    """What the sessions tab says: which sessions joined, their ATE, the chosen loop, legend."""
+    from .sessions import map_ate, session_colour
+
+    graph = result.extra["graph"]
+    ses = np.asarray(graph.sessions)
+    ate = map_ate(result.optimized, result.gt, ses, graph.joined) if result.gt is not None else {}
+    lines = ["### Sessions in one map", "", f"method: {result.method}; frame: session 0's odometry", "",
+             "| session | keyframes | joined | ATE (m) | alignment |", "|---|---|---|---|---|"]
+    for s in np.unique(ses):
+        a = ate.get(int(s))
+        lines.append(f"| {s} | {int((ses == s).sum())} | {'yes' if graph.joined[int(s)] else '**no**'} | "
+                     f"{'-' if a is None else format(a[0], '.3f')} | {'-' if a is None else a[1]} |")
+    loops = result.extra["loops"]
+    n_between = sum(ses[d.query] != ses[d.match] for d in loops)
+    lines += ["", f"loops: {len(loops)} ({n_between} between sessions), dropped by the staged solve: "
+              f"{len(graph.dropped)}"]
+    if chosen is not None:
+        d = loops[chosen]
+        inl = len(d.matches[0]) if d.matches is not None else 0
+        lines += ["", f"**shown loop {chosen}**: keyframe {d.query} (session {ses[d.query]}, above) "
+                  f"-> {d.match} (session {ses[d.match]}, below), score {d.score:g}, {inl} inlier matches"]
+    name = COLOUR_NAMES.get
+    lines += ["", "### Legend", ""]
+    lines += [f"- session {s}: {_colour_word(session_colour(s))}" for s in np.unique(ses)]
+    lines += [f"- loop edges: {name(KIND_COLOURS['true loop'])} between sessions, grey within one, "
+              f"{name(KIND_COLOURS['false loop'])} dropped by the staged solve; the shown loop white, wide",
+              "- **before**: each session's odometry in its own frame (every bag starts at identity)",
+              "- **after**: the optimised trajectories and the merged map in the first session's frame"]
+    return "\n".join(lines) + "\n"
+
+
+def _colour_word(rgb) -> str:
+    return {(255, 170, 40): "amber", (60, 160, 255): "blue", (90, 220, 110): "green",
+            (230, 80, 200): "pink"}.get(tuple(rgb), str(tuple(rgb)))
+
+
+def log_sessions(rec, kfset, result, show_loop: int = -1, max_points: int = 300_000) -> None:
+    """A multi-session run of one method (``result``): under ``loops/world/sessions/before`` each
+    session's odometry in its own frame, under ``.../after`` the optimised trajectories, the loop
+    edges and the merged map in the first session's frame, and under ``loops/sessions`` the
+    chosen loop's two panoramas (query above, match below) with their PnP inlier matches and the
+    summary; all static."""
+    if rec is None:
+        return
+    import rerun as rr
+
+    from .sessions import merged_map, session_colour
+
+    W = f"{viz.world(ROOT)}/sessions"
+    ses = kfset.sessions()
+    odo, opt = result.odometry, result.optimized
+    graph = result.extra["graph"]
+    for s in np.unique(ses):
+        m = ses == s
+        _lines(rec, f"{W}/before/session{s}", [odo[m, :3, 3]], session_colour(s), SESSION_WIDTH, 0)
+        _lines(rec, f"{W}/after/session{s}", [opt[m, :3, 3]], session_colour(s), SESSION_WIDTH, 0)
+    loops = result.extra["loops"]
+    P = opt[:, :3, 3]
+    groups = {"between": [], "within": [], "dropped": []}
+    for i, d in enumerate(loops):
+        kind = "dropped" if i in graph.dropped else ("between" if ses[d.query] != ses[d.match] else "within")
+        groups[kind].append([P[d.match], P[d.query]])
+    colours = {"between": KIND_COLOURS["true loop"], "within": (150, 150, 150), "dropped": KIND_COLOURS["false loop"]}
+    for kind, strips in groups.items():
+        if strips:
+            _lines(rec, f"{W}/after/loops/{kind}", strips, colours[kind], EDGE_WIDTH, 1)
+    xyz, sid = merged_map(kfset, opt, 0.2)
+    if len(xyz):
+        keep = np.linspace(0, len(xyz) - 1, min(len(xyz), max_points)).astype(np.int64)
+        rgb = np.array([session_colour(s) for s in range(256)], np.uint8)[sid[keep]]
+        rec.log(f"{W}/after/map", rr.Points3D(xyz[keep], colors=rgb, radii=rr.Radius.ui_points(1.0)),
+                static=True)
+    chosen = chosen_loop(result, show_loop)
+    viz.log_text(rec, f"{ROOT}/sessions/summary", sessions_markdown(result, chosen))
+    if chosen is None:
+        return
+    d = loops[chosen]
+    _lines(rec, f"{W}/after/chosen", [[P[d.match], P[d.query]]], (255, 255, 255), 3 * EDGE_WIDTH, 1)
+    kq, kc = kfset.keyframes[d.query], kfset.keyframes[d.match]
+    if kq.thumbnail is None or kc.thumbnail is None:
+        return
+    top, bot = kq.thumbnail, kc.thumbnail
+    rec.log(f"{ROOT}/sessions/chosen/image", rr.Image(np.vstack([top, bot])), static=True)
+    if d.matches is not None:
+        sc = 1380.0 / top.shape[1]            # the features' panorama is 1380 columns wide
+        uq, uc = d.matches
+        strips = [[[a[0] / sc, a[1] / sc], [b[0] / sc, b[1] / sc + top.shape[0]]] for a, b in zip(uq, uc)]
+        rec.log(f"{ROOT}/sessions/chosen/inliers",
+                rr.LineStrips2D(strips, colors=[KIND_COLOURS["true loop"]], radii=rr.Radius.ui_points(0.6)),
+                static=True)
+
+
+def sessions_layout(root: str = ROOT, eye=None):
+    """The multi-session views: before and after in 3D, the chosen loop and the summary."""
+    import rerun.blueprint as rrb
+
+    w = f"{root}/world/sessions"
+    return rrb.Horizontal(
+        rrb.Vertical(
+            viz.world_view(root, "after: one pose graph, the first session's frame (map, loop edges)",
+                           eye, contents=[f"+ {w}/after/**"]),
+            viz.world_view(root, "before: each session's odometry in its own frame", eye,
+                           contents=[f"+ {w}/before/**"]),
+            row_shares=[1.6, 1]),
+        rrb.Vertical(
+            rrb.Spatial2DView(name="chosen loop: query panorama above, match below, PnP inliers",
+                              origin=f"{root}/sessions/chosen"),
+            rrb.TextDocumentView(name="sessions", origin=f"{root}/sessions/summary"),
+            row_shares=[1, 1.2]),
+        column_shares=[1.2, 1], name="sessions")
 
 
 def plot_pr(curves: dict[str, np.ndarray], path, title: str = "") -> None:

@@ -67,6 +67,15 @@ def run_loops(args) -> int:
     ``pr_curve.png``, ``odometry.tum`` and ``optimized_<method>.tum`` (keyframe poses; several
     sessions one after the other), and with ``--rrd`` a Rerun recording (trajectories, keyframe
     panoramas, loop edges in 3D, ORB matches of each accepted loop).
+
+    Several bags are sessions of one place, in one pose graph (:mod:`apps.loop_closure.sessions`):
+    for the first method, also ``session<S>_odometry.tum`` (its own frame),
+    ``session<S>_optimized.tum`` (the first session's frame, when joined),
+    ``session<S>_ground_truth.tum`` (moved into that frame by the first session's alignment),
+    ``map.ply`` (every keyframe's cloud at its optimised pose, voxel-filtered, a session column
+    and colour), ``loops_sessions.csv`` and a ``sessions`` block in ``summary.json`` (which
+    sessions joined, the per-session ATE with the first session's alignment); the recording
+    opens on the two sessions before and after and one loop's panoramas and inliers.
     """
     from superlidar.errors import InputError
 
@@ -93,6 +102,9 @@ def run_loops(args) -> int:
         from apps.loop_closure.vocabulary import Vocabulary
 
         vocab = Vocabulary.load(args.vocabulary)
+    if cfg.sessions.show_loop < -1:
+        raise InputError(f"sessions.show_loop {cfg.sessions.show_loop}: a loop number (0, 1, ...) "
+                         "or -1 (the best-scored loop between sessions)")
     sessions = [_read(b, args.topic, args.max_sweeps) for b in args.bags]
     baselines = make_baselines()
     kcfg = cfg.keyframes if args.weights is None else dataclasses.replace(cfg.keyframes, weights=args.weights)
@@ -104,7 +116,12 @@ def run_loops(args) -> int:
     radius = dcfg.check.max_translation    # a revisit: loops estimated farther apart are rejected
     queries = (kfset.sessions() > 0) if (dcfg.cross_session_only and len(sessions) > 1) else None
     results = [run_method(kfset, m, gts, vocab, dcfg, radius, baselines, progress=True,
-                          queries=queries, verify_config=cfg.verify) for m in methods]
+                          queries=queries, verify_config=cfg.verify, sessions_config=cfg.sessions)
+               for m in methods]
+    n_loops = len(results[0].extra["loops"])
+    if len(sessions) > 1 and cfg.sessions.show_loop >= n_loops:
+        raise InputError(f"sessions.show_loop {cfg.sessions.show_loop}: the run found {n_loops} "
+                         f"loop(s) (numbered from 0)")
     _write(args, kfset, results, gts, dataclasses.replace(cfg, keyframes=kcfg))
     return 0
 
@@ -122,9 +139,12 @@ def _write(args, kfset, results, gts, cfg):
         rows = _write_folder(tmp, args, kfset, results, gts)
     for row in rows:
         print(dumps_json({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}))
+    if len(args.bags) > 1:
+        _print_sessions(args, results[0])
     print(f"results in {out}/summary.json")
     if args.rrd:
-        record_rrd(args.rrd, kfset, results, out / "pr_curve.png" if gts is not None else None)
+        record_rrd(args.rrd, kfset, results, out / "pr_curve.png" if gts is not None else None,
+                   show_loop=cfg.sessions.show_loop)
         print(f"recording: {args.rrd} (open with: rerun {args.rrd})")
 
 
@@ -155,5 +175,85 @@ def _write_folder(out: Path, args, kfset, results, gts) -> list[dict]:
                 f"exclusion {args.config.detect.exclusion_s} s")
     summary = {"bags": [str(b) for b in args.bags], "densifier": kfset.densifier,
                "keyframes": len(kfset.keyframes), "runs": rows}
+    if len(args.bags) > 1:
+        summary["sessions"] = _write_sessions(out, args, kfset, results[0])
     write_json(out / "summary.json", summary)
     return rows
+
+
+def _write_sessions(out: Path, args, kfset, r) -> dict:
+    """The multi-session files of result ``r`` (see :func:`run_loops`); the summary's block."""
+    from superlidar.io.atomic import write_bytes, write_text
+    from superlidar.odometry import pose_to_tum, write_tum
+
+    from apps.loop_closure.evaluate import ate_rmse, umeyama_se3
+    from apps.loop_closure.sessions import map_ate, merged_map, ply_bytes
+
+    cfg = args.config.sessions
+    graph = r.extra["graph"]
+    ses, st = kfset.sessions(), kfset.stamps()
+    first = {int(s): int(np.flatnonzero(ses == s)[0]) for s in np.unique(ses)}
+    R0 = t0 = None
+    if r.gt is not None:
+        R0, t0 = umeyama_se3(r.optimized[ses == 0, :3, 3], r.gt[ses == 0, :3, 3])
+    for s in first:
+        m = ses == s
+        write_tum(out / f"session{s}_odometry.tum", st[m], r.odometry[m])
+        write_tum(out / f"session{s}_optimized.tum", st[m], r.optimized[m])
+        if r.gt is not None:       # the truth in the map's frame: map = R0^T (world - t0)
+            G = r.gt[m].copy()
+            G[:, :3, :3] = R0.T @ G[:, :3, :3]
+            G[:, :3, 3] = (G[:, :3, 3] - t0) @ R0
+            write_tum(out / f"session{s}_ground_truth.tum", st[m], G)
+    lines = ["loop,query_session,query_keyframe,match_session,match_keyframe,query_index,match_index,"
+             "query_stamp,match_stamp,between_sessions,tx,ty,tz,qx,qy,qz,qw,inliers,score,in_graph,"
+             "chi2,gt_distance_m"]
+    for li, d in enumerate(r.extra["loops"]):
+        q, c = d.query, d.match
+        pose = ",".join(f"{v:.6f}" for v in pose_to_tum(d.cand_T_query))
+        inl = len(d.matches[0]) if d.matches is not None else ""
+        dist = (f"{np.linalg.norm(r.gt[q, :3, 3] - r.gt[c, :3, 3]):.3f}" if r.gt is not None else "")
+        lines.append(f"{li},{ses[q]},{q - first[int(ses[q])]},{ses[c]},{c - first[int(ses[c])]},{q},{c},"
+                     f"{st[q]:.6f},{st[c]:.6f},{int(ses[q] != ses[c])},{pose},{inl},{d.score:.4f},"
+                     f"{int(li not in graph.dropped)},{graph.chi2[li]:.3f},{dist}")
+    write_text(out / "loops_sessions.csv", "\n".join(lines) + "\n")
+    xyz, sid = merged_map(kfset, r.optimized, cfg.map_voxel)
+    write_bytes(out / "map.ply", ply_bytes(xyz, sid))
+    between = [li for li, d in enumerate(r.extra["loops"]) if ses[d.query] != ses[d.match]]
+    block = {"method": r.method, "sessions": len(first),
+             "joined": [bool(graph.joined[s]) for s in first],
+             "placed_by_loop": {str(s): li for s, li in graph.placed_by.items()},
+             "map_T_session": {str(s): pose_to_tum(A).tolist() for s, A in graph.map_T_session.items()},
+             "loops_between_sessions": len(between),
+             "loops_dropped": list(graph.dropped),
+             "map": {"file": "map.ply", "points": int(len(xyz)), "voxel_m": cfg.map_voxel,
+                     "per_session": {str(s): int((sid == s).sum()) for s in first}},
+             "frame": "session 0's odometry frame (its first keyframe's prior)"}
+    if r.gt is not None:
+        opt = map_ate(r.optimized, r.gt, ses, {int(s): bool(v) for s, v in graph.joined.items()})
+        block["ate"] = {str(s): {"odometry_own_alignment": ate_rmse(r.odometry[ses == s], r.gt[ses == s]),
+                                 "optimized": opt[s][0], "alignment": opt[s][1],
+                                 "optimized_own_alignment": ate_rmse(r.optimized[ses == s], r.gt[ses == s])}
+                        for s in first}
+    return block
+
+
+def _print_sessions(args, r) -> None:
+    """A plain line per session: joined or not, and where the ground truth is known its ATE in
+    the first session's frame."""
+    from apps.loop_closure.sessions import map_ate
+
+    graph = r.extra["graph"]
+    ses = np.array([int(s) for s in graph.sessions])
+    ate = map_ate(r.optimized, r.gt, ses, graph.joined) if r.gt is not None else {}
+    for s, ok in sorted(graph.joined.items()):
+        if s == 0:
+            continue
+        bag = args.bags[s]
+        if ok:
+            print(f"session {s} ({bag}) joined to session 0 by its loops; placed by loop "
+                  f"{graph.placed_by[s]} (loops_sessions.csv)"
+                  + (f"; ATE in session 0's frame {ate[s][0]:.3f} m" if s in ate else ""))
+        else:
+            print(f"session {s} ({bag}): NO loop joins it to session 0 ({args.bags[0]}); its "
+                  "trajectory is written in its own frame, not the first session's")
