@@ -62,3 +62,8 @@ verify:
   guided_rounds: 2
   min_sigma_angle: 0.002
   seed: 0
+sessions:
+  outlier_chi2: 22.46
+  rounds: 3
+  map_voxel: 0.2
+  show_loop: -1
