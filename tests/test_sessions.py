@@ -88,6 +88,14 @@ def test_sessions_no_loop_joins_stay_in_their_own_frames(two_arcs):
     assert ate[1][1] == "own alignment (not joined)" and ate[1][0] < 0.1
 
 
+def test_a_drive_can_start_part_way_along_its_closed_path():
+    from superlidar.sim.loop_drive import start_at
+
+    square = np.array([[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]], float)
+    assert np.allclose(start_at(square, 0.375), [[4, 2], [4, 4], [0, 4], [0, 0], [4, 0], [4, 2]])
+    assert np.allclose(start_at(square, 0.0), square)
+
+
 # -- the command on two simulated sessions -------------------------------------------------------------
 ROOM = dict(lo=(-6.0, -4.5, -0.45), hi=(6.0, 4.5, 2.6), seed=9)
 POINTS = 6000                     # rays per sweep
