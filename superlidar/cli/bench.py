@@ -429,9 +429,9 @@ def run_loops(args) -> int:
                           f"(+ check {row['ms_check_per_query']:.1f}) "
                           f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
                 if args.rrd and not rrd_done and cond == "night":
-                    from apps.loop_closure.viz import record
+                    from apps.loop_closure.viz import record as record_rrd
 
-                    record(args.rrd, ks, results)
+                    record_rrd(args.rrd, ks, results)
                     rrd_done = True
                 for k in ks.keyframes:      # restore for the next condition
                     k.session = 0
