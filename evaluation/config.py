@@ -113,3 +113,37 @@ class BenchLanesConfig:
     mount_pitch: float = knob(15.0, "sensor pitch (deg, forward-down)")
     fusion: FusionConfig = knob(factory=_imu_fusion)
     detect: LaneDetectConfig = knob(factory=LaneDetectConfig)
+
+
+@dataclass
+class SpeedConfig:
+    """The panorama densifier's time (``evaluation.speed.densifier.pano_rows``)."""
+
+    reps: int = knob(15, "timed runs (the median is reported)", low=1)
+    warmup: int = knob(3, "runs before timing", low=0)
+
+
+TABLE_NAMES = ("densify", "frames", "motion", "real", "lanes", "loops", "speed")  # scoreboard.TABLES
+
+
+@dataclass
+class BenchAllConfig:
+    """``superlidar bench all``: which tables, and each table's config (its own defaults unless
+    set here: ``--set loops.envs=[garden]``)."""
+
+    tables: list[Literal["densify", "frames", "motion", "real", "lanes", "loops", "speed"]] = knob(
+        factory=lambda: list(TABLE_NAMES), help="which tables to run")
+    densify: BenchDensifyConfig = knob(factory=BenchDensifyConfig)
+    frames: BenchFramesConfig = knob(factory=BenchFramesConfig)
+    motion: BenchMotionConfig = knob(factory=BenchMotionConfig)
+    real: BenchRealConfig = knob(factory=BenchRealConfig)
+    lanes: BenchLanesConfig = knob(factory=BenchLanesConfig)
+    loops: BenchLoopsConfig = knob(factory=BenchLoopsConfig)
+    speed: SpeedConfig = knob(factory=SpeedConfig)
+
+
+QUICK = ("motion.seed_scenes=[library_a]", "lanes.duration=3.0", "loops.envs=[garden]",
+         "loops.speeds=[0.73]", "loops.duration=45.0", "speed.reps=9")
+"""What ``bench all --quick`` sets before any ``--config`` / ``--set``: the motion table on one
+scene, 3 s lane drives, the loop table in one environment at one speed with 45 s drives, 9 timed
+runs."""

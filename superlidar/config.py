@@ -346,3 +346,11 @@ def _show(value) -> str:
 
 def _known(names, where: str) -> str:
     return f"the keys{' of ' + repr(where) if where else ''} are: {', '.join(names)}"
+
+
+def changes(cfg, base=None) -> list[str]:
+    """The ``KEY=VALUE`` items (dotted keys, values in YAML flow form) that turn ``base`` (default:
+    ``type(cfg)()``) into ``cfg``: the ``--set`` options that reproduce it."""
+    base = type(cfg)() if base is None else base
+    old = {k: v for k, v, _ in _rows(base, "")}
+    return [f"{k}={v}" for k, v, _ in _rows(cfg, "") if old.get(k) != v]

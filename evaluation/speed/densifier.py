@@ -70,6 +70,35 @@ def int8_copy(model, weights, h, w):
     return quantize_densifier(q, observers).to(memory_format=torch.channels_last)
 
 
+def pano_rows(weights=None, threads: int = 2, reps: int = 15, warmup: int = 3) -> list[dict]:
+    """The panorama target's rows: ``Densifier.densify`` end to end (numpy in and out, batch 1,
+    ``precision auto``) of ``weights`` (None: shipped) and IP-basic (fast) on the same 30 %-filled
+    240 x 1380 input, median / min / max ms over ``reps`` runs after ``warmup``."""
+    import cv2
+
+    from densifier import Densifier
+    from densifier.baselines import ip_basic
+    from superlidar.precision import bf16_supported
+
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    I, D = (t[0, 0].numpy() for t in _inputs(1, 240, 1380, torch.device("cpu")))
+    dn = Densifier.load(weights, mode="pano", precision="auto", threads=threads)
+    rows = []
+    for what, fn, prec in (("ours", lambda: dn.densify(I, D), dn.precision),
+                           ("ip_fast", lambda: ip_basic(I, D, wrap=True, mode="fast"), "fp32")):
+        ts = []
+        for i in range(warmup + reps):
+            t = time.perf_counter()
+            fn()
+            if i >= warmup:
+                ts.append((time.perf_counter() - t) * 1e3)
+        rows.append({"what": what, "input": "1x240x1380", "precision": prec, "threads": threads,
+                     "bf16_native": bf16_supported("cpu"), "median_ms": float(np.median(ts)),
+                     "min_ms": float(np.min(ts)), "max_ms": float(np.max(ts)), "reps": reps})
+    return rows
+
+
 def main(argv=None) -> int:
     from densifier.infer import build_from_checkpoint, load_checkpoint
     from densifier.model import SuperDensifier, count_parameters

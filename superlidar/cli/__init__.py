@@ -48,6 +48,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench real": ("superlidar.cli.bench", "leave-points-out test on real Livox frames"),
     "bench loops": ("superlidar.cli.bench", "the paper's loop-closure experiment on the simulator"),
     "bench lanes": ("superlidar.cli.bench", "the paper's lane table per scenario"),
+    "bench all": ("superlidar.cli.bench", "every table on fresh seeds, each target judged: one page"),
 }
 
 

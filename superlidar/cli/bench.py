@@ -3,12 +3,14 @@
 ``bench densify``, ``frames``, ``motion`` and ``real`` score the densifiers (``evaluation/``);
 ``bench loops`` and ``bench lanes`` run the two applications' experiments (``evaluation/loops.py``,
 ``evaluation/lanes.py``). Every one takes ``--seed S`` (fresh data from that seed) and ``--json FILE``.
+``bench all`` runs them all on fresh seeds and judges the targets (``evaluation/scoreboard.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,8 +28,11 @@ def _configs():
     from evaluation.config import (BenchDensifyConfig, BenchFramesConfig, BenchLanesConfig, BenchLoopsConfig,
                                    BenchMotionConfig, BenchRealConfig)
 
+    from evaluation.config import BenchAllConfig
+
     return {"densify": BenchDensifyConfig, "frames": BenchFramesConfig, "motion": BenchMotionConfig,
-            "real": BenchRealConfig, "loops": BenchLoopsConfig, "lanes": BenchLanesConfig}
+            "real": BenchRealConfig, "loops": BenchLoopsConfig, "lanes": BenchLanesConfig,
+            "all": BenchAllConfig}
 
 
 CONFIGS = _configs()
@@ -563,4 +568,218 @@ def run_lanes(args) -> int:
               f"{r['frames']:>6}")
     if args.json:
         write_json(args.json, {"seed": seed, "world": world, "runs": runs, "config": to_dict(cfg)})
+    return 0
+
+
+def _quick_help() -> str:
+    from evaluation.config import QUICK
+
+    return ("a smaller run (about 10 minutes a seed on 2 cores against about an hour): sets " +
+            ", ".join(QUICK) + " before --config / --set; the other tables keep their defaults")
+
+
+def add_all_arguments(p: argparse.ArgumentParser) -> None:
+    from evaluation.runner import DEFAULT_REAL
+
+    p.add_argument("--seed", type=nonneg_int, nargs="+", action="extend", required=True,
+                   metavar="S", help="fresh seeds (one or more, or --seed repeated): every table "
+                                     "runs on each; the page gives the mean and min-max over them")
+    p.add_argument("--quick", action="store_true", help=_quick_help())
+    add_output(p, "--json", kind="file", type=Path, default=None,
+               help="the scoreboard, every table's rows per seed and over the seeds (strict JSON)")
+    add_output(p, "--md", kind="file", type=Path, default=None,
+               help="the page, then every table's rows over the seeds, as markdown")
+    add_output(p, "--work", kind="resume", type=Path, default=None,
+               help="each table's JSON and log per seed and the loop table's folders (default: a "
+                    "temporary folder, removed at the end)")
+    add_output(p, "--cache", kind="resume", type=Path, default=None,
+               help="the simulated data of the fresh seeds, kept and reused by a later run "
+                    "(default: inside --work)")
+    p.add_argument("--weights", type=Path, default=None,
+                   help="folder of checkpoints for every table (densifier_*.pt, lanes_laneatt.pt; "
+                        "default: the shipped weights/): a missing one leaves its rows not run")
+    p.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of the real sample data")
+    p.add_argument("--threads", type=positive_int, default=2, help="CPU threads (torch and OpenCV)")
+
+
+def _table_argv(table: str, seed: int, cfg, args, work: Path, cache: Path) -> tuple[list, list]:
+    """``(argv, outputs)`` of one table's bench command: its config as ``--set`` items (only what
+    differs from that command's defaults), the seed and the weights; ``outputs``: the options that
+    only say where results and data go (left out of the command shown)."""
+    from superlidar.config import changes
+
+    argv = ["bench", table, "--seed", str(seed)]
+    for item in changes(getattr(cfg, table)):
+        argv += ["--set", item]
+    w = args.weights
+    if table in ("densify", "frames", "motion", "real"):
+        argv += ["--threads", str(args.threads)] + (["--weights", str(w)] if w else [])
+    if table == "real":
+        argv += ["--real", str(args.real)]
+    if table == "lanes":
+        argv += ["--threads", str(args.threads)]
+        if w:
+            argv += ["--weights", str(w / "lanes_laneatt.pt"), "--densifier", str(w / "densifier_views.pt")]
+    if table == "loops" and w:
+        argv += ["--set", f"keyframes.weights={w / 'densifier_pano.pt'}"]
+    outputs = ["--json", str(work / f"{table}_{seed}.json")]
+    scenes = getattr(getattr(cfg, table), "seed_scenes", None)
+    if table in ("densify", "frames", "motion"):
+        sub = getattr(cfg, table)
+        kind = "motion" if table == "motion" else "static"
+        tag = "-".join(scenes) if scenes else "test"
+        outputs += ["--cache", str(cache / f"{kind}_{seed}_gt{sub.seed_sweeps_gt}_{tag}")]
+    if table == "loops":
+        outputs += ["--out", str(work / f"loops_{seed}"), "--cache", str(cache / "loops")]
+    return argv, outputs
+
+
+def _run_table(table: str, seed: int, cfg, args, work: Path, cache: Path):
+    """One table on one seed, in this process, its printout to ``work/<table>_<seed>.log``: a
+    :class:`~evaluation.scoreboard.TableRun` with its rows, or "not run" and why."""
+    import contextlib
+    import json
+    import shlex
+    import traceback
+
+    from evaluation.scoreboard import TableRun, rows_of
+
+    t0 = time.time()
+    if table == "speed":
+        from evaluation.speed.densifier import pano_rows
+
+        from superlidar.config import changes
+
+        sets = ["tables=[speed]"] + [f"speed.{item}" for item in changes(cfg.speed)]
+        command = shlex.join(["superlidar", "bench", "all", "--seed", str(seed),
+                              *[x for item in sets for x in ("--set", item)]])
+        run = TableRun(table, seed, command)
+        try:
+            weights = args.weights / "densifier_pano.pt" if args.weights else None
+            if weights is not None and not weights.is_file():
+                raise InputError(f"no checkpoint {weights}")
+            run.rows = pano_rows(weights, args.threads, cfg.speed.reps, cfg.speed.warmup)
+        except InputError as exc:
+            run.status, run.reason = "not run", str(exc)
+        run.wall_s = time.time() - t0
+        return run
+    from superlidar.cli import parse_args
+    from superlidar.cli.checks import check_args
+
+    argv, outputs = _table_argv(table, seed, cfg, args, work, cache)
+    run = TableRun(table, seed, shlex.join(["superlidar", *argv]))
+    log = work / f"{table}_{seed}.log"
+    try:
+        with open(log, "w") as fh, contextlib.redirect_stdout(fh):
+            sub, fn = parse_args(f"bench {table}", argv[2:] + outputs + ["--overwrite"])
+            check_args(sub)
+            fn(sub)
+        result = json.loads(Path(outputs[1]).read_text())
+        run.rows, run.notes = rows_of(result), list(result.get("notes") or [])
+    except InputError as exc:
+        run.status, run.reason = "not run", str(exc)
+    except Exception as exc:      # a table that fails is a row "not run", never the whole board
+        with open(log, "a") as fh:
+            traceback.print_exc(file=fh)
+        run.status, run.reason = "not run", f"failed: {type(exc).__name__}: {exc} (see {log.name})"
+    run.wall_s = time.time() - t0
+    return run
+
+
+def _resumed(work: Path, table: str, seed: int, command: str):
+    """The run of ``table`` on ``seed`` that ``work`` kept from an earlier ``bench all`` with the
+    same command (a table that ran; one not run is tried again), else None."""
+    import json
+
+    from evaluation.scoreboard import run_from_record
+
+    p = work / f"{table}_{seed}.run.json"
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    if data.get("command") != command or data.get("status") != "ok":
+        return None
+    run = run_from_record(data)
+    run.notes = [*run.notes, f"reused from {p.name} (an earlier bench all in --work)"]
+    return run
+
+
+def run_all(args) -> int:
+    """One scoreboard: every table with its defaults (or ``--quick``'s cuts) on fresh worlds of
+    each ``--seed``, run in this process, and one page: each target of the issues, its value
+    (mean and min-max over the seeds), pass, fail or not run (with the reason), and the command
+    that reproduces its table.
+
+    The page (``--md``) and ``--json`` are written again after every table, marked partial until
+    the last, so an interrupted run keeps what it measured; with ``--work`` a rerun of the same
+    command reuses each table that ran."""
+    import datetime
+    import shlex
+    import shutil
+
+    from evaluation import scoreboard as SB
+    from evaluation import tables as T
+    from evaluation.config import QUICK, BenchAllConfig
+    from superlidar.config import resolve
+    from superlidar.io.atomic import write_json, write_text
+    from superlidar.precision import bf16_supported
+
+    seeds = list(args.seed)
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"--seed lists a seed twice: {' '.join(map(str, seeds))}")
+    if args.weights is not None and not Path(args.weights).is_dir():
+        raise InputError(f"--weights {args.weights}: not a folder")
+    cfg = resolve(BenchAllConfig, args.config_file, list(QUICK if args.quick else ()) +
+                  list(args.overrides or ()))
+    given = ["superlidar", "bench", "all", "--seed", *map(str, seeds)] + (["--quick"] if args.quick else [])
+    given += [x for item in args.overrides or () for x in ("--set", item)]
+    m = T.machine()
+    head = {"command": shlex.join(given), "seeds": seeds, "quick": bool(args.quick),
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": f"{m['cpu']} ({m['cores']} cores, {args.threads} threads, "
+                       f"{'native' if bf16_supported('cpu') else 'no native'} bf16), {m['os']}",
+            "machine_info": m, "wall_s": 0.0, "config": to_dict(cfg)}
+    todo = [(seed, t) for seed in seeds for t in SB.TABLES if t in cfg.tables]
+    t_start = time.time()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_all_")) if args.work is None else None
+    work = Path(args.work) if args.work else tmp
+    work.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache else work / "cache"
+    runs: list = []
+
+    def publish(final: bool) -> str:
+        head["wall_s"] = time.time() - t_start
+        head["partial"] = None if final else f"{len(runs)} of {len(todo)} table runs done"
+        verdicts = SB.judge_all(runs)
+        text = SB.page(verdicts, runs, head)
+        rep = SB.report(verdicts, runs, head)
+        if args.md:
+            write_text(args.md, text + "\n" + SB.tables_markdown(rep["aggregate"]))
+        if args.json:
+            write_json(args.json, rep)
+        return text
+
+    try:
+        for seed, table in todo:
+            print(f"bench all: seed {seed}, {table} ...", file=sys.stderr, flush=True)
+            argv = None if table == "speed" else _table_argv(table, seed, cfg, args, work, cache)[0]
+            run = _resumed(work, table, seed, shlex.join(["superlidar", *argv])) if argv and args.work \
+                else None
+            if run is None:
+                run = _run_table(table, seed, cfg, args, work, cache)
+                if args.work:
+                    write_json(work / f"{table}_{seed}.run.json", SB.run_record(run))
+            print(f"bench all: seed {seed}, {table}: {run.status}"
+                  f"{' (' + run.reason + ')' if run.reason else ''}, {run.wall_s:.0f} s",
+                  file=sys.stderr, flush=True)
+            runs.append(run)
+            if len(runs) < len(todo):
+                publish(final=False)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    text = publish(final=True)
+    sys.stdout.write(text)
+    sys.stdout.flush()
     return 0

@@ -1,0 +1,101 @@
+# superlidar bench all: the defaults of its config. --config FILE reads a file like
+# this one (which may set only some keys); --set KEY=VALUE changes one key.
+# Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'
+tables: [densify, frames, motion, real, lanes, loops, speed]
+densify:
+  methods: [sparse, ip_fast, ip_multi, pncnn, s2d, lidarnet, released, ours_noafm, ours_nodcm, ours]
+  mode: pano
+  split: test
+  limit: null
+  seed_scenes: null
+  seed_sweeps_gt: 500
+  frames: 5
+frames:
+  methods: [sparse, ip_fast, ours]
+  mode: pano
+  split: test
+  limit: null
+  seed_scenes: null
+  seed_sweeps_gt: 500
+  frames: [1, 5, 10]
+motion:
+  methods: [sparse, ip_fast, ours_noaug, ours]
+  mode: pano
+  split: test
+  limit: null
+  seed_scenes: null
+  seed_sweeps_gt: 500
+  speeds: [0.7, 1.5]
+  fusion: stored
+real:
+  methods: [ip_fast, ip_multi, ours]
+  mode: pano
+  limit: null
+  files: [livox_detection_frame/test_data.csv, g3reg_livox_horizon_pair/source.pcd, g3reg_livox_horizon_pair/target.pcd,
+    catchmentsci_mid40/test.laz]
+  hide: 0.2
+  max_range: 100.0
+lanes:
+  scenarios: [day, night, curved, multi-lane]
+  duration: 6.0
+  speed: 1.5
+  mount_height: 1.7
+  mount_pitch: 15.0
+  fusion:
+    fuse: imu
+    steady: 12
+    vertical: 15
+  detect:
+    source: null
+    conf: null
+    nms: 55.0
+    far_end: 1.5
+    refine: true
+    visibility: true
+loops:
+  envs: [atrium, garden, plaza]
+  speeds: [0.73, 1.52]
+  conditions: [day, night, day-night]
+  methods: [ours, isc, iris, sc]
+  duration: 90.0
+  keyframes:
+    distance: 1.0
+    angle_deg: 20.0
+    sweeps: 5
+    densifier: auto
+    weights: null
+    thumbnail_stride: 2
+    cloud_stride: 1
+    icp_voxel: 0.2
+  detect:
+    exclusion_s: 30.0
+    min_bow_score: 0.015
+    top_k: 10
+    verify_k: 10
+    verify_threads: 2
+    sequence: true
+    thresholds:
+      isc: 0.91
+      sc: 0.87
+      iris: 0.62
+    cross_session_only: false
+    continuation: true
+    check:
+      icp_max_rmse: 0.2
+      icp_min_fraction: 0.5
+      icp_gates: [2.0, 1.0, 0.5, 0.3]
+      icp_points: 3000
+      pnp_icp_max_t: 1.0
+      pnp_icp_max_deg: 5.0
+      pnp_icp_same_session: false
+      drift_t0: 1.0
+      drift_rate: 0.05
+      drift_r0: 5.0
+      drift_rate_deg: 0.5
+      max_translation: 3.0
+      min_cross_support: 1
+      enabled: true
+    check_all: true
+speed:
+  reps: 15
+  warmup: 3
