@@ -1,6 +1,8 @@
 # superlidar train densifier: the defaults of its config. --config FILE reads a file like
 # this one (which may set only some keys); --set KEY=VALUE changes one key.
 # Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'
+data: []
+val_data: []
 arch: ours
 mode: pano
 width: null
@@ -16,10 +18,13 @@ steps: null
 minutes: null
 stop_at: null
 batch: 2
+crop: []
+workers: 0
 lr: 0.001
 w_depth: 1.0
 w_comp: 1.0
 intensity_loss: l1
 w_empty: 0.0
 ckpt_every: 100
+keep_every: 0
 val_samples: 12

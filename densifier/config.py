@@ -18,6 +18,12 @@ class TrainConfig:
     """What a densifier training run learns and how (the network, its input, the augmentation,
     the losses and the schedule)."""
 
+    data: list[str] = knob(factory=list, help="training dataset folders (--data overrides); with "
+                                              "val_data every sample of them trains, else each "
+                                              "manifest's train split")
+    val_data: list[str] = knob(factory=list, help="validation dataset folders (--val-data "
+                                                  "overrides): every sample validates (whole "
+                                                  "worlds held out); empty: the data's val split")
     arch: str = knob("ours", "ours | s2d | pncnn | lidarnet | released")
     mode: Literal["pano", "views"] = knob("pano", "panoramas or the four virtual views")
     width: int | None = knob(None, "channels of the first block (null: the arch's; ours: 16)")
@@ -40,6 +46,12 @@ class TrainConfig:
                                      "learning-rate schedule: equal-training comparisons, or a run "
                                      "split over sessions (--resume)")
     batch: int = knob(2, "samples per step and process")
+    crop: list[int] = knob(factory=list, help="[H, W]: train on random crops of the panorama, H its "
+                                              "full height, W a multiple of 16 (taken across the "
+                                              "azimuth seam like any other columns; the network "
+                                              "zero-pads the crop's side edges); empty: whole images")
+    workers: int = knob(0, "processes that load and augment the next batches while the model "
+                           "trains (0: in the training process)", low=0)
     lr: float = knob(1e-3, "Adam learning rate")
     w_depth: float = knob(1.0, "weight of the D2 loss")
     w_comp: float = knob(1.0, "weight of the L3 loss")
@@ -50,4 +62,7 @@ class TrainConfig:
                                "(sky, beyond range); 0 (the shipped weights) leaves those pixels "
                                "free, as masked losses do")
     ckpt_every: int = knob(100, "steps between checkpoints")
+    keep_every: int = knob(0, "also keep RUN/steps/step_N.pt every this many steps (a multiple "
+                              "of ckpt_every; its CPU-seconds are in the log): the learning "
+                              "curve's points; 0: none", low=0)
     val_samples: int = knob(12, "validation samples per check")

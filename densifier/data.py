@@ -61,7 +61,7 @@ def read_manifest(root: str | Path) -> dict:
     root = Path(root)
     path = root / "manifest.json"
     if not path.is_file():
-        raise InputError(f"{root}: no manifest.json (not a superlidar dataset)")
+        raise InputError(f"{root}: no manifest.json (not a superlidar dataset, or one still being built)")
     try:
         manifest = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -82,13 +82,14 @@ def views_of(mode: str) -> tuple[str, ...]:
 
 
 class DensifierData:
-    """Samples of one split and mode; :meth:`get` returns numpy images for one sample.
+    """Samples of one split (None: every split) and mode; :meth:`get` returns numpy images for
+    one sample.
 
     ``get(i, rng)`` -> dict of float32 (H, W): ``intensity``, ``depth`` (the input L1, D1),
     ``dense_intensity``, ``dense_depth``, ``reflectance`` (targets).
     """
 
-    def __init__(self, root: str | Path, split: str, mode: str = "pano", n_sweeps: int = 5,
+    def __init__(self, root: str | Path, split: str | None, mode: str = "pano", n_sweeps: int = 5,
                  augment: AugmentConfig | None = None, kinds=("static",), cache_stops: int = 6,
                  cache_samples: int = 64):
         self.root = Path(root)
@@ -97,7 +98,7 @@ class DensifierData:
         self.pano, self.rig = projections_from_manifest(self.manifest)
         wanted = views_of(mode)
         recs = [SampleRecord(**_filtered(SampleRecord, s)) for s in self.manifest["samples"]]
-        self.samples = [r for r in recs if r.split == split and r.view in wanted and r.kind in kinds]
+        self.samples = [r for r in recs if (split is None or r.split == split) and r.view in wanted and r.kind in kinds]
         self._cache: OrderedDict = OrderedDict()
         self._cache_stops = cache_stops
         self._samples: dict = {}
@@ -169,6 +170,68 @@ class DensifierData:
         if self.augment is not None and rng is not None:
             out = flip_roll(out, "pano" if rec.view == "pano" else "view", rng, self.augment.flip_roll)
         return out
+
+
+class DataSets:
+    """Several datasets' samples as one (:class:`DensifierData` each, in the order given), for
+    training on many worlds. ``manifest``, ``pano`` and ``rig`` are the first's; every folder must
+    have been built with the same projection."""
+
+    def __init__(self, parts: list[DensifierData]):
+        if not parts:
+            raise InputError("no dataset folders")
+        self.parts = parts
+        self.manifest, self.pano, self.rig = parts[0].manifest, parts[0].pano, parts[0].rig
+        for p in parts[1:]:
+            if p.manifest.get("projection") != self.manifest.get("projection"):
+                raise InputError(f"{p.root}: another projection than {parts[0].root} "
+                                 "(every dataset of a run must share one)")
+        self.offsets = np.cumsum([0] + [len(p) for p in parts])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def get(self, i: int, rng: np.random.Generator | None = None) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        k = int(np.searchsorted(self.offsets, i, side="right")) - 1
+        return self.parts[k].get(int(i - self.offsets[k]), rng)
+
+
+def manifest_sha256(root: str | Path) -> str:
+    """The sha256 of ``root/manifest.json``: which build of a dataset a run trained on."""
+    import hashlib
+
+    return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()
+
+
+def training_sets(data: list, val_data: list, mode: str, n_sweeps: int,
+                  augment: AugmentConfig | None) -> tuple[DataSets, DataSets]:
+    """(train, val) of a run. With ``val_data``: every sample of the ``data`` folders trains and
+    every sample of the ``val_data`` folders validates (whole worlds held out); without: each
+    ``data`` folder's manifest splits it (its train and val splits). A folder in both is an
+    InputError; so is one without a manifest (still being built)."""
+    data, val_data = [Path(d) for d in data], [Path(d) for d in val_data]
+    if not data:
+        raise InputError("no training data: give --data DIR [DIR ...] (or the config key data)")
+    both = {d.resolve() for d in data} & {d.resolve() for d in val_data}
+    if both:
+        raise InputError(f"{sorted(both)[0]}: both training and validation data")
+    if val_data:
+        train = [DensifierData(d, None, mode, n_sweeps, augment=augment) for d in data]
+        val = [DensifierData(d, None, mode, n_sweeps, augment=None) for d in val_data]
+    else:
+        train = [DensifierData(d, "train", mode, n_sweeps, augment=augment) for d in data]
+        val = [DensifierData(d, "val", mode, n_sweeps, augment=None) for d in data]
+    return DataSets(train), DataSets(val)
+
+
+def crop_columns(images: dict, width: int, start: int) -> dict:
+    """Columns ``start .. start + width - 1`` of every (H, W) panorama in ``images``, taken modulo
+    W: a crop that runs past the last column goes on from the first, as the azimuth does."""
+    W = next(iter(images.values())).shape[-1]
+    cols = (int(start) + np.arange(int(width))) % W
+    return {k: np.ascontiguousarray(np.take(a, cols, axis=-1)) for k, a in images.items()}
 
 
 def collate(items: list[dict]):

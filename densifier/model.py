@@ -522,6 +522,7 @@ class SuperDensifier(nn.Module):
                                        eta_params=eta_params, normal_stride=normal_stride,
                                        param=dcm_param, bound=l3_bound) if self.use_dcm else None
         self._bearings: dict = {}
+        self.pano_width = None   # set when trained on crops of a panorama this wide (not saved)
         for m in self.modules():
             if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)) and m is not getattr(self.afm, "offset", None) \
                     and (self.dcm is None or m is not self.dcm.c3.conv):
@@ -534,8 +535,11 @@ class SuperDensifier(nn.Module):
     def bearings(self, height: int, width: int, device, dtype=torch.float32) -> torch.Tensor:
         key = (height, width, str(device))
         if key not in self._bearings:
-            b = unit_bearings(self.geometry, height, width, **self.fov)
-            self._bearings[key] = torch.from_numpy(b).to(device=device, dtype=dtype)[None]
+            # a crop of ``pano_width`` columns: its first columns' rays (any other crop is this one
+            # turned about z, which leaves cos(alpha) as it is)
+            full = self.pano_width if self.geometry == "pano" and self.pano_width else width
+            b = unit_bearings(self.geometry, height, max(full, width), **self.fov)[..., :width]
+            self._bearings[key] = torch.from_numpy(np.ascontiguousarray(b)).to(device=device, dtype=dtype)[None]
         return self._bearings[key]
 
     def _pad(self, x):

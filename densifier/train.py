@@ -107,7 +107,7 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
 
 
 RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty", "intensity_loss",
-                    "augment_scale")
+                    "augment_scale", "crop")
 """The training options ``--resume`` takes from the run's checkpoint, whatever the command line
 says (with the mode and the augmentation): what the steps after it draw and how they learn."""
 
@@ -201,6 +201,45 @@ def validate(model, data, n: int, device, precision_ctx, cfg) -> dict:
             "val_psnr_l2": float(np.mean(psnr))}
 
 
+class StepBatches:
+    """The batch of every step as a pure function of (seed, step, rank): its samples, their
+    augmentation and, with ``crop``, the crops' columns. Indexed by step, so that DataLoader
+    workers (``workers``) make the same batches as the training process would, in any order."""
+
+    def __init__(self, data, batch: int, seed: int, rank: int, crop_w: int | None):
+        self.data, self.size, self.seed, self.rank, self.crop_w = data, int(batch), seed, rank, crop_w
+
+    def __len__(self) -> int:
+        return UNLIMITED
+
+    def __getitem__(self, step: int) -> dict:
+        import time
+
+        from densifier.data import collate, crop_columns
+
+        rng = np.random.default_rng(step_seed(self.seed, step, self.rank))
+        idx = rng.integers(len(self.data), size=self.size)
+        items = [self.data.get(int(i), rng) for i in idx]
+        if self.crop_w:
+            items = [crop_columns(it, self.crop_w, rng.integers(it["dense_depth"].shape[-1])) for it in items]
+        b = collate(items)
+        b["_cpu"] = (_worker_id(), time.process_time())
+        return b
+
+
+def _worker_id() -> int:
+    import torch.utils.data as tud
+
+    info = tud.get_worker_info()
+    return -1 if info is None else int(info.id)
+
+
+def _quiet_worker(_):
+    import torch
+
+    torch.set_num_threads(1)
+
+
 class DensifierTask(Task):
     """The densifier for :func:`superlidar.training.fit`: every step draws its samples and
     augmentation from (seed, step, rank); masked losses (:func:`losses`); validation loss and
@@ -221,17 +260,43 @@ class DensifierTask(Task):
                              stop_at=cfg.stop_at, by_time=True)]
 
     def build(self, rt, ckpt):
-        import torch
+        import time
 
         from densifier.registry import build_model
 
         self.rt = rt
-        self.model = build_model(self.arch, **self.kwargs).to(rt.device)
-        if rt.device.type == "cpu":
-            self.model = self.model.to(memory_format=torch.channels_last)
+        crop_w = self.cfg.crop[1] if self.cfg.crop else None
+        # crops: the network trains zero-padding the crop's side edges (they are not neighbours:
+        # wrapping them would join columns W apart) and validates on whole panoramas wrapped as
+        # they are at inference; the same weights (the padding has no parameters)
+        kw = {**self.kwargs, "circular": False} if crop_w and self.kwargs.get("circular") else self.kwargs
+        self.model = self._place(build_model(self.arch, **kw), rt)
+        if crop_w and hasattr(self.model, "pano_width"):
+            self.model.pano_width = int(self.data.pano.width)   # DCM bearings: the crop's columns
+        self.eval_model = self._place(build_model(self.arch, **self.kwargs), rt) if kw is not self.kwargs else None
         if self.args.init and ckpt is None:
             init_from(self.model, self.args.init, self.arch, self.kwargs)
+        self.batches = StepBatches(self.data, self.cfg.batch, self.seed, rt.rank, crop_w)
+        self._loader, self._next = None, None
+        self._cpu_workers, self._cpu_done = {}, 0.0
+        self._cpu0 = time.process_time()
+        prior = [h["cpu_s"] for h in (ckpt or {}).get("log", []) if "cpu_s" in h]
+        self._cpu_base = float(prior[-1]) if prior else 0.0
         return self.model
+
+    @staticmethod
+    def _place(model, rt):
+        import torch
+
+        model = model.to(rt.device)
+        return model.to(memory_format=torch.channels_last) if rt.device.type == "cpu" else model
+
+    def cpu_seconds(self) -> float:
+        """CPU-seconds of the run so far: this process and its loader workers (resumed runs
+        add on to the run they continue)."""
+        import time
+
+        return self._cpu_base + time.process_time() - self._cpu0 + self._cpu_done + sum(self._cpu_workers.values())
 
     def payload(self, model, best, metrics):
         info = {**self.info, "wall_s": self.state.seconds}
@@ -242,16 +307,31 @@ class DensifierTask(Task):
 
     def save(self, path, payload):
         save_checkpoint(path, payload)
+        step = int(payload.get("step", 0))
+        if path.name == "last.pt" and self.cfg.keep_every and step and step % self.cfg.keep_every == 0:
+            kept = path.parent / "steps" / f"step_{step:07d}.pt"
+            kept.parent.mkdir(exist_ok=True)
+            save_checkpoint(kept, {k: v for k, v in payload.items() if k != "optimizer"})
 
     def batch(self, rt, step, phase_step):
         import torch
 
-        from densifier.data import collate
-
-        rng = np.random.default_rng(step_seed(self.seed, step, rt.rank))
         torch.manual_seed(step_seed(self.seed, step, rt.rank))
-        idx = rng.integers(len(self.data), size=self.cfg.batch)
-        return {k: v.to(rt.device) for k, v in collate([self.data.get(int(i), rng) for i in idx]).items()}
+        if self.cfg.workers == 0:
+            b = self.batches[step]
+        else:
+            if self._loader is None or self._next != step:
+                self._loader = iter(torch.utils.data.DataLoader(
+                    self.batches, batch_size=None, sampler=range(step, UNLIMITED), num_workers=self.cfg.workers,
+                    prefetch_factor=4, worker_init_fn=_quiet_worker, multiprocessing_context="fork"))
+                self._cpu_done += sum(self._cpu_workers.values())
+                self._cpu_workers = {}
+            b = next(self._loader)
+            self._next = step + 1
+        wid, cpu = b.pop("_cpu")
+        if int(wid) >= 0:
+            self._cpu_workers[int(wid)] = float(cpu)
+        return {k: v.to(rt.device) for k, v in b.items()}
 
     def forward(self, net, batch):
         return net(batch["intensity"], batch["depth"])
@@ -263,7 +343,16 @@ class DensifierTask(Task):
         return ls["total"], {}
 
     def validate(self, rt):
-        return validate(self.model, self.val, self.cfg.val_samples, rt.device, rt.autocast, self.cfg)
+        model = self.model
+        if self.eval_model is not None:
+            self.eval_model.load_state_dict(self.model.state_dict())
+            model = self.eval_model
+        return validate(model, self.val, self.cfg.val_samples, rt.device, rt.autocast, self.cfg)
+
+    def val_record(self, step, phase, metrics):
+        return {"step": step, **metrics, "wall_s": round(self.state.seconds, 3),
+                "cpu_s": round(self.cpu_seconds(), 3)}
+
 
     def train_record(self, step, phase, parts, lr, smooth, elapsed):
         return {"step": step, "train": smooth, "lr": lr} if step % 10 == 0 or step == self.steps else None
@@ -280,15 +369,33 @@ UNLIMITED = 10 ** 9
 """The step count of a run limited by its minutes only."""
 
 
+def check_crop(cfg, data) -> None:
+    """``crop`` is empty or [H, W] of a panorama: H its full height (a row's elevation is fixed,
+    and the DCM's bearings with it), W a multiple of 16 (the U-Net's four halvings) up to its
+    width. InputError otherwise."""
+    if not cfg.crop:
+        return
+    if cfg.mode != "pano":
+        raise InputError("crop: panoramas only (mode=pano)")
+    if len(cfg.crop) != 2:
+        raise InputError(f"crop: [H, W], got {list(cfg.crop)}")
+    h, w = (int(v) for v in cfg.crop)
+    H, W = data.pano.height, data.pano.width
+    if h != H or not 16 <= w <= W or w % 16:
+        raise InputError(f"crop [{h}, {w}]: H must be the panorama's height {H} and W a multiple "
+                         f"of 16 from 16 to its width {W}")
+
+
 def train(args) -> int:
     """Train from the options of ``superlidar train densifier`` (``superlidar/cli/train.py``):
     ``args.config`` the :class:`~densifier.config.TrainConfig`, the rest where the data, the run
     folder and the machine are."""
+    import dataclasses
     import time
 
     from densifier.augment import AugmentConfig
     from densifier.config import AUGMENT_PARTS
-    from densifier.data import DensifierData
+    from densifier.data import manifest_sha256, training_sets
     from densifier.model import MODEL_VERSION, V1_KWARGS, eta_constants
     from densifier.registry import ARCHS, default_kwargs
     from superlidar import training
@@ -312,12 +419,19 @@ def train(args) -> int:
         raise InputError(f"augment_scale must be > 0 (got {cfg.augment_scale:g})")
     aug = None if not cfg.augment else \
         AugmentConfig(n_sweeps=cfg.sweeps, **{k: False for k in off}).scaled(cfg.augment_scale)
-    data = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=aug)
-    val = DensifierData(args.data, "val", cfg.mode, cfg.sweeps, augment=None)
+    data_dirs = list(args.data or cfg.data)
+    val_dirs = list(getattr(args, "val_data", None) or cfg.val_data)
+    data, val = training_sets(data_dirs, val_dirs, cfg.mode, cfg.sweeps, aug)
     if len(data) == 0:
-        raise InputError(f"{args.data}: no static {cfg.mode} samples in the train split")
+        raise InputError(f"{', '.join(map(str, data_dirs))}: no static {cfg.mode} samples to train on")
     if len(val) == 0:
-        val = DensifierData(args.data, "train", cfg.mode, cfg.sweeps, augment=None)
+        if val_dirs:
+            raise InputError(f"{', '.join(map(str, val_dirs))}: no static {cfg.mode} samples to validate on")
+        val = training_sets(data_dirs, [], cfg.mode, cfg.sweeps, None)[0]
+    check_crop(cfg, data)
+    cfg = dataclasses.replace(cfg, data=[str(d) for d in data_dirs], val_data=[str(d) for d in val_dirs])
+    if cfg.keep_every and cfg.keep_every % cfg.ckpt_every:
+        raise InputError(f"keep_every ({cfg.keep_every}) must be a multiple of ckpt_every ({cfg.ckpt_every})")
 
     if resume_ckpt is not None:
         kwargs, arch = resume_ckpt["kwargs"], resume_ckpt["arch"]
@@ -344,7 +458,11 @@ def train(args) -> int:
     info = {"seed": args.seed, "steps": steps, "batch": cfg.batch, "world_size": rt.world,
             "precision": "bf16" if rt.bf16 else "fp32", "device": str(rt.device),
             "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus".strip(),
-            "data": str(Path(args.data).resolve()), "augment": aug is not None,
+            "data": [str(Path(d).resolve()) for d in data_dirs],
+            "val_data": [str(Path(d).resolve()) for d in val_dirs],
+            "data_sha256": {str(Path(d).resolve()): manifest_sha256(d) for d in data_dirs + val_dirs},
+            "train_samples": len(data), "val_samples": len(val), "crop": list(cfg.crop),
+            "workers": cfg.workers, "augment": aug is not None,
             "augment_off": sorted(off), "augment_scale": cfg.augment_scale, "sweeps": cfg.sweeps,
             "lr": cfg.lr, "w_depth": cfg.w_depth, "w_comp": cfg.w_comp, "w_empty": cfg.w_empty,
             "intensity_loss": cfg.intensity_loss, "minutes": cfg.minutes, "init": init_path}

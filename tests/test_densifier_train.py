@@ -173,7 +173,7 @@ def test_log_file_gets_one_progress_line_per_check(tiny, tmp_path, capsys):
     from superlidar.config import load
 
     assert load(tmp_path / "run" / "config.yaml", TrainConfig) == TrainConfig(
-        width=4, batch=1, val_samples=1, steps=4, ckpt_every=2)
+        data=[str(tiny)], width=4, batch=1, val_samples=1, steps=4, ckpt_every=2)
 
 
 def test_two_process_ddp_run(tiny, tmp_path):
@@ -234,3 +234,129 @@ def test_init_widens_the_network_and_starts_where_the_old_one_ended(tiny, tmp_pa
     assert _run_training(_train_cmd(tiny, new_run, "--set", "steps=1", "--set", "prefill=[3]",
                                     "--init", str(old_run / "last.pt"))[5:]) == 0
     assert _state(new_run / "last.pt")["train"]["init"] == str(old_run / "last.pt")
+
+
+# -- many worlds, crops, kept checkpoints ------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def worlds(tmp_path_factory):
+    """Two tiny 'worlds' (different seeds) and a third for validation."""
+    root = tmp_path_factory.mktemp("worlds")
+    return [write_tiny_dataset(root / f"w{s}", seed=s) for s in (1, 2, 3)]
+
+
+def _static_pano(root):
+    import json
+
+    return [s for s in json.loads((Path(root) / "manifest.json").read_text())["samples"]
+            if s["kind"] == "static" and s["view"] == "pano"]
+
+
+def test_many_worlds_train_on_every_sample_and_validate_on_whole_worlds(worlds, tmp_path):
+    """--data A B --val-data C: every static panorama of A and B (all manifest splits) trains,
+    every one of C validates; the checkpoint records each manifest's sha256."""
+    import hashlib
+
+    a, b, c = worlds
+    n_train = len(_static_pano(a)) + len(_static_pano(b))
+    assert n_train > sum(s["split"] == "train" for w in (a, b) for s in _static_pano(w))  # more than the splits
+    out = tmp_path / "run"
+    argv = _train_cmd(a, out, "--set", "steps=2", "--set", "ckpt_every=2")[5:]
+    argv[argv.index("--data") + 1:argv.index("--data") + 2] = [str(a), str(b), "--val-data", str(c)]
+    assert _run_training(argv) == 0
+    info = _state(out / "last.pt")["train"]
+    assert info["train_samples"] == n_train and info["val_samples"] == len(_static_pano(c))
+    assert info["data"] == [str(a.resolve()), str(b.resolve())] and info["val_data"] == [str(c.resolve())]
+    assert info["data_sha256"] == {str(w.resolve()): hashlib.sha256((w / "manifest.json").read_bytes()).hexdigest()
+                                   for w in (a, b, c)}
+    # one folder without --val-data: its manifest's train split, as before
+    from densifier.data import training_sets
+
+    tr, va = training_sets([a], [], "pano", 5, None)
+    assert len(tr) == sum(s["split"] == "train" for s in _static_pano(a))
+    assert len(va) == sum(s["split"] == "val" for s in _static_pano(a))
+    # every sample of both folders is reachable, in order
+    both = training_sets([a, b], [c], "pano", 5, None)[0]
+    last = DensifierData(b, None, "pano", 5).get(len(_static_pano(b)) - 1)
+    assert np.array_equal(both.get(n_train - 1)["dense_intensity"], last["dense_intensity"])
+
+
+def test_a_world_still_being_built_is_one_line_exit_2(worlds, tmp_path):
+    building = tmp_path / "w9"
+    (building / "samples").mkdir(parents=True)   # the builder has started, no manifest yet
+    r = subprocess.run([sys.executable, "-m", "superlidar.cli", "train", "densifier", "--data", str(worlds[0]),
+                        str(building), "--out", str(tmp_path / "run")],
+                       env=_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    err = r.stderr.strip()
+    assert err.startswith("superlidar: error:") and len(err.splitlines()) == 1 and "w9" in err
+    assert "manifest.json" in err and not (tmp_path / "run").exists()
+
+
+def test_crops_run_across_the_azimuth_seam():
+    """A crop that starts 5 columns before the panorama's last column goes on from column 0."""
+    from densifier.data import crop_columns
+
+    W = 64
+    img = np.tile(np.arange(W, dtype=np.float32), (4, 1))         # column index as the pattern
+    c = crop_columns({"a": img, "b": img * 2}, 10, W - 5)
+    assert c["a"][0].tolist() == [59, 60, 61, 62, 63, 0, 1, 2, 3, 4]
+    assert np.array_equal(c["b"], 2 * c["a"])
+    assert np.array_equal(crop_columns({"a": img}, 16, 3 * W + 7)["a"], img[:, 7:23])   # start mod W
+
+
+def test_a_crop_trains_as_that_part_of_the_panorama():
+    """The network trained on crops zero-pads their side edges (they are 256 columns apart in the
+    world, not neighbours) and its DCM sees the crop's true rays: a crop's bearings are the
+    panorama's columns, and a crop's pixels far from its edges come out as the whole wrapped
+    panorama's do there, also across the seam."""
+    from densifier.data import crop_columns
+    from densifier.model import unit_bearings
+
+    torch.manual_seed(0)
+    kw = dict(width=4, afm=False, dcm=True, fov_up_deg=52.0, fov_down_deg=-7.0)
+    full = SuperDensifier(circular=True, **kw).eval()
+    crop = SuperDensifier(circular=False, **kw).eval()
+    crop.load_state_dict(full.state_dict())
+    crop.pano_width = 256
+    b = crop.bearings(32, 96, "cpu")[0].numpy()
+    assert np.allclose(b, unit_bearings("pano", 32, 256)[..., :96])
+    assert not np.allclose(b, unit_bearings("pano", 32, 96))          # not a 96-column panorama
+    rng = np.random.default_rng(0)
+    img = {"i": rng.random((32, 256), dtype=np.float32),
+           "d": np.where(rng.random((32, 256)) < 0.3, rng.uniform(2, 30, (32, 256)), 0).astype(np.float32)}
+    with torch.no_grad():
+        t = lambda a: torch.from_numpy(a)[None, None]
+        whole = full(t(img["i"]), t(img["d"]))["intensity"][0, 0].numpy()
+        part = crop_columns({**img, "whole": whole}, 224, 256 - 48)        # across the seam
+        out = crop(t(part["i"]), t(part["d"]))["intensity"][0, 0].numpy()
+    # the crop starts on the 16-column pooling grid; pixels beyond the U-Net's reach of both
+    # crop edges (four halvings of two 3x3 convs each way: under 100 columns) are exact
+    mid = slice(104, 120)
+    assert np.allclose(out[:, mid], part["whole"][:, mid], atol=1e-5)
+    assert not np.allclose(out[:, :2], part["whole"][:, :2], atol=1e-3)   # the crop's edges are edges
+
+
+def test_a_resumed_crop_run_with_loader_workers_equals_a_straight_one(worlds, tmp_path):
+    """Crops, a loader worker, a stop and a resume: the weights of the straight run (batches are
+    a function of the step, whoever makes them); kept checkpoints carry their CPU-seconds."""
+    a, b, c = worlds
+    common = ["--set", "steps=6", "--set", "ckpt_every=2", "--set", "crop=[32,32]", "--set", "batch=2"]
+
+    def argv(out, *extra):
+        v = _train_cmd(a, out, *common, *extra)[5:]
+        v[v.index("--data") + 1:v.index("--data") + 2] = [str(a), str(b), "--val-data", str(c)]
+        return v
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert _run_training(argv(full, "--set", "keep_every=2")) == 0
+    assert _run_training(argv(part, "--set", "stop_at=4", "--set", "workers=1")) == 0
+    assert _run_training(argv(part, "--set", "workers=1", "--resume")) == 0
+    x, y = _state(full / "last.pt"), _state(part / "last.pt")
+    assert x["step"] == y["step"] == 6 and y["train"]["crop"] == [32, 32]
+    for k in x["state_dict"]:
+        assert torch.equal(x["state_dict"][k], y["state_dict"][k]), k
+    kept = sorted(p.name for p in (full / "steps").glob("*.pt"))
+    assert kept == ["step_0000002.pt", "step_0000004.pt", "step_0000006.pt"]
+    vals = [h for h in _state(full / "steps" / "step_0000004.pt")["log"] if "val" in h]
+    assert [h["step"] for h in vals] == [2, 4] and 0 < vals[0]["cpu_s"] < vals[1]["cpu_s"]

@@ -20,7 +20,12 @@ CONFIGS = {"densifier": TrainConfig, "lanes": LaneTrainConfig, "vocabulary": Voc
 
 
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset folder (manifest.json)")
+    p.add_argument("--data", nargs="+", default=None, metavar="DIR",
+                   help="dataset folder(s) (manifest.json); one or many worlds (default: the "
+                        "config's data). Without --val-data each manifest's train/val split is used")
+    p.add_argument("--val-data", nargs="+", default=None, metavar="DIR",
+                   help="validation worlds: every sample of these folders validates and every "
+                        "sample of --data trains (default: the config's val_data)")
     add_output(p, "--out", kind=_run_kind, required=True,
                help="run folder (checkpoints, curve, config.yaml)")
     p.add_argument("--seed", type=nonneg_int, default=0)
@@ -35,7 +40,7 @@ def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=positive_int, default=None, help="torch threads per process")
     p.add_argument("--no-progress", action="store_true")
-    add_inputs(p, "data", "init")
+    add_inputs(p, "data", "val_data", "init")
 
 
 def _run_kind(args) -> str:
