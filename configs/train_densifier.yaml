@@ -23,3 +23,11 @@ intensity_loss: l1
 w_empty: 0.0
 ckpt_every: 100
 val_samples: 12
+selfsup:
+  hide: 0.2
+  keyframe_stride: 10
+  pair_gap: [1.0, 8.0]
+  w_consist: 1.0
+  w_anchor: 1.0
+  crop_width: 384
+  val_every: 10

@@ -14,6 +14,26 @@ AUGMENT_PARTS = ("sample", "motion", "nonlinear", "noise", "flip_roll")
 
 
 @dataclass
+class SelfSupConfig:
+    """The self-supervised fine-tune on a user's own bags (``train densifier --from-bags``): no
+    dense ground truth, no reflectance (:mod:`densifier.selfsup`)."""
+
+    hide: float = knob(0.2, "share of each fused frame's returns hidden from the network and "
+                            "predicted (the loss sees only these)", above=0.0, high=0.9)
+    keyframe_stride: int = knob(10, "sweeps between the fused frames taken from a bag", low=1)
+    pair_gap: list[float] = knob(factory=lambda: [1.0, 8.0],
+                                 help="metres between two frames paired for the L3 consistency "
+                                      "(min, max; odometry poses)")
+    w_consist: float = knob(1.0, "weight of the L3 consistency of one surface seen from two frames",
+                            low=0.0)
+    w_anchor: float = knob(1.0, "weight of the pull of the DCM's weights to the --init ones "
+                                "(sum of squares)", low=0.0)
+    crop_width: int = knob(384, "train on panorama crops this wide (a multiple of 16; 0: whole)",
+                           low=0)
+    val_every: int = knob(10, "every N-th frame is held out to pick best.pt", low=2)
+
+
+@dataclass
 class TrainConfig:
     """What a densifier training run learns and how (the network, its input, the augmentation,
     the losses and the schedule)."""
@@ -51,3 +71,4 @@ class TrainConfig:
                                "free, as masked losses do")
     ckpt_every: int = knob(100, "steps between checkpoints")
     val_samples: int = knob(12, "validation samples per check")
+    selfsup: SelfSupConfig = knob(factory=SelfSupConfig)

@@ -20,7 +20,14 @@ CONFIGS = {"densifier": TrainConfig, "lanes": LaneTrainConfig, "vocabulary": Voc
 
 
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset folder (manifest.json)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", help="dataset folder (manifest.json)")
+    src.add_argument("--from-bags", nargs="+", metavar="BAG",
+                     help="fine-tune self-supervised on your own bags instead (no ground truth: "
+                          "hidden returns predicted from the rest, L3 consistent across frames; "
+                          "the selfsup.* keys); --init names the weights (default: the shipped "
+                          "panorama model)")
+    p.add_argument("--topic", default=None, help="--from-bags: the point-cloud topic (default: the only one)")
     add_output(p, "--out", kind=_run_kind, required=True,
                help="run folder (checkpoints, curve, config.yaml)")
     p.add_argument("--seed", type=nonneg_int, default=0)
@@ -35,7 +42,7 @@ def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=positive_int, default=None, help="torch threads per process")
     p.add_argument("--no-progress", action="store_true")
-    add_inputs(p, "data", "init")
+    add_inputs(p, "data", "init", "from_bags")
 
 
 def _run_kind(args) -> str:
@@ -62,7 +69,12 @@ def _train_into(args, train) -> int:
 
 
 def run_densifier(args) -> int:
-    """Train a densifier (ours or a learned baseline) on a superlidar dataset."""
+    """Train a densifier (ours or a learned baseline) on a superlidar dataset, or fine-tune one
+    self-supervised on your own bags (--from-bags)."""
+    if args.from_bags:
+        from densifier.selfsup import train_from_bags
+
+        return _train_into(args, train_from_bags)
     from densifier.train import train
 
     return _train_into(args, train)
