@@ -1,7 +1,7 @@
 """The night session in the day's map: ``superlidar loops DAY NIGHT`` on fresh simulated pairs.
 
     python -m evaluation.sessions --seed S --cache CACHE --out DIR [--env garden] [--speed 0.73]
-                                  [--start 0.3] [--json FILE]
+                                  [--start 0.3] [--duration 90] [--json FILE]
 
 For world ``S`` (a fresh layout of the scene kind, as ``bench loops --seed S``): the day drive of
 ``bench loops`` (out along the scene's path and back beside it) and a night drive of the same
@@ -73,9 +73,11 @@ def main(argv=None) -> int:
     p.add_argument("--speed", type=float, default=0.73, help="m/s (default: 0.73)")
     p.add_argument("--start", type=float, default=0.3,
                    help="where the night drive begins, a fraction of the closed path (default: 0.3)")
+    p.add_argument("--duration", type=float, default=90.0, help="seconds of each drive at most "
+                   "(default: 90, bench loops')")
     p.add_argument("--json", default=None, help="write the rows here")
     a = p.parse_args(argv)
-    rows = [run(s, Path(a.cache), Path(a.out), a.env, a.speed, a.start) for s in a.seed]
+    rows = [run(s, Path(a.cache), Path(a.out), a.env, a.speed, a.start, a.duration) for s in a.seed]
     for r in rows:
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}))
     if a.json:

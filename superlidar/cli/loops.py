@@ -228,7 +228,10 @@ def _write_sessions(out: Path, args, kfset, r) -> dict:
              "loops_dropped": list(graph.dropped),
              "map": {"file": "map.ply", "points": int(len(xyz)), "voxel_m": cfg.map_voxel,
                      "per_session": {str(s): int((sid == s).sum()) for s in first}},
-             "frame": "session 0's odometry frame (its first keyframe's prior)"}
+             "frame": "session 0's odometry frame (its first keyframe's prior)",
+             "note": ("every session joined, one frame" if all(graph.joined.values()) else
+                      "sessions " + ", ".join(str(s) for s, ok in sorted(graph.joined.items()) if not ok)
+                      + ": no loop joins them to session 0; written in their own frames")}
     if r.gt is not None:
         opt = map_ate(r.optimized, r.gt, ses, {int(s): bool(v) for s, v in graph.joined.items()})
         block["ate"] = {str(s): {"odometry_own_alignment": ate_rmse(r.odometry[ses == s], r.gt[ses == s]),
