@@ -307,11 +307,15 @@ class Verdict:
         return float(statistics.pstdev(self.values)) if len(self.values) > 1 else None
 
 
-def judge(target: Target, runs: list[TableRun]) -> Verdict:
+def judge(target: Target, runs: list[TableRun], pending=()) -> Verdict:
     """``target`` over the seeds' runs of its table: measured on each seed, judged on the mean;
-    "not run" where its table did not run or it cannot be measured on some seed."""
+    "not run" where its table did not run or it cannot be measured on some seed; "pending" while
+    its table (in ``pending``) still has seeds to run."""
     mine = [r for r in runs if r.table == target.table]
     command = mine[0].command.replace(f"--seed {mine[0].seed}", "--seed S") if mine else ""
+    if target.table in pending:
+        return Verdict(target, "pending", reason=f"table {target.table} not finished",
+                       command=command)
     if not mine:
         return Verdict(target, "not run", reason=f"table {target.table} was not run", command=command)
     values, details = [], []
@@ -329,8 +333,8 @@ def judge(target: Target, runs: list[TableRun]) -> Verdict:
     return Verdict(target, "pass" if target.passes(mean) else "fail", values, detail, "", command)
 
 
-def judge_all(runs: list[TableRun], targets=TARGETS) -> list[Verdict]:
-    return [judge(t, runs) for t in targets]
+def judge_all(runs: list[TableRun], targets=TARGETS, pending=()) -> list[Verdict]:
+    return [judge(t, runs, pending) for t in targets]
 
 
 # --------------------------------------------------------------------------- aggregate rows
@@ -383,7 +387,8 @@ def page(verdicts: list[Verdict], runs: list[TableRun], head: dict) -> str:
              f"- date: {head['date']}; machine: {head['machine']}",
              f"- seeds: {', '.join(map(str, seeds))} (fresh worlds; every figure is the mean over "
              f"them, the spread min-max); {'quick' if head['quick'] else 'full'} run, "
-             f"{head['wall_s'] / 60:.1f} min" + (f"; PARTIAL: {head['partial']}" if head.get("partial") else ""),
+             f"{head['wall_s'] / 60:.1f} min" + _reused(runs) +
+             (f"; PARTIAL: {head['partial']}" if head.get("partial") else ""),
              "- a row's command reproduces one seed with S = each seed", "",
              "| Target | Issue | Goal | Measured (mean) | Spread (min-max) | Result | Command |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -396,7 +401,8 @@ def page(verdicts: list[Verdict], runs: list[TableRun], head: dict) -> str:
             spread = f"{t.show(lo)} - {t.show(hi)}" if len(v.values) > 1 else "-"
         else:
             meas, spread = "-", "-"
-        result = {"pass": "**pass**", "fail": "fail"}.get(v.status, f"not run: {v.reason}")
+        result = {"pass": "**pass**", "fail": "fail", "pending": "pending"}.get(
+            v.status, f"not run: {v.reason}")
         lines.append(f"| {_cell(t.text)} | {t.issue} | {goal} | {_cell(meas)} | {spread} | "
                      f"{_cell(result)} | `{_cell(v.command)}` |")
     lines += ["", "| Table | Seeds run | Minutes (sum) | Not run |", "| --- | --- | --- | --- |"]
@@ -409,6 +415,15 @@ def page(verdicts: list[Verdict], runs: list[TableRun], head: dict) -> str:
         lines.append(f"| {table} | {len(ok)} of {len(mine)} | {sum(r.wall_s for r in mine) / 60:.1f} "
                      f"| {_cell(why)} |")
     return "\n".join(lines) + "\n"
+
+
+def _reused(runs: list[TableRun]) -> str:
+    """What the page says of tables reused from an earlier run in ``--work``."""
+    old = [r for r in runs if any("reused from" in n for n in r.notes)]
+    if not old:
+        return ""
+    return (f" ({len(old)} table runs reused from an earlier run of the same command, "
+            f"{sum(r.wall_s for r in runs) / 60:.1f} min of table time in all)")
 
 
 def _num(v) -> str:

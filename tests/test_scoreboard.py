@@ -189,3 +189,11 @@ def test_bench_all_refuses_an_existing_output(tmp_path, capsys):
     js.write_text("{}")
     assert main(["bench", "all", "--seed", "1", "--json", str(js)]) == 2
     assert "--overwrite" in capsys.readouterr().err and js.read_text() == "{}"
+
+
+def test_pending_tables_are_neither_pass_nor_not_run():
+    runs = [SB.TableRun("lanes", 3, "c", rows=[{"accuracy": 0.99, "fdr": 0.0, "fnr": 0.0, "fps": 20.0,
+                                                "replay_hz": 9.0}])]
+    v = {x.target.key: x for x in SB.judge_all(runs, pending={"lanes"})}
+    assert v["lanes_accuracy"].status == "pending" and not v["lanes_accuracy"].values
+    assert {x.target.key: x for x in SB.judge_all(runs)}["lanes_accuracy"].status == "pass"

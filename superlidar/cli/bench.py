@@ -733,6 +733,11 @@ def run_all(args) -> int:
     cfg = resolve(BenchAllConfig, args.config_file, list(QUICK if args.quick else ()) +
                   list(args.overrides or ()))
     given = ["superlidar", "bench", "all", "--seed", *map(str, seeds)] + (["--quick"] if args.quick else [])
+    if args.threads != 2:
+        given += ["--threads", str(args.threads)]
+    for flag, value in (("--weights", args.weights), ("--config", args.config_file)):
+        if value is not None:
+            given += [flag, str(value)]
     given += [x for item in args.overrides or () for x in ("--set", item)]
     m = T.machine()
     head = {"command": shlex.join(given), "seeds": seeds, "quick": bool(args.quick),
@@ -751,7 +756,7 @@ def run_all(args) -> int:
     def publish(final: bool) -> str:
         head["wall_s"] = time.time() - t_start
         head["partial"] = None if final else f"{len(runs)} of {len(todo)} table runs done"
-        verdicts = SB.judge_all(runs)
+        verdicts = SB.judge_all(runs, pending={t for _, t in todo[len(runs):]})
         text = SB.page(verdicts, runs, head)
         rep = SB.report(verdicts, runs, head)
         if args.md:
