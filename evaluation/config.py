@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from apps.lanes.config import LaneDetectConfig
+from apps.lanes.sources import SOURCES as LANE_SOURCES
 from apps.loop_closure.detect import DetectConfig
 from apps.loop_closure.experiment import METHODS as LOOP_METHODS
 from apps.loop_closure.keyframes import KeyframeConfig
@@ -111,5 +112,10 @@ class BenchLanesConfig:
     speed: float = knob(1.5, "m/s")
     mount_height: float = knob(1.7, "sensor height (m)")
     mount_pitch: float = knob(15.0, "sensor pitch (deg, forward-down)")
+    sources: list[Literal["ours", "ip_basic", "sparse"]] = knob(
+        factory=lambda: list(LANE_SOURCES),
+        help="image sources the lane model is fed, one row each (apps/lanes/sources.py): ours "
+             "(the views densifier), ip_basic (IP-basic's fill), sparse (the fused view as "
+             "projected); the fresh drives only")
     fusion: FusionConfig = knob(factory=_imu_fusion)
     detect: LaneDetectConfig = knob(factory=LaneDetectConfig)

@@ -5,7 +5,9 @@ Four scenarios, each a fresh simulated street drive built from ``--seed`` (stree
 ``day`` (2 lanes, straight, sunlight), ``night`` (2 lanes, straight, no sunlight), ``curved``
 (2 lanes, curved, night) and ``multi-lane`` (4 lanes, straight, night). Each drive is written to a
 real bag and replayed exactly as ``superlidar lanes`` does (KISS-ICP fusion of 5 sweeps, front
-view, views densifier, lane model); labels are the scene's 3D lanes projected at the true poses.
+view, views densifier, lane model), once per image source (``sources``: ours, IP-basic's fill, the
+sparse view; :mod:`apps.lanes.sources`); labels are the scene's 3D lanes projected at the true
+poses, visible where the ray-cast geometry shows them, the same for every source.
 The TuSimple metric at 480 px width; ``fps`` is the lane model's (network + decoding + NMS, batch
 1, with the refinement and the visibility step after it), ``replay_hz`` the whole bag-to-lanes
 loop (the first N sweeps read before the first frame included; the networks loaded and warmed up
@@ -33,13 +35,16 @@ def scenario_seed(seed: int, name: str) -> int:
     return 1000 + 16 * int(seed) + SCENARIOS[name][0]
 
 
-def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, speed: float,
+def run_scenario(name: str, seed: int, work: Path, pipelines: dict, duration: float, speed: float,
                  mount_height: float, mount_pitch: float, rec=None, figures: Path | None = None,
                  fuse: str = "odometry", steady: int = STEADY_HISTORY,
-                 vertical: int = VERTICAL_HISTORY, world: int | None = None) -> dict:
-    """One scenario's drive simulated, replayed and scored: street ``scenario_seed(seed, name)``,
-    its fixed layout or with ``world`` a fresh one (the same lane count and shape)."""
-    from apps.lanes.replay import replay_bag
+                 vertical: int = VERTICAL_HISTORY, world: int | None = None) -> list[dict]:
+    """One scenario's drive simulated, then replayed and scored once per image source
+    (``pipelines``: source name -> :class:`apps.lanes.replay.LanePipeline`, :mod:`apps.lanes
+    .sources`), all against the same labels: street ``scenario_seed(seed, name)``, its fixed
+    layout or with ``world`` a fresh one (the same lane count and shape). One row per source;
+    ``rec`` records the first source's replay."""
+    from apps.lanes.replay import WorldLaneLabels, replay_bag
     from superlidar.sim.scenes import make_world
     from superlidar.sim.simulate import simulate_bag
 
@@ -52,18 +57,26 @@ def run_scenario(name: str, seed: int, work: Path, pipeline, duration: float, sp
                        mount_pitch_deg=mount_pitch, progress=False)
     if res.lanes_json is None:
         raise InputError(f"scenario {name}: the street scene has no lanes")
-    fig_dir = None
-    if figures is not None:
-        fig_dir = Path(figures) / name
-        fig_dir.mkdir(parents=True, exist_ok=True)
-    r = replay_bag(res.bag, pipeline, labels=str(res.lanes_json), progress=False, rec=rec,
-                   previews=10 if fig_dir else 0, preview_dir=fig_dir, fuse=fuse,
-                   steady=steady, vertical=vertical)
-    sc = r.scores
-    return {"scenario": name, "accuracy": sc.accuracy, "fdr": sc.fdr, "fnr": sc.fnr,
-            "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz, "steady_hz": r.steady_hz, "frames": r.frames,
-            "street_seed": s, "world": world, "condition": SCENARIOS[name][1],
-            "median_ms": {k: round(v, 2) for k, v in r.ms.items()}}
+    labels = None
+    rows = []
+    for k, (source, pipeline) in enumerate(pipelines.items()):
+        if labels is None:   # one ray cast per frame for every source (the same rig)
+            labels = WorldLaneLabels(res.lanes_json, Path(str(res.bag).rstrip("/") + ".gt.tum"),
+                                     pipeline.rig)
+        fig_dir = None
+        if figures is not None:
+            fig_dir = Path(figures) / (name if len(pipelines) == 1 else f"{name}_{source}")
+            fig_dir.mkdir(parents=True, exist_ok=True)
+        r = replay_bag(res.bag, pipeline, labels=labels, progress=False, rec=rec if k == 0 else None,
+                       previews=10 if fig_dir else 0, preview_dir=fig_dir, fuse=fuse,
+                       steady=steady, vertical=vertical)
+        sc = r.scores
+        rows.append({"scenario": name, "source": source, "accuracy": sc.accuracy, "fdr": sc.fdr,
+                     "fnr": sc.fnr, "fps": r.lane_fps, "f1": sc.f1, "replay_hz": r.hz,
+                     "steady_hz": r.steady_hz, "frames": r.frames, "street_seed": s, "world": world,
+                     "condition": SCENARIOS[name][1],
+                     "median_ms": {k: round(v, 2) for k, v in r.ms.items()}})
+    return rows
 
 
 def split_groups(samples: list[dict]) -> dict[str, list[int]]:

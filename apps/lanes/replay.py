@@ -372,8 +372,9 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
                progress: bool = True, previews: int = 0, preview_dir: Path | None = None,
                prefetch: bool = True, fuse: str = "odometry", imu_topic: str | None = None,
                steady: int = STEADY_HISTORY, vertical: int = VERTICAL_HISTORY) -> ReplayResult:
-    """Run the pipeline over a bag; score against ``labels`` when given; with ``previews`` k > 0
-    write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
+    """Run the pipeline over a bag; score against ``labels`` when given (a file, or a
+    :class:`WorldLaneLabels` whose ray casts several replays of one bag share); with ``previews``
+    k > 0 write every k-th frame's picture to ``preview_dir``. With ``prefetch`` the next sweeps are
     read, registered and fused on a second thread while the networks run (the same frames).
     ``fuse``: ``odometry`` (whole sweeps), ``imu`` (point by point with the bag's gyro,
     :func:`superlidar.accumulate.fuse_deskewed`) or ``auto`` (imu where the bag has an IMU:
@@ -391,7 +392,10 @@ def replay_bag(bag, pipeline: LanePipeline, labels: str | None = None, topic: st
         raise InputError("--frames and --stride must be at least 1")
     if not Path(bag).exists():
         raise InputError(f"{bag}: no such bag")
-    by_file, world = (None, None) if labels is None else _labels_for(labels, bag, pipeline.rig)
+    if labels is None or isinstance(labels, WorldLaneLabels):   # a WorldLaneLabels: shared by replays
+        by_file, world = None, labels
+    else:
+        by_file, world = _labels_for(labels, bag, pipeline.rig)
     from superlidar.sim.dataset import H_SAMPLES
 
     W = pipeline.model.cfg.img_w

@@ -458,7 +458,8 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
     add_output(p, "--work", kind="resume", default=None,
                help="keep the simulated bags here (default: a temp dir)")
-    add_output(p, "--rrd", kind="native", default=None, help="Rerun recording of the replays")
+    add_output(p, "--rrd", kind="native", default=None,
+               help="Rerun recording of the replays (of the first of sources)")
     add_output(p, "--figures", kind="dir", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
@@ -517,7 +518,8 @@ def _run_lanes_split(args) -> int:
 
 
 def run_lanes(args) -> int:
-    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
+    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario and image
+    source (``sources``: :mod:`apps.lanes.sources`), every source scored on the same drives.
 
     With ``--seed S`` fresh layouts of world S (the same lane count and shape); without it the
     fixed plans and S = 0. The scenarios, seeds and timings: :mod:`evaluation.lanes`."""
@@ -526,24 +528,28 @@ def run_lanes(args) -> int:
     from evaluation.config import BenchLanesConfig
 
     cfg = args.config
-    fusion_set = any(item.strip().startswith("fusion") for item in args.overrides or ())
-    if args.data is not None and (fusion_set or cfg.fusion != BenchLanesConfig().fusion
+    given = {item.split("=", 1)[0].strip().split(".")[0] for item in args.overrides or ()}
+    default = BenchLanesConfig()
+    if args.data is not None and ("fusion" in given or cfg.fusion != default.fusion
+                                  or "sources" in given or cfg.sources != default.sources
                                   or args.seed is not None):
-        raise InputError("--seed and fusion.* apply to the fresh drives: the --data split's views "
-                         "are built and fused already")
+        raise InputError("--seed, fusion.* and sources apply to the fresh drives: the --data "
+                         "split's views are built and fused already")
     if args.data is not None:
         return _run_lanes_split(args)
     fusion = cfg.fusion.checked(("imu", "odometry"))
+    if not cfg.sources or len(set(cfg.sources)) != len(cfg.sources):
+        raise InputError(f"sources must name each image source once, got {cfg.sources}")
 
     from evaluation.lanes import run_scenario
-    from apps.lanes.replay import LanePipeline
+    from apps.lanes.sources import source_pipeline
     from superlidar import viz
     from superlidar.io.atomic import write_json
 
     seed, world = seed_and_world(args.seed)
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, precision=args.precision,
-                        **cfg.detect.pipeline_kwargs())
+    pipes = {s: source_pipeline(s, args.weights, args.densifier, args.precision, cfg.detect)
+             for s in cfg.sources}
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes", "lanes") as rec:
@@ -552,15 +558,15 @@ def run_lanes(args) -> int:
         from tqdm import tqdm
 
         for name in tqdm(cfg.scenarios, desc="bench lanes", unit="scenario"):
-            runs.append(run_scenario(name, seed, work, pipe, cfg.duration, cfg.speed,
-                                     cfg.mount_height, cfg.mount_pitch, rec, args.figures,
-                                     fusion.fuse, fusion.steady, fusion.vertical, world=world))
-    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
-          f"{'after 1st':>9} frames")
+            runs += run_scenario(name, seed, work, pipes, cfg.duration, cfg.speed,
+                                 cfg.mount_height, cfg.mount_pitch, rec, args.figures,
+                                 fusion.fuse, fusion.steady, fusion.vertical, world=world)
+    print(f"{'scenario':<11} {'source':<9} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} "
+          f"{'replay Hz':>9} {'after 1st':>9} frames")
     for r in runs:
-        print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
-              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
-              f"{r['frames']:>6}")
+        print(f"{r['scenario']:<11} {r['source']:<9} {100 * r['accuracy']:8.2f}% "
+              f"{100 * r['fdr']:6.2f}% {100 * r['fnr']:6.2f}% {r['fps']:6.1f} "
+              f"{r['replay_hz']:9.2f} {r['steady_hz']:9.2f} {r['frames']:>6}")
     if args.json:
         write_json(args.json, {"seed": seed, "world": world, "runs": runs, "config": to_dict(cfg)})
     return 0
