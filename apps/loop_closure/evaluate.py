@@ -8,7 +8,12 @@
 * The threshold sweep ranks every query's best candidate by its score; precision / recall /
   F1 at every cut give the PR curve and max F1.
 * ATE: RMSE of the translational error after the least-squares SE(3) alignment of Umeyama (1991)
-  (rotation + translation, no scale), the same as ``evo_ape -a``.
+  (rotation + translation, no scale), the same as ``evo_ape -a`` (evo's APE, translation part).
+* RPE (:func:`rpe`): evo's relative pose error over a travelled distance ``delta`` (``evo_rpe
+  --delta 10 --delta_unit m``): for pose pairs (i, j) ``delta`` m apart along the reference's
+  path, ``E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)`` (Q reference, P estimate); the RMSE of E's
+  translation (m) and of its rotation angle (deg). No alignment: E does not change when the
+  estimate is moved as a whole.
 """
 
 from __future__ import annotations
@@ -40,6 +45,61 @@ def ate_rmse(estimate: np.ndarray, reference: np.ndarray, align: bool = True) ->
         R, t = umeyama_se3(pe, pr)
         pe = pe @ R.T + t
     return float(np.sqrt(np.mean(np.sum((pe - pr) ** 2, axis=1))))
+
+
+def distance_pairs(reference: np.ndarray, delta: float, all_pairs: bool = False,
+                   rel_tol: float = 0.1) -> list[tuple[int, int]]:
+    """Index pairs ``delta`` m apart along the path of ``reference`` ((N,4,4) or (N,3)), as evo
+    picks them (``filters.filter_pairs_by_path``): by default consecutive pairs of the indices
+    where the path since the previous such index first reaches ``delta`` (the first one is not
+    index 0 but the first to lie ``delta`` m on); ``all_pairs``: from every i the j whose path
+    length from i is nearest ``delta``, kept when within ``rel_tol * delta`` of it (evo's
+    ``--all_pairs`` with its default relative tolerance 0.1)."""
+    ref = np.asarray(reference, float)
+    p = ref[:, :3, 3] if ref.ndim == 3 else ref
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    if all_pairs:
+        out = []
+        for i in range(len(d) - 1):
+            rest = d[i + 1:] - d[i]
+            j = int(np.argmin(np.abs(rest - delta)))
+            if abs(rest[j] - delta) <= rel_tol * delta:
+                out.append((i, i + 1 + j))
+        return out
+    ids, run = [], 0.0
+    for i in range(1, len(d)):
+        run += d[i] - d[i - 1]
+        if run >= delta:
+            ids.append(i)
+            run = 0.0
+    return list(zip(ids, ids[1:]))
+
+
+def rpe(estimate: np.ndarray, reference: np.ndarray, delta: float = 10.0, all_pairs: bool = True,
+        sessions: np.ndarray | None = None) -> dict:
+    """evo's RPE over ``delta`` m of the reference's path (module doc) of (N,4,4) poses at the
+    same stamps: ``{"rpe_t": RMSE of the translation error (m), "rpe_r": of the rotation angle
+    (deg), "pairs": how many}``, NaN without a pair. ``sessions``: pairs only within a session
+    (each its own path). ``all_pairs`` (default) uses every pose as a start: many more pairs on a
+    keyframe trajectory than evo's consecutive default."""
+    from scipy.spatial.transform import Rotation
+
+    est, ref = np.asarray(estimate, float), np.asarray(reference, float)
+    ses = np.zeros(len(ref), int) if sessions is None else np.asarray(sessions)
+    pairs = []
+    for s in np.unique(ses):
+        idx = np.flatnonzero(ses == s)
+        pairs += [(idx[i], idx[j]) for i, j in distance_pairs(ref[idx], delta, all_pairs)]
+    if not pairs:
+        return {"rpe_t": float("nan"), "rpe_r": float("nan"), "pairs": 0}
+    i, j = np.array(pairs).T
+    Q = np.linalg.inv(ref[i]) @ ref[j]
+    P = np.linalg.inv(est[i]) @ est[j]
+    E = np.linalg.inv(Q) @ P
+    t = np.linalg.norm(E[:, :3, 3], axis=1)
+    r = np.degrees(np.linalg.norm(Rotation.from_matrix(E[:, :3, :3]).as_rotvec(), axis=1))
+    return {"rpe_t": float(np.sqrt(np.mean(t ** 2))), "rpe_r": float(np.sqrt(np.mean(r ** 2))),
+            "pairs": len(pairs)}
 
 
 def ate_from_tum(estimate_path, reference_path, max_dt: float = 0.01) -> float:

@@ -15,10 +15,15 @@ A :class:`Drive` is a smooth ground trajectory built from a scene's ``drive_path
    Gaussian bumps in height, the pitch that follows the bumps' slope, and small random roll and
    pitch sways (robot: about 1.5 cm and 1 deg; car: a third of that). Everything is a function of
    the distance driven, so a stop is exactly stationary.
-4. **Mount.** ``world_T_sensor = world_T_base @ base_T_sensor``; the base sits on the ground with
-   ``R = Rz(yaw) Ry(pitch) Rx(roll)``; the sensor is ``mount_height`` above it (and
+   On a scene's ``ground_height`` (a ramp) the base also takes the ground's slope: pitch and roll
+   from the height 0.25 m ahead and behind, left and right of it.
+4. **Mount.** ``world_T_sensor = world_T_base @ base_T_sensor @ V(t)``; the base sits on the ground
+   with ``R = Rz(yaw) Ry(pitch) Rx(roll)``; the sensor is ``mount_height`` above it (and
    ``mount_forward`` ahead), pitched forward (nose down) by ``mount_pitch_deg`` (positive = down,
-   so the road is seen close; 15 deg and 1.7 m for the car by default).
+   so the road is seen close; 15 deg and 1.7 m for the car by default). ``V(t)`` is the mount's
+   vibration in the sensor frame (:class:`_Vibration`; none by default): high-frequency jitter of
+   RMS ``vibration_m`` per axis and ``vibration_deg`` per rotation axis at cruise speed, scaled
+   by the speed (a standing robot does not shake).
 
 :meth:`Drive.imu` synthesises the MID-360's built-in IMU from the trajectory: body angular rate
 (from ``log(R(t-h)^T R(t+h)) / 2h``) and specific force ``R^T (a - g)`` with gravity included
@@ -77,6 +82,9 @@ class DriveConfig:
     mount_pitch_deg: float = 0.0
     roughness: float = 1.0
     laps: int = 1
+    vibration_m: float = 0.0          # RMS per axis at cruise speed (m)
+    vibration_deg: float = 0.0        # RMS per rotation axis at cruise speed (deg)
+    vibration_hz: tuple = (8.0, 30.0)  # band of the vibration's frequencies
 
 
 def _rot_x(a):
@@ -130,6 +138,26 @@ class _Roughness:
         return self.scale * z, self.scale * pitch, self.scale * roll
 
 
+class _Vibration:
+    """Seeded mount jitter: per axis (x, y, z, roll, pitch, yaw) a sum of sines of random phase at
+    frequencies in ``band`` Hz, scaled so that each axis' RMS over time is ``rms_m`` (translation)
+    or ``rms_rad`` (rotation): ``sum a_k sin(...)`` has mean square ``sum a_k^2 / 2``."""
+
+    def __init__(self, rng: np.random.Generator, rms_m: float, rms_rad: float, band=(8.0, 30.0),
+                 k: int = 5):
+        self.f = rng.uniform(band[0], band[1], size=(6, k))
+        self.ph = rng.uniform(0, 2 * np.pi, size=(6, k))
+        amp = rng.uniform(0.5, 1.0, size=(6, k))
+        amp *= np.sqrt(2.0) / np.sqrt((amp ** 2).sum(1, keepdims=True))   # unit RMS per axis
+        self.amp = amp * np.array([[rms_m]] * 3 + [[rms_rad]] * 3)
+
+    def __call__(self, t) -> np.ndarray:
+        """(N, 6): dx, dy, dz (m), droll, dpitch, dyaw (rad) at times t."""
+        t = np.asarray(t, dtype=np.float64)
+        arg = 2 * np.pi * self.f[None] * t[:, None, None] + self.ph[None]
+        return (self.amp[None] * np.sin(arg)).sum(2)
+
+
 @dataclass
 class Drive:
     """A seeded drive: ``pose_at(t)`` (world_T_sensor), ``duration``, ``stops`` and ``imu()``."""
@@ -147,6 +175,7 @@ class Drive:
     ground: object = None                     # callable (x, y) -> z or None (flat z = 0)
     roughness: _Roughness | None = None
     scene_name: str = ""
+    vibration: _Vibration | None = None
 
     def __post_init__(self):
         # C2 path: the heading and the centripetal acceleration are continuous
@@ -188,7 +217,13 @@ class Drive:
             dz, pitch, roll = self.roughness(s)
         else:
             dz = pitch = roll = np.zeros_like(s)
-        z = dz + (np.asarray(self.ground(x, y), dtype=np.float64) if self.ground is not None else 0.0)
+        z = dz
+        if self.ground is not None:
+            z = z + np.asarray(self.ground(x, y), dtype=np.float64)
+            e, c, sn = 0.25, np.cos(yaw), np.sin(yaw)   # the slope under the wheels
+            h = lambda u, v: np.asarray(self.ground(x + u, y + v), dtype=np.float64)  # noqa: E731
+            pitch = pitch - np.arctan((h(e * c, e * sn) - h(-e * c, -e * sn)) / (2 * e))
+            roll = roll + np.arctan((h(-e * sn, e * c) - h(e * sn, -e * c)) / (2 * e))
         T = np.tile(np.eye(4), (len(s), 1, 1))
         T[:, :3, :3] = _rot_z(yaw) @ _rot_y(pitch) @ _rot_x(roll)
         T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = x, y, z
@@ -202,9 +237,24 @@ class Drive:
         T[:3, 3] = [c.mount_forward, 0.0, c.mount_height]
         return T
 
+    def vibration_at(self, t) -> np.ndarray:
+        """mount_T_sensor (N, 4, 4): the mount's jitter at times t (identity without vibration)."""
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        V = np.tile(np.eye(4), (len(t), 1, 1))
+        if self.vibration is None:
+            return V
+        scale = np.clip(self.s_at(t)[1] / self.config.speed, 0.0, 1.0)
+        d = self.vibration(t) * scale[:, None]
+        V[:, :3, :3] = _rot_z(d[:, 5]) @ _rot_y(d[:, 4]) @ _rot_x(d[:, 3])
+        V[:, :3, 3] = d[:, :3]
+        return V
+
     def pose_at(self, t) -> np.ndarray:
         """world_T_sensor (4x4 float64) at time t (seconds from the drive's start); vectorised."""
-        return self.base_pose_at(t) @ self.base_T_sensor
+        if self.vibration is None:
+            return self.base_pose_at(t) @ self.base_T_sensor
+        T = self.base_pose_at(np.atleast_1d(t)) @ self.base_T_sensor @ self.vibration_at(t)
+        return T[0] if np.ndim(t) == 0 else T
 
     def stop_poses(self) -> list[np.ndarray]:
         """The sensor pose at every stop."""
@@ -331,6 +381,8 @@ def build_drive(waypoints, cfg: DriveConfig, seed: int = 0, ground=None, scene_n
         raise InputError(f"speed and accelerations must be positive (speed {cfg.speed} m/s)")
     if cfg.stop_seconds < 0 or cfg.n_stops < 0:
         raise InputError("stop_seconds and n_stops must be >= 0")
+    if cfg.vibration_m < 0 or cfg.vibration_deg < 0:
+        raise InputError("vibration amplitudes must be >= 0")
     rng = np.random.default_rng([int(seed), 0xD21E])
     s, xy, yaw = _smooth_path(waypoints, cfg.corner_sigma, cfg.lateral_offset, cfg.laps)
     L = s[-1]
@@ -373,8 +425,12 @@ def build_drive(waypoints, cfg: DriveConfig, seed: int = 0, ground=None, scene_n
     a_arr = np.asarray(a_list)
     a_arr[0] = 0.0
     rough = _Roughness(rng, L, cfg.roughness) if cfg.roughness > 0 else None
+    vib = None
+    if cfg.vibration_m > 0 or cfg.vibration_deg > 0:      # its own stream: the rest stays as it was
+        vib = _Vibration(np.random.default_rng([int(seed), 0x71B]), cfg.vibration_m,
+                         np.deg2rad(cfg.vibration_deg), cfg.vibration_hz)
     return Drive(cfg, int(seed), s, xy, yaw, t_knots, np.asarray(s_list), np.asarray(v_list),
-                 a_arr, stops, ground, rough, scene_name)
+                 a_arr, stops, ground, rough, scene_name, vib)
 
 
 def make_drive(scene, kind: str = "robot", speed: float | None = None, seed: int = 0,

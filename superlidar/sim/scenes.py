@@ -226,6 +226,7 @@ class Scene:
     ground_pixel: float = 0.04
     indoor: bool = False
     world: int | None = None    # the world seed of a fresh layout (None: the fixed plan)
+    ground_height: object = None   # callable (x, y) -> z of ground above z = 0 (a ramp), or None
 
     @property
     def spec(self) -> dict:
