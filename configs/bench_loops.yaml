@@ -5,7 +5,15 @@ envs: [atrium, garden, plaza]
 speeds: [0.73, 1.52]
 conditions: [day, night, day-night]
 methods: [ours, isc, iris, sc]
+route: back
 duration: 90.0
+long:
+  offset: 0.6
+  turn_radius: 2.0
+  lateral_accel: 1.5
+  corner_sigma: 0.8
+  vibration_m: 0.002
+  vibration_deg: 0.2
 keyframes:
   distance: 1.0
   angle_deg: 20.0

@@ -13,6 +13,7 @@ from apps.loop_closure.experiment import METHODS as LOOP_METHODS
 from apps.loop_closure.keyframes import KeyframeConfig
 from superlidar.config import knob
 from superlidar.fusion import FusionConfig
+from superlidar.sim.loop_drive import LongRouteConfig
 
 from .bench_real import REAL_FILES
 from .loops import DEFAULT_ENVS
@@ -87,8 +88,14 @@ class BenchLoopsConfig:
         factory=lambda: ["day", "night", "day-night"], help="day, night and/or day-night")
     methods: list[str] = knob(factory=lambda: list(LOOP_METHODS),
                               help=", ".join(LOOP_METHODS) + " or all")
+    route: Literal["back", "long"] = knob(
+        "back", "back: each env's out-and-back drive (or one lap); long: laps both ways round the "
+                "long world (corridor, ramp, open field, fast turns, vibration) for duration s, "
+                "in place of the envs")
     duration: float = knob(90.0, "out-and-back drives last at most this long (s); closed paths "
-                                 "are driven one whole lap")
+                                 "are driven one whole lap; a long route lasts this long (the "
+                                 "target: 600 or more)")
+    long: LongRouteConfig = knob(factory=LongRouteConfig)
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
     detect: DetectConfig = knob(factory=DetectConfig)
 

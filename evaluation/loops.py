@@ -172,11 +172,13 @@ def table(rows) -> str:
         return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
     lines = ["| env | condition | speed m/s | method | detected | TP | FP | precision | recall | max F1 | "
-             "ms/query | check ms | ATE odom m | ATE opt m |", "|" + "---|" * 14]
+             "ms/query | check ms | ATE odom m | ATE opt m | RPE/10 m odom | RPE/10 m opt |",
+             "|" + "---|" * 16]
     for r in rows:
         lines.append(f"| {r['env']} | {r['condition']} | {r['speed']:.2f} | {r['method']} | {r['detected']} | "
                      f"{f(r['tp'])} | {f(r['fp'])} | {f(r['precision'] if r['detected'] else None)} | {f(r['recall'])} | "
                      f"{f(r['max_f1'])} | {f(r['ms_per_query'], 1)} | {f(r.get('ms_check_per_query'), 1)} | "
                      f"{f(r['ate_odometry'])} | "
-                     f"{f(r['ate_optimized'])} |")
+                     f"{f(r['ate_optimized'])} | {f(r.get('rpe_t_odometry'))} | "
+                     f"{f(r.get('rpe_t_optimized'))} |")
     return "\n".join(lines) + "\n"

@@ -75,3 +75,13 @@ def test_rpe_pairs_stay_within_a_session():
     r = rpe(est, ref, 10.0, all_pairs=False, sessions=np.repeat([0, 1], 31))
     assert r["pairs"] == 4
     assert r["rpe_t"] == pytest.approx(math.sqrt((0 + 0 + 0.2 ** 2 + 0.2 ** 2) / 4))
+
+
+def test_the_odometry_sigma_fit_of_a_steady_drift():
+    from evaluation.drift import fit_odometry_sigmas
+
+    # each 1 m step 1 cm too long: over n steps the error is n cm, its square n^2 cm^2; the fit
+    # of n sigma^2 over n = 1, 2 gives sigma^2 = (1 * 1 + 2 * 4) / (1 + 4) cm^2
+    ref, est = _poses(LINE[:10]), _poses(1.01 * LINE[:10])
+    s = fit_odometry_sigmas(est, ref, lags=2)
+    assert s == pytest.approx([0, 0, 0, 0.01 * math.sqrt(9 / 5), 0, 0], abs=1e-12)

@@ -7,10 +7,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .detect import DetectConfig, DetectionRun, detect_descriptor, detect_ours
-from .evaluate import ate_rmse, loop_metrics, umeyama_se3
+from .evaluate import ate_rmse, loop_metrics, rpe, umeyama_se3
 from .pose_graph import PoseGraph, PoseGraphConfig
 
 BASELINES = ("isc", "iris", "sc")
+RPE_DELTA = 10.0                     # m of path over which the rows' RPE is taken (evo's --delta)
 METHODS = ("ours",) + BASELINES      # what `loops --method` and `bench loops` compare
 
 
@@ -138,7 +139,9 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
     row = {"method": method, "detected": int(sum(d.accepted for d in dets)), "tp": None, "fp": None,
            "precision": None, "recall": None, "max_f1": None, "ms_per_query": ms,
            "ms_check_per_query": ms_check,
-           "ate_odometry": None, "ate_optimized": None, "keyframes": len(kfset.keyframes),
+           "ate_odometry": None, "ate_optimized": None, "rpe_t_odometry": None,
+           "rpe_r_odometry": None, "rpe_t_optimized": None, "rpe_r_optimized": None,
+           "keyframes": len(kfset.keyframes),
            "geometric_check": bool(cfg.check.enabled),
            "continuation": bool(cfg.continuation),
            "continued": int(sum(d.accepted and d.seed is not None for d in dets)),   # of detected
@@ -155,6 +158,9 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
         ses = kfset.sessions()
         row["ate_odometry"] = session_ate(odo, gt, ses)
         row["ate_optimized"] = session_ate(opt, gt, ses)
+        for name, est in (("odometry", odo), ("optimized", opt)):      # per 10 m, in-session
+            r = rpe(est, gt, RPE_DELTA, sessions=ses)
+            row[f"rpe_t_{name}"], row[f"rpe_r_{name}"] = r["rpe_t"], r["rpe_r"]
         if len(np.unique(ses)) > 1:
             row["ate_optimized_joint"] = ate_rmse(opt, gt)
         curve = m.pr_curve

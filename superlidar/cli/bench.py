@@ -343,15 +343,19 @@ def run_loops(args) -> int:
     the night drive's keyframes against the day drive's (multi-session, the other session only).
     Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes),
     with ``--seed S`` as fresh layouts of world S (without it: the fixed plans and S = 0), and the
-    drives with seed ``S``. Bags are cached in ``--cache`` and reused.
+    drives with seed ``S``. ``route=long``: one long drive per speed and condition instead, laps
+    both ways round the long world of world S (:mod:`superlidar.sim.long_world`) for
+    ``duration`` s. Bags are cached in ``--cache`` and reused.
 
     Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
     "precision", "recall", "max_f1", "ms_per_query", "ms_check_per_query", "ate_odometry",
-    "ate_optimized", ...}]}`` (``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
+    "ate_optimized", "rpe_t_odometry", "rpe_r_odometry", "rpe_t_optimized", "rpe_r_optimized",
+    ...}]}`` (ATE: evo's APE, Umeyama-aligned; RPE: per 10 m, translation m and rotation deg;
+    ``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
     in ``--out``, a Markdown table ``loops.md`` and PR curves ``pr_<env>_<condition>_<speed>.png``."""
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import read_tum
-    from superlidar.sim.loop_drive import simulate_loop_drive
+    from superlidar.sim.loop_drive import simulate_long_drive, simulate_loop_drive
     from superlidar.sim.scenes import SCENE_KINDS
 
     from evaluation.loops import cached_keyframes, table
@@ -362,8 +366,8 @@ def run_loops(args) -> int:
 
     cfg = args.config
     seed, world = seed_and_world(args.seed)
-    envs = cfg.envs
-    bad = [e for e in envs if e not in SCENE_KINDS]
+    envs = ["long"] if cfg.route == "long" else cfg.envs
+    bad = [e for e in envs if e not in SCENE_KINDS and cfg.route != "long"]
     if bad or not envs:
         raise InputError(f"unknown scene kind {bad[0] if bad else '(none)'}; choose from "
                          f"{', '.join(SCENE_KINDS)}")
@@ -386,7 +390,12 @@ def run_loops(args) -> int:
                 need |= {"day", "night"} if c == "day-night" else {c}
             kf, gts = {}, {}
             for cond in sorted(need):
-                bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache, world=world)
+                if cfg.route == "long":
+                    bag, gt = simulate_long_drive(seed, speed, cond, cfg.duration, cache, world,
+                                                  cfg.long)
+                else:
+                    bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache,
+                                                  world=world)
                 kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
             curves = {}
@@ -427,7 +436,8 @@ def run_loops(args) -> int:
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
                           f"(+ check {row['ms_check_per_query']:.1f}) "
-                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
+                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m, "
+                          f"RPE/10 m {row['rpe_t_odometry']:.3f} -> {row['rpe_t_optimized']:.3f} m")
                 if args.rrd and not rrd_done and cond == "night":
                     from apps.loop_closure.viz import record
 
