@@ -41,6 +41,7 @@ lanes:
   speed: 1.5
   mount_height: 1.7
   mount_pitch: 15.0
+  sources: [ours, ip_basic, sparse]
   fusion:
     fuse: imu
     steady: 12
