@@ -348,15 +348,19 @@ def run_loops(args) -> int:
     the night drive's keyframes against the day drive's (multi-session, the other session only).
     Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes),
     with ``--seed S`` as fresh layouts of world S (without it: the fixed plans and S = 0), and the
-    drives with seed ``S``. Bags are cached in ``--cache`` and reused.
+    drives with seed ``S``. ``route=long``: one long drive per speed and condition instead, laps
+    both ways round the long world of world S (:mod:`superlidar.sim.long_world`) for
+    ``duration`` s. Bags are cached in ``--cache`` and reused.
 
     Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
     "precision", "recall", "max_f1", "ms_per_query", "ms_check_per_query", "ate_odometry",
-    "ate_optimized", ...}]}`` (``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
+    "ate_optimized", "rpe_t_odometry", "rpe_r_odometry", "rpe_t_optimized", "rpe_r_optimized",
+    ...}]}`` (ATE: evo's APE, Umeyama-aligned; RPE: per 10 m, translation m and rotation deg;
+    ``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
     in ``--out``, a Markdown table ``loops.md`` and PR curves ``pr_<env>_<condition>_<speed>.png``."""
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import read_tum
-    from superlidar.sim.loop_drive import simulate_loop_drive
+    from superlidar.sim.loop_drive import simulate_long_drive, simulate_loop_drive
     from superlidar.sim.scenes import SCENE_KINDS
 
     from evaluation.loops import cached_keyframes, table
@@ -367,8 +371,8 @@ def run_loops(args) -> int:
 
     cfg = args.config
     seed, world = seed_and_world(args.seed)
-    envs = cfg.envs
-    bad = [e for e in envs if e not in SCENE_KINDS]
+    envs = ["long"] if cfg.route == "long" else cfg.envs
+    bad = [e for e in envs if e not in SCENE_KINDS and cfg.route != "long"]
     if bad or not envs:
         raise InputError(f"unknown scene kind {bad[0] if bad else '(none)'}; choose from "
                          f"{', '.join(SCENE_KINDS)}")
@@ -391,7 +395,12 @@ def run_loops(args) -> int:
                 need |= {"day", "night"} if c == "day-night" else {c}
             kf, gts = {}, {}
             for cond in sorted(need):
-                bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache, world=world)
+                if cfg.route == "long":
+                    bag, gt = simulate_long_drive(seed, speed, cond, cfg.duration, cache, world,
+                                                  cfg.long)
+                else:
+                    bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache,
+                                                  world=world)
                 kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
             curves = {}
@@ -432,7 +441,8 @@ def run_loops(args) -> int:
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
                           f"(+ check {row['ms_check_per_query']:.1f}) "
-                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
+                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m, "
+                          f"RPE/10 m {row['rpe_t_odometry']:.3f} -> {row['rpe_t_optimized']:.3f} m")
                 if args.rrd and not rrd_done and cond == "night":
                     from apps.loop_closure.viz import record as record_rrd
 
@@ -463,7 +473,8 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
     add_output(p, "--work", kind="resume", default=None,
                help="keep the simulated bags here (default: a temp dir)")
-    add_output(p, "--rrd", kind="native", default=None, help="Rerun recording of the replays")
+    add_output(p, "--rrd", kind="native", default=None,
+               help="Rerun recording of the replays (of the first of sources)")
     add_output(p, "--figures", kind="dir", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
@@ -522,7 +533,8 @@ def _run_lanes_split(args) -> int:
 
 
 def run_lanes(args) -> int:
-    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
+    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario and image
+    source (``sources``: :mod:`apps.lanes.sources`), every source scored on the same drives.
 
     With ``--seed S`` fresh layouts of world S (the same lane count and shape); without it the
     fixed plans and S = 0. The scenarios, seeds and timings: :mod:`evaluation.lanes`."""
@@ -531,24 +543,28 @@ def run_lanes(args) -> int:
     from evaluation.config import BenchLanesConfig
 
     cfg = args.config
-    fusion_set = any(item.strip().startswith("fusion") for item in args.overrides or ())
-    if args.data is not None and (fusion_set or cfg.fusion != BenchLanesConfig().fusion
+    given = {item.split("=", 1)[0].strip().split(".")[0] for item in args.overrides or ()}
+    default = BenchLanesConfig()
+    if args.data is not None and ("fusion" in given or cfg.fusion != default.fusion
+                                  or "sources" in given or cfg.sources != default.sources
                                   or args.seed is not None):
-        raise InputError("--seed and fusion.* apply to the fresh drives: the --data split's views "
-                         "are built and fused already")
+        raise InputError("--seed, fusion.* and sources apply to the fresh drives: the --data "
+                         "split's views are built and fused already")
     if args.data is not None:
         return _run_lanes_split(args)
     fusion = cfg.fusion.checked(("imu", "odometry"))
+    if not cfg.sources or len(set(cfg.sources)) != len(cfg.sources):
+        raise InputError(f"sources must name each image source once, got {cfg.sources}")
 
     from evaluation.lanes import run_scenario
-    from apps.lanes.replay import LanePipeline
+    from apps.lanes.sources import source_pipeline
     from superlidar import viz
     from superlidar.io.atomic import write_json
 
     seed, world = seed_and_world(args.seed)
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, precision=args.precision,
-                        **cfg.detect.pipeline_kwargs())
+    pipes = {s: source_pipeline(s, args.weights, args.densifier, args.precision, cfg.detect)
+             for s in cfg.sources}
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes", "lanes") as rec:
@@ -557,15 +573,15 @@ def run_lanes(args) -> int:
         from tqdm import tqdm
 
         for name in tqdm(cfg.scenarios, desc="bench lanes", unit="scenario"):
-            runs.append(run_scenario(name, seed, work, pipe, cfg.duration, cfg.speed,
-                                     cfg.mount_height, cfg.mount_pitch, rec, args.figures,
-                                     fusion.fuse, fusion.steady, fusion.vertical, world=world))
-    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
-          f"{'after 1st':>9} frames")
+            runs += run_scenario(name, seed, work, pipes, cfg.duration, cfg.speed,
+                                 cfg.mount_height, cfg.mount_pitch, rec, args.figures,
+                                 fusion.fuse, fusion.steady, fusion.vertical, world=world)
+    print(f"{'scenario':<11} {'source':<9} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} "
+          f"{'replay Hz':>9} {'after 1st':>9} frames")
     for r in runs:
-        print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
-              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
-              f"{r['frames']:>6}")
+        print(f"{r['scenario']:<11} {r['source']:<9} {100 * r['accuracy']:8.2f}% "
+              f"{100 * r['fdr']:6.2f}% {100 * r['fnr']:6.2f}% {r['fps']:6.1f} "
+              f"{r['replay_hz']:9.2f} {r['steady_hz']:9.2f} {r['frames']:>6}")
     if args.json:
         write_json(args.json, {"seed": seed, "world": world, "runs": runs, "config": to_dict(cfg)})
     return 0
@@ -733,6 +749,11 @@ def run_all(args) -> int:
     cfg = resolve(BenchAllConfig, args.config_file, list(QUICK if args.quick else ()) +
                   list(args.overrides or ()))
     given = ["superlidar", "bench", "all", "--seed", *map(str, seeds)] + (["--quick"] if args.quick else [])
+    if args.threads != 2:
+        given += ["--threads", str(args.threads)]
+    for flag, value in (("--weights", args.weights), ("--config", args.config_file)):
+        if value is not None:
+            given += [flag, str(value)]
     given += [x for item in args.overrides or () for x in ("--set", item)]
     m = T.machine()
     head = {"command": shlex.join(given), "seeds": seeds, "quick": bool(args.quick),
@@ -751,7 +772,7 @@ def run_all(args) -> int:
     def publish(final: bool) -> str:
         head["wall_s"] = time.time() - t_start
         head["partial"] = None if final else f"{len(runs)} of {len(todo)} table runs done"
-        verdicts = SB.judge_all(runs)
+        verdicts = SB.judge_all(runs, pending={t for _, t in todo[len(runs):]})
         text = SB.page(verdicts, runs, head)
         rep = SB.report(verdicts, runs, head)
         if args.md:
