@@ -4,7 +4,9 @@ For each sweep KISS-ICP gives ``world_T_sensor`` (:mod:`superlidar.odometry`). A
 when the sensor has moved ``distance`` metres or turned ``angle_deg`` since the last one (and at
 least ``sweeps`` sweeps have been seen). Its panorama is the **odometry-fused** last ``sweeps``
 sweeps (paper Eq. 4, :func:`superlidar.accumulate.fuse_with_poses`) projected with
-:class:`~superlidar.projection.PanoramicProjection`, then densified (``densifier``):
+:class:`~superlidar.projection.PanoramicProjection`, over the sensor's vertical field of view
+(``fov_down_deg``..``fov_up_deg``: the MID-360's by default),
+then densified (``densifier``):
 
 * ``"model"``: the shipped densifier (``densifier.Densifier.load()``), its compensated L3 intensity
   and its D2 depth;
@@ -13,6 +15,13 @@ sweeps (paper Eq. 4, :func:`superlidar.accumulate.fuse_with_poses`) projected wi
 * ``"auto"``: ``model`` when the shipped weights load, else ``ip_basic`` (weights the user names
   must load: no fallback for those); which one ran is recorded
   in :attr:`KeyframeSet.densifier` and printed by the CLI.
+
+A keyframe that the odometry finds tilted more than ``level_deg`` from the session's first sweep
+(a handheld sensor) is projected **levelled** (:func:`level_rotation`: its roll and pitch removed,
+its yaw kept), so that two passes of a place give panoramas that differ by a shift of columns, as
+they do for an upright sensor; its features' bearings and points are then turned back into the
+sensor frame (the verification's pose stays ``candidate_T_query`` of the sensor frames) and the
+rotation is kept (``Features.level``) for the verification's yaw gate.
 
 Each keyframe keeps what the detectors need (ORB features, ISC/IRIS/SC descriptors of the fused
 cloud) and a small uint8 copy of its panorama for Rerun, not the full float images, so a long
@@ -30,6 +39,23 @@ from superlidar.projection import PanoramicProjection
 from superlidar.config import knob
 
 
+LEVEL_DEG = 5.0
+"""Tilt (deg) above which a keyframe is projected levelled: see :func:`level_rotation`."""
+
+
+def level_rotation(world_T_sensor: np.ndarray) -> tuple[np.ndarray, float]:
+    """(``L`` (3,3), tilt in degrees): ``L`` turns sensor-frame vectors into the levelled frame of
+    a pose, the frame with the pose's yaw (the heading of its x axis, or of its y axis where x
+    points nearly straight up) and the world's z; the tilt is the angle between the two z axes."""
+    R = np.asarray(world_T_sensor, np.float64)[:3, :3]
+    tilt = float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0))))
+    a = R[:2, 0] if np.hypot(*R[:2, 0]) > 0.1 else np.array([R[1, 1], -R[0, 1]])
+    yaw = float(np.arctan2(a[1], a[0]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz.T @ R, tilt
+
+
 @dataclass
 class KeyframeConfig:
     distance: float = knob(1.0, "a keyframe every d metres")
@@ -41,6 +67,23 @@ class KeyframeConfig:
     thumbnail_stride: int = 2     # down-sampling of the panorama kept for Rerun
     cloud_stride: int = 1         # point subsampling for the ISC/IRIS/SC descriptors
     icp_voxel: float = 0.2        # voxel of the cloud kept for the geometric check's ICP (0: none)
+    fov_up_deg: float = knob(52.0, "top of the keyframe panorama's vertical field of view (deg; "
+                                   "the MID-360's 52; a 64-beam Ouster OS0: 45)", low=-90.0, high=90.0)
+    fov_down_deg: float = knob(-7.0, "bottom of it (deg; the MID-360's -7; an OS0: -45)",
+                               low=-90.0, high=90.0)
+    level_deg: float = knob(LEVEL_DEG, "project a keyframe levelled (its odometry roll and pitch "
+                                       "removed) when it tilts more than this (deg); negative: never")
+
+    def projection(self) -> PanoramicProjection:
+        """The keyframe panorama: 1380 x 240 over this vertical field of view (InputError if it
+        is not one)."""
+        from superlidar.errors import InputError
+
+        try:
+            return PanoramicProjection(fov_up_deg=float(self.fov_up_deg),
+                                       fov_down_deg=float(self.fov_down_deg))
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"keyframes.fov_down_deg / fov_up_deg: {exc}") from None
 
 
 @dataclass
@@ -143,7 +186,7 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
     from .orb import OrbExtractor, to_uint8
 
     cfg = config or KeyframeConfig()
-    proj = projection or PanoramicProjection()
+    proj = projection or cfg.projection()
     densify, what = make_densify(cfg.densifier, cfg.weights) if "ours" in methods else (None, "n/a")
     orb = orb or (OrbExtractor(projection=proj) if "ours" in methods else None)
     baselines = baselines or {}
@@ -173,10 +216,15 @@ def build_keyframes(sessions_scans, config: KeyframeConfig | None = None, method
             t1 = time.perf_counter()
             kf.timings["fuse"] = 1e3 * (t1 - t0)
             if "ours" in methods:
-                p = proj.project(fused.xyz, fused.intensity)
+                L, tilt = level_rotation(kf.odom_pose)
+                level = cfg.level_deg >= 0 and tilt > cfg.level_deg
+                p = proj.project(fused.xyz @ L.T if level else fused.xyz, fused.intensity)
                 inten, depth = densify(p.intensity, p.depth)
                 t2 = time.perf_counter()
                 kf.features = orb.extract(inten, depth)
+                if level:                # back to the sensor frame; the rotation kept
+                    f = kf.features
+                    f.bearings, f.points, f.level = f.bearings @ L, f.points @ L, L
                 t3 = time.perf_counter()
                 kf.timings["densify"] = 1e3 * (t2 - t1)
                 kf.timings["orb"] = 1e3 * (t3 - t2)

@@ -48,7 +48,9 @@ class OrbConfig:
 class Features:
     """ORB features of one panorama: ``uv`` (N,2) float pixel (col, row), ``desc`` (N,32) uint8,
     ``bearings`` (N,3) unit sensor-frame rays, ``points`` (N,3) sensor-frame 3D points (bearing x
-    depth), ``response`` (N,) corner scores, ``octave`` (N,) pyramid levels."""
+    depth), ``response`` (N,) corner scores, ``octave`` (N,) pyramid levels; ``level`` (3,3), when
+    the panorama was projected levelled, the rotation from the sensor frame to that frame
+    (:func:`apps.loop_closure.keyframes.level_rotation`; None: the sensor frame itself)."""
 
     uv: np.ndarray
     desc: np.ndarray
@@ -56,13 +58,18 @@ class Features:
     points: np.ndarray
     response: np.ndarray
     octave: np.ndarray
+    level: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.desc)
 
     def subset(self, idx: np.ndarray) -> "Features":
         return Features(self.uv[idx], self.desc[idx], self.bearings[idx], self.points[idx],
-                        self.response[idx], self.octave[idx])
+                        self.response[idx], self.octave[idx], self.level)
+
+    def levelled_bearings(self) -> np.ndarray:
+        """The bearings in the levelled frame (the sensor frame's where there is none)."""
+        return self.bearings if self.level is None else self.bearings @ np.asarray(self.level).T
 
 
 @njit(cache=True, nogil=True)

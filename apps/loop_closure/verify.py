@@ -3,7 +3,9 @@
 1. Hamming matching of ORB descriptors, query -> candidate, with Lowe's ratio test and a mutual
    (cross) check.
 2. A yaw-consistency gate: a revisit by an upright sensor shifts the matches' azimuths by about one
-   angle (its yaw, spread by the translation's parallax), look-alikes scatter them. The largest
+   angle (its yaw, spread by the translation's parallax), look-alikes scatter them (a keyframe
+   projected levelled, :func:`apps.loop_closure.keyframes.level_rotation`, is upright in its
+   levelled frame, where the azimuths are then taken). The largest
    cluster of azimuth shifts (:func:`yaw_consistent`) must hold ``min_yaw_support`` matches, else
    the candidate is rejected before RANSAC (the 4-DoF assumption of Scan Context, ISC and IRIS,
    here only a gate: RANSAC still samples and scores every match, and the pose stays 6-DoF).
@@ -55,8 +57,8 @@ class VerifyConfig:
     inlier_angle: float = 0.025      # 1.4 deg: 5.5 pixels of a 1380-wide panorama, under 3 of the
                                      # ORB image (downsample 2); fused keyframes are this loose
     yaw_window: float = knob(float(np.deg2rad(15.0)), "verify only candidates whose matches agree "
-                             "on one yaw within this many radians (an upright sensor); 0 for a "
-                             "sensor carried tilted")   # half-width of the azimuth-shift cluster
+                             "on one yaw within this many radians (an upright or levelled "
+                             "keyframe); 0 for a sensor carried tilted, unlevelled")   # half-width of the azimuth-shift cluster
     min_yaw_support: int = 20        # matches the cluster needs: on the nine 0.73 m/s benchmark
                                      # runs it rejects 68 % of the wrong candidates before RANSAC
                                      # and 1 of 315 accepted loops (EVALUATION.md)
@@ -671,8 +673,9 @@ def verify(query: Features, candidate: Features, cfg: VerifyConfig | None = None
         return Verification(False, mt, reason=f"{len(mt)} matches < {cfg.min_matches}")
     X = query.points[mt.query].astype(np.float64)
     b = candidate.bearings[mt.candidate].astype(np.float64)
-    if cfg.yaw_window > 0:
-        agreeing = len(yaw_consistent(query.bearings[mt.query], b, cfg.yaw_window))
+    if cfg.yaw_window > 0:       # azimuths about the vertical: in the levelled frames
+        agreeing = len(yaw_consistent(query.levelled_bearings()[mt.query],
+                                      candidate.levelled_bearings()[mt.candidate], cfg.yaw_window))
         if agreeing < cfg.min_yaw_support:
             return Verification(False, mt, reason=f"{agreeing} matches agree on a yaw < {cfg.min_yaw_support}")
     T, inl = pnp_ransac_bearings(X, b, cfg)
