@@ -18,7 +18,8 @@ The sensor's intensities reach the pipeline as it expects them (raw reflectivity
   only scales the counts (the 99th percentile of each frame to 255).
 * Livox reflectivity is already 0..255 and calibrated: used as it is.
 
-For each pair: ORB matches, how many agree on one yaw, PnP inliers, whether the verification
+For each pair: ORB matches, how many of them the true pose confirms (within the inlier angle), how
+many agree on one yaw, PnP inliers, whether the verification
 passes, whether the geometric check's registration (:func:`apps.loop_closure.check.register`)
 passes from the PnP pose, and the PnP and the registered pose's errors against BALM's poses.
 Run from the repository root::
@@ -102,15 +103,20 @@ def keyframe(scans, poses, kcfg):
 def compare(kq, kc, gt_cand_T_query=None, vcfg=None, ccfg=None) -> dict:
     """Ours' verification and the check's registration of query ``kq`` against ``kc``."""
     from apps.loop_closure.check import CheckConfig, register, rotation_deg
-    from apps.loop_closure.verify import VerifyConfig, match_descriptors, verify, yaw_consistent
+    from apps.loop_closure.verify import (VerifyConfig, bearing_angles, match_descriptors, verify,
+                                         yaw_consistent)
 
     vcfg = vcfg or VerifyConfig()
     mt = match_descriptors(kq.features.desc, kc.features.desc, vcfg)
     yaw = len(yaw_consistent(kq.features.levelled_bearings()[mt.query],
                              kc.features.levelled_bearings()[mt.candidate], vcfg.yaw_window))
     v = verify(kq.features, kc.features, vcfg)
+    true = None
+    if gt_cand_T_query is not None:      # the matches that the true pose confirms
+        X, b = kq.features.points[mt.query], kc.features.bearings[mt.candidate]
+        true = int((bearing_angles(gt_cand_T_query, X, b) < vcfg.inlier_angle).sum())
     row = {"features": [len(kq.features), len(kc.features)], "matches": len(mt),
-           "yaw_agree": yaw, "inliers": v.n_inliers, "verified": bool(v.ok),
+           "true_matches": true, "yaw_agree": yaw, "inliers": v.n_inliers, "verified": bool(v.ok),
            "reason": v.reason, "registered": None}
     T_pnp = v.candidate_T_query
     T_icp = None
@@ -164,8 +170,8 @@ def run(real: Path = REAL, densifier: str = "ip_basic", fov=OS0_FOV, level_deg: 
     return rows
 
 
-COLUMNS = ["data", "pair", "gt_distance_m", "gt_rotation_deg", "matches", "yaw_agree", "inliers",
-           "verified", "registered", "pnp_error_m", "pnp_error_deg", "icp_error_m", "icp_error_deg",
+COLUMNS = ["data", "pair", "gt_distance_m", "gt_rotation_deg", "matches", "true_matches", "yaw_agree",
+           "inliers", "verified", "registered", "pnp_error_m", "pnp_error_deg", "icp_error_m", "icp_error_deg",
            "reason"]
 
 
