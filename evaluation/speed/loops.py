@@ -6,12 +6,17 @@ Data: panoramas of textured synthetic rooms (``apps.loop_closure.synthetic``), 1
 same size as a MID-360 keyframe; a database of ``--database`` keyframes. Times (median ms):
 ORB extraction, BoW (quantise + inverted-index query), verification of one true candidate
 (matching + PnP-RANSAC + refinement), and ISC / IRIS / Scan Context description plus a
-brute-force search over the database. The matching's nearest neighbours alone (each query's
+brute-force search over the database. A whole query as ``superlidar bench loops`` times it
+(``query_ms``: ORB, the BoW lookup, and :func:`apps.loop_closure.detect.detect_ours`' verification of
+the ``verify_k`` best candidates, two at a time, in score order until one passes) is timed twice:
+``loop`` (the database holds the place) and ``no_loop`` (it holds only other rooms, so every
+candidate is verified and rejected: most keyframes of a drive). The keyframe's densification (the
+shipped panorama network on a sparse 5-sweep-like panorama, ``--densifier``) is timed apart
+(``densify_ms``), as ISC's query (description + search) is the baseline of the same run. The matching's nearest neighbours alone (each query's
 two nearest candidates, each candidate's nearest query) are also timed on 40 random shapes of
 800-1000 descriptors (``match_ms``: the numpy Hamming matrix and its argmins, and the one-pass
 Numba kernel the verification runs), a new pair each time. Threads of OpenCV / BLAS are limited to ``--threads``
-(run it under ``taskset -c 0,1`` for a strict 2-core figure). Densification is not included
-(see ``superlidar bench densify``).
+(run it under ``taskset -c 0,1`` for a strict 2-core figure).
 """
 
 from __future__ import annotations
@@ -52,6 +57,60 @@ def matching_shapes(rng, n: int = 40) -> dict:
     return {k: float(np.median(v[5:])) for k, v in times.items()}
 
 
+def query_times(voc, ex, room, imgs, feats, args, med) -> dict:
+    """Median ms of a whole query of ours (module docstring) with and without the place in the
+    database, and how many candidates each verified."""
+    import numpy as np
+
+    from apps.loop_closure.database import BowDatabase
+    from apps.loop_closure.detect import DetectConfig, _verified, _verifier_pool
+    from apps.loop_closure.synthetic import BoxRoom, pose
+    from apps.loop_closure.verify import VerifyConfig
+
+    cfg, vcfg = DetectConfig(), VerifyConfig(guided=not args.no_guided)
+    rng = np.random.default_rng(1)
+    others = [ex.extract(*BoxRoom(seed=100 + k).render(pose(*rng.uniform(-2, 2, 2), 0, rng.uniform(-180, 180))))
+              for k in range(cfg.verify_k)]
+    out, seen = {}, {}
+    with _verifier_pool(cfg.verify_threads) as pool:
+        # the query is imgs[1]; the loop database holds the other views of its room, not itself
+        for name, base in (("loop", feats[:1] + feats[2:]), ("no_loop", others)):
+            db = BowDatabase(voc.size)
+            for i in range(args.database):
+                db.add(*voc.bow(base[i % len(base)].desc), stamp=float(i))
+
+            def query():
+                f = ex.extract(*imgs[1])
+                words, weights = voc.bow(f.desc)
+                ranked = db.ranking_scores(words, weights, 0, cfg.sequence)
+                cands = db.query(words, weights, 1e9, exclusion_s=cfg.exclusion_s,
+                                 min_score=cfg.min_bow_score, top_k=max(cfg.top_k, cfg.verify_k),
+                                 scores=ranked)[: cfg.verify_k]
+                n = 0
+                for v in _verified(pool, cfg.verify_threads, f, [base[c.index % len(base)] for c in cands], vcfg):
+                    n += 1
+                    if v.ok:
+                        break
+                seen[name] = n
+
+            out[f"query_ms_{name}"] = med(query, f"query_ms_{name}")
+            out[f"candidates_verified_{name}"] = seen[name]
+    return out
+
+
+def densify_time(room, kind: str, med) -> tuple[float, str]:
+    """Median ms of one keyframe's densification (``kind`` as ``keyframes.densifier``) on a
+    sparse panorama of the room: 100,000 random rays in the MID-360's field of view."""
+    from apps.loop_closure.keyframes import make_densify
+    from apps.loop_closure.synthetic import pose
+    from superlidar.projection import PanoramicProjection
+
+    fn, what = make_densify(kind)
+    s = room.sweep(pose(0, 0, 0), 0.0, 100_000, seed=1)
+    p = PanoramicProjection().project(s.xyz, s.intensity)
+    return med(lambda: fn(p.intensity, p.depth), "densify_ms"), what
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m evaluation.speed.loops",
                                  description=__doc__.split("\n\n")[0],
@@ -62,6 +121,8 @@ def main(argv=None) -> int:
     ap.add_argument("--vocabulary", default=None, help="default: the shipped one")
     ap.add_argument("--no-guided", action="store_true",
                     help="verify without the guided matching (the earlier verification)")
+    ap.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"),
+                    help="the keyframe densification timed apart (densify_ms)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -112,6 +173,7 @@ def main(argv=None) -> int:
     vcfg = VerifyConfig(guided=not args.no_guided)
     out["verify_ms"] = med(lambda: verify(feats[1], feats[0], vcfg), "verify_ms")
     out["ours_ms_per_query"] = out["orb_ms"] + out["bow_ms"] + out["verify_ms"]
+    out.update(query_times(voc, ex, room, imgs, feats, args, med))
     out["match_ms"] = matching_shapes(rng)
     xyz, inten = room.points(pose(0, 0, 0), stride=1)
     xyz, inten = xyz[::3], inten[::3]                     # ~110k points, a 5-sweep keyframe
@@ -124,6 +186,7 @@ def main(argv=None) -> int:
         out[f"{m.name}_ms_per_query"] = t_desc + t_one * args.database
     out["cpu_ms"] = cpu
     out["cpu_ms"]["ours_ms_per_query"] = cpu["orb_ms"] + cpu["bow_ms"] + cpu["verify_ms"]
+    out["densify_ms"], out["densifier"] = densify_time(room, args.densifier, med)
     out["load_average_1min"] = os.getloadavg()[0]
     print(json.dumps(out, indent=1, default=lambda v: round(v, 2)))
     if args.json:
