@@ -3,12 +3,14 @@
 ``bench densify``, ``frames``, ``motion`` and ``real`` score the densifiers (``evaluation/``);
 ``bench loops`` and ``bench lanes`` run the two applications' experiments (``evaluation/loops.py``,
 ``evaluation/lanes.py``). Every one takes ``--seed S`` (fresh data from that seed) and ``--json FILE``.
+``bench all`` runs them all on fresh seeds and judges the targets (``evaluation/scoreboard.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,8 +28,11 @@ def _configs():
     from evaluation.config import (BenchDensifyConfig, BenchFramesConfig, BenchLanesConfig, BenchLoopsConfig,
                                    BenchMotionConfig, BenchRealConfig)
 
+    from evaluation.config import BenchAllConfig
+
     return {"densify": BenchDensifyConfig, "frames": BenchFramesConfig, "motion": BenchMotionConfig,
-            "real": BenchRealConfig, "loops": BenchLoopsConfig, "lanes": BenchLanesConfig}
+            "real": BenchRealConfig, "loops": BenchLoopsConfig, "lanes": BenchLanesConfig,
+            "all": BenchAllConfig}
 
 
 CONFIGS = _configs()
@@ -343,15 +348,19 @@ def run_loops(args) -> int:
     the night drive's keyframes against the day drive's (multi-session, the other session only).
     Scenes are built from their kind with seed ``1000 + S`` (never the dataset's training scenes),
     with ``--seed S`` as fresh layouts of world S (without it: the fixed plans and S = 0), and the
-    drives with seed ``S``. Bags are cached in ``--cache`` and reused.
+    drives with seed ``S``. ``route=long``: one long drive per speed and condition instead, laps
+    both ways round the long world of world S (:mod:`superlidar.sim.long_world`) for
+    ``duration`` s. Bags are cached in ``--cache`` and reused.
 
     Writes ``--json`` as ``{"runs": [{"env", "condition", "speed", "method", "detected", "tp", "fp",
     "precision", "recall", "max_f1", "ms_per_query", "ms_check_per_query", "ate_odometry",
-    "ate_optimized", ...}]}`` (``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
+    "ate_optimized", "rpe_t_odometry", "rpe_r_odometry", "rpe_t_optimized", "rpe_r_optimized",
+    ...}]}`` (ATE: evo's APE, Umeyama-aligned; RPE: per 10 m, translation m and rotation deg;
+    ``ms_per_query``: the method; ``ms_check_per_query``: the geometric check) plus,
     in ``--out``, a Markdown table ``loops.md`` and PR curves ``pr_<env>_<condition>_<speed>.png``."""
     from superlidar.io.atomic import write_json, write_text
     from superlidar.odometry import read_tum
-    from superlidar.sim.loop_drive import simulate_loop_drive
+    from superlidar.sim.loop_drive import simulate_long_drive, simulate_loop_drive
     from superlidar.sim.scenes import SCENE_KINDS
 
     from evaluation.loops import cached_keyframes, table
@@ -362,8 +371,8 @@ def run_loops(args) -> int:
 
     cfg = args.config
     seed, world = seed_and_world(args.seed)
-    envs = cfg.envs
-    bad = [e for e in envs if e not in SCENE_KINDS]
+    envs = ["long"] if cfg.route == "long" else cfg.envs
+    bad = [e for e in envs if e not in SCENE_KINDS and cfg.route != "long"]
     if bad or not envs:
         raise InputError(f"unknown scene kind {bad[0] if bad else '(none)'}; choose from "
                          f"{', '.join(SCENE_KINDS)}")
@@ -386,7 +395,12 @@ def run_loops(args) -> int:
                 need |= {"day", "night"} if c == "day-night" else {c}
             kf, gts = {}, {}
             for cond in sorted(need):
-                bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache, world=world)
+                if cfg.route == "long":
+                    bag, gt = simulate_long_drive(seed, speed, cond, cfg.duration, cache, world,
+                                                  cfg.long)
+                else:
+                    bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache,
+                                                  world=world)
                 kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
             curves = {}
@@ -427,11 +441,12 @@ def run_loops(args) -> int:
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
                           f"(+ check {row['ms_check_per_query']:.1f}) "
-                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
+                          f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m, "
+                          f"RPE/10 m {row['rpe_t_odometry']:.3f} -> {row['rpe_t_optimized']:.3f} m")
                 if args.rrd and not rrd_done and cond == "night":
-                    from apps.loop_closure.viz import record
+                    from apps.loop_closure.viz import record as record_rrd
 
-                    record(args.rrd, ks, results)
+                    record_rrd(args.rrd, ks, results)
                     rrd_done = True
                 for k in ks.keyframes:      # restore for the next condition
                     k.session = 0
@@ -458,7 +473,8 @@ def add_lanes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--densifier", default=None, help="views densifier (default: shipped)")
     add_output(p, "--work", kind="resume", default=None,
                help="keep the simulated bags here (default: a temp dir)")
-    add_output(p, "--rrd", kind="native", default=None, help="Rerun recording of the replays")
+    add_output(p, "--rrd", kind="native", default=None,
+               help="Rerun recording of the replays (of the first of sources)")
     add_output(p, "--figures", kind="dir", default=None,
                    help="write every 10th frame of each scenario (labels white, detections in colour) "
                         "here; with --data, a day and a night grid of the split")
@@ -517,7 +533,8 @@ def _run_lanes_split(args) -> int:
 
 
 def run_lanes(args) -> int:
-    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario.
+    """The paper's lane table (Sec. IV-B-2): accuracy, FDR, FNR and FPS per scenario and image
+    source (``sources``: :mod:`apps.lanes.sources`), every source scored on the same drives.
 
     With ``--seed S`` fresh layouts of world S (the same lane count and shape); without it the
     fixed plans and S = 0. The scenarios, seeds and timings: :mod:`evaluation.lanes`."""
@@ -526,24 +543,28 @@ def run_lanes(args) -> int:
     from evaluation.config import BenchLanesConfig
 
     cfg = args.config
-    fusion_set = any(item.strip().startswith("fusion") for item in args.overrides or ())
-    if args.data is not None and (fusion_set or cfg.fusion != BenchLanesConfig().fusion
+    given = {item.split("=", 1)[0].strip().split(".")[0] for item in args.overrides or ()}
+    default = BenchLanesConfig()
+    if args.data is not None and ("fusion" in given or cfg.fusion != default.fusion
+                                  or "sources" in given or cfg.sources != default.sources
                                   or args.seed is not None):
-        raise InputError("--seed and fusion.* apply to the fresh drives: the --data split's views "
-                         "are built and fused already")
+        raise InputError("--seed, fusion.* and sources apply to the fresh drives: the --data "
+                         "split's views are built and fused already")
     if args.data is not None:
         return _run_lanes_split(args)
     fusion = cfg.fusion.checked(("imu", "odometry"))
+    if not cfg.sources or len(set(cfg.sources)) != len(cfg.sources):
+        raise InputError(f"sources must name each image source once, got {cfg.sources}")
 
     from evaluation.lanes import run_scenario
-    from apps.lanes.replay import LanePipeline
+    from apps.lanes.sources import source_pipeline
     from superlidar import viz
     from superlidar.io.atomic import write_json
 
     seed, world = seed_and_world(args.seed)
     torch.set_num_threads(max(1, args.threads))
-    pipe = LanePipeline(args.weights, args.densifier, precision=args.precision,
-                        **cfg.detect.pipeline_kwargs())
+    pipes = {s: source_pipeline(s, args.weights, args.densifier, args.precision, cfg.detect)
+             for s in cfg.sources}
     runs = []
     with tempfile.TemporaryDirectory(prefix="lanes_bench_") as tmpdir, \
             viz.recording(args.rrd, "superlidar-bench-lanes", "lanes") as rec:
@@ -552,15 +573,234 @@ def run_lanes(args) -> int:
         from tqdm import tqdm
 
         for name in tqdm(cfg.scenarios, desc="bench lanes", unit="scenario"):
-            runs.append(run_scenario(name, seed, work, pipe, cfg.duration, cfg.speed,
-                                     cfg.mount_height, cfg.mount_pitch, rec, args.figures,
-                                     fusion.fuse, fusion.steady, fusion.vertical, world=world))
-    print(f"{'scenario':<11} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} {'replay Hz':>9} "
-          f"{'after 1st':>9} frames")
+            runs += run_scenario(name, seed, work, pipes, cfg.duration, cfg.speed,
+                                 cfg.mount_height, cfg.mount_pitch, rec, args.figures,
+                                 fusion.fuse, fusion.steady, fusion.vertical, world=world)
+    print(f"{'scenario':<11} {'source':<9} {'accuracy':>9} {'FDR':>7} {'FNR':>7} {'FPS':>6} "
+          f"{'replay Hz':>9} {'after 1st':>9} frames")
     for r in runs:
-        print(f"{r['scenario']:<11} {100 * r['accuracy']:8.2f}% {100 * r['fdr']:6.2f}% "
-              f"{100 * r['fnr']:6.2f}% {r['fps']:6.1f} {r['replay_hz']:9.2f} {r['steady_hz']:9.2f} "
-              f"{r['frames']:>6}")
+        print(f"{r['scenario']:<11} {r['source']:<9} {100 * r['accuracy']:8.2f}% "
+              f"{100 * r['fdr']:6.2f}% {100 * r['fnr']:6.2f}% {r['fps']:6.1f} "
+              f"{r['replay_hz']:9.2f} {r['steady_hz']:9.2f} {r['frames']:>6}")
     if args.json:
         write_json(args.json, {"seed": seed, "world": world, "runs": runs, "config": to_dict(cfg)})
+    return 0
+
+
+def _quick_help() -> str:
+    from evaluation.config import QUICK
+
+    return ("a smaller run (about 10 minutes a seed on 2 cores against about an hour): sets " +
+            ", ".join(QUICK) + " before --config / --set; the other tables keep their defaults")
+
+
+def add_all_arguments(p: argparse.ArgumentParser) -> None:
+    from evaluation.runner import DEFAULT_REAL
+
+    p.add_argument("--seed", type=nonneg_int, nargs="+", action="extend", required=True,
+                   metavar="S", help="fresh seeds (one or more, or --seed repeated): every table "
+                                     "runs on each; the page gives the mean and min-max over them")
+    p.add_argument("--quick", action="store_true", help=_quick_help())
+    add_output(p, "--json", kind="file", type=Path, default=None,
+               help="the scoreboard, every table's rows per seed and over the seeds (strict JSON)")
+    add_output(p, "--md", kind="file", type=Path, default=None,
+               help="the page, then every table's rows over the seeds, as markdown")
+    add_output(p, "--work", kind="resume", type=Path, default=None,
+               help="each table's JSON and log per seed and the loop table's folders (default: a "
+                    "temporary folder, removed at the end)")
+    add_output(p, "--cache", kind="resume", type=Path, default=None,
+               help="the simulated data of the fresh seeds, kept and reused by a later run "
+                    "(default: inside --work)")
+    p.add_argument("--weights", type=Path, default=None,
+                   help="folder of checkpoints for every table (densifier_*.pt, lanes_laneatt.pt; "
+                        "default: the shipped weights/): a missing one leaves its rows not run")
+    p.add_argument("--real", type=Path, default=DEFAULT_REAL, help="folder of the real sample data")
+    p.add_argument("--threads", type=positive_int, default=2, help="CPU threads (torch and OpenCV)")
+
+
+def _table_argv(table: str, seed: int, cfg, args, work: Path, cache: Path) -> tuple[list, list]:
+    """``(argv, outputs)`` of one table's bench command: its config as ``--set`` items (only what
+    differs from that command's defaults), the seed and the weights; ``outputs``: the options that
+    only say where results and data go (left out of the command shown)."""
+    from superlidar.config import changes
+
+    argv = ["bench", table, "--seed", str(seed)]
+    for item in changes(getattr(cfg, table)):
+        argv += ["--set", item]
+    w = args.weights
+    if table in ("densify", "frames", "motion", "real"):
+        argv += ["--threads", str(args.threads)] + (["--weights", str(w)] if w else [])
+    if table == "real":
+        argv += ["--real", str(args.real)]
+    if table == "lanes":
+        argv += ["--threads", str(args.threads)]
+        if w:
+            argv += ["--weights", str(w / "lanes_laneatt.pt"), "--densifier", str(w / "densifier_views.pt")]
+    if table == "loops" and w:
+        argv += ["--set", f"keyframes.weights={w / 'densifier_pano.pt'}"]
+    outputs = ["--json", str(work / f"{table}_{seed}.json")]
+    scenes = getattr(getattr(cfg, table), "seed_scenes", None)
+    if table in ("densify", "frames", "motion"):
+        sub = getattr(cfg, table)
+        kind = "motion" if table == "motion" else "static"
+        tag = "-".join(scenes) if scenes else "test"
+        outputs += ["--cache", str(cache / f"{kind}_{seed}_gt{sub.seed_sweeps_gt}_{tag}")]
+    if table == "loops":
+        outputs += ["--out", str(work / f"loops_{seed}"), "--cache", str(cache / "loops")]
+    return argv, outputs
+
+
+def _run_table(table: str, seed: int, cfg, args, work: Path, cache: Path):
+    """One table on one seed, in this process, its printout to ``work/<table>_<seed>.log``: a
+    :class:`~evaluation.scoreboard.TableRun` with its rows, or "not run" and why."""
+    import contextlib
+    import json
+    import shlex
+    import traceback
+
+    from evaluation.scoreboard import TableRun, rows_of
+
+    t0 = time.time()
+    if table == "speed":
+        from evaluation.speed.densifier import pano_rows
+
+        from superlidar.config import changes
+
+        sets = ["tables=[speed]"] + [f"speed.{item}" for item in changes(cfg.speed)]
+        command = shlex.join(["superlidar", "bench", "all", "--seed", str(seed),
+                              *[x for item in sets for x in ("--set", item)]])
+        run = TableRun(table, seed, command)
+        try:
+            weights = args.weights / "densifier_pano.pt" if args.weights else None
+            if weights is not None and not weights.is_file():
+                raise InputError(f"no checkpoint {weights}")
+            run.rows = pano_rows(weights, args.threads, cfg.speed.reps, cfg.speed.warmup)
+        except InputError as exc:
+            run.status, run.reason = "not run", str(exc)
+        run.wall_s = time.time() - t0
+        return run
+    from superlidar.cli import parse_args
+    from superlidar.cli.checks import check_args
+
+    argv, outputs = _table_argv(table, seed, cfg, args, work, cache)
+    run = TableRun(table, seed, shlex.join(["superlidar", *argv]))
+    log = work / f"{table}_{seed}.log"
+    try:
+        with open(log, "w") as fh, contextlib.redirect_stdout(fh):
+            sub, fn = parse_args(f"bench {table}", argv[2:] + outputs + ["--overwrite"])
+            check_args(sub)
+            fn(sub)
+        result = json.loads(Path(outputs[1]).read_text())
+        run.rows, run.notes = rows_of(result), list(result.get("notes") or [])
+    except InputError as exc:
+        run.status, run.reason = "not run", str(exc)
+    except Exception as exc:      # a table that fails is a row "not run", never the whole board
+        with open(log, "a") as fh:
+            traceback.print_exc(file=fh)
+        run.status, run.reason = "not run", f"failed: {type(exc).__name__}: {exc} (see {log.name})"
+    run.wall_s = time.time() - t0
+    return run
+
+
+def _resumed(work: Path, table: str, seed: int, command: str):
+    """The run of ``table`` on ``seed`` that ``work`` kept from an earlier ``bench all`` with the
+    same command (a table that ran; one not run is tried again), else None."""
+    import json
+
+    from evaluation.scoreboard import run_from_record
+
+    p = work / f"{table}_{seed}.run.json"
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    if data.get("command") != command or data.get("status") != "ok":
+        return None
+    run = run_from_record(data)
+    run.notes = [*run.notes, f"reused from {p.name} (an earlier bench all in --work)"]
+    return run
+
+
+def run_all(args) -> int:
+    """One scoreboard: every table with its defaults (or ``--quick``'s cuts) on fresh worlds of
+    each ``--seed``, run in this process, and one page: each target of the issues, its value
+    (mean and min-max over the seeds), pass, fail or not run (with the reason), and the command
+    that reproduces its table.
+
+    The page (``--md``) and ``--json`` are written again after every table, marked partial until
+    the last, so an interrupted run keeps what it measured; with ``--work`` a rerun of the same
+    command reuses each table that ran."""
+    import datetime
+    import shlex
+    import shutil
+
+    from evaluation import scoreboard as SB
+    from evaluation import tables as T
+    from evaluation.config import QUICK, BenchAllConfig
+    from superlidar.config import resolve
+    from superlidar.io.atomic import write_json, write_text
+    from superlidar.precision import bf16_supported
+
+    seeds = list(args.seed)
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"--seed lists a seed twice: {' '.join(map(str, seeds))}")
+    if args.weights is not None and not Path(args.weights).is_dir():
+        raise InputError(f"--weights {args.weights}: not a folder")
+    cfg = resolve(BenchAllConfig, args.config_file, list(QUICK if args.quick else ()) +
+                  list(args.overrides or ()))
+    given = ["superlidar", "bench", "all", "--seed", *map(str, seeds)] + (["--quick"] if args.quick else [])
+    if args.threads != 2:
+        given += ["--threads", str(args.threads)]
+    for flag, value in (("--weights", args.weights), ("--config", args.config_file)):
+        if value is not None:
+            given += [flag, str(value)]
+    given += [x for item in args.overrides or () for x in ("--set", item)]
+    m = T.machine()
+    head = {"command": shlex.join(given), "seeds": seeds, "quick": bool(args.quick),
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": f"{m['cpu']} ({m['cores']} cores, {args.threads} threads, "
+                       f"{'native' if bf16_supported('cpu') else 'no native'} bf16), {m['os']}",
+            "machine_info": m, "wall_s": 0.0, "config": to_dict(cfg)}
+    todo = [(seed, t) for seed in seeds for t in SB.TABLES if t in cfg.tables]
+    t_start = time.time()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_all_")) if args.work is None else None
+    work = Path(args.work) if args.work else tmp
+    work.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache else work / "cache"
+    runs: list = []
+
+    def publish(final: bool) -> str:
+        head["wall_s"] = time.time() - t_start
+        head["partial"] = None if final else f"{len(runs)} of {len(todo)} table runs done"
+        verdicts = SB.judge_all(runs, pending={t for _, t in todo[len(runs):]})
+        text = SB.page(verdicts, runs, head)
+        rep = SB.report(verdicts, runs, head)
+        if args.md:
+            write_text(args.md, text + "\n" + SB.tables_markdown(rep["aggregate"]))
+        if args.json:
+            write_json(args.json, rep)
+        return text
+
+    try:
+        for seed, table in todo:
+            print(f"bench all: seed {seed}, {table} ...", file=sys.stderr, flush=True)
+            argv = None if table == "speed" else _table_argv(table, seed, cfg, args, work, cache)[0]
+            run = _resumed(work, table, seed, shlex.join(["superlidar", *argv])) if argv and args.work \
+                else None
+            if run is None:
+                run = _run_table(table, seed, cfg, args, work, cache)
+                if args.work:
+                    write_json(work / f"{table}_{seed}.run.json", SB.run_record(run))
+            print(f"bench all: seed {seed}, {table}: {run.status}"
+                  f"{' (' + run.reason + ')' if run.reason else ''}, {run.wall_s:.0f} s",
+                  file=sys.stderr, flush=True)
+            runs.append(run)
+            if len(runs) < len(todo):
+                publish(final=False)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    text = publish(final=True)
+    sys.stdout.write(text)
+    sys.stdout.flush()
     return 0
