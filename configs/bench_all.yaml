@@ -76,6 +76,9 @@ loops:
     thumbnail_stride: 2
     cloud_stride: 1
     icp_voxel: 0.2
+    fov_up_deg: 52.0
+    fov_down_deg: -7.0
+    level_deg: 5.0
   detect:
     exclusion_s: 30.0
     min_bow_score: 0.015
