@@ -21,7 +21,8 @@ The sensor's intensities reach the pipeline as it expects them (raw reflectivity
 For each pair: ORB matches, how many of them the true pose confirms (within the inlier angle), how
 many agree on one yaw, PnP inliers, whether the verification
 passes, whether the geometric check's registration (:func:`apps.loop_closure.check.register`)
-passes from the PnP pose, and the PnP and the registered pose's errors against BALM's poses.
+passes from the PnP pose, and the PnP and the registered pose's errors against BALM's poses;
+``tilt_deg``: query / candidate keyframe's tilt from BALM's first frame (degrees).
 Run from the repository root::
 
     python -m evaluation.loops_real [--densifier ip_basic|model|none] [--fov down,up]
@@ -136,7 +137,7 @@ def run(real: Path = REAL, densifier: str = "ip_basic", fov=OS0_FOV, level_deg: 
         intensity: str = "range", g3reg: bool = True) -> list[dict]:
     """The rows of the table (module docstring); ``level_deg`` None: the keyframes' default."""
     from apps.loop_closure.check import rotation_deg
-    from apps.loop_closure.keyframes import KeyframeConfig
+    from apps.loop_closure.keyframes import KeyframeConfig, level_rotation
     from superlidar.io import read_point_file
     from superlidar.scan import Scan
 
@@ -154,9 +155,11 @@ def run(real: Path = REAL, densifier: str = "ip_basic", fov=OS0_FOV, level_deg: 
     rows = []
     for q, c, what in PAIRS:
         gt = np.linalg.inv(world[c]) @ world[q]
+        tilt = "/".join(f"{level_rotation(world[k])[1]:.0f}" for k in (q, c))
         rows.append({"data": "BALM OS0-64", "query": q, "candidate": c, "pair": what,
                      "gt_distance_m": round(float(np.linalg.norm(gt[:3, 3])), 2),
-                     "gt_rotation_deg": round(rotation_deg(gt), 1), **compare(kf[q], kf[c], gt)})
+                     "gt_rotation_deg": round(rotation_deg(gt), 1), "tilt_deg": tilt,
+                     **compare(kf[q], kf[c], gt)})
     if g3reg:
         lv = Path(real) / G3REG
         kl = {}
@@ -170,7 +173,7 @@ def run(real: Path = REAL, densifier: str = "ip_basic", fov=OS0_FOV, level_deg: 
     return rows
 
 
-COLUMNS = ["data", "pair", "gt_distance_m", "gt_rotation_deg", "matches", "true_matches", "yaw_agree",
+COLUMNS = ["data", "pair", "gt_distance_m", "gt_rotation_deg", "tilt_deg", "matches", "true_matches", "yaw_agree",
            "inliers", "verified", "registered", "pnp_error_m", "pnp_error_deg", "icp_error_m", "icp_error_deg",
            "reason"]
 

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted([f"evaluation.speed.{p.stem}" for p in (ROOT / "evaluation" / "speed").glob("*.py")
                   if p.stem != "__init__"]
                  + [f"evaluation.{n}" for n in ("gt_repeatability", "lanes_postprocess", "motion_cost",
-                                                 "window_error")])
+                                                 "window_error", "loops_real", "tilt")])
 
 
 def documents() -> list[Path]:

@@ -94,6 +94,14 @@ def query_times(voc, ex, room, imgs, feats, args, med) -> dict:
                 seen[name] = n
 
             out[f"query_ms_{name}"] = med(query, f"query_ms_{name}")
+            if args.profile:                     # this thread's share: ORB, BoW, its verifications
+                import cProfile
+                import pstats
+
+                prof = cProfile.Profile()
+                prof.runcall(lambda: [query() for _ in range(args.repeats)])
+                print(f"profile of {args.repeats} queries ({name}), this thread:")
+                pstats.Stats(prof).sort_stats("tottime").print_stats(8)
             out[f"candidates_verified_{name}"] = seen[name]
     return out
 
@@ -123,6 +131,7 @@ def main(argv=None) -> int:
                     help="verify without the guided matching (the earlier verification)")
     ap.add_argument("--densifier", default="auto", choices=("auto", "model", "ip_basic", "none"),
                     help="the keyframe densification timed apart (densify_ms)")
+    ap.add_argument("--profile", action="store_true", help="cProfile the whole queries (printed)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
