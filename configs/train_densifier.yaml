@@ -25,6 +25,7 @@ w_depth: 1.0
 w_comp: 1.0
 intensity_loss: l1
 w_empty: 0.0
+w_conf: 1.0
 ckpt_every: 100
 keep_every: 0
 val_samples: 12

@@ -81,6 +81,8 @@ class TrainConfig:
     w_empty: float = knob(0.0, "weight of an L2 -> 0 loss where the ground truth has no return "
                                "(sky, beyond range); 0 (the shipped weights) leaves those pixels "
                                "free, as masked losses do")
+    w_conf: float = knob(1.0, "weight of pNCNN's own probabilistic loss on its output confidence "
+                              "(arch=pncnn; the other networks have none)")
     ckpt_every: int = knob(100, "steps between checkpoints")
     keep_every: int = knob(0, "also keep RUN/steps/step_N.pt every this many steps (a multiple "
                               "of ckpt_every; its CPU-seconds are in the log): the learning "

@@ -41,13 +41,16 @@ def masked_rmse(pred, target, mask):
 
 
 def losses(out: dict, batch: dict, depth_scale: float = 40.0, w_depth: float = 1.0,
-           w_comp: float = 1.0, w_empty: float = 0.0, intensity_loss: str = "l1") -> dict:
+           w_comp: float = 1.0, w_empty: float = 0.0, intensity_loss: str = "l1",
+           w_conf: float = 0.0) -> dict:
     """Masked losses of one batch: ``{"total", "intensity", "depth", "compensated"}`` and,
     with ``w_empty > 0``, ``"empty"``: L2 against 0 where the dense ground truth has no return
     (sky, beyond range), so the dense image stays dark there as the ground truth is, instead of
     painting texture into the sky (the paper's loss covers every pixel). Depth and L3 are L1;
     L2 is L1 or, with ``intensity_loss="rmse"``, the root mean square error, whose minimum is
-    the conditional mean and so the highest PSNR (L1's is the median)."""
+    the conditional mean and so the highest PSNR (L1's is the median). A network with an output
+    ``"confidence"`` (pNCNN) also gets its own probabilistic loss
+    (:func:`densifier.baselines.pncnn.prob_loss`) with weight ``w_conf``, ``"confidence"``."""
     import torch
 
     valid = batch["dense_depth"] > 0
@@ -65,6 +68,12 @@ def losses(out: dict, batch: dict, depth_scale: float = 40.0, w_depth: float = 1
         lc = masked_l1(out["compensated"].float(), batch["reflectance"], rv)
         total = total + w_comp * lc
         res["compensated"] = lc
+    if "confidence" in out and w_conf > 0:
+        from densifier.baselines.pncnn import prob_loss
+
+        lp = prob_loss(out, batch["dense_intensity"], valid)
+        total = total + w_conf * lp
+        res["confidence"] = lp
     res["total"] = total
     return res
 
@@ -107,7 +116,7 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
 
 
 RESUMED_SETTINGS = ("seed", "batch", "lr", "sweeps", "w_depth", "w_comp", "w_empty", "intensity_loss",
-                    "augment_scale", "crop")
+                    "augment_scale", "crop", "w_conf")
 """The training options ``--resume`` takes from the run's checkpoint, whatever the command line
 says (with the mode and the augmentation): what the steps after it draw and how they learn."""
 
@@ -123,6 +132,8 @@ def resume_settings(cfg, args, ckpt: dict):
     if "seed" in info:
         args.seed = type(args.seed)(info["seed"])
     changes = {k: type(getattr(cfg, k))(info[k]) for k in RESUMED_SETTINGS if k != "seed" and k in info}
+    if "w_conf" not in info:   # a run saved before pNCNN's own loss was added: trained without it
+        changes["w_conf"] = 0.0
     changes["mode"] = ckpt.get("mode", cfg.mode)
     if "augment" in info:
         changes["augment"] = bool(info["augment"])
@@ -189,7 +200,7 @@ def validate(model, data, n: int, device, precision_ctx, cfg) -> dict:
             with precision_ctx():
                 out = model(b["intensity"], b["depth"])
             ls = losses(out, b, w_depth=cfg.w_depth, w_comp=cfg.w_comp, w_empty=cfg.w_empty,
-                        intensity_loss=cfg.intensity_loss)
+                        intensity_loss=cfg.intensity_loss, w_conf=cfg.w_conf)
             tot.append(float(ls["total"]))
             valid = b["dense_depth"] > 0
             li.append(float(masked_l1(out["intensity"].float(), b["dense_intensity"], valid)))
@@ -339,7 +350,7 @@ class DensifierTask(Task):
     def loss(self, out, batch):
         c = self.cfg
         ls = losses(out, batch, w_depth=c.w_depth, w_comp=c.w_comp, w_empty=c.w_empty,
-                    intensity_loss=c.intensity_loss)
+                    intensity_loss=c.intensity_loss, w_conf=c.w_conf)
         return ls["total"], {}
 
     def validate(self, rt):
@@ -405,6 +416,10 @@ def train(args) -> int:
         raise InputError(f"stop_at must be >= 1, got {cfg.stop_at}")
     if cfg.arch not in ARCHS:
         raise InputError(f"unknown arch {cfg.arch!r}; choose one of {', '.join(ARCHS)}")
+    ours_only = [k for k, v in (("afm", not cfg.afm), ("dcm", not cfg.dcm), ("passthrough", cfg.passthrough),
+                                ("prefill", bool(cfg.prefill))) if v]
+    if cfg.arch != "ours" and ours_only:
+        raise InputError(f"{', '.join(ours_only)}: options of arch=ours, not of {cfg.arch}")
     rt = training.start(args.device, args.threads, args.precision, require_native=True)
     out_dir = Path(args.out)
     resume_ckpt = None
@@ -465,7 +480,7 @@ def train(args) -> int:
             "workers": cfg.workers, "augment": aug is not None,
             "augment_off": sorted(off), "augment_scale": cfg.augment_scale, "sweeps": cfg.sweeps,
             "lr": cfg.lr, "w_depth": cfg.w_depth, "w_comp": cfg.w_comp, "w_empty": cfg.w_empty,
-            "intensity_loss": cfg.intensity_loss, "minutes": cfg.minutes, "init": init_path}
+            "intensity_loss": cfg.intensity_loss, "w_conf": cfg.w_conf, "minutes": cfg.minutes, "init": init_path}
     if resume_ckpt is not None and "log" not in resume_ckpt:   # a run saved before the shared loop
         resume_ckpt = {**resume_ckpt, "log": resume_ckpt.get("history", []), "best": resume_ckpt.get("best_val"),
                        "stage_elapsed": float(resume_ckpt.get("train", {}).get("wall_s", 0.0))}

@@ -360,3 +360,23 @@ def test_a_resumed_crop_run_with_loader_workers_equals_a_straight_one(worlds, tm
     assert kept == ["step_0000002.pt", "step_0000004.pt", "step_0000006.pt"]
     vals = [h for h in _state(full / "steps" / "step_0000004.pt")["log"] if "val" in h]
     assert [h["step"] for h in vals] == [2, 4] and 0 < vals[0]["cpu_s"] < vals[1]["cpu_s"]
+
+
+def test_pncnn_trains_with_its_own_probabilistic_loss_by_hand():
+    """pNCNN's confidence term ``c (t - mu)^2 - log c``, meaned over the valid pixels, added with
+    weight w_conf: on 2 valid pixels (2 * 0.1^2 - ln 2 + 0) / 2."""
+    t = lambda *v: torch.tensor(v, dtype=torch.float32).reshape(1, 1, 2, 2)
+    batch = {"dense_intensity": t(0.5, 0.2, 0.0, 0.0), "dense_depth": t(10.0, 20.0, 0.0, 0.0),
+             "reflectance": t(0.0, 0.0, 0.0, 0.0)}
+    out = {"intensity": t(0.6, 0.2, 0.3, 0.1), "depth": t(10.0, 20.0, 5.0, 5.0), "confidence": t(2.0, 1.0, 3.0, 3.0)}
+    base = losses(out, batch)
+    with_conf = losses(out, batch, w_conf=0.5)
+    want = (2 * 0.01 - np.log(2.0)) / 2
+    assert float(with_conf["confidence"]) == pytest.approx(want, abs=1e-6)
+    assert float(with_conf["total"] - base["total"]) == pytest.approx(0.5 * want, abs=1e-6)
+    assert "confidence" not in base
+
+
+def test_ours_only_options_with_a_baseline_are_exit_2(tiny, tmp_path):
+    argv = _train_cmd(tiny, tmp_path / "run", "--set", "arch=pncnn", "--set", "afm=false")[5:]
+    assert _run_training(argv) == 2 and not (tmp_path / "run").exists()

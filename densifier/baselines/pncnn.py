@@ -139,8 +139,14 @@ class PNCNN(nn.Module):
                 "confidence": crop(conf, hw)}
 
     def prob_loss(self, out: dict[str, torch.Tensor], intensity: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """pNCNN's loss on the intensity: ``mean(c (t - mu)^2 - log(c + 1e-16))`` over ``valid``."""
-        c, mu = out["confidence"], out["intensity"]
-        v = valid.to(mu.dtype)
-        term = c * (intensity - mu) ** 2 - torch.log(c + 1e-16)
-        return (term * v).sum() / v.sum().clamp_min(1.0)
+        """:func:`prob_loss`."""
+        return prob_loss(out, intensity, valid)
+
+
+def prob_loss(out: dict[str, torch.Tensor], intensity: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """pNCNN's loss on the intensity: ``mean(c (t - mu)^2 - log(c + 1e-16))`` over ``valid``
+    (``superlidar train densifier --set arch=pncnn`` adds it with weight ``w_conf``)."""
+    c, mu = out["confidence"].float(), out["intensity"].float()
+    v = valid.to(mu.dtype)
+    term = c * (intensity - mu) ** 2 - torch.log(c + 1e-16)
+    return (term * v).sum() / v.sum().clamp_min(1.0)
