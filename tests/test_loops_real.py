@@ -62,3 +62,35 @@ def test_balm_other_places_are_rejected(balm_rows):
         r = balm_rows[pair]
         assert r["gt_distance_m"] > 7.0                           # not revisits (3 m radius)
         assert not r["loop"], r
+
+
+def test_a_tilted_keyframe_is_levelled_and_its_pose_stays_in_the_sensor_frame():
+    """A textured room seen upright and then rolled 20 deg (a handheld sensor), 0.6 m and 50 deg
+    of yaw away: the levelled keyframe's features are back in the sensor frame (their bearings
+    point where the rays went), and the verification recovers the constructed relative pose."""
+    import cv2
+
+    from apps.loop_closure.keyframes import KeyframeConfig, build_keyframes
+    from apps.loop_closure.synthetic import BoxRoom, pose
+    from apps.loop_closure.verify import verify
+
+    cv2.setNumThreads(1)
+    room = BoxRoom(lo=(-6.0, -4.5, -0.45), hi=(6.0, 4.5, 2.6), seed=9)
+    poses = [pose(0.0, 0.0, 0.0, 0.0), pose(0.5, 0.3, 0.1, 50.0, roll_deg=20.0)]
+    scans = [room.sweep(T, float(i), 60000, seed=i) for i, T in enumerate(poses)]
+    kcfg = KeyframeConfig(sweeps=1, densifier="ip_basic", distance=0.1)
+    ks = build_keyframes([scans], kcfg, odometry_poses=[np.asarray(poses)], progress=False)
+    upright, tilted = ks.keyframes
+    assert upright.features.level is None                      # under level_deg: as before
+    L, tilt = level_rotation(poses[1])
+    assert tilt == pytest.approx(20.0) and np.allclose(tilted.features.level, L)
+    # every keypoint's bearing, carried into the world by the true pose, meets the room there
+    f = tilted.features
+    ray = f.bearings @ poses[1][:3, :3].T
+    t, _ = room.cast(poses[1][:3, 3], ray)
+    assert np.median(np.abs(t - np.linalg.norm(f.points, axis=1))) < 0.05
+    v = verify(tilted.features, upright.features)
+    assert v.ok, v.reason
+    E = np.linalg.inv(np.linalg.inv(poses[0]) @ poses[1]) @ v.candidate_T_query
+    assert np.linalg.norm(E[:3, 3]) < 0.1
+    assert np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))) < 1.0
