@@ -107,21 +107,24 @@ class DensifierData:
     def __len__(self) -> int:
         return len(self.samples)
 
-    def _npz(self, rel: str) -> dict:
+    def _npz(self, rel: str, keys=None) -> dict:
+        """The arrays of ``root/rel`` (only ``keys`` where given: the others are not decompressed)."""
         path = self.root / rel
         try:
             with np.load(path) as z:
-                return {k: z[k] for k in z.files}
+                return {k: z[k] for k in z.files if keys is None or k in keys}
         except (OSError, ValueError, KeyError) as exc:
             raise InputError(f"{path}: unreadable sample ({exc})") from None
 
-    def _sample(self, rel: str) -> dict:
-        if rel in self._samples:
-            return self._samples[rel]
-        keep = set(TARGET_KEYS) | {f"{k}_{c}" for k in (f"sparse_{self.n_sweeps}", "fused_5")
-                                   for c in ("intensity", "depth")}
-        z = {k: v for k, v in self._npz(rel).items() if k in keep}
-        if len(self._samples) < self._cache_samples:
+    def _sample(self, rel: str, inputs: bool = True) -> dict:
+        """The targets of sample ``rel`` and, with ``inputs``, its stored input images (cached)."""
+        z = self._samples.get(rel)
+        if z is not None and (not inputs or z.get("_inputs")):
+            return z
+        keep = set(TARGET_KEYS) | ({f"{k}_{c}" for k in (f"sparse_{self.n_sweeps}", "fused_5")
+                                    for c in ("intensity", "depth")} if inputs else set())
+        z = {**self._npz(rel, keep), "_inputs": inputs}
+        if len(self._samples) < self._cache_samples or rel in self._samples:
             self._samples[rel] = z
         return z
 
@@ -151,12 +154,13 @@ class DensifierData:
 
     def get(self, i: int, rng: np.random.Generator | None = None) -> dict:
         rec = self.samples[i]
-        z = self._sample(rec.path)
+        made = self.augment is not None and rec.sweeps and rng is not None   # input from the sweeps
+        z = self._sample(rec.path, inputs=not made)
         missing = [k for k in TARGET_KEYS if k not in z]
         if missing:
             raise InputError(f"{self.root / rec.path}: lacks {', '.join(missing)}")
         out = {k: np.asarray(z[k], np.float32) for k in TARGET_KEYS}
-        if self.augment is not None and rec.sweeps and rng is not None:
+        if made:
             cfg = self.augment.with_(n_sweeps=self.n_sweeps)
             xyz, inten, _ = augment_points(self._sweeps(rec.sweeps), cfg, rng)
             p = self.project(xyz, inten, rec.view)
@@ -187,6 +191,9 @@ class DataSets:
                 raise InputError(f"{p.root}: another projection than {parts[0].root} "
                                  "(every dataset of a run must share one)")
         self.offsets = np.cumsum([0] + [len(p) for p in parts])
+        for p in parts:   # the caches' memory stays that of one dataset however many worlds
+            p._cache_samples = max(1, p._cache_samples // len(parts))
+            p._cache_stops = max(1, p._cache_stops // len(parts))
 
     def __len__(self) -> int:
         return int(self.offsets[-1])

@@ -275,8 +275,11 @@ def test_many_worlds_train_on_every_sample_and_validate_on_whole_worlds(worlds, 
     tr, va = training_sets([a], [], "pano", 5, None)
     assert len(tr) == sum(s["split"] == "train" for s in _static_pano(a))
     assert len(va) == sum(s["split"] == "val" for s in _static_pano(a))
-    # every sample of both folders is reachable, in order
+    # every sample of both folders is reachable, in order; the caches of two worlds hold what one's did
     both = training_sets([a, b], [c], "pano", 5, None)[0]
+    one = DensifierData(a, None, "pano", 5)
+    assert [(p._cache_samples, p._cache_stops) for p in both.parts] == \
+        [(one._cache_samples // 2, one._cache_stops // 2)] * 2
     last = DensifierData(b, None, "pano", 5).get(len(_static_pano(b)) - 1)
     assert np.array_equal(both.get(n_train - 1)["dense_intensity"], last["dense_intensity"])
 
