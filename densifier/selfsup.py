@@ -310,7 +310,7 @@ class SelfSupTask(Task):
         rng = np.random.default_rng(step_seed(self.seed, step, rt.rank))
         torch.manual_seed(step_seed(self.seed, step, rt.rank))
         W = self.frames["intensity"].shape[2]
-        items, pairs = [], []
+        items, pairs, cols_list = [], [], []
         n_pairs = self.cfg.batch // 2 if len(self.pair_px) and self.ss.w_consist > 0 else 0
         for _ in range(n_pairs):
             q = int(rng.integers(len(self.pair_px)))
@@ -321,12 +321,24 @@ class SelfSupTask(Task):
                 self._draw(rng, int(self.frames["pair_b"][q]), cb)
             ia, ib = len(items), len(items) + 1
             items += [xa, xb]
+            cols_list += [cols_a, cols_b]
             pa, pb = self._in_crop(fa, cols_a, W), self._in_crop(fb, cols_b, W)
             ok = (pa >= 0) & (pb >= 0)
             pairs.append(np.stack([np.full(ok.sum(), ia), pa[ok], np.full(ok.sum(), ib), pb[ok]], 1))
         while len(items) < self.cfg.batch:
-            items.append(self._draw(rng, int(rng.choice(self.train_idx)), None)[0])
-        return self._collate(items, np.concatenate(pairs) if pairs else None, rt.device)
+            x, cols = self._draw(rng, int(rng.choice(self.train_idx)), None)
+            items.append(x)
+            cols_list.append(cols)
+        b = self._collate(items, np.concatenate(pairs) if pairs else None, rt.device)
+        if cols_list[0] is not None:   # the crops' own pixel bearings, for the DCM's normals
+            full = self._bearings(rt.device)
+            b["bearings"] = torch.stack([full[:, :, torch.from_numpy(c).to(rt.device)] for c in cols_list])
+        return b
+
+    def _bearings(self, device):
+        """(3, H, W) unit bearings of the whole panorama's pixels."""
+        H, W = self.frames["intensity"].shape[1:]
+        return self.model.bearings(H, W, device)[0]
 
     @staticmethod
     def _in_crop(flat, cols, W):
@@ -350,7 +362,13 @@ class SelfSupTask(Task):
         return b
 
     def forward(self, net, batch):
-        return net(batch["intensity"], batch["depth"])
+        """The network on the batch; on crops, the DCM gets the crops' true bearings (a crop is
+        no 360 deg panorama of its own width)."""
+        if batch.get("bearings") is None or getattr(net, "dcm", None) is None:
+            return net(batch["intensity"], batch["depth"])
+        L2, D2 = net.unet(batch["intensity"], batch["depth"])
+        L3, _ = net.dcm(L2, D2, batch["bearings"])
+        return {"intensity": L2, "depth": D2, "compensated": L3}
 
     def loss(self, out, batch):
         total, li, ld = hidden_loss(out, batch, w_depth=self.cfg.w_depth)
@@ -433,6 +451,9 @@ def fine_tune(cfg, frames: dict, init: str | Path, out: str | Path, seed: int = 
         if cfg.steps is None:
             cfg = dataclasses.replace(cfg, steps=int(t["steps"]))
     init_ckpt = load_checkpoint(init)
+    if init_ckpt.get("arch") != "ours":
+        raise InputError(f"--init {init}: --from-bags fine-tunes our densifier (arch ours), "
+                         f"not {init_ckpt.get('arch')!r}")
     if init_ckpt.get("mode", "pano") != "pano":
         raise InputError(f"--init {init}: --from-bags fine-tunes panorama weights, not "
                          f"'{init_ckpt.get('mode')}'")
