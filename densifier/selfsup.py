@@ -418,8 +418,28 @@ class SelfSupTask(Task):
         plot_curve(path, log)
 
 
-RESUMED = ("seed", "batch", "lr", "sweeps", "w_depth", "init", "steps")
-"""What ``--resume`` takes from the run's checkpoint (with every ``selfsup`` setting)."""
+def checked_init(cfg, init) -> dict:
+    """The ``--init`` checkpoint, once the settings and it are fit for a fine-tune (else
+    InputError, before any work)."""
+    from densifier.infer import load_checkpoint
+
+    c = cfg.selfsup
+    if c.crop_width % 16:
+        raise InputError(f"selfsup.crop_width {c.crop_width}: a multiple of 16 (or 0)")
+    if len(c.pair_gap) != 2 or not 0 <= c.pair_gap[0] <= c.pair_gap[1]:
+        raise InputError(f"selfsup.pair_gap {c.pair_gap}: two distances, min <= max")
+    if cfg.batch < 1:
+        raise InputError("batch must be >= 1")
+    ckpt = load_checkpoint(init)
+    if ckpt.get("arch") != "ours":
+        raise InputError(f"--init {init}: --from-bags fine-tunes our densifier (arch ours), "
+                         f"not {ckpt.get('arch')!r}")
+    if ckpt.get("mode", "pano") != "pano":
+        raise InputError(f"--init {init}: --from-bags fine-tunes panorama weights, not "
+                         f"'{ckpt.get('mode')}'")
+    return ckpt
+
+
 DEFAULT_STEPS = 300
 
 
@@ -432,7 +452,6 @@ def fine_tune(cfg, frames: dict, init: str | Path, out: str | Path, seed: int = 
     import dataclasses
 
     from densifier.config import SelfSupConfig
-    from densifier.infer import load_checkpoint
     from superlidar import training
 
     out = Path(out)
@@ -450,20 +469,8 @@ def fine_tune(cfg, frames: dict, init: str | Path, out: str | Path, seed: int = 
                                   w_depth=float(t["w_depth"]), selfsup=SelfSupConfig(**t["selfsup"]))
         if cfg.steps is None:
             cfg = dataclasses.replace(cfg, steps=int(t["steps"]))
-    init_ckpt = load_checkpoint(init)
-    if init_ckpt.get("arch") != "ours":
-        raise InputError(f"--init {init}: --from-bags fine-tunes our densifier (arch ours), "
-                         f"not {init_ckpt.get('arch')!r}")
-    if init_ckpt.get("mode", "pano") != "pano":
-        raise InputError(f"--init {init}: --from-bags fine-tunes panorama weights, not "
-                         f"'{init_ckpt.get('mode')}'")
+    init_ckpt = checked_init(cfg, init)
     c = cfg.selfsup
-    if c.crop_width % 16:
-        raise InputError(f"selfsup.crop_width {c.crop_width}: a multiple of 16 (or 0)")
-    if len(c.pair_gap) != 2 or not 0 <= c.pair_gap[0] <= c.pair_gap[1]:
-        raise InputError(f"selfsup.pair_gap {c.pair_gap}: two distances, min <= max")
-    if cfg.batch < 1:
-        raise InputError("batch must be >= 1")
     if not np.any(~frames["held"].astype(bool)):
         raise InputError("every frame is held out: give a longer bag or a larger selfsup.val_every")
     steps = cfg.steps if cfg.steps is not None else DEFAULT_STEPS
@@ -498,8 +505,7 @@ def train_from_bags(args) -> int:
             raise InputError(f"--resume: {out / FRAMES_NAME} does not exist")
         frames = load_frames(out / FRAMES_NAME)
     else:
-        if len(c.pair_gap) != 2:
-            raise InputError(f"selfsup.pair_gap {c.pair_gap}: two distances (min, max)")
+        checked_init(cfg, init)
         frames = frames_from_bags(args.from_bags, args.topic, cfg.sweeps, c.keyframe_stride,
                                   tuple(c.pair_gap), c.val_every, progress=not args.no_progress)
         out.mkdir(parents=True, exist_ok=True)

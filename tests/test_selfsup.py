@@ -181,5 +181,8 @@ def test_from_bags_trains_on_a_written_bag(tmp_path, capsys):
                  "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("superlidar: error:")
-    assert main(args[:-4] + ["--set", "selfsup.crop_width=100"]) == 2
+    bad = [a if a != str(out) else str(tmp_path / "r3") for a in args]
+    assert main(bad + ["--set", "selfsup.crop_width=100"]) == 2
+    assert main(bad[:4] + ["--init", str(tmp_path / "mine"), *bad[6:]]) == 2
+    assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()   # nothing half-written
     assert (out / "last.pt").is_file()
