@@ -155,8 +155,8 @@ class BenchAllConfig:
     speed: SpeedConfig = knob(factory=SpeedConfig)
 
 
-QUICK = ("motion.seed_scenes=[library_a]", "lanes.duration=3.0", "loops.envs=[garden]",
-         "loops.speeds=[0.73]", "loops.duration=45.0", "speed.reps=9")
+QUICK = ("motion.seed_scenes=[library_a]", "lanes.duration=3.0", "lanes.sources=[ours, ip_basic]",
+         "loops.envs=[garden]", "loops.speeds=[0.73]", "loops.duration=45.0", "speed.reps=9")
 """What ``bench all --quick`` sets before any ``--config`` / ``--set``: the motion table on one
-scene, 3 s lane drives, the loop table in one environment at one speed with 45 s drives, 9 timed
-runs."""
+scene, 3 s lane drives on ours and IP-basic's images (not the sparse view), the loop table in one
+environment at one speed with 45 s drives, 9 timed runs."""

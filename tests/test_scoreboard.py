@@ -122,7 +122,7 @@ TINY = ["--set", "densify.seed_scenes=[parking_lot_b]", "--set", "densify.seed_s
         "--set", "motion.seed_scenes=[parking_lot_b]", "--set", "motion.seed_sweeps_gt=10",
         "--set", "motion.methods=[ip_fast]",
         "--set", "real.files=[livox_detection_frame/test_data.csv]", "--set", "real.methods=[ip_fast]",
-        "--set", "lanes.scenarios=[day]", "--set", "lanes.duration=1.0",
+        "--set", "lanes.scenarios=[day]", "--set", "lanes.duration=1.0", "--set", "lanes.sources=[ours]",
         "--set", "loops.methods=[isc]", "--set", "loops.duration=8", "--set", "loops.conditions=[day]",
         "--set", "loops.speeds=[1.52]", "--set", "speed.reps=1", "--set", "speed.warmup=0"]
 
