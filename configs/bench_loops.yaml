@@ -5,7 +5,15 @@ envs: [atrium, garden, plaza]
 speeds: [0.73, 1.52]
 conditions: [day, night, day-night]
 methods: [ours, isc, iris, sc]
+route: back
 duration: 90.0
+long:
+  offset: 0.6
+  turn_radius: 2.0
+  lateral_accel: 1.5
+  corner_sigma: 0.8
+  vibration_m: 0.002
+  vibration_deg: 0.2
 keyframes:
   distance: 1.0
   angle_deg: 20.0
@@ -15,6 +23,9 @@ keyframes:
   thumbnail_stride: 2
   cloud_stride: 1
   icp_voxel: 0.2
+  fov_up_deg: 52.0
+  fov_down_deg: -7.0
+  level_deg: 5.0
 detect:
   exclusion_s: 30.0
   min_bow_score: 0.015

@@ -20,13 +20,18 @@ CONFIGS = {"densifier": TrainConfig, "lanes": LaneTrainConfig, "vocabulary": Voc
 
 
 def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--data", help="dataset folder (manifest.json)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--data", nargs="+", default=None, metavar="DIR",
+                     help="dataset folder(s) (manifest.json); one or many worlds (default: the "
+                          "config's data). Without --val-data each manifest's train/val split is used")
     src.add_argument("--from-bags", nargs="+", metavar="BAG",
                      help="fine-tune self-supervised on your own bags instead (no ground truth: "
                           "hidden returns predicted from the rest, L3 consistent across frames; "
                           "the selfsup.* keys); --init names the weights (default: the shipped "
                           "panorama model)")
+    p.add_argument("--val-data", nargs="+", default=None, metavar="DIR",
+                   help="validation worlds: every sample of these folders validates and every "
+                        "sample of --data trains (default: the config's val_data)")
     p.add_argument("--topic", default=None, help="--from-bags: the point-cloud topic (default: the only one)")
     add_output(p, "--out", kind=_run_kind, required=True,
                help="run folder (checkpoints, curve, config.yaml)")
@@ -42,7 +47,7 @@ def add_densifier_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--threads", type=positive_int, default=None, help="torch threads per process")
     p.add_argument("--no-progress", action="store_true")
-    add_inputs(p, "data", "init", "from_bags")
+    add_inputs(p, "data", "val_data", "init", "from_bags")
 
 
 def _run_kind(args) -> str:
