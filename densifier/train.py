@@ -7,7 +7,12 @@ fly, unless --no-augment. Seeded: every step draws its samples and augmentation 
 rank), so --resume continues exactly (same weights as an uninterrupted run) when the run is
 step-limited; with --minutes the learning-rate schedule follows the wall-clock budget.
 Runs as one process or under `torchrun --nproc_per_node N -m superlidar.cli train densifier ...` (DistributedDataParallel; gloo on CPU,
-nccl on GPU). Writes RUN/last.pt, RUN/best.pt (lowest validation loss), RUN/curve.png, RUN/log.json.
+nccl on GPU). Writes RUN/last.pt, RUN/best.pt (lowest validation loss), RUN/curve.png, RUN/log.json, and with
+``keep_every`` RUN/steps/step_N.pt (the learning curve's points, ``evaluation.learning_curve``).
+Data: one dataset split by its manifest, or many worlds (``--data W.. --val-data V..``: every
+sample of each). ``crop: [H, W]`` trains on random full-height crops of the panorama
+(:func:`densifier.data.crop_columns`, taken across the azimuth seam) with the crop's side edges
+zero-padded, and validates on whole panoramas with the azimuth wrapped.
 The loop (seeding, processes, resume, checkpoints, schedule, progress) is the shared one,
 :func:`superlidar.training.fit`; :class:`DensifierTask` is what the densifier brings to it.
 """
@@ -304,7 +309,7 @@ class DensifierTask(Task):
 
     def cpu_seconds(self) -> float:
         """CPU-seconds of the run so far: this process and its loader workers (resumed runs
-        add on to the run they continue)."""
+        add on to the run they continue; under torchrun, rank 0's alone)."""
         import time
 
         return self._cpu_base + time.process_time() - self._cpu0 + self._cpu_done + sum(self._cpu_workers.values())
