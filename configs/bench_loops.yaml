@@ -1,6 +1,8 @@
 # superlidar bench loops: the defaults of its config. --config FILE reads a file like
 # this one (which may set only some keys); --set KEY=VALUE changes one key.
 # Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'
+# detect.thresholds: from configs/loop_thresholds.yaml, chosen on val drives by
+# python -m evaluation.loop_thresholds (the command in its header)
 envs: [atrium, garden, plaza]
 speeds: [0.73, 1.52]
 conditions: [day, night, day-night]
@@ -15,6 +17,7 @@ keyframes:
   thumbnail_stride: 2
   cloud_stride: 1
   icp_voxel: 0.2
+sources: null
 detect:
   exclusion_s: 30.0
   min_bow_score: 0.015
@@ -26,6 +29,10 @@ detect:
     isc: 0.91
     sc: 0.87
     iris: 0.62
+    ours_model: 25.0
+    ours_ip_basic: 25.0
+    ours_pncnn: 25.0
+    ours_none: 25.0
   cross_session_only: false
   continuation: true
   check:

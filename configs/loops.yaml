@@ -1,6 +1,8 @@
 # superlidar loops: the defaults of its config. --config FILE reads a file like
 # this one (which may set only some keys); --set KEY=VALUE changes one key.
 # Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'
+# detect.thresholds: from configs/loop_thresholds.yaml, chosen on val drives by
+# python -m evaluation.loop_thresholds (the command in its header)
 keyframes:
   distance: 1.0
   angle_deg: 20.0
@@ -21,6 +23,10 @@ detect:
     isc: 0.91
     sc: 0.87
     iris: 0.62
+    ours_model: 25.0
+    ours_ip_basic: 25.0
+    ours_pncnn: 25.0
+    ours_none: 25.0
   cross_session_only: false
   continuation: true
   check:

@@ -90,6 +90,9 @@ class BenchLoopsConfig:
     duration: float = knob(90.0, "out-and-back drives last at most this long (s); closed paths "
                                  "are driven one whole lap")
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
+    sources: list[str] | None = knob(None, "image sources ours runs on, each a keyframes.densifier "
+                                           "choice (model, ip_basic, pncnn, none; null: "
+                                           "keyframes.densifier alone): the table's source column")
     detect: DetectConfig = knob(factory=DetectConfig)
 
 

@@ -22,7 +22,8 @@ from pathlib import Path
 DEFAULT_ENVS = "atrium,garden,plaza"
 
 
-KEYFRAME_CACHE_VERSION = 2   # 2: keyframe time and pose at the fused cloud's instant
+KEYFRAME_CACHE_VERSION = 3   # 2: keyframe time and pose at the fused cloud's instant;
+                             # 3: the descriptors configured for the sensor and mount
 
 
 def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
@@ -34,6 +35,7 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     import hashlib
     from dataclasses import asdict
 
+    from apps.loop_closure.keyframes import densifier_weights
     from apps.loop_closure.orb import OrbConfig
 
     h = hashlib.sha256()
@@ -41,13 +43,11 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     sizes = [(f.name, f.stat().st_size, int(f.stat().st_mtime)) for f in files]
     h.update(repr((KEYFRAME_CACHE_VERSION, sizes, asdict(kcfg), asdict(OrbConfig()),
                    "ours" in methods)).encode())
-    if "ours" in methods and kcfg.densifier in ("auto", "model"):
-        from densifier.infer import SHIPPED
-
+    w = densifier_weights(kcfg.densifier, kcfg.weights) if "ours" in methods else None
+    if w is not None:
         from densifier.int8 import calibration_path
         from superlidar.precision import bf16_supported
 
-        w = Path(kcfg.weights) if kcfg.weights else SHIPPED["pano"]
         for f in (w, calibration_path(w)):    # the int8 calibration `auto` may run with
             if f.is_file():
                 h.update(f.read_bytes())
@@ -55,9 +55,10 @@ def keyframe_cache_path(bag: Path, kcfg, methods) -> Path:
     return bag.parent / f"{bag.name}.keyframes-{h.hexdigest()[:12]}.npz"
 
 
-def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
+def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool, odometry=None):
     """The drive's :class:`KeyframeSet`, built from the bag, or with ``reuse`` loaded from (or
-    saved to) :func:`keyframe_cache_path`."""
+    saved to) :func:`keyframe_cache_path`; ``odometry``: the bag's sweep poses where known (a
+    set of the same bag on another image source), so KISS-ICP does not run again."""
     from superlidar.io import read_scans
 
     from apps.loop_closure.keyframes import add_descriptors, build_keyframes
@@ -76,10 +77,50 @@ def cached_keyframes(bag: Path, kcfg, methods, baselines, reuse: bool):
             _save(ks, path)
             return ks
         methods = sorted(set(methods) | have)    # made again, for all
-    ks = build_keyframes([list(read_scans(bag))], kcfg, methods=tuple(methods), baselines=baselines)
+    ks = build_keyframes([list(read_scans(bag))], kcfg, methods=tuple(methods), baselines=baselines,
+                         odometry_poses=None if odometry is None else [odometry])
     if path is not None:
         _save(ks, path)
     return ks
+
+
+def loop_sources(cfg) -> list[str]:
+    """The image sources ours runs on in ``bench loops``: ``cfg.sources``, else
+    ``cfg.keyframes.densifier`` alone (InputError on an unknown one or a repeat)."""
+    from apps.loop_closure.keyframes import DENSIFIERS
+    from superlidar.errors import InputError
+
+    sources = list(cfg.sources) if cfg.sources else [cfg.keyframes.densifier]
+    bad = [s for s in sources if s not in DENSIFIERS]
+    if bad or len(set(sources)) < len(sources):
+        raise InputError(f"sources {sources}: each once, from {', '.join(DENSIFIERS)}")
+    return sources
+
+
+def source_name(densifier: str) -> str:
+    """The image source of a :attr:`KeyframeSet.densifier` description: model, ip_basic,
+    pncnn or none (what ran: ``auto`` is model, or ip_basic where the weights did not load)."""
+    return densifier.split()[0] if densifier else "n/a"
+
+
+def condition_keyframes(by_condition: dict, condition: str):
+    """``(KeyframeSet, queries)`` of one condition of a drive from its ``{"day": set, "night":
+    set}``: a single session, or for ``day-night`` the day set then the night set as session 1,
+    whose keyframes are the queries. The keyframes are copies (indices and sessions renumbered),
+    the sets given stay as they are."""
+    from dataclasses import replace
+
+    from apps.loop_closure.keyframes import KeyframeSet
+
+    parts = [by_condition["day"], by_condition["night"]] if condition == "day-night" \
+        else [by_condition[condition]]
+    kfs = []
+    for si, part in enumerate(parts):
+        kfs += [replace(k, index=len(kfs) + i, session=si) for i, k in enumerate(part.keyframes)]
+    first = parts[0]
+    ks = KeyframeSet(kfs, first.densifier, sum((p.odometry for p in parts), []),
+                     sum((p.sweep_stamps for p in parts), []), first.methods)
+    return ks, (ks.sessions() == 1 if condition == "day-night" else None)
 
 
 # The cache is data, never code: the arrays in an ``.npz`` read with ``allow_pickle=False``, the
@@ -171,10 +212,12 @@ def table(rows) -> str:
     def f(v, nd=3):
         return "-" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
-    lines = ["| env | condition | speed m/s | method | detected | TP | FP | precision | recall | max F1 | "
-             "ms/query | check ms | ATE odom m | ATE opt m |", "|" + "---|" * 14]
+    lines = ["| env | condition | speed m/s | method | source | threshold | detected | TP | FP | "
+             "precision | recall | max F1 | ms/query | check ms | ATE odom m | ATE opt m |",
+             "|" + "---|" * 16]
     for r in rows:
-        lines.append(f"| {r['env']} | {r['condition']} | {r['speed']:.2f} | {r['method']} | {r['detected']} | "
+        lines.append(f"| {r['env']} | {r['condition']} | {r['speed']:.2f} | {r['method']} | "
+                     f"{r.get('source', '-')} | {f(r.get('threshold'))} | {r['detected']} | "
                      f"{f(r['tp'])} | {f(r['fp'])} | {f(r['precision'] if r['detected'] else None)} | {f(r['recall'])} | "
                      f"{f(r['max_f1'])} | {f(r['ms_per_query'], 1)} | {f(r.get('ms_check_per_query'), 1)} | "
                      f"{f(r['ate_odometry'])} | "

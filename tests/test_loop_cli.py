@@ -246,3 +246,42 @@ def test_a_loop_continues_along_the_revisit(drive_bag):
         assert all(np.linalg.norm(pos[x.query] - pos[x.match]) < 3.0 for x in added)
         assert len(true_loops(on)) >= len(true_loops(off))
         assert len(on.accepted()) == len(true_loops(on))          # no false loop
+
+
+def test_bench_loops_has_a_source_column_and_keeps_a_keyframe_set_per_source(drive_bag, monkeypatch):
+    """`bench loops` with two image sources (ours on ip_basic and on the raw sparse panorama)
+    on the room drive (in place of a simulated one): a row of ours per source, ISC's once on
+    the fused cloud, each with the threshold it ran at; one keyframe file per source, the
+    second made from the first's odometry."""
+    import superlidar.sim.loop_drive as loop_drive_module
+
+    d, bag = drive_bag
+    monkeypatch.setattr(loop_drive_module, "simulate_loop_drive",
+                        lambda *a, **k: (bag, d / "room.gt.tum"))
+    out, cache = d / "bench_sources", d / "bench_cache"
+    code = main(["bench", "loops", "--out", str(out), "--cache", str(cache), "--reuse-keyframes",
+                 "--vocabulary", str(d / "voc.npz"), "--set", "envs=[garden]", "--set", "speeds=[0.73]",
+                 "--set", "conditions=[day]", "--set", "methods=[ours,isc]",
+                 "--set", "sources=[ip_basic,none]", "--set", "detect.exclusion_s=8",
+                 "--set", "keyframes.distance=1.5", "--set", "detect.verify_k=4",
+                 "--set", "detect.thresholds.isc=0.5"])
+    assert code == 0
+    runs = json.loads((out / "bench_loops.json").read_text())["runs"]
+    got = [(r["method"], r["source"], r["threshold_key"]) for r in runs]
+    assert got == [("ours", "ip_basic", "ours_ip_basic"), ("ours", "none", "ours_none"),
+                   ("isc", "fused cloud", "isc")]
+    assert runs[2]["threshold"] == 0.5 and runs[0]["densifier"].startswith("ip_basic")
+    assert runs[1]["densifier"].startswith("none")
+    for r in runs:    # the sweep's candidates: each checked detection, scored true or false
+        assert sum(t for _, t in r["candidates"]) >= r["tp"] and len(r["candidates"]) >= r["detected"]
+    assert runs[0]["tp"] >= 3
+    table = (out / "loops.md").read_text()
+    assert "| method | source | threshold |" in table and "| ours | none |" in table
+    from apps.loop_closure.keyframes import KeyframeConfig
+    from evaluation.loops import _load, keyframe_cache_path
+
+    a, b = (_load(keyframe_cache_path(bag, KeyframeConfig(distance=1.5, densifier=s), ["ours"]))
+            for s in ("ip_basic", "none"))
+    assert (a.densifier.split()[0], b.densifier.split()[0]) == ("ip_basic", "none")
+    assert len(a.keyframes) == len(b.keyframes) and np.array_equal(a.poses(), b.poses())
+    assert (a.methods, b.methods) == (("isc", "ours"), ("ours",))

@@ -4,7 +4,8 @@
   ``top_k`` candidates, ranked (``sequence``) by the query's and its predecessor's scores:
   :func:`~apps.loop_closure.database.sequence_scores`), then :func:`verify.verify` on the best ``verify_k`` of them in score
   order until one passes it and the geometric check; that one (else the one with most PnP
-  inliers) is the query's answer. Its score (for the PR sweep) is the inlier count. The
+  inliers) is the query's answer. Its score (for the PR sweep) is the inlier count, a loop
+  when it reaches the threshold of its image source (``thresholds["ours_<source>"]``). The
   candidates are verified ``verify_threads`` (2) at a time, on threads, and still taken in score
   order: the same answers as one by one. After a loop, the next keyframe also tries the place
   that loop predicts (``continuation``: :func:`continuation`, :func:`verify.verify_at_pose`):
@@ -22,7 +23,9 @@ The geometric check (:mod:`apps.loop_closure.check`) is the same for every metho
 fused clouds from the method's relative pose (PnP for ours, the descriptor's yaw for the others,
 as iscloam does), then consistency with odometry (same session) or with the other loops
 (between sessions). A detection keeps ``checked`` (it passed the check) apart from ``accepted``
-(it also passed the method's own threshold), so the PR sweep runs over checked candidates only.
+(it also reached the method's own threshold, ``score >= thresholds[key]``: :func:`threshold_key`;
+chosen on val drives, the same rule for every method: ``evaluation.loop_thresholds``), so the PR
+sweep runs over checked candidates only.
 
 Time per query (``ms_per_query``) counts what the method runs for each keyframe after
 densification: ORB (or the descriptor), retrieval and, for ours, the PnP verification: the
@@ -35,6 +38,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -42,6 +46,35 @@ from .check import CheckConfig, check_candidate, cross_session_consistent, odome
 from superlidar.config import knob
 from .database import BowDatabase, Candidate
 from .verify import VerifyConfig, verify, verify_at_pose
+
+
+THRESHOLDS_FILE = Path(__file__).resolve().parents[2] / "configs" / "loop_thresholds.yaml"
+"""The acceptance thresholds chosen on val drives, written by ``python -m
+evaluation.loop_thresholds`` (the command and the drives are in its header)."""
+
+
+def chosen_thresholds(path: Path = THRESHOLDS_FILE) -> dict:
+    """``{key: threshold}`` of :data:`THRESHOLDS_FILE` (keys: :func:`threshold_key`)."""
+    import yaml
+
+    with open(path) as f:
+        return {str(k): float(v) for k, v in yaml.safe_load(f)["thresholds"].items()}
+
+
+def threshold_key(method: str, densifier: str = "") -> str:
+    """The key of ``DetectConfig.thresholds`` for ``method``: ours per image source
+    (``ours_<source>``, the first word of :attr:`KeyframeSet.densifier`: model, ip_basic,
+    pncnn, none), a descriptor by its name."""
+    return f"ours_{densifier.split()[0] if densifier else 'model'}" if method == "ours" else method
+
+
+def _threshold(cfg: "DetectConfig", key: str) -> float:
+    from superlidar.errors import InputError
+
+    if key not in cfg.thresholds:
+        raise InputError(f"detect.thresholds has no {key!r} (set it, or choose it on val drives: "
+                         f"python -m evaluation.loop_thresholds)")
+    return float(cfg.thresholds[key])
 
 
 @dataclass
@@ -59,11 +92,10 @@ class DetectConfig:
                                      # rank by database.sequence_scores (the query and its
                                      # predecessor): recall@1 of the lookup 74.9 -> 81.4 % (0.73 m/s)
                                      # and 65.8 -> 75.1 % (1.52); loops 315 -> 315 and 337 -> 342
-    thresholds: dict = field(default_factory=lambda: {
-        "isc": 0.91,                 # iscloam INTENSITY_THRESHOLD
-        "sc": 0.87,                  # Scan Context distance 0.13
-        "iris": 0.62,                # LiDAR-Iris: Hamming distance < 0.38 (the code has none)
-    })
+    thresholds: dict = knob(factory=lambda: chosen_thresholds(),
+                            help="acceptance: score >= threshold, per method (ours per image "
+                                 "source: ours_<densifier>); defaults chosen on val drives by "
+                                 "`python -m evaluation.loop_thresholds` (configs/loop_thresholds.yaml)")
     cross_session_only: bool = knob(False, "with several bags: a keyframe queries only the other "
                                            "sessions")
     continuation: bool = knob(True, "after a loop, first verify the place it and the odometry "
@@ -148,6 +180,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
 
     cfg = cfg or DetectConfig()
     vcfg = vcfg or VerifyConfig()
+    thr = _threshold(cfg, threshold_key("ours", kfset.densifier))
     warm_up()                                    # the compiled kernels' loading is no query's time
     vocab.quantize(np.zeros((1, 32), np.uint8))
     kfs = kfset.keyframes
@@ -171,7 +204,7 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
 
             def consider(c, v, seed=None):
                 """Check a verified candidate (``seed``: a continuation's); keep the best so far;
-                True when it is a loop."""
+                True when it is a loop (checked, and its inliers reach the threshold)."""
                 nonlocal best, t_check
                 T, why = v.candidate_T_query, v.reason
                 passed = bool(v.ok)
@@ -181,10 +214,11 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
                                              pnp=True)
                     t_check += time.perf_counter() - t1
                     passed = T is not None
-                key = (passed, v.n_inliers)
+                over = passed and v.n_inliers >= thr
+                key = (over, passed, v.n_inliers)
                 if best is None or key > best[0]:
                     best = (key, c, v, T, why if seed is None else _continues(last) + why, seed)
-                return passed
+                return over
 
             predicted = continuation(poses, stamps, sessions, last, q, cfg) if cfg.continuation else None
 
@@ -222,15 +256,15 @@ def detect_ours(kfset, vocab, cfg: DetectConfig | None = None, vcfg: VerifyConfi
             check_times.append(1e3 * t_check)
             if best is None:
                 continue
-            (passed, _), c, v, T, why, seed = best
+            (over, passed, _), c, v, T, why, seed = best
             uv = None
             if v.ok:
                 mq, mc = v.matches.query[v.inliers], v.matches.candidate[v.inliers]
                 uv = (kf.features.uv[mq], kfs[c.index].features.uv[mc])
-            seed = seed if passed else None
-            if passed:
+            seed = seed if over else None
+            if over:
                 last = (q, c.index, T, q if seed is None else seed)
-            dets.append(Detection(q, c.index, float(v.n_inliers), passed, T if passed else None,
+            dets.append(Detection(q, c.index, float(v.n_inliers), over, T if passed else None,
                                   v.covariance, uv, f"bow {c.score:.3f}; {why}", checked=passed,
                                   seed=seed))
     finish_cross_session(kfset, dets, cfg, lengths)
@@ -313,7 +347,7 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
     kfs = kfset.keyframes
     stamps, sessions = kfset.stamps(), kfset.sessions()
     lengths = _lengths(kfset)
-    thr = cfg.thresholds[name]
+    thr = _threshold(cfg, threshold_key(name))
     step = {"isc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
             "sc": 2 * np.pi / getattr(getattr(method, "config", None), "sectors", 60),
             "iris": 2 * np.pi / getattr(getattr(method, "config", None), "cols", 360)}[name]
@@ -336,7 +370,7 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             the check passes from the predicted pose; the Detection, or None."""
             k, T_pred = predicted
             s, _ = method.similarity(dq, kfs[k].descriptors[name])
-            if s <= thr:
+            if s < thr:
                 return None
             T, info = check_candidate(kfset, q, k, T_pred, cfg.check, lengths)
             if T is None:
@@ -359,7 +393,7 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
             t1 = time.perf_counter()
             if best[1] >= 0:
                 s, j, shift = best
-                over = bool(s > thr)
+                over = bool(s >= thr)
                 T, info, checked = yaw_pose(-shift * step), "", True
                 if cfg.check.enabled and (over or cfg.check_all):
                     T, info = check_candidate(kfset, q, j, T, cfg.check, lengths)
@@ -372,7 +406,7 @@ def detect_descriptor(kfset, method, cfg: DetectConfig | None = None, clouds=Non
                 det = continued() or det              # between sessions: where retrieval fails
         # the check counts only where the method's threshold would run it (or the prediction's)
         times.append(1e3 * (t1 - t0) + describe_ms)
-        counted = det is not None and det.score > thr    # a continued loop passed it too
+        counted = det is not None and det.score >= thr   # a continued loop passed it too
         check_times.append(1e3 * (time.perf_counter() - t1) if counted else 0.0)
         if det is None:
             continue

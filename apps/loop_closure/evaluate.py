@@ -64,6 +64,7 @@ class LoopMetrics:
     max_f1: float
     n_revisits: int
     pr_curve: np.ndarray        # (M, 3): threshold, precision, recall
+    good: np.ndarray | None = None   # (N,) bool: each detection true (in the order given)
 
     def as_dict(self) -> dict:
         return {"detected": self.detected, "tp": self.tp, "fp": self.fp,
@@ -126,4 +127,4 @@ def loop_metrics(detections: list[tuple[int, int, float]], positions: np.ndarray
     F = np.where(P + R > 0, 2 * P * R / np.maximum(P + R, 1e-12), 0.0)
     curve = np.stack([s[order], P, R], 1) if len(s) else np.zeros((0, 3))
     return LoopMetrics(int(acc.sum()), tp, fp, float(prec), float(rec),
-                       float(F.max()) if len(F) else 0.0, n_rev, curve)
+                       float(F.max()) if len(F) else 0.0, n_rev, curve, good)

@@ -14,12 +14,20 @@ BASELINES = ("isc", "iris", "sc")
 METHODS = ("ours",) + BASELINES      # what `loops --method` and `bench loops` compare
 
 
-def make_baselines() -> dict:
+def make_baselines(mount_height: float | None = None, max_range: float | None = None) -> dict:
+    """ISC, IRIS and Scan Context for a sensor ``mount_height`` m above the ground reaching
+    ``max_range`` m (:func:`sensor.baseline_configs`; defaults: the simulated MID-360 on the robot
+    mount of ``bench loops``)."""
+    from superlidar.sim.drives import ROBOT
+
     from .iris import Iris
     from .isc import ISC
     from .scan_context import ScanContext
+    from .sensor import baseline_configs, sensor_max_range
 
-    return {"isc": ISC(), "iris": Iris(), "sc": ScanContext()}
+    cfg = baseline_configs(ROBOT.mount_height if mount_height is None else mount_height,
+                           sensor_max_range() if max_range is None else max_range)
+    return {"isc": ISC(cfg["isc"]), "iris": Iris(cfg["iris"]), "sc": ScanContext(cfg["sc"])}
 
 
 @dataclass
@@ -144,7 +152,7 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
            "continued": int(sum(d.accepted and d.seed is not None for d in dets)),   # of detected
            "loops_in_graph": len(loops), "radius_m": radius, "exclusion_s": cfg.exclusion_s,
            "densifier": kfset.densifier if method == "ours" else "n/a"}
-    curve = np.zeros((0, 3))
+    curve, extra = np.zeros((0, 3)), {}    # extra["candidates"]: the sweep's [score, true]
     if gt is not None:
         pos = gt[:, :3, 3]
         m = loop_metrics([(d.query, d.match, d.score) for d in dets], pos, kfset.stamps(),
@@ -158,4 +166,5 @@ def run_method(kfset, method: str, gts=None, vocab=None, cfg: DetectConfig | Non
         if len(np.unique(ses)) > 1:
             row["ate_optimized_joint"] = ate_rmse(opt, gt)
         curve = m.pr_curve
-    return Result(method, row, run, curve, odo, opt, gt)
+        extra["candidates"] = [[float(d.score), bool(t)] for d, t in zip(dets, m.good)]
+    return Result(method, row, run, curve, odo, opt, gt, extra)

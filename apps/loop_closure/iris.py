@@ -1,7 +1,8 @@
 """LiDAR-Iris (Wang et al., IROS 2020), reimplemented from the paper's description.
 
 Iris image: 80 x 360 (1 m rings to 80 m, 1 deg azimuth bins), geometry only; each pixel is an
-8-bit code of the heights present: bit ``clamp(ceil(z + 5), 0, 7)`` set for every point in the cell.
+8-bit code of the heights present: bit ``clamp(ceil(z + z_offset), 0, 7)`` set for every point in the
+cell (``z_offset`` = 5 m on KITTI).
 
 Features: a 1-D log-Gabor filter bank along each row (azimuth), applied in the Fourier domain as an
 analytic (one-sided) filter ``G(f) = exp(-(log(f / f0))^2 / (2 log(sigma)^2))``, ``f0 = 1 / lambda``,
@@ -23,9 +24,18 @@ import numpy as np
 
 @dataclass
 class IrisConfig:
+    """Defaults: LiDAR-Iris's on KITTI (HDL-64E 1.73 m above the road, 120 m reach): 80 rings of
+    1 m (two thirds of the reach); height bits of 1 m from ``z = -z_offset`` = -5 m, i.e. from
+    3.27 m below the ground to 4.73 m above it.
+    :func:`~apps.loop_closure.sensor.baseline_configs` keeps both for another mount and sensor:
+    on the MID-360 robot mount of ``bench loops`` (0.45 m, 70 m) ``z_offset`` = 3.72 m (the same
+    bits at the same heights above the ground; KITTI's 5 m would move every bit 1.28 m up) and
+    80 rings of 0.583 m (46.7 m)."""
+
     rows: int = 80
     cols: int = 360
     ring: float = 1.0
+    z_offset: float = 5.0
     n_scales: int = 4
     min_wavelength: float = 18.0
     mult: float = 1.6
@@ -59,7 +69,7 @@ class Iris:
         row = np.clip(np.floor(rho / c.ring), 0, c.rows - 1).astype(np.int64)
         yaw = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))
         col = np.clip(np.floor((yaw + 180.0) / 360.0 * c.cols + 0.5), 0, c.cols - 1).astype(np.int64) % c.cols
-        bit = np.clip(np.ceil(xyz[:, 2] + 5.0), 0, 7).astype(np.int64)
+        bit = np.clip(np.ceil(xyz[:, 2] + c.z_offset), 0, 7).astype(np.int64)
         keep = rho < c.rows * c.ring
         img = np.zeros(c.rows * c.cols, np.int64)
         np.bitwise_or.at(img, row[keep] * c.cols + col[keep], (1 << bit[keep]))

@@ -10,9 +10,10 @@ Similarity, two stages:
    both empty; iscloam compares uint8 cells against ``true``/``false``, which only counts cells equal
    to exactly 1; we use occupancy ``> 0``, the paper's intent); best shift; gate ``> 0.67``;
 2. intensity: for shifts within +-10 sectors of the geometric one,
-   ``1 - sum |a - b| / (rings * sectors * 255)``, maximised; gate ``> 0.91``.
-The score used for ranking and the threshold sweep is the intensity similarity (0 when the
-geometric gate fails).
+   ``1 - sum |a - b| / (rings * sectors * 255)``, maximised; gate ``> 0.91`` (iscloam's;
+the loop detector's acceptance threshold is chosen on val drives instead:
+``evaluation.loop_thresholds``). The score used for ranking and the threshold sweep is the
+intensity similarity (0 when the geometric gate fails).
 """
 
 from __future__ import annotations
@@ -24,13 +25,19 @@ import numpy as np
 
 @dataclass
 class ISCConfig:
+    """Defaults: iscloam's on KITTI (HDL-64E 1.73 m above the road, 120 m reach): ``z_min = -0.9``
+    drops the ground and everything lower than 0.83 m above it; the 40 m radius is a third of the
+    sensor's reach. :func:`~apps.loop_closure.sensor.baseline_configs` keeps both for another
+    mount and sensor: on the MID-360 robot mount of ``bench loops`` (0.45 m, 70 m) the band is
+    ``0.38 <= z <= 31.28`` m (0.83 m above the ground and up) and the radius 23.3 m; KITTI's
+    -0.9 m there would keep the ground (at -0.45 m) in every cell near the robot."""
+
     rings: int = 20
     sectors: int = 60
     max_dist: float = 40.0
     z_min: float = -0.9
     z_max: float = 30.0
     geometry_threshold: float = 0.67
-    intensity_threshold: float = 0.91
     search_width: int = 10
 
 
@@ -74,5 +81,3 @@ class ISC:
         j = int(np.argmax(inten))
         return float(inten[j]), int(near[j])
 
-    def accepts(self, score: float) -> bool:
-        return score > self.config.intensity_threshold

@@ -9,6 +9,8 @@ sweeps (paper Eq. 4, :func:`superlidar.accumulate.fuse_with_poses`) projected wi
 * ``"model"``: the shipped densifier (``densifier.Densifier.load()``), its compensated L3 intensity
   and its D2 depth;
 * ``"ip_basic"``: the classical IP-basic fill (``densifier.baselines.ip_basic``);
+* ``"pncnn"``: the learned pNCNN baseline (``weights/densifier_pncnn_pano.pt``, or ``weights``)
+  through the same loader as the model (its L2 intensity and its depth);
 * ``"none"``: the raw sparse fused panorama (the comparison the issue asks for);
 * ``"auto"``: ``model`` when the shipped weights load, else ``ip_basic`` (weights the user names
   must load: no fallback for those); which one ran is recorded
@@ -26,6 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pathlib import Path
+
 from superlidar.projection import PanoramicProjection
 from superlidar.config import knob
 
@@ -36,7 +40,7 @@ class KeyframeConfig:
     angle_deg: float = knob(20.0, "... or every theta degrees of rotation")
     sweeps: int = knob(5, "sweeps fused per keyframe (paper: 5)", low=1)
     densifier: str = knob("auto", "panorama densification: auto (the shipped model, else "
-                                  "ip_basic, noted) | model | ip_basic | none")
+                                  "ip_basic, noted) | model | ip_basic | pncnn | none")
     weights: str | None = knob(None, "densifier checkpoint (null: shipped)")
     thumbnail_stride: int = 2     # down-sampling of the panorama kept for Rerun
     cloud_stride: int = 1         # point subsampling for the ISC/IRIS/SC descriptors
@@ -94,27 +98,45 @@ def select_keyframes(poses, distance: float = 1.0, angle_deg: float = 20.0, firs
     return out
 
 
+DENSIFIERS = ("auto", "model", "ip_basic", "pncnn", "none")
+
+
+def densifier_weights(kind: str, weights: str | None = None):
+    """The weights file a learned densifier choice loads (None for ip_basic and none): the
+    named ``weights``, else the shipped ones (``pncnn``: ``weights/densifier_pncnn_pano.pt``)."""
+    from densifier.infer import SHIPPED, WEIGHTS_DIR
+
+    if kind not in ("auto", "model", "pncnn"):
+        return None
+    if weights:
+        return Path(weights)
+    return WEIGHTS_DIR / "densifier_pncnn_pano.pt" if kind == "pncnn" else SHIPPED["pano"]
+
+
 def make_densify(kind: str = "auto", weights: str | None = None):
     """``(fn(intensity, depth) -> (intensity, depth), description)`` for a densifier choice."""
     from superlidar.errors import InputError, one_line
 
-    if kind not in ("auto", "model", "ip_basic", "none"):
-        raise InputError(f"unknown densifier '{kind}'; choose auto, model, ip_basic or none")
+    if kind not in DENSIFIERS:
+        raise InputError(f"unknown densifier '{kind}'; choose {', '.join(DENSIFIERS)}")
     if kind == "none":
         return (lambda i, d: (i, d)), "none (raw sparse fused panorama)"
-    if kind in ("auto", "model"):
+    if kind in ("auto", "model", "pncnn"):
         try:
             from densifier import Densifier
 
-            model = Densifier.load(weights, mode="pano")       # loop closure: panoramas
+            path = densifier_weights(kind, weights) if kind == "pncnn" else weights
+            model = Densifier.load(path, mode="pano")           # loop closure: panoramas
 
             def fn(i, d):
                 out = model.densify(i, d)
                 return out.intensity, out.depth
 
+            if kind == "pncnn":
+                return fn, f"pncnn ({weights or Path(path).name})"
             return fn, f"model ({weights or 'shipped weights'})"
         except Exception as exc:  # missing module, missing or bad weights
-            if kind == "model" or weights is not None:   # weights the user named must load
+            if kind != "auto" or weights is not None:   # weights the user named must load
                 if isinstance(exc, InputError):
                     raise
                 raise InputError(f"the densifier model cannot be loaded: {exc}") from None

@@ -15,6 +15,14 @@ import numpy as np
 
 @dataclass
 class SCConfig:
+    """Defaults: Scan Context's on KITTI (HDL-64E 1.73 m above the road, 120 m reach):
+    ``lidar_height`` = 2 m puts a cell's value at its height above the ground plus 0.27 m (so a
+    ground-only cell is not empty); 80 m, two thirds of the reach.
+    :func:`~apps.loop_closure.sensor.baseline_configs` keeps both for another mount and sensor:
+    on the MID-360 robot mount of ``bench loops`` (0.45 m, 70 m) ``lidar_height`` = 0.72 m (KITTI's
+    2 m would lift every cell by 1.28 m, a constant that dilutes the cosine of the columns) and
+    46.7 m."""
+
     rings: int = 20
     sectors: int = 60
     max_radius: float = 80.0

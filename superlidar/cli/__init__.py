@@ -121,10 +121,14 @@ def shipped_text(name: str) -> str:
     """What ``configs/<command>.yaml`` holds: a header and every key at its default."""
     from superlidar.config import dump
 
+    extra = ("\ndetect.thresholds: from configs/loop_thresholds.yaml, chosen on val drives by\n"
+             "python -m evaluation.loop_thresholds (the command in its header)"
+             if name in ("loops", "bench loops") else "")
     return dump(config_class(name)(),
                 f"superlidar {name}: the defaults of its config. --config FILE reads a file like\n"
                 "this one (which may set only some keys); --set KEY=VALUE changes one key.\n"
-                "Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'")
+                "Written from the code: python -c 'import superlidar.cli as c; c.write_shipped_configs()'"
+                + extra)
 
 
 def write_shipped_configs() -> list[Path]:

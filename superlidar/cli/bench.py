@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -354,10 +355,12 @@ def run_loops(args) -> int:
     from superlidar.sim.loop_drive import simulate_loop_drive
     from superlidar.sim.scenes import SCENE_KINDS
 
-    from evaluation.loops import cached_keyframes, table
+    from evaluation.loops import cached_keyframes, condition_keyframes, loop_sources, source_name, table
 
+    from apps.loop_closure.detect import threshold_key
     from apps.loop_closure.viz import plot_pr
     from apps.loop_closure.experiment import make_baselines, run_method
+    from superlidar.sim.drives import ROBOT
     from apps.loop_closure.vocabulary import Vocabulary
 
     cfg = args.config
@@ -375,8 +378,9 @@ def run_loops(args) -> int:
     cache = Path(args.cache) if args.cache else out / "bags"
     cache.mkdir(parents=True, exist_ok=True)
     record(cfg, out)
-    baselines = make_baselines()
+    baselines = make_baselines(mount_height=ROBOT.mount_height)   # simulate_loop_drive's robot
     kcfg = cfg.keyframes
+    sources = loop_sources(cfg) if "ours" in methods else [kcfg.densifier]
     rows, rrd_done = [], False
     t_start = time.time()
     for env in envs:
@@ -384,61 +388,54 @@ def run_loops(args) -> int:
             need = {"day"} if conditions == ["day"] else set()
             for c in conditions:
                 need |= {"day", "night"} if c == "day-night" else {c}
-            kf, gts = {}, {}
+            kf, gts = {}, {}            # kf[source][condition]: the drive's keyframes
             for cond in sorted(need):
                 bag, gt = simulate_loop_drive(env, seed, speed, cond, cfg.duration, cache, world=world)
-                kf[cond] = cached_keyframes(bag, kcfg, methods, baselines, args.reuse_keyframes)
                 gts[cond] = read_tum(gt)
+                first = None
+                for src in sources:     # the first holds the descriptors; the rest its odometry
+                    scfg = dataclasses.replace(kcfg, densifier=src)
+                    ms = methods if first is None else ["ours"]
+                    ks = cached_keyframes(bag, scfg, ms, baselines, args.reuse_keyframes,
+                                          odometry=None if first is None else first.odometry[0])
+                    kf.setdefault(src, {})[cond] = ks
+                    first = first or ks
             curves = {}
             for cond in conditions:
-                if cond == "day-night":
-                    from apps.loop_closure.keyframes import KeyframeSet
-
-                    a, b = kf["day"], kf["night"]
-                    for k in b.keyframes:
-                        k.session = 1
-                    ks = KeyframeSet(a.keyframes + b.keyframes, a.densifier, a.odometry + b.odometry,
-                                     a.sweep_stamps + b.sweep_stamps)
-                    for i, k in enumerate(ks.keyframes):
-                        k.index = i
-                    g = [gts["day"], gts["night"]]
-                    dcfg = copy.deepcopy(cfg.detect)
-                    dcfg.cross_session_only = True
-                    queries = ks.sessions() == 1
-                else:
-                    ks, g = kf[cond], [gts[cond]]
-                    for i, k in enumerate(ks.keyframes):
-                        k.index, k.session = i, 0
-                    dcfg = copy.deepcopy(cfg.detect)
-                    queries = None
+                g = [gts["day"], gts["night"]] if cond == "day-night" else [gts[cond]]
+                dcfg = copy.deepcopy(cfg.detect)
+                dcfg.cross_session_only = cond == "day-night"
                 results = []
-                for m in methods:
+                runs = [(m, sources[0]) for m in methods if m != "ours"]
+                runs = [("ours", src) for src in sources if "ours" in methods] + runs
+                for m, src in runs:
+                    ks, queries = condition_keyframes(kf[src], cond)
                     res = run_method(ks, m, g, vocab, dcfg, radius, baselines, progress=True,
                                      queries=queries)
-                    row = {"env": env, "condition": cond, "speed": speed, **res.row}
+                    row = {"env": env, "condition": cond, "speed": speed, **res.row,
+                           "source": source_name(ks.densifier) if m == "ours" else "fused cloud",
+                           "threshold_key": threshold_key(m, ks.densifier),
+                           "threshold": float(dcfg.thresholds[threshold_key(m, ks.densifier)])}
                     row["trajectory_length_m"] = float(sum(
                         np.linalg.norm(np.diff(gg[1][:, :3, 3], axis=0), axis=1).sum() for gg in g))
                     rows.append(row)
                     results.append(res)
-                    curves[f"{m} ({cond})"] = res.pr_curve
+                    label = m if m != "ours" or len(sources) == 1 else f"ours[{row['source']}]"
+                    curves[f"{label} ({cond})"] = res.pr_curve
                     row["pr_curve"] = np.round(res.pr_curve, 4).tolist()   # [score, P, R] rows
-                    print(f"{env} {cond} {speed} m/s {m}: detected {row['detected']} "
+                    row["candidates"] = res.extra.get("candidates", [])  # [score, true]: the sweep's
+                    print(f"{env} {cond} {speed} m/s {label}: detected {row['detected']} "
                           f"({row['continued']} continued) TP {row['tp']} "
                           f"FP {row['fp']} P {row['precision']:.3f} R {row['recall']:.3f} "
                           f"maxF1 {row['max_f1']:.3f} {row['ms_per_query']:.1f} ms/query "
                           f"(+ check {row['ms_check_per_query']:.1f}) "
                           f"ATE {row['ate_odometry']:.3f} -> {row['ate_optimized']:.3f} m")
-                if args.rrd and not rrd_done and cond == "night":
-                    from apps.loop_closure.viz import record
+                if args.rrd and not rrd_done and cond == "night":   # the first source's runs
+                    from apps.loop_closure.viz import record as record_rrd
 
-                    record(args.rrd, ks, results)
+                    first = [r for (m, src), r in zip(runs, results) if src == sources[0]]
+                    record_rrd(args.rrd, condition_keyframes(kf[sources[0]], cond)[0], first)
                     rrd_done = True
-                for k in ks.keyframes:      # restore for the next condition
-                    k.session = 0
-                if cond == "day-night":
-                    for c2 in ("day", "night"):
-                        for i, k in enumerate(kf[c2].keyframes):
-                            k.index = i
             plot_pr(curves, out / f"pr_{env}_{speed:.2f}.png", f"{env}, {speed} m/s")
     write_text(out / "loops.md", table(rows))
     result = {"runs": rows, "seed": seed, "world": world, "radius_m": radius,
