@@ -8,11 +8,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from apps.lanes.config import LaneDetectConfig
+from apps.lanes.sources import SOURCES as LANE_SOURCES
 from apps.loop_closure.detect import DetectConfig
 from apps.loop_closure.experiment import METHODS as LOOP_METHODS
 from apps.loop_closure.keyframes import KeyframeConfig
 from superlidar.config import knob
 from superlidar.fusion import FusionConfig
+from superlidar.sim.loop_drive import LongRouteConfig
 
 from .bench_real import REAL_FILES
 from .loops import DEFAULT_ENVS
@@ -87,8 +89,14 @@ class BenchLoopsConfig:
         factory=lambda: ["day", "night", "day-night"], help="day, night and/or day-night")
     methods: list[str] = knob(factory=lambda: list(LOOP_METHODS),
                               help=", ".join(LOOP_METHODS) + " or all")
+    route: Literal["back", "long"] = knob(
+        "back", "back: each env's out-and-back drive (or one lap); long: laps both ways round the "
+                "long world (corridor, ramp, open field, fast turns, vibration) for duration s, "
+                "in place of the envs")
     duration: float = knob(90.0, "out-and-back drives last at most this long (s); closed paths "
-                                 "are driven one whole lap")
+                                 "are driven one whole lap; a long route lasts this long (the "
+                                 "target: 600 or more)")
+    long: LongRouteConfig = knob(factory=LongRouteConfig)
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
     sources: list[str] | None = knob(None, "image sources ours runs on, each a keyframes.densifier "
                                            "choice (model, ip_basic, pncnn, none; null: "
@@ -114,5 +122,44 @@ class BenchLanesConfig:
     speed: float = knob(1.5, "m/s")
     mount_height: float = knob(1.7, "sensor height (m)")
     mount_pitch: float = knob(15.0, "sensor pitch (deg, forward-down)")
+    sources: list[Literal["ours", "ip_basic", "sparse"]] = knob(
+        factory=lambda: list(LANE_SOURCES),
+        help="image sources the lane model is fed, one row each (apps/lanes/sources.py): ours "
+             "(the views densifier), ip_basic (IP-basic's fill), sparse (the fused view as "
+             "projected); the fresh drives only")
     fusion: FusionConfig = knob(factory=_imu_fusion)
     detect: LaneDetectConfig = knob(factory=LaneDetectConfig)
+
+
+@dataclass
+class SpeedConfig:
+    """The panorama densifier's time (``evaluation.speed.densifier.pano_rows``)."""
+
+    reps: int = knob(15, "timed runs (the median is reported)", low=1)
+    warmup: int = knob(3, "runs before timing", low=0)
+
+
+TABLE_NAMES = ("densify", "frames", "motion", "real", "lanes", "loops", "speed")  # scoreboard.TABLES
+
+
+@dataclass
+class BenchAllConfig:
+    """``superlidar bench all``: which tables, and each table's config (its own defaults unless
+    set here: ``--set loops.envs=[garden]``)."""
+
+    tables: list[Literal["densify", "frames", "motion", "real", "lanes", "loops", "speed"]] = knob(
+        factory=lambda: list(TABLE_NAMES), help="which tables to run")
+    densify: BenchDensifyConfig = knob(factory=BenchDensifyConfig)
+    frames: BenchFramesConfig = knob(factory=BenchFramesConfig)
+    motion: BenchMotionConfig = knob(factory=BenchMotionConfig)
+    real: BenchRealConfig = knob(factory=BenchRealConfig)
+    lanes: BenchLanesConfig = knob(factory=BenchLanesConfig)
+    loops: BenchLoopsConfig = knob(factory=BenchLoopsConfig)
+    speed: SpeedConfig = knob(factory=SpeedConfig)
+
+
+QUICK = ("motion.seed_scenes=[library_a]", "lanes.duration=3.0", "loops.envs=[garden]",
+         "loops.speeds=[0.73]", "loops.duration=45.0", "speed.reps=9")
+"""What ``bench all --quick`` sets before any ``--config`` / ``--set``: the motion table on one
+scene, 3 s lane drives, the loop table in one environment at one speed with 45 s drives, 9 timed
+runs."""
