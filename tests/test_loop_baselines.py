@@ -103,3 +103,21 @@ def test_the_shipped_thresholds_come_from_the_file():
         shipped = yaml.safe_load(f)["thresholds"]
     assert DetectConfig().thresholds == {k: float(v) for k, v in shipped.items()}
     assert {"isc", "iris", "sc", "ours_model", "ours_ip_basic", "ours_none"} <= set(shipped)
+
+
+def test_pncnn_is_an_image_source_through_the_densifier_loader():
+    """`keyframes.densifier=pncnn` loads the shipped pNCNN weights with the model's loader: a
+    sparse image of one depth (5 m on every 4th pixel) comes back filled, near 5 m (a
+    normalized convolution averages its inputs)."""
+    from apps.loop_closure.keyframes import make_densify
+
+    fn, what = make_densify("pncnn")
+    assert what == "pncnn (densifier_pncnn_pano.pt)"
+    i, d = np.zeros((32, 128), np.float32), np.zeros((32, 128), np.float32)
+    i[::4, ::4], d[::4, ::4] = 0.5, 5.0
+    oi, od = fn(i, d)
+    assert oi.shape == od.shape == (32, 128)
+    assert (od > 0).mean() > 0.9 > 0.1 > (d > 0).mean()
+    assert abs(float(np.median(od)) - 5.0) < 0.5
+    with pytest.raises(InputError, match="pncnn"):
+        make_densify("pncnnn")
