@@ -20,13 +20,12 @@ detect:
   verify_threads: 2
   sequence: true
   thresholds:
-    isc: 0.91
-    sc: 0.87
-    iris: 0.62
-    ours_model: 25.0
-    ours_ip_basic: 25.0
-    ours_pncnn: 25.0
-    ours_none: 25.0
+    ours_model: 37.0
+    ours_ip_basic: 34.0
+    ours_none: 26.0
+    isc: 0.9611601233482361
+    iris: 0.5323758126504077
+    sc: 0.30319865544637037
   cross_session_only: false
   continuation: true
   check:
