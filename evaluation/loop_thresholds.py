@@ -77,18 +77,13 @@ def open_thresholds(sets: list[str]) -> list[str]:
     from superlidar.cli import config_class
     from superlidar.config import override
 
-    from apps.loop_closure.detect import threshold_key
     from apps.loop_closure.experiment import METHODS
 
-    from .loops import loop_sources
+    from .loops import loop_sources, threshold_keys
 
     cfg = override(config_class("bench loops")(), sets)
     methods = list(METHODS) if cfg.methods == ["all"] else cfg.methods
-    keys = [threshold_key(m) for m in methods if m != "ours"]
-    if "ours" in methods:
-        for s in loop_sources(cfg):      # auto: the model, or ip_basic where it does not load
-            keys += [threshold_key("ours", n) for n in (["model", "ip_basic"] if s == "auto" else [s])]
-    return [f"detect.thresholds.{k}=0" for k in keys]
+    return [f"detect.thresholds.{k}=0" for k in threshold_keys(methods, loop_sources(cfg))]
 
 
 def write(path: Path, chosen: dict, command: str, drives: dict) -> None:

@@ -97,6 +97,18 @@ def loop_sources(cfg) -> list[str]:
     return sources
 
 
+def threshold_keys(methods, sources) -> list[str]:
+    """The ``detect.thresholds`` keys a ``bench loops`` run of ``methods`` on ``sources`` reads
+    (``auto``: the model's, and ip_basic's where the model does not load)."""
+    from apps.loop_closure.detect import threshold_key
+
+    keys = [threshold_key(m) for m in methods if m != "ours"]
+    if "ours" in methods:
+        for s in sources:
+            keys += [threshold_key("ours", n) for n in (["model", "ip_basic"] if s == "auto" else [s])]
+    return keys
+
+
 def source_name(densifier: str) -> str:
     """The image source of a :attr:`KeyframeSet.densifier` description: model, ip_basic,
     pncnn or none (what ran: ``auto`` is model, or ip_basic where the weights did not load)."""

@@ -121,3 +121,15 @@ def test_pncnn_is_an_image_source_through_the_densifier_loader():
     assert abs(float(np.median(od)) - 5.0) < 0.5
     with pytest.raises(InputError, match="pncnn"):
         make_densify("pncnnn")
+
+
+def test_bench_loops_refuses_a_source_whose_threshold_was_never_chosen(tmp_path, capsys):
+    """The shipped file has no pNCNN threshold (not run on val): bench loops says so before any
+    work and leaves nothing behind."""
+    from superlidar.cli import main as superlidar
+
+    out = tmp_path / "out"
+    assert superlidar(["bench", "loops", "--out", str(out), "--set", "envs=[garden]",
+                       "--set", "sources=[model,pncnn]"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("superlidar: error: detect.thresholds has no 'ours_pncnn'") and not out.exists()

@@ -364,7 +364,8 @@ def run_loops(args) -> int:
     from superlidar.sim.loop_drive import simulate_long_drive, simulate_loop_drive
     from superlidar.sim.scenes import SCENE_KINDS
 
-    from evaluation.loops import cached_keyframes, condition_keyframes, loop_sources, source_name, table
+    from evaluation.loops import (cached_keyframes, condition_keyframes, loop_sources, source_name,
+                                  table, threshold_keys)
 
     from apps.loop_closure.detect import threshold_key
     from apps.loop_closure.viz import plot_pr
@@ -382,14 +383,18 @@ def run_loops(args) -> int:
     speeds, conditions = cfg.speeds, cfg.conditions
     methods = _loop_methods(",".join(cfg.methods))
     radius = cfg.detect.check.max_translation    # one definition of a revisit
+    kcfg = cfg.keyframes
+    sources = loop_sources(cfg) if "ours" in methods else [kcfg.densifier]
+    missing = [k for k in threshold_keys(methods, sources) if k not in cfg.detect.thresholds]
+    if missing:     # before any work: each method's threshold is chosen on val drives
+        raise InputError(f"detect.thresholds has no {missing[0]!r}: choose it on val drives "
+                         f"(python -m evaluation.loop_thresholds) or set it")
     vocab = Vocabulary.load(args.vocabulary) if "ours" in methods else None
     out = Path(args.out)
     cache = Path(args.cache) if args.cache else out / "bags"
     cache.mkdir(parents=True, exist_ok=True)
     record(cfg, out)
     baselines = make_baselines(mount_height=ROBOT.mount_height)   # simulate_loop_drive's robot
-    kcfg = cfg.keyframes
-    sources = loop_sources(cfg) if "ours" in methods else [kcfg.densifier]
     rows, rrd_done = [], False
     t_start = time.time()
     for env in envs:
