@@ -79,6 +79,7 @@ loops:
     fov_up_deg: 52.0
     fov_down_deg: -7.0
     level_deg: 5.0
+  sources: null
   detect:
     exclusion_s: 30.0
     min_bow_score: 0.015
@@ -87,9 +88,12 @@ loops:
     verify_threads: 2
     sequence: true
     thresholds:
-      isc: 0.91
-      sc: 0.87
-      iris: 0.62
+      ours_model: 37.0
+      ours_ip_basic: 34.0
+      ours_none: 26.0
+      isc: 0.9611601233482361
+      iris: 0.5323758126504077
+      sc: 0.30319865544637037
     cross_session_only: false
     continuation: true
     check:

@@ -98,6 +98,9 @@ class BenchLoopsConfig:
                                  "target: 600 or more)")
     long: LongRouteConfig = knob(factory=LongRouteConfig)
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
+    sources: list[str] | None = knob(None, "image sources ours runs on, each a keyframes.densifier "
+                                           "choice (model, ip_basic, pncnn, none; null: "
+                                           "keyframes.densifier alone): the table's source column")
     detect: DetectConfig = knob(factory=DetectConfig)
 
 
