@@ -310,7 +310,7 @@ class SelfSupTask(Task):
         rng = np.random.default_rng(step_seed(self.seed, step, rt.rank))
         torch.manual_seed(step_seed(self.seed, step, rt.rank))
         W = self.frames["intensity"].shape[2]
-        items, pairs = [], []
+        items, pairs, cols_list = [], [], []
         n_pairs = self.cfg.batch // 2 if len(self.pair_px) and self.ss.w_consist > 0 else 0
         for _ in range(n_pairs):
             q = int(rng.integers(len(self.pair_px)))
@@ -321,12 +321,24 @@ class SelfSupTask(Task):
                 self._draw(rng, int(self.frames["pair_b"][q]), cb)
             ia, ib = len(items), len(items) + 1
             items += [xa, xb]
+            cols_list += [cols_a, cols_b]
             pa, pb = self._in_crop(fa, cols_a, W), self._in_crop(fb, cols_b, W)
             ok = (pa >= 0) & (pb >= 0)
             pairs.append(np.stack([np.full(ok.sum(), ia), pa[ok], np.full(ok.sum(), ib), pb[ok]], 1))
         while len(items) < self.cfg.batch:
-            items.append(self._draw(rng, int(rng.choice(self.train_idx)), None)[0])
-        return self._collate(items, np.concatenate(pairs) if pairs else None, rt.device)
+            x, cols = self._draw(rng, int(rng.choice(self.train_idx)), None)
+            items.append(x)
+            cols_list.append(cols)
+        b = self._collate(items, np.concatenate(pairs) if pairs else None, rt.device)
+        if cols_list[0] is not None:   # the crops' own pixel bearings, for the DCM's normals
+            full = self._bearings(rt.device)
+            b["bearings"] = torch.stack([full[:, :, torch.from_numpy(c).to(rt.device)] for c in cols_list])
+        return b
+
+    def _bearings(self, device):
+        """(3, H, W) unit bearings of the whole panorama's pixels."""
+        H, W = self.frames["intensity"].shape[1:]
+        return self.model.bearings(H, W, device)[0]
 
     @staticmethod
     def _in_crop(flat, cols, W):
@@ -350,7 +362,13 @@ class SelfSupTask(Task):
         return b
 
     def forward(self, net, batch):
-        return net(batch["intensity"], batch["depth"])
+        """The network on the batch; on crops, the DCM gets the crops' true bearings (a crop is
+        no 360 deg panorama of its own width)."""
+        if batch.get("bearings") is None or getattr(net, "dcm", None) is None:
+            return net(batch["intensity"], batch["depth"])
+        L2, D2 = net.unet(batch["intensity"], batch["depth"])
+        L3, _ = net.dcm(L2, D2, batch["bearings"])
+        return {"intensity": L2, "depth": D2, "compensated": L3}
 
     def loss(self, out, batch):
         total, li, ld = hidden_loss(out, batch, w_depth=self.cfg.w_depth)
@@ -400,8 +418,28 @@ class SelfSupTask(Task):
         plot_curve(path, log)
 
 
-RESUMED = ("seed", "batch", "lr", "sweeps", "w_depth", "init", "steps")
-"""What ``--resume`` takes from the run's checkpoint (with every ``selfsup`` setting)."""
+def checked_init(cfg, init) -> dict:
+    """The ``--init`` checkpoint, once the settings and it are fit for a fine-tune (else
+    InputError, before any work)."""
+    from densifier.infer import load_checkpoint
+
+    c = cfg.selfsup
+    if c.crop_width % 16:
+        raise InputError(f"selfsup.crop_width {c.crop_width}: a multiple of 16 (or 0)")
+    if len(c.pair_gap) != 2 or not 0 <= c.pair_gap[0] <= c.pair_gap[1]:
+        raise InputError(f"selfsup.pair_gap {c.pair_gap}: two distances, min <= max")
+    if cfg.batch < 1:
+        raise InputError("batch must be >= 1")
+    ckpt = load_checkpoint(init)
+    if ckpt.get("arch") != "ours":
+        raise InputError(f"--init {init}: --from-bags fine-tunes our densifier (arch ours), "
+                         f"not {ckpt.get('arch')!r}")
+    if ckpt.get("mode", "pano") != "pano":
+        raise InputError(f"--init {init}: --from-bags fine-tunes panorama weights, not "
+                         f"'{ckpt.get('mode')}'")
+    return ckpt
+
+
 DEFAULT_STEPS = 300
 
 
@@ -414,7 +452,6 @@ def fine_tune(cfg, frames: dict, init: str | Path, out: str | Path, seed: int = 
     import dataclasses
 
     from densifier.config import SelfSupConfig
-    from densifier.infer import load_checkpoint
     from superlidar import training
 
     out = Path(out)
@@ -432,17 +469,8 @@ def fine_tune(cfg, frames: dict, init: str | Path, out: str | Path, seed: int = 
                                   w_depth=float(t["w_depth"]), selfsup=SelfSupConfig(**t["selfsup"]))
         if cfg.steps is None:
             cfg = dataclasses.replace(cfg, steps=int(t["steps"]))
-    init_ckpt = load_checkpoint(init)
-    if init_ckpt.get("mode", "pano") != "pano":
-        raise InputError(f"--init {init}: --from-bags fine-tunes panorama weights, not "
-                         f"'{init_ckpt.get('mode')}'")
+    init_ckpt = checked_init(cfg, init)
     c = cfg.selfsup
-    if c.crop_width % 16:
-        raise InputError(f"selfsup.crop_width {c.crop_width}: a multiple of 16 (or 0)")
-    if len(c.pair_gap) != 2 or not 0 <= c.pair_gap[0] <= c.pair_gap[1]:
-        raise InputError(f"selfsup.pair_gap {c.pair_gap}: two distances, min <= max")
-    if cfg.batch < 1:
-        raise InputError("batch must be >= 1")
     if not np.any(~frames["held"].astype(bool)):
         raise InputError("every frame is held out: give a longer bag or a larger selfsup.val_every")
     steps = cfg.steps if cfg.steps is not None else DEFAULT_STEPS
@@ -477,8 +505,7 @@ def train_from_bags(args) -> int:
             raise InputError(f"--resume: {out / FRAMES_NAME} does not exist")
         frames = load_frames(out / FRAMES_NAME)
     else:
-        if len(c.pair_gap) != 2:
-            raise InputError(f"selfsup.pair_gap {c.pair_gap}: two distances (min, max)")
+        checked_init(cfg, init)
         frames = frames_from_bags(args.from_bags, args.topic, cfg.sweeps, c.keyframe_stride,
                                   tuple(c.pair_gap), c.val_every, progress=not args.no_progress)
         out.mkdir(parents=True, exist_ok=True)
