@@ -98,6 +98,9 @@ class BenchLoopsConfig:
                                  "target: 600 or more)")
     long: LongRouteConfig = knob(factory=LongRouteConfig)
     keyframes: KeyframeConfig = knob(factory=KeyframeConfig)
+    sources: list[str] | None = knob(None, "image sources ours runs on, each a keyframes.densifier "
+                                           "choice (model, ip_basic, pncnn, none; null: "
+                                           "keyframes.densifier alone): the table's source column")
     detect: DetectConfig = knob(factory=DetectConfig)
 
 
@@ -155,8 +158,8 @@ class BenchAllConfig:
     speed: SpeedConfig = knob(factory=SpeedConfig)
 
 
-QUICK = ("motion.seed_scenes=[library_a]", "lanes.duration=3.0", "loops.envs=[garden]",
-         "loops.speeds=[0.73]", "loops.duration=45.0", "speed.reps=9")
+QUICK = ("motion.seed_scenes=[library_a]", "lanes.duration=3.0", "lanes.sources=[ours, ip_basic]",
+         "loops.envs=[garden]", "loops.speeds=[0.73]", "loops.duration=45.0", "speed.reps=9")
 """What ``bench all --quick`` sets before any ``--config`` / ``--set``: the motion table on one
-scene, 3 s lane drives, the loop table in one environment at one speed with 45 s drives, 9 timed
-runs."""
+scene, 3 s lane drives on ours and IP-basic's images (not the sparse view), the loop table in one
+environment at one speed with 45 s drives, 9 timed runs."""
