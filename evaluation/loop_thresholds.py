@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -74,14 +75,15 @@ def pooled(rows) -> dict:
 
 def open_thresholds(sets: list[str]) -> list[str]:
     """``--set`` pairs opening every threshold key that ``bench loops`` with ``sets`` runs."""
-    from superlidar.cli import config_class
     from superlidar.config import override
 
     from apps.loop_closure.experiment import METHODS
 
     from .loops import loop_sources, threshold_keys
 
-    cfg = override(config_class("bench loops")(), sets)
+    from .config import BenchLoopsConfig
+
+    cfg = override(BenchLoopsConfig(), sets)
     methods = list(METHODS) if cfg.methods == ["all"] else cfg.methods
     return [f"detect.thresholds.{k}=0" for k in threshold_keys(methods, loop_sources(cfg))]
 
@@ -114,8 +116,6 @@ def main(argv=None) -> int:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="a bench loops config key (repeatable)")
     args = p.parse_args(argv)
-    from superlidar.cli import main as superlidar
-
     try:
         bad = sorted(set(args.seeds) & set(REPORTING_SEEDS))
         if bad:
@@ -125,8 +125,10 @@ def main(argv=None) -> int:
         rows = []
         for seed in args.seeds:
             out = args.work / f"seed_{seed}"
-            code = superlidar(["bench", "loops", "--seed", str(seed), "--out", str(out), "--cache",
-                               str(args.work / "bags"), "--reuse-keyframes", *sets])
+            # the user's command as a user runs it (a process: evaluation sits below the commands)
+            code = subprocess.call([sys.executable, "-m", "superlidar.cli", "bench", "loops", "--seed",
+                                    str(seed), "--out", str(out), "--cache", str(args.work / "bags"),
+                                    "--reuse-keyframes", *sets])
             if code:
                 return code
             rows += json.loads((out / "bench_loops.json").read_text())["runs"]

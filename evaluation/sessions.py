@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -37,7 +38,6 @@ def start_offset(day_gt, night_gt) -> tuple[float, float]:
 def run(seed: int, cache: Path, out: Path, env: str = "garden", speed: float = 0.73,
         start: float = 0.3, duration: float = 90.0) -> dict:
     """One day + night pair of world ``seed``: the row described in the module docstring."""
-    from superlidar.cli import main
     from superlidar.sim.loop_drive import simulate_loop_drive
 
     cache.mkdir(parents=True, exist_ok=True)
@@ -45,8 +45,9 @@ def run(seed: int, cache: Path, out: Path, env: str = "garden", speed: float = 0
     night, night_gt = simulate_loop_drive(env, seed, speed, "night", duration, cache, world=seed,
                                           start=start)
     dest = out / f"s{seed}"
-    code = main(["loops", str(day), str(night), "--out", str(dest), "--rrd", str(out / f"s{seed}.rrd"),
-                 "--overwrite"])
+    # the user's command, as a user runs it (a process: evaluation sits below the command layer)
+    code = subprocess.call([sys.executable, "-m", "superlidar.cli", "loops", str(day), str(night),
+                            "--out", str(dest), "--rrd", str(out / f"s{seed}.rrd"), "--overwrite"])
     if code != 0:
         raise SystemExit(code)
     summary = json.loads((dest / "summary.json").read_text())

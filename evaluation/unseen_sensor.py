@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -157,9 +159,8 @@ def score(weights, samples: list[dict]) -> dict:
 
 
 def _train(argv: list[str]) -> None:
-    from superlidar.cli import main
-
-    code = main(["train", "densifier", *argv])
+    # the user's command, as a user runs it (a process: evaluation sits below the command layer)
+    code = subprocess.call([sys.executable, "-m", "superlidar.cli", "train", "densifier", *argv])
     if code:
         raise SystemExit(f"train densifier {' '.join(argv)} exited {code}")
 
