@@ -60,9 +60,9 @@ def rows_of(result: dict) -> list[dict]:
 
 # --------------------------------------------------------------------------- row selection
 
-OURS_SOURCES = (None, "ours", "densifier", "dense")
+OURS_SOURCES = (None, "ours", "model", "densifier", "dense")
 """Values of an image-source column that mean our densifier's images (rows without the column
-are ours: the apps run on them by default)."""
+are ours: the apps run on them by default; ``bench loops`` names the shipped model ``model``)."""
 
 IP_BASIC = ("IP-basic (fast)", "IP-basic (multiscale)")
 LEARNED_BASELINES = ("pNCNN", "Sparse-to-Dense", "LiDAR-Net", "Released (S2D + quadratic comp.)")
@@ -138,7 +138,10 @@ def _lane_mean(key: str):
 
 
 def _loop_rows(rows, method: str):
-    got = [r for r in ours_images(rows) if r.get("method") == method]
+    """``method``'s loop rows: ours on our densifier's images only; the descriptor baselines
+    (ISC, IRIS, Scan Context read the fused cloud, whatever the source column says) all."""
+    pool = ours_images(rows) if method == "ours" else rows
+    got = [r for r in pool if r.get("method") == method]
     if not got:
         raise NotMeasured(f"no loop run of {method}")
     return got

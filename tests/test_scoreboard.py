@@ -80,6 +80,19 @@ def test_loop_targets_on_worked_out_rows():
     assert SB.recall_at_precision([[0.5, 0.98, 0.9]]) == 0.0
 
 
+def test_loop_rows_as_bench_loops_writes_them():
+    """bench loops' source column: ours on the shipped model is 'model', the descriptor baselines
+    read the fused cloud; both must count (the 2026-12-25 scoreboard found neither)."""
+    rows = [_loop("ours", 8, 0, [[0.9, 1.0, 0.9]], 9, source="model"),
+            _loop("ours", 9, 0, [[0.9, 1.0, 1.0]], 9, source="ip_basic"),
+            _loop("isc", 6, 0, [[0.9, 1.0, 0.6]], 9, source="fused cloud"),
+            _loop("iris", 7, 1, [[0.9, 1.0, 0.7]], 9, source="fused cloud")]
+    v = _verdicts([SB.TableRun("loops", 7, "c", rows=rows)])
+    assert v["loops_precision_95"].mean == pytest.approx(1.0)
+    assert v["loops_more_true"].mean == pytest.approx(1.0)        # ours 8 (model) - IRIS 7
+    assert v["loops_recall_gain"].mean == pytest.approx(0.2)      # 0.9 - 0.7
+
+
 def test_lane_speed_and_not_run_targets():
     lanes = [{"scenario": "day", "accuracy": 0.97, "fdr": 0.03, "fnr": 0.05, "fps": 16.0, "replay_hz": 4.0},
              {"scenario": "night", "accuracy": 0.95, "fdr": 0.05, "fnr": 0.05, "fps": 14.0, "replay_hz": 6.0}]
